@@ -1,0 +1,534 @@
+"""Artefacts: the JSON/YAML files that the steps pass to each other.
+
+Every artefact carries ``kind``, ``schema_version``, ``producer`` and ``inputs`` (see
+DESIGN.md). Writing is deterministic (fixed float formatting, stable key order, no
+timestamps) and atomic (temporary file in the target directory, then rename). Reading
+validates and raises :class:`~heikkila_cli.errors.InputError` with the file name and a
+one-line description of what is wrong.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable
+
+import numpy as np
+import yaml
+
+from heikkila_cli import __version__
+from heikkila_cli.errors import InputError
+from heikkila_cli.model.camera import PARAM_NAMES, Sensor
+
+SCHEMA_VERSION = 1
+FLOAT_DIGITS = 15  # significant digits written for every float
+KINDS = (
+    "heikkila/observations",
+    "heikkila/camera",
+    "heikkila/inverse-model",
+    "heikkila/ground-truth",
+    "heikkila/points",
+    "heikkila/summary",
+)
+
+# ---------------------------------------------------------------------------- generic
+
+
+def sha256_file(path: str | os.PathLike) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for chunk in iter(lambda: fh.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def sha256_bytes(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def input_record(path: str | os.PathLike, digest: str | None = None) -> dict:
+    """``{path, sha256}`` for an input file (path as given, POSIX separators)."""
+    p = str(path)
+    return {"path": Path(p).as_posix(), "sha256": digest if digest is not None else sha256_file(p)}
+
+
+def header(kind: str, inputs: Iterable[dict] = ()) -> dict:
+    if kind not in KINDS:
+        raise ValueError(f"unknown artefact kind {kind!r}")
+    return {
+        "kind": kind,
+        "schema_version": SCHEMA_VERSION,
+        "producer": {"tool": "heikkila", "version": __version__},
+        "inputs": list(inputs),
+    }
+
+
+def canonical(obj: Any) -> Any:
+    """Plain, deterministic Python data: numpy → lists/floats, floats rounded to 15 digits.
+
+    Non-finite floats become ``None`` (artefacts never hold NaN or inf).
+    """
+    if isinstance(obj, dict):
+        return {str(k): canonical(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [canonical(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return canonical(obj.tolist())
+    if isinstance(obj, (bool, np.bool_)):
+        return bool(obj)
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        x = float(obj)
+        if not math.isfinite(x):
+            return None
+        x = float(format(x, f".{FLOAT_DIGITS}g"))
+        return 0.0 if x == 0.0 else x  # no "-0.0"
+    if obj is None or isinstance(obj, str):
+        return obj
+    if isinstance(obj, Path):
+        return obj.as_posix()
+    raise TypeError(f"cannot serialise {type(obj).__name__}")
+
+
+def is_yaml_path(path: str | os.PathLike) -> bool:
+    return str(path).lower().endswith((".yaml", ".yml"))
+
+
+def dumps(obj: Any, yaml_format: bool = False) -> str:
+    data = canonical(obj)
+    if yaml_format:
+        return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True, width=100)
+    return json.dumps(data, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+
+
+def atomic_write_text(path: str | os.PathLike, text: str) -> None:
+    """Write ``text`` to ``path`` atomically; ``-`` writes to stdout.
+
+    The data go to a temporary file in the same directory, are flushed to disk, and the
+    temporary file is renamed over the target: readers see the old file or the new one,
+    never a partial one. On any failure the temporary file is removed.
+    """
+    if str(path) == "-":
+        sys.stdout.write(text)
+        sys.stdout.flush()
+        return
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    target = Path(path)
+    directory = target.parent if str(target.parent) else Path(".")
+    if target.is_dir():
+        raise InputError("is a directory, cannot write an artefact there", str(path))
+    if not directory.is_dir():
+        raise InputError("output directory does not exist", str(path))
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror or exc}", str(path)) from None
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.chmod(tmp, 0o644)
+        os.replace(tmp, target)
+    except BaseException:
+        try:
+            os.unlink(tmp)
+        except OSError:
+            pass
+        raise
+
+
+def write_artefact(path: str | os.PathLike, obj: dict) -> None:
+    """Write an artefact as YAML (``.yaml``/``.yml``) or JSON (anything else, ``-``)."""
+    atomic_write_text(path, dumps(obj, yaml_format=is_yaml_path(path)))
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """Read a UTF-8 text file (``-`` is stdin) with one-line errors."""
+    p = str(path)
+    if p == "-":
+        data = sys.stdin.buffer.read()
+    else:
+        if not os.path.exists(p):
+            raise InputError("no such file", p)
+        if os.path.isdir(p):
+            raise InputError("is a directory, expected a file", p)
+        try:
+            with open(p, "rb") as fh:
+                data = fh.read()
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", p) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"not UTF-8 text (byte {exc.start})", p) from None
+
+
+def load_data(path: str | os.PathLike, text: str | None = None) -> Any:
+    """Parse a JSON or YAML file with the safe loader; errors name the file and line."""
+    p = str(path)
+    if text is None:
+        text = read_text(p)
+    if not text.strip():
+        raise InputError("file is empty", p)
+    try:
+        if is_yaml_path(p):
+            return yaml.safe_load(text)
+        try:
+            return json.loads(text, parse_constant=_reject_constant)
+        except json.JSONDecodeError:
+            # not JSON: YAML is a superset in practice, try it (safe loader only)
+            return yaml.safe_load(text)
+    except yaml.constructor.ConstructorError as exc:
+        line = f" at line {exc.problem_mark.line + 1}" if exc.problem_mark else ""
+        raise InputError(f"YAML tag not allowed{line}: {exc.problem}", p) from None
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        line = f" at line {mark.line + 1}" if mark else ""
+        problem = getattr(exc, "problem", None) or "malformed"
+        raise InputError(f"not valid JSON or YAML{line}: {problem}", p) from None
+    except ValueError as exc:
+        raise InputError(str(exc), p) from None
+
+
+def _reject_constant(name: str):
+    raise ValueError(f"{name} is not allowed in an artefact")
+
+
+def read_artefact(path: str | os.PathLike, kind: str | tuple[str, ...], text: str | None = None) -> dict:
+    """Load an artefact and check its kind and schema version."""
+    p = str(path)
+    data = load_data(p, text)
+    kinds = (kind,) if isinstance(kind, str) else tuple(kind)
+    if not isinstance(data, dict):
+        raise InputError(f"expected a {kinds[0]} artefact (a mapping), got {type(data).__name__}", p)
+    got = data.get("kind")
+    if got is None:
+        raise InputError(f"missing key 'kind' (expected {' or '.join(kinds)})", p)
+    if got not in kinds:
+        raise InputError(f"wrong kind {got!r}, expected {' or '.join(kinds)}", p)
+    version = data.get("schema_version")
+    if not isinstance(version, int) or isinstance(version, bool):
+        raise InputError("missing or non-integer 'schema_version'", p)
+    if version > SCHEMA_VERSION:
+        raise InputError(
+            f"schema_version {version} is newer than this heikkila ({__version__}) reads ({SCHEMA_VERSION})", p
+        )
+    if version < 1:
+        raise InputError(f"invalid schema_version {version}", p)
+    return data
+
+
+# ---------------------------------------------------------------------------- validation helpers
+
+
+class Checker:
+    """Small helpers that raise InputError naming the file and the key."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def fail(self, key: str, message: str):
+        raise InputError(f"{key}: {message}", self.path)
+
+    def get(self, obj: dict, key: str, where: str, types=None, required=True, default=None):
+        if not isinstance(obj, dict):
+            self.fail(where, "expected a mapping")
+        if key not in obj or obj[key] is None:
+            if required:
+                self.fail(f"{where}.{key}" if where else key, "missing")
+            return default
+        value = obj[key]
+        if types is not None:
+            allowed = types if isinstance(types, tuple) else (types,)
+            if not isinstance(value, allowed) or (isinstance(value, bool) and bool not in allowed):
+                name = f"{where}.{key}" if where else key
+                self.fail(name, f"expected {_type_name(types)}, got {type(value).__name__}")
+        return value
+
+    def number(self, value, key: str, positive=False) -> float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            self.fail(key, f"expected a number, got {type(value).__name__}")
+        x = float(value)
+        if not math.isfinite(x):
+            self.fail(key, "not a finite number")
+        if abs(x) > 1e12:
+            self.fail(key, f"number out of range ({value!r})")
+        if positive and x <= 0:
+            self.fail(key, f"expected a positive number, got {value!r}")
+        return x
+
+    def vector(self, value, key: str, length: int, positive=False) -> np.ndarray:
+        if not isinstance(value, (list, tuple)) or len(value) != length:
+            self.fail(key, f"expected {length} numbers")
+        return np.array([self.number(v, f"{key}[{i}]", positive) for i, v in enumerate(value)])
+
+
+def _type_name(types) -> str:
+    if isinstance(types, tuple):
+        return " or ".join(_type_name(t) for t in types)
+    return {dict: "a mapping", list: "a list", str: "a string", int: "an integer", float: "a number"}.get(
+        types, getattr(types, "__name__", str(types))
+    )
+
+
+# ---------------------------------------------------------------------------- camera config
+
+
+def sensor_from_config(cfg: dict, path: str, where: str = "") -> Sensor:
+    """A :class:`Sensor` from a camera config mapping (``image_size``, ``sensor_size_mm``,
+    ``nominal_focal_mm``, ``name``)."""
+    c = Checker(path)
+    pre = f"{where}." if where else ""
+    if not isinstance(cfg, dict):
+        c.fail(where or "camera", "expected a mapping")
+    size = c.vector(c.get(cfg, "image_size", where), f"{pre}image_size", 2, positive=True)
+    if np.any(size != np.round(size)) or np.any(size > 1e6):
+        c.fail(f"{pre}image_size", "expected two whole numbers of pixels")
+    chip = c.vector(c.get(cfg, "sensor_size_mm", where), f"{pre}sensor_size_mm", 2, positive=True)
+    focal = cfg.get("nominal_focal_mm")
+    focal = None if focal is None else c.number(focal, f"{pre}nominal_focal_mm", positive=True)
+    name = cfg.get("name", "")
+    if not isinstance(name, str):
+        c.fail(f"{pre}name", "expected a string")
+    return Sensor((int(size[0]), int(size[1])), (float(chip[0]), float(chip[1])), focal, name)
+
+
+def sensor_to_config(sensor: Sensor) -> dict:
+    d = {
+        "name": sensor.name,
+        "image_size": [int(sensor.image_size[0]), int(sensor.image_size[1])],
+        "sensor_size_mm": [float(sensor.sensor_size_mm[0]), float(sensor.sensor_size_mm[1])],
+        "nominal_focal_mm": sensor.nominal_focal_mm,
+        "Du_px_per_mm": sensor.Du,
+        "Dv_px_per_mm": sensor.Dv,
+    }
+    return d
+
+
+def load_camera_config(path: str) -> Sensor:
+    """Read a camera config YAML (``configs/cameras/*.yaml``)."""
+    data = load_data(path)
+    if isinstance(data, dict) and data.get("kind") == "heikkila/camera":
+        return sensor_from_config(data.get("camera"), path, "camera")
+    return sensor_from_config(data, path)
+
+
+# ---------------------------------------------------------------------------- observations
+
+
+@dataclass
+class View:
+    """One image's (or point table's) observations.
+
+    Arrays are aligned: ``ids`` (N,), ``object`` (N, 3) mm, ``image`` (N, 2) px,
+    ``normal`` (N, 3) unit vectors or None. ``extra`` holds per-point detection
+    measurements (name → (N,) or (N, k) arrays) that are carried along unchanged.
+    """
+
+    name: str
+    ids: np.ndarray
+    object: np.ndarray
+    image: np.ndarray
+    normal: np.ndarray | None = None
+    source: dict | None = None
+    status: str = "ok"
+    reason: str | None = None
+    extra: dict = field(default_factory=dict)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def n(self) -> int:
+        return int(len(self.ids))
+
+    @property
+    def ok(self) -> bool:
+        return self.status == "ok" and self.n > 0
+
+
+@dataclass
+class Observations:
+    sensor: Sensor
+    target: dict
+    views: list[View]
+    inputs: list[dict] = field(default_factory=list)
+    info: dict = field(default_factory=dict)
+
+    @property
+    def good_views(self) -> list[View]:
+        return [v for v in self.views if v.ok]
+
+    @property
+    def dot_radius_mm(self) -> float | None:
+        r = self.target.get("dot_radius_mm") if isinstance(self.target, dict) else None
+        return None if r is None else float(r)
+
+
+def failed_view(name: str, reason: str, source: dict | None = None) -> View:
+    return View(
+        name=name,
+        ids=np.zeros(0, dtype=int),
+        object=np.zeros((0, 3)),
+        image=np.zeros((0, 2)),
+        normal=None,
+        source=source,
+        status="failed",
+        reason=reason,
+    )
+
+
+def observations_to_dict(obs: Observations) -> dict:
+    out = header("heikkila/observations", obs.inputs)
+    out["camera"] = sensor_to_config(obs.sensor)
+    out["target"] = obs.target
+    if obs.info:
+        out["info"] = obs.info
+    views = []
+    for v in obs.views:
+        vd: dict[str, Any] = {"name": v.name}
+        if v.source is not None:
+            vd["source"] = v.source
+        vd["status"] = v.status
+        if v.reason:
+            vd["reason"] = v.reason
+        if v.info:
+            vd["info"] = v.info
+        pts = []
+        for i in range(v.n):
+            p: dict[str, Any] = {
+                "id": int(v.ids[i]),
+                "object": v.object[i],
+                "image": v.image[i],
+            }
+            if v.normal is not None:
+                p["normal"] = v.normal[i]
+            for key, arr in v.extra.items():
+                p[key] = arr[i]
+            pts.append(p)
+        vd["points"] = pts
+        views.append(vd)
+    out["views"] = views
+    return out
+
+
+_POINT_KEYS = {"id", "object", "image", "normal"}
+
+
+def observations_from_dict(data: dict, path: str) -> Observations:
+    c = Checker(path)
+    sensor = sensor_from_config(c.get(data, "camera", "", dict), path, "camera")
+    target = c.get(data, "target", "", dict, required=False, default={})
+    if "dot_radius_mm" in target and target["dot_radius_mm"] is not None:
+        c.number(target["dot_radius_mm"], "target.dot_radius_mm", positive=True)
+    raw_views = c.get(data, "views", "", list)
+    views = []
+    names = set()
+    for vi, rv in enumerate(raw_views):
+        where = f"views[{vi}]"
+        if not isinstance(rv, dict):
+            c.fail(where, "expected a mapping")
+        name = c.get(rv, "name", where, str, required=False, default=f"view{vi:03d}")
+        if name in names:
+            c.fail(f"{where}.name", f"duplicate view name {name!r}")
+        names.add(name)
+        status = c.get(rv, "status", where, str, required=False, default="ok")
+        if status not in ("ok", "failed"):
+            c.fail(f"{where}.status", f"expected 'ok' or 'failed', got {status!r}")
+        pts = c.get(rv, "points", where, list, required=False, default=[])
+        n = len(pts)
+        ids = np.zeros(n, dtype=int)
+        obj = np.zeros((n, 3))
+        img = np.zeros((n, 2))
+        normals = np.zeros((n, 3))
+        have_normal = None
+        extra_keys: list[str] = []
+        extra_vals: dict[str, list] = {}
+        seen = set()
+        for pi, p in enumerate(pts):
+            pw = f"{where}.points[{pi}]"
+            if not isinstance(p, dict):
+                c.fail(pw, "expected a mapping")
+            pid = c.get(p, "id", pw, int)
+            if pid in seen:
+                c.fail(f"{pw}.id", f"duplicate point id {pid}")
+            seen.add(pid)
+            ids[pi] = pid
+            obj[pi] = c.vector(c.get(p, "object", pw), f"{pw}.object", 3)
+            img[pi] = c.vector(c.get(p, "image", pw), f"{pw}.image", 2)
+            hn = p.get("normal") is not None
+            if have_normal is None:
+                have_normal = hn
+            elif have_normal != hn:
+                c.fail(f"{pw}.normal", "some points of this view have normals and some do not")
+            if hn:
+                nv = c.vector(p["normal"], f"{pw}.normal", 3)
+                norm = float(np.linalg.norm(nv))
+                if norm < 1e-9:
+                    c.fail(f"{pw}.normal", "zero vector")
+                normals[pi] = nv / norm
+            if pi == 0:
+                extra_keys = [k for k in p if k not in _POINT_KEYS]
+                extra_vals = {k: [] for k in extra_keys}
+            for k in extra_keys:
+                extra_vals[k].append(p.get(k))
+        extra = {}
+        for k, vals in extra_vals.items():
+            try:
+                extra[k] = np.array([np.nan if x is None else x for x in vals], dtype=float)
+            except (TypeError, ValueError):
+                extra[k] = np.array(vals, dtype=object)
+        views.append(
+            View(
+                name=name,
+                ids=ids,
+                object=obj,
+                image=img,
+                normal=normals if have_normal else None,
+                source=rv.get("source"),
+                status=status,
+                reason=rv.get("reason"),
+                extra=extra,
+                info=rv.get("info") or {},
+            )
+        )
+    return Observations(sensor, target, views, inputs=data.get("inputs") or [], info=data.get("info") or {})
+
+
+def load_observations(path: str) -> Observations:
+    text = read_text(path)
+    data = read_artefact(path, "heikkila/observations", text)
+    return observations_from_dict(data, str(path))
+
+
+def intrinsics_from_dict(d: dict, path: str, where: str = "intrinsics") -> np.ndarray:
+    """Intrinsic vector (``PARAM_NAMES`` order) from an artefact's ``intrinsics`` mapping.
+
+    The artefact key for f is ``f_mm``; k3 may be absent (0).
+    """
+    c = Checker(path)
+    if not isinstance(d, dict):
+        c.fail(where, "expected a mapping")
+    vec = np.zeros(len(PARAM_NAMES))
+    for i, name in enumerate(PARAM_NAMES):
+        key = "f_mm" if name == "f" else name
+        if key not in d or d[key] is None:
+            if name == "k3":
+                continue
+            c.fail(f"{where}.{key}", "missing")
+        vec[i] = c.number(d[key], f"{where}.{key}", positive=name in ("f", "s_u"))
+    return vec
+
+
+def intrinsics_to_dict(vec) -> dict:
+    return {("f_mm" if n == "f" else n): float(vec[i]) for i, n in enumerate(PARAM_NAMES)}

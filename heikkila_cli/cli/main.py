@@ -1,0 +1,104 @@
+"""The ``heikkila`` command: a click group whose subcommands are loaded on demand.
+
+Each subcommand lives in its own module (``heikkila_cli.cli.<name>``) and is imported only
+when it runs, so ``heikkila --help`` answers without loading numpy, scipy or OpenCV.
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+import click
+
+from heikkila_cli import __version__
+
+# command name → (module, one-line help shown by `heikkila --help`)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "import-points": ("import_points", "Point tables (X Y Z u v [nx ny nz]) → observations."),
+    "detect": ("detect", "Images of a circle-grid target → observations (dot centres)."),
+    "calibrate": ("calibrate", "Steps 1–2: DLT initialisation and Levenberg–Marquardt."),
+    "correct-bias": ("correct_bias", "Step 3: remove the perspective bias of circular dots."),
+    "fit-inverse": ("fit_inverse", "Step 4: fit the implicit inverse model a1…a8."),
+    "undistort": ("undistort", "Correct image points or whole images."),
+    "export": ("export", "Camera artefact → OpenCV or ROS calibration file."),
+    "import": ("import_opencv", "OpenCV calibration file → camera artefact."),
+    "synth": ("synth", "Render target images with known ground truth."),
+    "run": ("run", "Run the whole pipeline from a config file."),
+    "verify": ("verify", "Re-run a config and compare with stored artefacts."),
+    "report": ("report", "Figures and a report.md for a run directory."),
+}
+
+
+class LazyGroup(click.Group):
+    def list_commands(self, ctx):
+        return [name for name, (mod, _) in COMMANDS.items() if _module_exists(mod)]
+
+    def get_command(self, ctx, name):
+        if name not in COMMANDS or not _module_exists(COMMANDS[name][0]):
+            return None
+        module = importlib.import_module(f"heikkila_cli.cli.{COMMANDS[name][0]}")
+        return module.command
+
+    def format_commands(self, ctx, formatter):
+        rows = [(name, COMMANDS[name][1]) for name in self.list_commands(ctx)]
+        if rows:
+            with formatter.section("Commands"):
+                formatter.write_dl(rows)
+
+
+def _module_exists(mod: str) -> bool:
+    here = os.path.dirname(__file__)
+    return os.path.exists(os.path.join(here, f"{mod}.py"))
+
+
+@click.group(
+    cls=LazyGroup,
+    context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
+    epilog="""\b
+Examples:
+  heikkila import-points --camera configs/cameras/sony.yaml sample_data/cube/*.txt -o obs.json
+  heikkila calibrate obs.json -o camera.json
+  heikkila COMMAND --help
+""",
+)
+@click.version_option(__version__, "-V", "--version", prog_name="heikkila")
+def cli():
+    """Camera calibration with circular-dot targets (Heikkilä & Silvén, CVPR 1997).
+
+    The four steps pass JSON/YAML artefacts to each other: detect (or import-points) →
+    calibrate (steps 1–2) → correct-bias (step 3) → fit-inverse (step 4) → undistort.
+    Exit status: 0 success, 2 bad usage or input, 1 a computation that failed.
+    """
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Entry point: runs the group and turns our exceptions into one-line messages."""
+    from heikkila_cli.errors import HeikkilaError
+
+    try:
+        rv = cli.main(args=argv, prog_name="heikkila", standalone_mode=False)
+    except HeikkilaError as exc:
+        click.echo(f"heikkila: error: {exc}", err=True)
+        sys.exit(exc.exit_code)
+    except click.exceptions.Abort:
+        click.echo("heikkila: interrupted", err=True)
+        sys.exit(130)
+    except click.ClickException as exc:
+        exc.show()
+        sys.exit(exc.exit_code)
+    except KeyboardInterrupt:
+        click.echo("heikkila: interrupted", err=True)
+        sys.exit(130)
+    except BrokenPipeError:
+        sys.exit(1)
+    except Exception as exc:  # a bug: one line, and the traceback only when asked for
+        if os.environ.get("HEIKKILA_DEBUG"):
+            raise
+        click.echo(
+            f"heikkila: internal error: {type(exc).__name__}: {exc} (set HEIKKILA_DEBUG=1 for a traceback)",
+            err=True,
+        )
+        sys.exit(1)
+    sys.exit(rv if isinstance(rv, int) else 0)

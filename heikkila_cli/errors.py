@@ -1,0 +1,32 @@
+"""Exceptions that the command line turns into exit codes.
+
+``InputError`` (exit 2): bad usage or bad input — a file that is missing or malformed.
+``ComputationError`` (exit 1): the input was valid but the computation failed.
+Both carry a one-line message; ``path`` names the file concerned when there is one.
+"""
+
+from __future__ import annotations
+
+
+class HeikkilaError(Exception):
+    exit_code = 1
+
+    def __init__(self, message: str, path: str | None = None):
+        super().__init__(message)
+        self.message = message
+        self.path = path
+
+    def __str__(self) -> str:
+        return f"{self.path}: {self.message}" if self.path else self.message
+
+
+class InputError(HeikkilaError):
+    """Bad input or usage: exit code 2."""
+
+    exit_code = 2
+
+
+class ComputationError(HeikkilaError):
+    """A computation that failed (no convergence, degenerate data): exit code 1."""
+
+    exit_code = 1

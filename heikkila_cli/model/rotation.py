@@ -1,0 +1,92 @@
+"""Rotations: the paper's ω, φ, κ (eq 1) and rotation vectors.
+
+The paper's rotation matrix M (eq 1) is M = R_z(κ)·R_y(φ)·R_x(ω) with the usual
+right-handed elementary rotations, and x_cam = M·X + t.  Angles here are in radians;
+the artefacts report degrees.  The estimation uses rotation vectors (axis × angle, as
+OpenCV's Rodrigues), which have no gimbal lock at φ = ±90°.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def matrix_from_euler(omega: float, phi: float, kappa: float) -> np.ndarray:
+    """Rotation matrix M of eq 1 from ω, φ, κ (radians). Returns a (3, 3) array."""
+    so, co = np.sin(omega), np.cos(omega)
+    sp, cp = np.sin(phi), np.cos(phi)
+    sk, ck = np.sin(kappa), np.cos(kappa)
+    return np.array(
+        [
+            [cp * ck, so * sp * ck - co * sk, co * sp * ck + so * sk],
+            [cp * sk, so * sp * sk + co * ck, co * sp * sk - so * ck],
+            [-sp, so * cp, co * cp],
+        ]
+    )
+
+
+def euler_from_matrix(m: np.ndarray) -> tuple[float, float, float]:
+    """ω, φ, κ (radians) of eq 1 from a rotation matrix; φ in [-π/2, π/2]."""
+    m = np.asarray(m, dtype=float)
+    phi = float(np.arcsin(np.clip(-m[2, 0], -1.0, 1.0)))
+    if abs(m[2, 0]) < 1.0 - 1e-12:
+        omega = float(np.arctan2(m[2, 1], m[2, 2]))
+        kappa = float(np.arctan2(m[1, 0], m[0, 0]))
+    else:  # gimbal lock: only ω ∓ κ is defined; put it all into ω
+        kappa = 0.0
+        omega = float(np.arctan2(-m[1, 2], m[1, 1]))
+    return omega, phi, kappa
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """The cross-product matrix [w]× of a 3-vector."""
+    return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+
+
+def matrix_from_rvec(rvec: np.ndarray) -> np.ndarray:
+    """Rotation matrix from a rotation vector (Rodrigues' formula). Returns (3, 3)."""
+    w = np.asarray(rvec, dtype=float).reshape(3)
+    theta = float(np.linalg.norm(w))
+    k = skew(w)
+    if theta < 1e-8:
+        # second-order Taylor expansion; exact to rounding for such small angles
+        return np.eye(3) + k + 0.5 * (k @ k)
+    return np.eye(3) + (np.sin(theta) / theta) * k + ((1.0 - np.cos(theta)) / theta**2) * (k @ k)
+
+
+def rvec_from_matrix(m: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) of a rotation matrix, with angle in [0, π]."""
+    m = np.asarray(m, dtype=float)
+    cos_t = np.clip((np.trace(m) - 1.0) / 2.0, -1.0, 1.0)
+    theta = float(np.arccos(cos_t))
+    axis_s = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / 2.0
+    if theta < 1e-6:
+        return axis_s  # sin θ ≈ θ
+    if np.pi - theta > 1e-4:
+        return axis_s * (theta / np.sin(theta))
+    # near π: the axis is the dominant column of (M + I) / 2 = a aᵀ
+    b = (m + np.eye(3)) / 2.0
+    i = int(np.argmax(np.diag(b)))
+    a = b[:, i] / np.sqrt(max(b[i, i], 1e-300))
+    if np.dot(a, axis_s) < 0:
+        a = -a
+    return a * theta
+
+
+def rvec_derivatives(rvec: np.ndarray) -> np.ndarray:
+    """∂R/∂w_i for a rotation vector w. Returns (3, 3, 3): index i first.
+
+    Uses ∂R/∂w_i = (w_i [w]× + [w × (I − R) e_i]×) R / |w|² (Gallego & Yezzi, 2015),
+    and ∂R/∂w_i = [e_i]× at w = 0.
+    """
+    w = np.asarray(rvec, dtype=float).reshape(3)
+    theta2 = float(w @ w)
+    eye = np.eye(3)
+    if theta2 < 1e-16:
+        return np.stack([skew(eye[i]) for i in range(3)])
+    r = matrix_from_rvec(w)
+    wx = skew(w)
+    out = np.empty((3, 3, 3))
+    for i in range(3):
+        out[i] = (w[i] * wx + skew(np.cross(w, (eye - r)[:, i]))) @ r / theta2
+    return out
