@@ -532,3 +532,45 @@ def intrinsics_from_dict(d: dict, path: str, where: str = "intrinsics") -> np.nd
 
 def intrinsics_to_dict(vec) -> dict:
     return {("f_mm" if n == "f" else n): float(vec[i]) for i, n in enumerate(PARAM_NAMES)}
+
+
+# ---------------------------------------------------------------------------- camera
+
+
+@dataclass
+class CameraArtefact:
+    """What a camera artefact carries, in the numerical core's terms.
+
+    ``params``: intrinsic vector (``PARAM_NAMES``); ``poses``: view name → (rvec, t);
+    ``raw``: the whole artefact mapping as read (for the keys not modelled here).
+    """
+
+    sensor: Sensor
+    params: np.ndarray
+    poses: dict[str, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict)
+    std: dict[str, float | None] = field(default_factory=dict)
+    steps: list[str] = field(default_factory=list)
+    raw: dict = field(default_factory=dict)
+
+
+def load_camera(path: str) -> CameraArtefact:
+    """Read a camera artefact (``kind: heikkila/camera``)."""
+    text = read_text(path)
+    data = read_artefact(path, "heikkila/camera", text)
+    return camera_from_dict(data, str(path))
+
+
+def camera_from_dict(data: dict, path: str) -> CameraArtefact:
+    c = Checker(path)
+    sensor = sensor_from_config(c.get(data, "camera", "", dict), path, "camera")
+    params = intrinsics_from_dict(c.get(data, "intrinsics", "", dict), path)
+    poses = {}
+    for i, e in enumerate(c.get(data, "extrinsics", "", list, required=False, default=[])):
+        where = f"extrinsics[{i}]"
+        name = c.get(e, "view", where, str)
+        rvec = c.vector(c.get(e, "rvec", where), f"{where}.rvec", 3)
+        t = c.vector(c.get(e, "position", where), f"{where}.position", 3)
+        poses[name] = (rvec, t)
+    std = data.get("std") or {}
+    steps = data.get("steps") or []
+    return CameraArtefact(sensor, params, poses, std, list(steps), data)
