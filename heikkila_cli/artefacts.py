@@ -574,3 +574,51 @@ def camera_from_dict(data: dict, path: str) -> CameraArtefact:
     std = data.get("std") or {}
     steps = data.get("steps") or []
     return CameraArtefact(sensor, params, poses, std, list(steps), data)
+
+
+def camera_to_dict(
+    sensor: Sensor,
+    params,
+    *,
+    std=None,
+    poses: list[tuple[str, np.ndarray, np.ndarray]] | None = None,
+    pose_std: list[np.ndarray] | None = None,
+    fixed: Iterable[str] = (),
+    steps: Iterable[str] = (),
+    inputs: Iterable[dict] = (),
+    **sections,
+) -> dict:
+    """A camera artefact mapping (``kind: heikkila/camera``).
+
+    ``params``: intrinsic vector; ``std``: (9,) one-sigma values (NaN or None for fixed
+    parameters); ``poses``: [(view name, rvec, t)]; ``pose_std``: per view (6,) σ of
+    (rvec, t) or None. Extra keyword sections (``residuals``, ``solver``, ``bias`` …) are
+    written as given, after the standard keys.
+    """
+    from heikkila_cli.model.rotation import euler_from_matrix, matrix_from_rvec
+
+    out = header("heikkila/camera", inputs)
+    out["camera"] = sensor_to_config(sensor)
+    out["steps"] = list(steps)
+    out["intrinsics"] = intrinsics_to_dict(params)
+    if std is not None:
+        out["std"] = {k: (None if v is None or not np.isfinite(v) else float(v))
+                      for k, v in intrinsics_to_dict(std).items()}
+    out["fixed"] = [("f_mm" if n == "f" else n) for n in PARAM_NAMES if n in set(fixed)]
+    ext = []
+    for i, (name, rvec, t) in enumerate(poses or []):
+        R = matrix_from_rvec(rvec)
+        angles = np.degrees(euler_from_matrix(R))
+        e = {
+            "view": name,
+            "position": np.asarray(t, float),
+            "angles_deg": angles,
+            "rvec": np.asarray(rvec, float),
+            "camera_centre_mm": -R.T @ np.asarray(t, float),
+        }
+        if pose_std is not None and pose_std[i] is not None:
+            e["std"] = {"rvec": pose_std[i][:3], "position": pose_std[i][3:]}
+        ext.append(e)
+    out["extrinsics"] = ext
+    out.update(sections)
+    return out
