@@ -1,0 +1,144 @@
+"""Dot candidates: local-contrast segmentation on an image pyramid, connected components,
+and shape filters.
+
+Each pyramid level is thresholded against its local mean (a box filter of a fixed size in
+level pixels), so dots from a few pixels up to several hundred pixels across are found in
+the level where they are between ~3 and ~25 level pixels wide. There is no upper limit on a
+dot's size other than the image.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+from scipy.spatial import cKDTree
+
+from heikkila_cli.detect.image import noise_sigma
+
+BOX = 41  # local-mean window, level pixels
+MIN_AREA = 7  # level pixels
+MIN_LEVEL_SIZE = 24  # smallest pyramid level (pixels along its short side)
+
+
+@dataclass
+class Candidates:
+    """Blobs that may be dots (full-resolution pixel units).
+
+    centre (N, 2) [u, v]; cov (N, 2, 2) second central moments of the segmented region;
+    area (N,); radius (N,) √(area/π); cut (N,) bool: region touches the image border;
+    elliptic (N,) bool: passes the shape filters (the others are clutter, kept so that
+    measurement can tell when a dot's window overlaps them).
+    """
+
+    centre: np.ndarray
+    cov: np.ndarray
+    area: np.ndarray
+    radius: np.ndarray
+    cut: np.ndarray
+    noise: float
+
+    @property
+    def n(self) -> int:
+        return int(len(self.area))
+
+    def subset(self, mask) -> "Candidates":
+        return Candidates(self.centre[mask], self.cov[mask], self.area[mask], self.radius[mask],
+                          self.cut[mask], self.noise)
+
+
+def signal(grey: np.ndarray, polarity: str) -> np.ndarray:
+    """The image with dots bright: negated for dark-on-light targets."""
+    return -grey if polarity == "dark-on-light" else grey
+
+
+def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_levels: int = 8) -> Candidates:
+    """Segment dot candidates in a float grey image (0…255 scale)."""
+    f = signal(grey, polarity)
+    h, w = f.shape
+    sigma0 = noise_sigma(grey)
+    rows = []
+    level_img = f
+    scale = 1
+    for level in range(max_levels):
+        if min(level_img.shape) < MIN_LEVEL_SIZE:
+            break
+        sig = sigma0 / scale  # pyrDown averages ~ scale² pixels
+        thresh = max(4.0 * sig, 1.0)
+        rows.extend(_level_blobs(level_img, thresh, scale, (h, w)))
+        level_img = cv2.pyrDown(level_img)
+        scale *= 2
+    return _merge(rows, sigma0)
+
+
+def _level_blobs(f: np.ndarray, thresh: float, scale: int, full_shape) -> list:
+    box = min(BOX, (min(f.shape) // 2) * 2 + 1)
+    mean = cv2.boxFilter(f, -1, (box, box), borderType=cv2.BORDER_REFLECT)
+    mask = ((f - mean) > thresh).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+    if n <= 1:
+        return []
+    area = stats[1:, cv2.CC_STAT_AREA]
+    x0, y0 = stats[1:, cv2.CC_STAT_LEFT], stats[1:, cv2.CC_STAT_TOP]
+    bw, bh = stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]
+    H, W = f.shape
+    keep = (area >= MIN_AREA) & (bw < W) & (bh < H) & (area >= 0.25 * bw * bh)
+    out = []
+    for k in np.nonzero(keep)[0]:
+        sx, sy, sw, sh = int(x0[k]), int(y0[k]), int(bw[k]), int(bh[k])
+        sub = (labels[sy:sy + sh, sx:sx + sw] == k + 1).view(np.uint8)
+        m = cv2.moments(sub, binaryImage=True)
+        a = m["m00"]
+        cxx, cxy, cyy = m["mu20"] / a + 1.0 / 12.0, m["mu11"] / a, m["mu02"] / a + 1.0 / 12.0
+        det = cxx * cyy - cxy * cxy
+        if det <= 0:
+            continue
+        ratio = a / (4.0 * np.pi * np.sqrt(det))  # 1 for a filled ellipse
+        half_tr = 0.5 * (cxx + cyy)
+        disc = np.sqrt(max(half_tr * half_tr - det, 0.0))
+        aspect2 = (half_tr + disc) / max(half_tr - disc, 1e-9)
+        if not (0.8 <= ratio <= 1.12 and aspect2 <= 36.0):
+            continue
+        cut = sx == 0 or sy == 0 or sx + sw == W or sy + sh == H
+        # to full-resolution pixels: level pixel k sits at full pixel scale·k (pyrDown)
+        c = np.array([(sx + m["m10"] / a) * scale, (sy + m["m01"] / a) * scale])
+        cov = np.array([[cxx, cxy], [cxy, cyy]]) * (scale * scale)
+        out.append((c, cov, a * scale * scale, cut, scale))
+    return out
+
+
+def _merge(rows: list, noise: float) -> Candidates:
+    """One candidate per blob across pyramid levels.
+
+    A coarse-level region that contains several finer candidates is a cluster of dots (a
+    whole grid seen at low resolution), not a dot: it is dropped. Of the remaining regions
+    that overlap, the largest wins (a fine level may see only part of a large dot).
+    """
+    if not rows:
+        z = np.zeros((0,))
+        return Candidates(np.zeros((0, 2)), np.zeros((0, 2, 2)), z, z, z.astype(bool), noise)
+    centre = np.array([r[0] for r in rows])
+    area = np.array([r[2] for r in rows], float)
+    radius = np.sqrt(area / np.pi)
+    scale = np.array([r[4] for r in rows])
+    cluster = np.zeros(len(rows), bool)
+    tree = cKDTree(centre)
+    for i in np.nonzero(scale > 1)[0]:
+        near = np.array(tree.query_ball_point(centre[i], radius[i]), dtype=int)
+        near = near[(scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])]
+        cluster[i] = len(near) >= 2
+    order = sorted(np.nonzero(~cluster)[0], key=lambda i: (-area[i], centre[i][1], centre[i][0]))
+    kept: list[int] = []
+    taken = np.zeros(len(rows), bool)
+    rmax = float(radius.max())
+    for i in order:
+        if taken[i]:
+            continue
+        kept.append(i)
+        near = np.array(tree.query_ball_point(centre[i], 0.8 * rmax), dtype=int)
+        d = np.hypot(*(centre[near] - centre[i]).T)
+        taken[near[d < 0.8 * np.maximum(radius[near], radius[i])]] = True
+    kept.sort(key=lambda i: (centre[i][1], centre[i][0]))
+    return Candidates(centre[kept], np.array([rows[i][1] for i in kept]), area[kept], radius[kept],
+                      np.array([rows[i][3] for i in kept], bool), noise)

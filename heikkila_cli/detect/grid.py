@@ -1,0 +1,265 @@
+"""Grid identification: which candidate is which target point.
+
+1. Seeds: candidates whose nearest neighbours form a local lattice (two independent step
+   vectors, each with its opposite, and the diagonal points).
+2. Lattice growth from a seed: every unassigned lattice position next to the assigned ones
+   is predicted from its assigned neighbours (linear or quadratic extrapolation along lattice
+   lines, parallelogram completion), and the nearest candidate of similar size within a
+   fraction of the local spacing is taken. Perspective and lens distortion change the
+   spacing slowly, so local predictions follow them.
+3. Placement: the target's own lattice coordinates T are mapped into the grown set G by an
+   integer unimodular map A and a translation c (A·T + c ⊆ G). Only orientation-preserving
+   assignments are allowed (a printed target cannot be seen mirrored); among the target's
+   symmetries (180° for rectangular grids) the one whose rows run to the right in the image
+   (OpenCV's choice for a target seen upright) is taken.
+
+Both grid types are lattices: a symmetric grid point (col j, row i) has lattice coordinates
+(j, i); an asymmetric grid point at object (x, y)/s = (2j + i mod 2, i) has
+((x + y)/2, (x − y)/2).
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass
+from itertools import product
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from heikkila_cli.targets import CircleGrid
+
+MAX_SEEDS = 25
+TOL = 0.3  # acceptance radius, fraction of the local spacing
+SIZE_RATIO = 1.7  # neighbouring dots differ in size by less than this
+
+
+@dataclass
+class GridMatch:
+    index: np.ndarray | None  # (N,) candidate index per target id, or None when not found
+    reason: str | None = None
+
+
+def target_lattice(target: CircleGrid) -> tuple[np.ndarray, np.ndarray]:
+    """Integer lattice coordinates (N, 2) of the target points (id order) and the 2×2 basis
+    matrix B (object xy / spacing = B·t)."""
+    i, j = np.divmod(np.arange(target.n_points), target.cols)
+    if target.asymmetric:
+        x = 2 * j + (i % 2)
+        y = i
+        t = np.stack([(x + y) // 2, (x - y) // 2], axis=1)
+        basis = np.array([[1, 1], [1, -1]])
+    else:
+        t = np.stack([j, i], axis=1)
+        basis = np.eye(2, dtype=int)
+    return t.astype(int), basis
+
+
+def _unimodular(max_entry: int = 2) -> list[np.ndarray]:
+    mats = []
+    rng = range(-max_entry, max_entry + 1)
+    for a, b, c, d in product(rng, rng, rng, rng):
+        if abs(a * d - b * c) == 1:
+            mats.append(np.array([[a, b], [c, d]]))
+    mats.sort(key=lambda m: (int(np.abs(m).sum()), tuple(m.ravel())))
+    return mats
+
+
+_MATS = _unimodular()
+_DIRS = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
+
+
+def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: CircleGrid) -> GridMatch:
+    """Assign candidates (centres (M, 2), radii (M,), border-cut flags (M,)) to target ids."""
+    m = len(centre)
+    n = target.n_points
+    if m < n:
+        return GridMatch(None, f"target not found: {m} dot candidates, the target has {n} dots"
+                         if m else "no dots found")
+    tree = cKDTree(centre)
+    seeds = _seeds(centre, radius, tree)
+    t, basis = target_lattice(target)
+    best_reason = None
+    best_count = 0
+    tried = 0
+    for seed, v1, v2 in seeds:
+        tried += 1
+        if tried > MAX_SEEDS:
+            break
+        lat = _grow(seed, v1, v2, centre, radius, cut, tree)
+        if len(lat) < n:
+            if len(lat) > best_count:
+                best_count = len(lat)
+                best_reason = f"target not found: largest lattice of dots has {len(lat)} of {n} dots"
+            continue
+        result = _place(lat, centre, t, basis, target)
+        if isinstance(result, str):
+            best_reason = result
+            best_count = max(best_count, len(lat))
+            if result.startswith("ambiguous"):
+                return GridMatch(None, result)
+            continue
+        return GridMatch(result)
+    if tried == 0:
+        return GridMatch(None, "target not found: no lattice of dots")
+    return GridMatch(None, best_reason or "target not found")
+
+
+def _seeds(centre, radius, tree):
+    """Candidates with a (nearly) full 3×3 local lattice around them, central ones first.
+
+    Yields (index, v1, v2): the two shortest independent steps to neighbours that have an
+    opposite neighbour too, i.e. a reduced local basis of the image lattice.
+    """
+    k = min(len(centre), 9)
+    dist, idx = tree.query(centre, k=k)
+    mid = np.median(centre, axis=0)
+    order = np.lexsort((np.arange(len(centre)), np.hypot(*(centre - mid).T)))
+    coef = np.array(_DIRS, float)
+    for p in order:
+        nb = idx[p, 1:]
+        nb = nb[(nb < len(centre))]
+        nb = nb[(radius[nb] / radius[p] > 1 / SIZE_RATIO) & (radius[nb] / radius[p] < SIZE_RATIO)]
+        if len(nb) < 4:
+            continue
+        vecs = centre[nb] - centre[p]
+        lens = np.hypot(*vecs.T)
+        dopp, _ = tree.query(centre[p] - vecs)
+        v1 = v2 = None
+        for a in np.argsort(lens, kind="stable"):
+            if dopp[a] >= 0.25 * lens[a]:
+                continue
+            v = vecs[a]
+            if v1 is None:
+                v1 = v
+            elif abs(v1[0] * v[1] - v1[1] * v[0]) > 0.3 * np.hypot(*v1) * lens[a]:
+                v2 = v
+                break
+        if v2 is None:
+            continue
+        q = centre[p] + coef[:, :1] * v1 + coef[:, 1:] * v2
+        dq, _ = tree.query(q)
+        if np.count_nonzero(dq < 0.25 * min(np.hypot(*v1), np.hypot(*v2))) >= 7:
+            yield int(p), v1, v2
+
+
+def _grow(seed, v1, v2, centre, radius, cut, tree) -> dict:
+    """Lattice coordinates → candidate index, grown breadth-first from the seed."""
+    lat = {(0, 0): int(seed)}
+    used = {int(seed)}
+    queue = deque()
+    for d in _DIRS[:4]:
+        queue.append(d)
+    first = {(1, 0): centre[seed] + v1, (-1, 0): centre[seed] - v1,
+             (0, 1): centre[seed] + v2, (0, -1): centre[seed] - v2}
+    while queue:
+        q = queue.popleft()
+        if q in lat:
+            continue
+        pred, ref = _predict(q, lat, centre)
+        if pred is None:
+            if q not in first:
+                continue
+            pred, ref = first[q], seed
+        step = np.hypot(*(pred - centre[ref]))
+        if not np.isfinite(step) or step <= 0:
+            continue
+        cand = tree.query_ball_point(pred, TOL * step)
+        best, best_d = None, np.inf
+        for c in cand:
+            if c in used:
+                continue
+            ratio = radius[c] / radius[ref]
+            ok_size = 1 / SIZE_RATIO < ratio < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio < SIZE_RATIO)
+            if not ok_size:
+                continue
+            d = np.hypot(*(centre[c] - pred))
+            if d < best_d:
+                best, best_d = c, d
+        if best is None:
+            continue
+        lat[q] = int(best)
+        used.add(int(best))
+        for d in _DIRS:
+            nq = (q[0] + d[0], q[1] + d[1])
+            if nq not in lat:
+                queue.append(nq)
+    return lat
+
+
+def _predict(q, lat, centre):
+    """Predicted image position of lattice point q from its assigned neighbours."""
+    preds = []
+    ref = None
+    for d in _DIRS:
+        a1 = (q[0] - d[0], q[1] - d[1])
+        a2 = (q[0] - 2 * d[0], q[1] - 2 * d[1])
+        if a1 in lat and a2 in lat:
+            a3 = (q[0] - 3 * d[0], q[1] - 3 * d[1])
+            p1, p2 = centre[lat[a1]], centre[lat[a2]]
+            if a3 in lat:
+                preds.append(3 * p1 - 3 * p2 + centre[lat[a3]])
+            else:
+                preds.append(2 * p1 - p2)
+            if ref is None or d in _DIRS[:4]:
+                ref = lat[a1]
+    if not preds:
+        for da, db in ((0, 2), (0, 3), (1, 2), (1, 3)):
+            d1, d2 = _DIRS[da], _DIRS[db]
+            a = (q[0] - d1[0], q[1] - d1[1])
+            b = (q[0] - d2[0], q[1] - d2[1])
+            c = (q[0] - d1[0] - d2[0], q[1] - d1[1] - d2[1])
+            if a in lat and b in lat and c in lat:
+                preds.append(centre[lat[a]] + centre[lat[b]] - centre[lat[c]])
+                ref = lat[a]
+    if not preds:
+        return None, None
+    return np.mean(preds, axis=0), ref
+
+
+def _place(lat: dict, centre, t, basis, target: CircleGrid):
+    """Candidate index per target id, or a reason string."""
+    keys = np.array(list(lat.keys()))
+    vals = np.array(list(lat.values()))
+    lo = keys.min(axis=0)
+    occ_shape = keys.max(axis=0) - lo + 1
+    occ = -np.ones(tuple(occ_shape), dtype=int)
+    occ[tuple((keys - lo).T)] = vals
+    # image orientation of the grown lattice: affine fit image ≈ E·g + e0
+    g1 = np.column_stack([keys, np.ones(len(keys))])
+    coef, *_ = np.linalg.lstsq(g1, centre[vals], rcond=None)
+    E = coef[:2].T  # image step per lattice unit, columns = lattice axes
+    sign_img = np.sign(np.linalg.det(E))
+    sign_obj = np.sign(np.linalg.det(basis))
+    solutions = []
+    for A in _MATS:
+        if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
+            continue  # mirrored
+        at = t @ A.T
+        base = at[0]
+        cs = keys - base  # translations that put target point 0 on a grown point
+        pts = at[None, :, :] + cs[:, None, :] - lo  # (C, N, 2)
+        inside = np.all((pts >= 0) & (pts < occ_shape), axis=(1, 2))
+        for ci in np.nonzero(inside)[0]:
+            idx = occ[pts[ci, :, 0], pts[ci, :, 1]]
+            if np.all(idx >= 0):
+                solutions.append(idx.copy())
+    if not solutions:
+        return "target not found: the lattice of dots does not contain the whole grid"
+    sets = {tuple(sorted(s)) for s in solutions}
+    if len(sets) > 1:
+        return f"ambiguous: the grid fits {len(sets)} places in the lattice of dots"
+    uniq = []
+    for s in solutions:
+        if not any(np.array_equal(s, u) for u in uniq):
+            uniq.append(s)
+    if len(uniq) == 1:
+        return uniq[0]
+    return min(uniq, key=lambda s: _opencv_key(s, centre, target))
+
+
+def _opencv_key(index, centre, target: CircleGrid):
+    """Order among symmetric assignments: rows running to the right (then down) first."""
+    p = centre[index].reshape(target.rows, target.cols, 2)
+    row_vec = (p[:, -1] - p[:, 0]).sum(axis=0)
+    return (-np.sign(np.round(row_vec[0], 6)), -row_vec[1], -row_vec[0])

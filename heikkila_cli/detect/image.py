@@ -1,0 +1,54 @@
+"""Image normalisation: any grey or colour, 8- or 16-bit (or float) array → float32 grey.
+
+Grey levels are expressed on the 8-bit scale (0…255) whatever the input depth, so that
+contrast and noise figures are comparable between 8- and 16-bit images.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def to_grey(image: np.ndarray) -> np.ndarray:
+    """(H, W) float32 grey image on the 0…255 scale.
+
+    ``image``: (H, W), (H, W, 1), (H, W, 3) BGR or (H, W, 4) BGRA array of uint8, uint16,
+    integer or float type (floats are taken as 0…1 when their maximum is ≤ 1, else as 0…255).
+    Colour is converted with the Rec. 601 luma weights (as cv2.cvtColor); alpha is ignored.
+    """
+    a = np.asarray(image)
+    if a.ndim == 3 and a.shape[2] == 1:
+        a = a[:, :, 0]
+    if a.ndim == 3:
+        if a.shape[2] not in (3, 4):
+            raise ValueError(f"unsupported number of channels: {a.shape[2]}")
+        b, g, r = (a[:, :, k].astype(np.float32) for k in range(3))
+        grey = np.float32(0.114) * b + np.float32(0.587) * g + np.float32(0.299) * r
+    elif a.ndim == 2:
+        grey = a.astype(np.float32)
+    else:
+        raise ValueError(f"not an image: array of shape {a.shape}")
+    if grey.size == 0:
+        raise ValueError("empty image")
+    if a.dtype == np.uint8:
+        return np.ascontiguousarray(grey)
+    if a.dtype == np.uint16:
+        return np.ascontiguousarray(grey * np.float32(255.0 / 65535.0))
+    if np.issubdtype(a.dtype, np.integer):
+        info = np.iinfo(a.dtype)
+        lo, hi = float(info.min), float(info.max)
+        return np.ascontiguousarray((grey - np.float32(lo)) * np.float32(255.0 / (hi - lo)))
+    grey = np.nan_to_num(grey, nan=0.0, posinf=0.0, neginf=0.0)
+    if float(grey.max(initial=0.0)) <= 1.0:
+        grey = grey * np.float32(255.0)
+    return np.ascontiguousarray(grey.astype(np.float32))
+
+
+def noise_sigma(grey: np.ndarray) -> float:
+    """Robust estimate of the pixel noise σ (grey levels) from horizontal neighbour differences."""
+    step = max(1, int(np.sqrt(grey.size / 250_000)))
+    sub = grey[::step]
+    d = np.abs(sub[:, 1:] - sub[:, :-1]).ravel()
+    if d.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(d) / np.sqrt(2.0))
