@@ -1,0 +1,284 @@
+"""``heikkila synth``: render target images with known ground truth."""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from heikkila_cli.cli.options import progress_bar, quiet_option
+
+_INTR_KEYS = ("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
+
+
+def _load_intrinsics(path: str, sensor) -> dict:
+    """Intrinsics mapping from a YAML/JSON file: plain keys, ``intrinsics:`` or a camera artefact."""
+    from heikkila_cli import artefacts
+    from heikkila_cli.errors import InputError
+
+    data = artefacts.load_data(path)
+    if isinstance(data, dict) and data.get("kind") is not None:
+        data = artefacts.read_artefact(path, "heikkila/camera")
+        return dict(artefacts.intrinsics_to_dict(artefacts.camera_from_dict(data, path).params))
+    if isinstance(data, dict) and isinstance(data.get("intrinsics"), dict):
+        data = data["intrinsics"]
+    if not isinstance(data, dict):
+        raise InputError("intrinsics: expected a mapping with keys " + ", ".join(_INTR_KEYS), path)
+    allowed = set(_INTR_KEYS) | {"name", "description"}
+    unknown = sorted(set(data) - allowed)
+    if unknown:
+        raise InputError(f"unknown key {unknown[0]!r} in intrinsics (expected {', '.join(_INTR_KEYS)})", path)
+    return {k: v for k, v in data.items() if k in _INTR_KEYS}
+
+
+def _load_poses(path: str):
+    """Poses from a camera artefact (extrinsics) or a list of {rvec, t} mappings."""
+    from heikkila_cli import artefacts
+    from heikkila_cli.errors import InputError
+
+    data = artefacts.load_data(path)
+    if isinstance(data, dict) and data.get("kind") is not None:
+        cam = artefacts.camera_from_dict(artefacts.read_artefact(path, "heikkila/camera"), path)
+        return list(cam.poses.values())
+    if isinstance(data, dict) and "poses" in data:
+        data = data["poses"]
+    c = artefacts.Checker(path)
+    if not isinstance(data, list) or not data:
+        raise InputError("expected a non-empty list of poses {rvec: [..], t: [..]}", path)
+    out = []
+    for i, p in enumerate(data):
+        rvec = c.vector(c.get(p, "rvec", f"poses[{i}]"), f"poses[{i}].rvec", 3)
+        t = c.vector(c.get(p, "t", f"poses[{i}]"), f"poses[{i}].t", 3)
+        out.append((rvec, t))
+    return out
+
+
+def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
+    import numpy as np
+
+    from heikkila_cli import artefacts
+    from heikkila_cli.errors import InputError
+
+    vals: dict = {
+        "s_u": 1.0,
+        "f_mm": sensor.nominal_focal_mm,
+        "u0": (sensor.width - 1) / 2.0,
+        "v0": (sensor.height - 1) / 2.0,
+        "k1": 0.0, "k2": 0.0, "k3": 0.0, "p1": 0.0, "p2": 0.0,
+    }
+    src = camera_path
+    if intr_path is not None:
+        vals.update(_load_intrinsics(intr_path, sensor))
+        src = intr_path
+    for k, v in overrides.items():
+        if v is not None:
+            vals[k] = v
+    if vals["f_mm"] is None:
+        raise InputError("no nominal_focal_mm: give --f-mm or --intrinsics", camera_path)
+    vec = artefacts.intrinsics_from_dict(vals, src)
+    if not np.all(np.isfinite(vec)):
+        raise InputError("intrinsics are not finite", src)
+    return vec
+
+
+@click.command(name="synth")
+@click.option("--camera", "camera_path", required=True, metavar="CAMERA.yaml",
+              help="Camera config (image_size, sensor_size_mm, nominal_focal_mm) or camera artefact.")
+@click.option("--target", "target_path", required=True, metavar="TARGET.yaml", help="Target definition.")
+@click.option("--intrinsics", "intr_path", metavar="FILE.yaml",
+              help="Intrinsics: a mapping with s_u, f_mm, u0, v0, k1, k2, k3, p1, p2 (missing keys "
+                   "take the defaults), or a heikkila/camera artefact.")
+@click.option("--s-u", "s_u", type=float, help="Aspect ratio s_u (default 1).")
+@click.option("--f-mm", "f_mm", type=float, help="Focal length in mm (default: nominal_focal_mm).")
+@click.option("--u0", type=float, help="Principal point u0 in pixels (default: image centre).")
+@click.option("--v0", type=float, help="Principal point v0 in pixels (default: image centre).")
+@click.option("--k1", type=float, help="Radial distortion k1 (mm⁻², default 0).")
+@click.option("--k2", type=float, help="Radial distortion k2 (mm⁻⁴, default 0).")
+@click.option("--k3", type=float, help="Radial distortion k3 (mm⁻⁶, default 0).")
+@click.option("--p1", type=float, help="Tangential distortion p1 (mm⁻¹, default 0).")
+@click.option("--p2", type=float, help="Tangential distortion p2 (mm⁻¹, default 0).")
+@click.option("--poses", "poses_path", metavar="FILE",
+              help="Use these poses instead of generated ones: a list of {rvec, t} or a camera artefact.")
+@click.option("--views", type=click.IntRange(1, 10000), default=12, show_default=True,
+              help="Number of generated views.")
+@click.option("--seed", type=click.IntRange(0, 2**63 - 1), default=0, show_default=True,
+              help="Random seed for poses, illumination direction and noise.")
+@click.option("--tilt-min", type=click.FloatRange(0, 85), default=0.0, show_default=True,
+              help="Smallest tilt of the target to the optical axis (degrees).")
+@click.option("--tilt-max", type=click.FloatRange(0, 85), default=60.0, show_default=True,
+              help="Largest tilt (degrees); tilts are spread evenly between min and max.")
+@click.option("--roll-max", type=click.FloatRange(0, 180), default=30.0, show_default=True,
+              help="Largest in-plane rotation (degrees, either way).")
+@click.option("--fill", type=click.FloatRange(0.05, 0.98), default=0.7, show_default=True,
+              help="Fraction of the image the target's projection spans (tighter axis).")
+@click.option("--blur", type=click.FloatRange(0, 50), default=0.8, show_default=True,
+              help="Gaussian optical blur σ in pixels (0: none).")
+@click.option("--noise", type=click.FloatRange(0, 1000), default=2.0, show_default=True,
+              help="Additive Gaussian noise σ in 8-bit grey levels.")
+@click.option("--illumination", type=click.FloatRange(0, 1.9), default=0.0, show_default=True,
+              help="Uneven illumination: relative gain change across the image (0.4: 0.8…1.2), "
+                   "direction drawn per view.")
+@click.option("--background", type=click.FloatRange(0, 255), default=None,
+              help="Background grey level (8-bit units; default 200 dark-on-light, 40 light-on-dark).")
+@click.option("--foreground", type=click.FloatRange(0, 255), default=None,
+              help="Dot grey level (8-bit units; default 40 dark-on-light, 200 light-on-dark).")
+@click.option("--bit-depth", type=click.Choice(["8", "16"]), default="8", show_default=True,
+              help="PNG bit depth; 16-bit scales the grey levels by 257.")
+@click.option("--supersample", type=click.IntRange(2, 64), default=8, show_default=True,
+              help="Sub-cells per pixel side for pixels cut by a dot edge.")
+@click.option("-o", "--output", "outdir", required=True, metavar="OUTDIR",
+              help="Directory for view_NNN.png, view_NNN.truth.json and truth.json (created).")
+@quiet_option
+def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
+            views, seed, tilt_min, tilt_max, roll_max, fill, blur, noise, illumination, background,
+            foreground, bit_depth, supersample, outdir, quiet):
+    """Render images of a circle-grid target with known ground truth.
+
+    Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
+    image) unless --poses gives them. Each pixel is the exact fraction of its area covered by
+    the dots' images through the full camera model (lens distortion included); then
+    illumination, blur, noise and quantisation. For every view the tool writes
+    OUTDIR/view_NNN.png and OUTDIR/view_NNN.truth.json (kind heikkila/ground-truth: camera,
+    intrinsics, pose, target, rendering options, and per dot its projected centre, the area
+    centroid and area of its image, and whether it is wholly in frame), plus a summary
+    OUTDIR/truth.json. The same arguments give byte-identical files.
+
+    \b
+    Examples:
+      heikkila synth --camera configs/cameras/sony.yaml --target configs/targets/circles_11x8.yaml \\
+          --intrinsics configs/synth/sony_table1.yaml --views 12 --seed 1 -o out/synth
+      heikkila synth --camera cam.yaml --target configs/targets/acircles_4x11.yaml \\
+          --k1 -2e-3 --blur 1.2 --noise 2 --illumination 0.4 --bit-depth 16 -o out/s16
+    """
+    import numpy as np
+
+    from heikkila_cli import artefacts, synth, targets
+    from heikkila_cli.errors import ComputationError, InputError
+
+    # ---- validate every input before writing anything
+    sensor = artefacts.load_camera_config(camera_path)
+    target = targets.target_from_dict(artefacts.load_data(target_path), target_path)
+    params = _intrinsics_vector(sensor, camera_path, intr_path,
+                                {"s_u": s_u, "f_mm": f_mm, "u0": u0, "v0": v0, "k1": k1, "k2": k2,
+                                 "k3": k3, "p1": p1, "p2": p2})
+    if tilt_min > tilt_max:
+        raise InputError(f"--tilt-min {tilt_min} is larger than --tilt-max {tilt_max}")
+    given_poses = _load_poses(poses_path) if poses_path else None
+    if os.path.exists(outdir) and not os.path.isdir(outdir):
+        raise InputError("exists and is not a directory", outdir)
+    parent = os.path.dirname(os.path.abspath(outdir))
+    if not os.path.isdir(parent):
+        raise InputError("parent directory does not exist", outdir)
+
+    inputs = [artefacts.input_record(camera_path), artefacts.input_record(target_path)]
+    if intr_path:
+        inputs.append(artefacts.input_record(intr_path))
+    if poses_path:
+        inputs.append(artefacts.input_record(poses_path))
+
+    dots = synth.dots_from_target(target)
+    rng = np.random.default_rng([seed, 0])
+    if given_poses is None:
+        try:
+            poses = synth.generate_poses(sensor, params, dots, views, seed=int(rng.integers(2**63)),
+                                         tilt_range_deg=(tilt_min, tilt_max), fill=fill,
+                                         roll_range_deg=(-roll_max, roll_max),
+                                         margin_px=max(8.0, 3 * blur + 2))
+        except synth.RenderError as exc:
+            raise ComputationError(f"pose generation failed: {exc}") from None
+    else:
+        poses = given_poses
+    angles = rng.uniform(0.0, 360.0, len(poses))
+
+    # ---- render (in memory), then write
+    os.makedirs(outdir, exist_ok=True)
+    import cv2
+
+    summary_views = []
+    with progress_bar("synth", len(poses), quiet) as advance:
+        for k, (rvec, t) in enumerate(poses):
+            opts = synth.RenderOptions(blur_sigma=blur, noise_sigma=noise, illumination=illumination,
+                                       illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
+                                       polarity=target.polarity, background=background,
+                                       foreground=foreground, supersample=supersample)
+            try:
+                res = synth.render_view(dots, rvec, t, params, sensor, opts, seed=[seed, 1, k])
+            except synth.RenderError as exc:
+                raise ComputationError(f"view {k}: {exc}") from None
+            name = f"view_{k:03d}"
+            ok, buf = cv2.imencode(".png", res.image)
+            if not ok:
+                raise ComputationError(f"{name}: PNG encoding failed")
+            data = buf.tobytes()
+            img_name = f"{name}.png"
+            artefacts.atomic_write_bytes(os.path.join(outdir, img_name), data)
+            img_rec = artefacts.input_record(img_name, artefacts.sha256_bytes(data))
+            view = _view_truth(name, img_name, res, dots, sensor, params, target, opts)
+            doc = artefacts.header("heikkila/ground-truth", [img_rec] + inputs)
+            doc.update(view)
+            artefacts.write_artefact(os.path.join(outdir, f"{name}.truth.json"), doc)
+            summary_views.append({"name": name, "image": img_rec, "truth": f"{name}.truth.json",
+                                  "pose": view["pose"], "stats": view["stats"], "dots": view["dots"]})
+            advance()
+
+    summary = artefacts.header("heikkila/ground-truth", inputs)
+    summary["camera"] = artefacts.sensor_to_config(sensor)
+    summary["intrinsics"] = artefacts.intrinsics_to_dict(params)
+    summary["target"] = target.as_dict()
+    summary["rendering"] = {"seed": seed, "blur_sigma_px": blur, "noise_sigma_grey": noise,
+                            "illumination": illumination, "bit_depth": int(bit_depth),
+                            "supersample": supersample, "tilt_range_deg": [tilt_min, tilt_max],
+                            "roll_max_deg": roll_max, "fill": fill,
+                            "poses": "given" if given_poses is not None else "generated"}
+    summary["views"] = summary_views
+    artefacts.write_artefact(os.path.join(outdir, "truth.json"), summary)
+    if not quiet:
+        n_in = sum(v["stats"]["dots_in_frame"] for v in summary_views)
+        click.echo(f"synth: wrote {len(summary_views)} views ({n_in} dots in frame) to {outdir}", err=True)
+
+
+def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict:
+    import numpy as np
+
+    from heikkila_cli import artefacts
+    from heikkila_cli.model.rotation import euler_from_matrix, matrix_from_rvec
+
+    tr = res.truth
+    R = matrix_from_rvec(res.rvec)
+    normal_cam = R @ dots.normals.mean(axis=0)
+    tilt = float(np.degrees(np.arccos(min(1.0, abs(normal_cam[2]) / np.linalg.norm(normal_cam)))))
+    pts = []
+    for i in range(len(dots)):
+        pts.append({
+            "id": int(dots.ids[i]),
+            "object": dots.centres[i],
+            "normal": dots.normals[i],
+            "radius_mm": float(dots.radii[i]),
+            "projected_centre_px": tr.projected_centre_px[i],
+            "undistorted_projected_centre_px": tr.undistorted_projected_centre_px[i],
+            "centroid_px": tr.centroid_px[i],
+            "area_px": float(tr.area_px[i]),
+            "centroid_green_px": tr.centroid_green_px[i],
+            "area_green_px": float(tr.area_green_px[i]),
+            "bbox_px": tr.bbox[i],
+            "in_frame": bool(tr.in_frame[i]),
+        })
+    diam = 2.0 * np.sqrt(tr.area_px / np.pi)
+    bias = np.linalg.norm(tr.centroid_px - tr.projected_centre_px, axis=1)
+    return {
+        "name": name,
+        "image": img_name,
+        "camera": artefacts.sensor_to_config(sensor),
+        "intrinsics": artefacts.intrinsics_to_dict(params),
+        "target": target.as_dict(),
+        "pose": {"rvec": res.rvec, "t": res.t, "angles_deg": np.degrees(euler_from_matrix(R)),
+                 "tilt_deg": tilt},
+        "rendering": opts.as_dict(),
+        "stats": {
+            "dots_in_frame": int(tr.in_frame.sum()),
+            "dot_diameter_px": [float(diam.min()), float(diam.max())],
+            "max_centroid_minus_projection_px": float(bias.max()),
+            "max_coverage_minus_green_px": float(np.abs(tr.centroid_px - tr.centroid_green_px).max()),
+        },
+        "dots": pts,
+    }
