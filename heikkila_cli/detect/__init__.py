@@ -48,6 +48,7 @@ class Detection:
     blur: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dropped: list = field(default_factory=list)
     candidates: Candidates | None = None
+    index: np.ndarray | None = None  # candidate index per target id
     n_candidates: int = 0
 
 
@@ -70,8 +71,8 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     ids = np.arange(target.n_points)
     dropped = [(int(i), meas.reason[i]) for i in ids if not ok[i]]
     det = Detection(True, None, ids[ok], meas.centre[ok], meas.ellipse[ok], meas.area[ok], meas.contrast[ok],
-                    meas.quality[ok], meas.blur[ok], dropped, cand, cand.n)
-    if ok.sum() < min_fraction * target.n_points:
+                    meas.quality[ok], meas.blur[ok], dropped, cand, idx, cand.n)
+    if ok.sum() < min_fraction * target.n_points or ok.sum() < 4:
         det.found = False
         det.reason = (f"only {int(ok.sum())} of {target.n_points} dots could be measured "
                       f"(first reason: {dropped[0][1]})")

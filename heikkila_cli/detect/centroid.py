@@ -26,7 +26,7 @@ from scipy.spatial import cKDTree
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
 RING_MIN = 3.0  # background ring width, pixels (at least)
-ITERATIONS = 2
+ITERATIONS = 3
 
 
 @dataclass
@@ -50,34 +50,28 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     """Measure dots (initial centres (N, 2) and region second moments (N, 2, 2)).
 
     ``others`` (M, 2) / ``others_cov`` (M, 2, 2): blobs that are not grid dots (clutter);
-    a dot whose window they reach is dropped.
+    a dot whose edge band they reach is dropped.
+
+    Pass 1 takes the plain deficit centroid over a generous window (blur guess 2 px) to get
+    each dot's geometry, contrast and blur; the view's blur is the median. Pass 2 iterates
+    with that blur; there, pixels farther than ``BAND``·σ from the dot's edge take the value
+    of the blurred-ellipse model (C inside, 0 outside, Gaussian tails) instead of their noisy
+    grey levels: only the edge band carries information about the centroid, the model's
+    misfit outside it is a tiny, centrally symmetric fraction of a tail.
     """
     n = len(centre)
     sign = 1.0 if polarity == "dark-on-light" else -1.0
     others = np.zeros((0, 2)) if others is None else np.asarray(others, float)
     others_cov = np.zeros((0, 2, 2)) if others_cov is None else np.asarray(others_cov, float)
-    allc = np.vstack([centre, others])
-    allcov = np.concatenate([cov, others_cov])
-    is_dot = np.arange(len(allc)) < n
-    tree = cKDTree(allc)
-    axes0 = 2.0 * np.sqrt(np.maximum(np.linalg.eigvalsh(allcov)[:, 1], 0.25))
-    reach = float(axes0.max())
-    # pass 1 with a generous blur guess, pass 2 with the view's blur
-    s_guess = np.full(n, 2.0 ** 2)
-    first = [_measure_one(grey, sign, k, centre, cov, s_guess[k], allc, allcov, is_dot, tree, reach, noise)
-             for k in range(n)]
+    st = _State(np.vstack([centre, others]).astype(float), np.concatenate([cov, others_cov]).astype(float), n)
+    first = [_measure_one(grey, sign, k, st, 4.0, noise, 1, False) for k in range(n)]
     s_view = [r["s"] for r in first if r.get("s") is not None]
-    s_all = float(np.median(s_view)) if s_view else 2.0 ** 2
-    geo_c = centre.copy()
-    geo_cov = cov.copy()
+    s_all = float(np.clip(np.median(s_view), 0.1, None)) if s_view else 4.0
     for k, r in enumerate(first):
         if r.get("centre") is not None:
-            geo_c[k] = r["centre"]
-            geo_cov[k] = r["geo_cov"]
-    allc2 = np.vstack([geo_c, others])
-    allcov2 = np.concatenate([geo_cov, others_cov])
-    out = [_measure_one(grey, sign, k, geo_c, geo_cov, s_all, allc2, allcov2, is_dot, tree, reach, noise)
-           for k in range(n)]
+            st.update(k, r["centre"], r["geo_cov"])
+    out = [_measure_one(grey, sign, k, st, s_all, noise, ITERATIONS, True) if first[k].get("centre") is not None
+           else first[k] for k in range(n)]
     meas = DotMeasurement(np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                           np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan), [None] * n)
     for k, r in enumerate(out):
@@ -89,76 +83,100 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         meas.area[k] = r["area"]
         meas.contrast[k] = r["contrast"]
         meas.quality[k] = r["quality"]
-        meas.blur[k] = np.sqrt(max(r["s"], 0.0)) if r.get("s") is not None else np.sqrt(s_all)
+        s_dot = first[k].get("s")
+        meas.blur[k] = np.sqrt(s_dot if s_dot is not None else s_all)
     return meas
 
 
-def _edge_distance(dx, dy, qinv):
-    """Approximate distance (px) of points from an ellipse's boundary along rays from its
-    centre (negative inside); ``qinv`` = (4Σ)⁻¹ so that the boundary is xᵀ·qinv·x = 1."""
-    r2 = qinv[0, 0] * dx * dx + 2.0 * qinv[0, 1] * dx * dy + qinv[1, 1] * dy * dy
-    rho = np.sqrt(np.maximum(r2, 1e-12))
-    return np.hypot(dx, dy) * (1.0 - 1.0 / rho)
+class _State:
+    """Centres, geometric second moments and derived ellipse data of all blobs."""
+
+    def __init__(self, c, cov, n_dots):
+        self.c = c
+        self.cov = cov
+        self.is_dot = np.arange(len(c)) < n_dots
+        self.qinv = np.linalg.inv(4.0 * cov)
+        self.major = 2.0 * np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 1], 0.25))
+        self.tree = cKDTree(c)
+        self.reach = float(self.major.max()) if len(c) else 0.0
+
+    def update(self, k, c, cov):
+        self.c[k] = c
+        self.cov[k] = cov
+        self.qinv[k] = np.linalg.inv(4.0 * cov)
+        self.major[k] = 2.0 * np.sqrt(max(np.linalg.eigvalsh(cov)[1], 0.25))
 
 
-def _measure_one(grey, sign, k, centre, cov, s, allc, allcov, is_dot, tree, reach, noise):
+def _edge_distance(dx, dy, q):
+    """Signed distance (px, negative inside) of points from the ellipse xᵀ·q·x = 1, to first
+    order in the distance from the boundary and exact for circles: (ρ − 1)·ρ/|q·x|."""
+    qx = q[0, 0] * dx + q[0, 1] * dy
+    qy = q[0, 1] * dx + q[1, 1] * dy
+    rho = np.sqrt(np.maximum(dx * qx + dy * qy, 1e-24))
+    return (rho - 1.0) * rho / np.maximum(np.hypot(qx, qy), 1e-12)
+
+
+BAND = 2.0  # pass 2: data within BAND·σ + BAND_PX of the edge, model elsewhere
+BAND_PX = 0.7
+
+
+def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
     H, W = grey.shape
-    c = np.asarray(centre[k], float).copy()
-    gcov = np.asarray(cov[k], float).copy()
-    sig = np.sqrt(max(s, 0.05))
+    c = st.c[k].copy()
+    gcov = st.cov[k].copy()
+    sig = np.sqrt(max(s, 0.01))
+    margin = TAIL * sig + TAIL_PX
+    band = BAND * sig + BAND_PX
     res: dict = {}
-    for it in range(ITERATIONS):
+    for it in range(iterations):
         ev, evec = np.linalg.eigh(gcov)
         ev = np.maximum(ev, 0.25)
         a_ax = 2.0 * np.sqrt(ev[1])
-        b_ax = 2.0 * np.sqrt(ev[0])
-        margin = TAIL * sig + TAIL_PX
-        ring = max(RING_MIN, 0.25 * np.sqrt(a_ax * b_ax))
+        ring = max(RING_MIN, 0.25 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
         half = a_ax + margin + ring + 1.0
         x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
         y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
-        if x0 < 0 or y0 < 0 or x1 >= W or y1 >= H:
-            # the dot itself or its blur reaching the border loses mass: drop it
-            if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
-                    or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
-                return {"reason": "cut by the image border"}
-            x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
+        if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
+                or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
+            return {"reason": "cut by the image border"}
+        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
         patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-        ys, xs = np.mgrid[y0:y1 + 1, x0:x1 + 1]
-        dx = xs - c[0]
-        dy = ys - c[1]
-        qinv = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
-        d_k = _edge_distance(dx, dy, qinv)
-        # other blobs near this one
-        near = tree.query_ball_point(c, half + reach + 2.0 * margin + 2.0)
-        d_other = np.full(patch.shape, np.inf)
-        clutter_reach = np.zeros(patch.shape, bool)
+        dx = (np.arange(x0, x1 + 1) - c[0])[None, :]
+        dy = (np.arange(y0, y1 + 1) - c[1])[:, None]
+        dx, dy = np.broadcast_arrays(dx, dy)
+        q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+        d_k = _edge_distance(dx, dy, q)
+        # other blobs whose blurred extent may reach this patch
+        near = st.tree.query_ball_point(c, half + st.reach + margin)
+        d_other = None
         for j in near:
             if j == k:
                 continue
-            ej = np.linalg.eigvalsh(allcov[j])
-            qj = np.linalg.inv(4.0 * allcov[j])
-            dj = _edge_distance(xs - allc[j][0], ys - allc[j][1], qj)
-            if not is_dot[j]:
-                clutter_reach |= dj <= margin
-            d_other = np.minimum(d_other, dj)
-            del ej
-        window = (d_k <= margin) & (d_k <= d_other)
-        if np.any(window & clutter_reach):
-            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
-        ringm = (d_k > margin) & (d_k <= margin + ring) & (d_other > margin)
-        if np.count_nonzero(ringm) < 12:
-            ringm = (d_k > margin) & (d_k <= margin + 2 * ring) & (d_other > margin)
+            gap = np.hypot(*(st.c[j] - c)) - st.major[j] - margin
+            if gap > half * 1.42:
+                continue
+            dj = _edge_distance(dx + (c[0] - st.c[j][0]), dy + (c[1] - st.c[j][1]), st.qinv[j])
+            if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= (band if use_model else margin))):
+                return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+            d_other = dj if d_other is None else np.minimum(d_other, dj)
+        if d_other is None:
+            window = d_k <= margin
+            ringm = (d_k > margin) & (d_k <= margin + ring)
+        else:
+            if use_model and np.any((np.abs(d_k) <= band) & (d_other <= band)):
+                return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
+            window = (d_k <= margin) & ((d_k <= d_other) if not use_model else True)
+            ringm = (d_k > margin) & (d_k <= margin + ring) & (d_other > margin)
             if np.count_nonzero(ringm) < 12:
-                return {"reason": "no background visible around the dot"}
-        # background plane, robust
-        rx, ry, rv = dx[ringm], dy[ringm], patch[ringm]
-        bg, resid_sd, outliers = _background(rx, ry, rv, noise)
+                ringm = (d_k > margin) & (d_k <= margin + 2 * ring) & (d_other > margin)
+        if np.count_nonzero(ringm) < 12:
+            return {"reason": "no background visible around the dot"}
+        bg, resid_sd = _background(dx[ringm], dy[ringm], patch[ringm], noise)
         if bg is None:
             return {"reason": "clutter in the background ring around the dot"}
-        wx, wy = dx[window], dy[window]
+        wx, wy, dkw = dx[window], dy[window], d_k[window]
         w = sign * (bg[0] + bg[1] * wx + bg[2] * wy - patch[window])
-        core = d_k[window] < -margin
+        core = dkw < -margin
         if np.count_nonzero(core) >= 5:
             contrast = float(np.mean(w[core]))
         else:
@@ -167,16 +185,18 @@ def _measure_one(grey, sign, k, centre, cov, s, allc, allcov, is_dot, tree, reac
             contrast = float(cv2.blur(wimg, (3, 3)).max())
         if not np.isfinite(contrast) or contrast <= 4.0 * max(resid_sd, 1e-3):
             return {"reason": "dot contrast too low"}
-        # clutter inside the window: bright spots, or dark structure not part of the dot
-        wimg = np.zeros(patch.shape)
-        wimg[window] = w / contrast
-        if np.count_nonzero(wimg < -0.5) >= 3:
-            return {"reason": "clutter (a bright spot) in the dot's window"}
-        nlab, lab = cv2.connectedComponents((wimg > 0.5).astype(np.uint8), connectivity=8)
-        if nlab > 2:
-            sizes = np.bincount(lab.ravel(), minlength=nlab)[1:]
-            if np.count_nonzero(sizes >= 3) > 1:
-                return {"reason": "clutter (another blob) in the dot's window"}
+        if it == 0:
+            reason = _clutter_in_window(w / contrast, window, patch.shape)
+            if reason:
+                return {"reason": reason}
+        if use_model:
+            from scipy.special import ndtr
+
+            model = contrast * ndtr(-dkw / sig)
+            w = np.where(np.abs(dkw) <= band, w, model)
+            n_data = np.abs(dkw) <= band
+        else:
+            n_data = np.ones(len(w), bool)
         total = float(w.sum())
         if total <= 0:
             return {"reason": "dot contrast too low"}
@@ -188,21 +208,34 @@ def _measure_one(grey, sign, k, centre, cov, s, allc, allcov, is_dot, tree, reac
         c = c + np.array([mx, my])
         area = total / contrast
         s_dot = _blur_variance(mcov, area)
-        s_use = s if s_dot is None else s_dot
-        geo = mcov - s_use * np.eye(2)
+        geo = mcov - (s if (use_model or s_dot is None) else s_dot) * np.eye(2)
         if np.linalg.eigvalsh(geo)[0] <= 0.0:
             geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
         gcov = geo
-        quality = resid_sd * np.sqrt(float((ex * ex + ey * ey).sum())) / total
+        r2 = (ex * ex + ey * ey)[n_data]
+        quality = max(resid_sd, 0.29) * np.sqrt(float(r2.sum())) / total
         res = {"centre": c.copy(), "geo_cov": geo, "area": area, "contrast": contrast,
-               "quality": quality, "s": s_dot, "outliers": outliers}
+               "quality": quality, "s": s_dot}
     ev, evec = np.linalg.eigh(res["geo_cov"])
     ev = np.maximum(ev, 0.0)
     ang = float(np.degrees(np.arctan2(evec[1, 1], evec[0, 1])))
     ang = (ang + 90.0) % 180.0 - 90.0
     res["ellipse"] = np.array([2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0]), ang])
-    res["contrast"] = res["contrast"]
     return res
+
+
+def _clutter_in_window(wn, window, shape):
+    """A reason when the normalised deficit in the window shows more than one dot."""
+    wimg = np.zeros(shape)
+    wimg[window] = wn
+    if np.count_nonzero(wimg < -0.5) >= 3:
+        return "clutter (a bright spot) in the dot's window"
+    nlab, lab = cv2.connectedComponents((wimg > 0.5).astype(np.uint8), connectivity=8)
+    if nlab > 2:
+        sizes = np.bincount(lab.ravel(), minlength=nlab)[1:]
+        if np.count_nonzero(sizes >= 3) > 1:
+            return "clutter (another blob) in the dot's window"
+    return None
 
 
 def _blur_variance(mcov, area):
@@ -218,30 +251,29 @@ def _blur_variance(mcov, area):
 
 
 def _background(rx, ry, rv, noise):
-    """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection.
+    """Plane a + b·x + c·y through the ring's grey levels, with one round of outlier rejection.
 
-    Returns (coefficients, residual σ, outlier fraction) or (None, …) when too much of the ring
-    is not background.
+    Returns (coefficients, residual σ), or (None, 0) when too much of the ring is not
+    background (clutter).
     """
-    spread = np.array([np.ptp(rx), np.ptp(ry)]) if len(rx) else np.zeros(2)
-    use_plane = len(rx) >= 30 and spread.min() > 4.0
+    use_plane = len(rx) >= 30 and np.ptp(rx) > 4.0 and np.ptp(ry) > 4.0
     keep = np.ones(len(rv), bool)
     coef = np.array([np.median(rv), 0.0, 0.0])
-    for _ in range(3):
+    r = rv - coef[0]
+    for _ in range(2):
         if use_plane:
-            A = np.column_stack([np.ones(int(keep.sum())), rx[keep], ry[keep]])
-            coef, *_ = np.linalg.lstsq(A, rv[keep], rcond=None)
+            x, y, v = rx[keep], ry[keep], rv[keep]
+            A = np.column_stack([np.ones(len(x)), x, y])
+            coef = np.linalg.solve(A.T @ A, A.T @ v)
         else:
             coef = np.array([np.mean(rv[keep]), 0.0, 0.0])
         r = rv - (coef[0] + coef[1] * rx + coef[2] * ry)
-        mad = 1.4826 * np.median(np.abs(r[keep]))
-        lim = max(4.0 * mad, 4.0 * noise, 1.0)
+        sd = float(np.std(r[keep]))
+        lim = max(4.0 * min(sd, 1.4826 * float(np.median(np.abs(r)))) , 4.0 * noise, 1.0)
         new = np.abs(r) <= lim
         if np.array_equal(new, keep):
             break
         keep = new
-    frac = 1.0 - keep.mean()
-    if frac > 0.1 or keep.sum() < 10:
-        return None, 0.0, frac
-    sd = float(np.std(r[keep])) if keep.sum() > 3 else float(noise)
-    return coef, max(sd, 1e-3), float(frac)
+    if 1.0 - keep.mean() > 0.1 or keep.sum() < 10:
+        return None, 0.0
+    return coef, max(float(np.std(r[keep])), 1e-3)
