@@ -1,0 +1,299 @@
+"""Step 1 (§2.1): linear initial estimates.
+
+* 3-D targets: the DLT of eqs 7–8 with Faugeras and Toscani's singularity-free constraint
+  a31² + a32² + a33² = 1, decomposed (eq 9, RQ form without the linear-distortion terms
+  b1, b2) into f, s_u, u0, v0 and the pose.
+* Coplanar targets: a homography per view; with the principal point at the image centre the
+  orthogonality of the rotation's first two columns gives f·D_u·s_u and f·D_v (two equations
+  per view, least squares over all views), then each view's pose from its homography.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from heikkila_cli.model.camera import IDX, N_INTRINSICS, Sensor
+from heikkila_cli.model.rotation import rvec_from_matrix
+
+PLANARITY_TOL = 1e-6  # smallest / largest singular value of centred points below this: coplanar
+
+
+class DegenerateError(ValueError):
+    """The data cannot support the estimate (too few points, collinear, coplanar where a 3-D
+    target is needed …). The message says what is wrong."""
+
+
+@dataclass
+class PointSetShape:
+    rank: int  # 1: collinear (or a single point), 2: coplanar, 3: 3-D
+    origin: np.ndarray  # centroid
+    basis: np.ndarray  # (3, 3) orthonormal columns, e3 the plane normal when rank 2
+
+
+def point_set_shape(points: np.ndarray) -> PointSetShape:
+    """Rank of a set of 3-D points (1 collinear, 2 coplanar, 3 spatial) and its principal axes."""
+    X = np.asarray(points, dtype=float)
+    origin = X.mean(axis=0)
+    centred = X - origin
+    _, s, vt = np.linalg.svd(centred, full_matrices=True)
+    s = np.concatenate([s, np.zeros(3 - len(s))])
+    if s[0] <= 0:
+        return PointSetShape(0, origin, np.eye(3))
+    rel = s / s[0]
+    rank = 1 + int(rel[1] > PLANARITY_TOL) + int(rel[2] > PLANARITY_TOL)
+    basis = vt.T.copy()
+    if np.linalg.det(basis) < 0:
+        basis[:, 2] *= -1
+    return PointSetShape(rank, origin, basis)
+
+
+def _normalisation(points: np.ndarray) -> np.ndarray:
+    """Similarity that moves points (N, d) to their centroid and scales to mean distance √d."""
+    d = points.shape[1]
+    c = points.mean(axis=0)
+    scale = np.sqrt(d) / max(np.mean(np.linalg.norm(points - c, axis=1)), 1e-300)
+    T = np.eye(d + 1)
+    T[:d, :d] *= scale
+    T[:d, d] = -scale * c
+    return T
+
+
+def dlt(object_points: np.ndarray, image_points: np.ndarray) -> np.ndarray:
+    """The 3×4 DLT matrix A of eq 7 from ≥ 6 non-coplanar points, with ‖(a31, a32, a33)‖ = 1.
+
+    The constrained least-squares problem min ‖L·a‖ subject to the constraint is solved by
+    eliminating the nine unconstrained entries and taking the eigenvector of the smallest
+    eigenvalue for (a31, a32, a33). Coordinates are normalised first (Hartley); the constraint
+    is invariant to the image normalisation and becomes a rescaling under the object one.
+    """
+    X = np.asarray(object_points, dtype=float)
+    uv = np.asarray(image_points, dtype=float)
+    n = X.shape[0]
+    if n < 6:
+        raise DegenerateError(f"the DLT needs at least 6 points, got {n}")
+    shape = point_set_shape(X)
+    if shape.rank < 3:
+        raise DegenerateError("the DLT needs non-coplanar points (this view's points are coplanar)")
+    Tx = _normalisation(X)
+    Tu = _normalisation(uv)
+    Xh = np.hstack([X, np.ones((n, 1))]) @ Tx.T
+    uvn = (np.hstack([uv, np.ones((n, 1))]) @ Tu.T)[:, :2]
+    # rows of L for a = [a1 (4), a2 (4), a3 (4)]: a1·X − u·a3·X = 0, a2·X − v·a3·X = 0
+    L = np.zeros((2 * n, 12))
+    L[0::2, 0:4] = Xh
+    L[0::2, 8:12] = -uvn[:, :1] * Xh
+    L[1::2, 4:8] = Xh
+    L[1::2, 8:12] = -uvn[:, 1:2] * Xh
+    # constrained part after normalisation: a3n[:3] relates to a31..a33 through Tx's scale,
+    # a uniform factor, so the unit-norm constraint still fixes only the overall scale.
+    cons = [8, 9, 10]
+    free = [i for i in range(12) if i not in cons]
+    L1, L2 = L[:, free], L[:, cons]
+    # a_free = −L1⁺ L2 a_cons;  minimise a_consᵀ L2ᵀ (I − L1 L1⁺) L2 a_cons
+    q, _ = np.linalg.qr(L1)
+    L2r = L2 - q @ (q.T @ L2)
+    w, v = np.linalg.eigh(L2r.T @ L2r)
+    a_cons = v[:, 0]
+    a_free = -np.linalg.lstsq(L1, L2 @ a_cons, rcond=None)[0]
+    a = np.zeros(12)
+    a[cons] = a_cons
+    a[free] = a_free
+    An = a.reshape(3, 4)
+    A = np.linalg.solve(Tu, An @ Tx)
+    A /= np.linalg.norm(A[2, :3])
+    w_depth = np.hstack([X, np.ones((n, 1))]) @ A[2]
+    if np.mean(w_depth) < 0:
+        A = -A
+    return A
+
+
+def decompose_dlt(A: np.ndarray, sensor: Sensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq 9 without linear distortion: A = λ·K·[R | t] → (s_u, f, u0, v0), R, t.
+
+    K = [[f·D_u·s_u, skew, u0], [0, f·D_v, v0], [0, 0, 1]]; the skew the data imply is
+    dropped (the paper's b1, b2 are left out as negligible). Returns (params (9,) with the
+    distortion terms 0, R (3, 3), t (3,)).
+    """
+    M = A[:, :3]
+    K, Q = scipy.linalg.rq(M)
+    signs = np.sign(np.diag(K))
+    signs[signs == 0] = 1.0
+    D = np.diag(signs)
+    K = K @ D
+    R = D @ Q
+    lam = K[2, 2]
+    K = K / lam
+    t = np.linalg.solve(K, A[:, 3]) / lam
+    if np.linalg.det(R) < 0:
+        raise DegenerateError("the image points are mirrored relative to the target (left-handed projection)")
+    fx, fy = K[0, 0], K[1, 1]
+    params = np.zeros(N_INTRINSICS)
+    params[IDX["f"]] = fy / sensor.Dv
+    params[IDX["s_u"]] = (fx / fy) * (sensor.Dv / sensor.Du)
+    params[IDX["u0"]] = K[0, 2]
+    params[IDX["v0"]] = K[1, 2]
+    return params, R, t
+
+
+def homography(plane_xy: np.ndarray, image_points: np.ndarray) -> np.ndarray:
+    """Least-squares homography (normalised DLT) mapping plane (x, y) to pixels. (3, 3)."""
+    xy = np.asarray(plane_xy, dtype=float)
+    uv = np.asarray(image_points, dtype=float)
+    n = xy.shape[0]
+    if n < 4:
+        raise DegenerateError(f"a homography needs at least 4 points, got {n}")
+    Tx, Tu = _normalisation(xy), _normalisation(uv)
+    p = (np.hstack([xy, np.ones((n, 1))]) @ Tx.T)
+    q = (np.hstack([uv, np.ones((n, 1))]) @ Tu.T)
+    L = np.zeros((2 * n, 9))
+    L[0::2, 0:3] = p
+    L[0::2, 6:9] = -q[:, :1] * p
+    L[1::2, 3:6] = p
+    L[1::2, 6:9] = -q[:, 1:2] * p
+    _, s, vt = np.linalg.svd(L)
+    if s[-2] <= 1e-12 * s[0]:
+        raise DegenerateError("the points do not determine a homography (collinear?)")
+    H = np.linalg.solve(Tu, vt[-1].reshape(3, 3) @ Tx)
+    return H / H[2, 2] if abs(H[2, 2]) > 1e-300 else H
+
+
+def planar_focal_lengths(homographies: list[np.ndarray], u0: float, v0: float) -> tuple[float, float]:
+    """fx, fy (pixels) from homographies with the principal point known and zero skew.
+
+    With K⁻¹·H = [r1 r2 t]·λ, r1·r2 = 0 and |r1| = |r2| give two equations per view that are
+    linear in (1/fx², 1/fy²).
+    """
+    rows, rhs = [], []
+    C = np.array([[1.0, 0.0, -u0], [0.0, 1.0, -v0], [0.0, 0.0, 1.0]])
+    for H in homographies:
+        G = C @ H  # moves the principal point to the origin
+        h1, h2 = G[:, 0], G[:, 1]
+        # h1ᵀ ω h2 = 0 and h1ᵀ ω h1 = h2ᵀ ω h2 with ω = diag(a, b, 1), a = 1/fx², b = 1/fy²
+        rows.append([h1[0] * h2[0], h1[1] * h2[1]])
+        rhs.append(-h1[2] * h2[2])
+        rows.append([h1[0] ** 2 - h2[0] ** 2, h1[1] ** 2 - h2[1] ** 2])
+        rhs.append(-(h1[2] ** 2 - h2[2] ** 2))
+    A = np.asarray(rows)
+    b = np.asarray(rhs)
+    scale = np.linalg.norm(A, axis=0)
+    scale[scale == 0] = 1.0
+    sol, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
+    sol /= scale
+    if not np.all(np.isfinite(sol)) or np.any(sol <= 0):
+        raise DegenerateError("the views' homographies do not determine the focal length")
+    return float(1.0 / np.sqrt(sol[0])), float(1.0 / np.sqrt(sol[1]))
+
+
+def pose_from_homography(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R (3, 3), t (3,) of a plane z = 0 from its homography and the camera matrix K."""
+    G = np.linalg.solve(K, H)
+    lam = 1.0 / np.linalg.norm(G[:, 0])
+    lam2 = 1.0 / np.linalg.norm(G[:, 1])
+    lam = 0.5 * (lam + lam2)
+    if G[2, 2] * lam < 0:  # the plane origin must be in front of the camera
+        lam = -lam
+    r1, r2, t = G[:, 0] * lam, G[:, 1] * lam, G[:, 2] * lam
+    R = np.stack([r1, r2, np.cross(r1, r2)], axis=1)
+    u, _, vt = np.linalg.svd(R)
+    R = u @ vt
+    if np.linalg.det(R) < 0:
+        raise DegenerateError("the image points are mirrored relative to the target (left-handed projection)")
+    return R, t
+
+
+def camera_matrix(params: np.ndarray, sensor: Sensor) -> np.ndarray:
+    """Pinhole K in pixels (fx = f·D_u·s_u, fy = f·D_v) from an intrinsic vector."""
+    f, s_u = params[IDX["f"]], params[IDX["s_u"]]
+    return np.array(
+        [[f * sensor.Du * s_u, 0.0, params[IDX["u0"]]], [0.0, f * sensor.Dv, params[IDX["v0"]]], [0.0, 0.0, 1.0]]
+    )
+
+
+def pose_in_target_frame(Rp: np.ndarray, tp: np.ndarray, shape: PointSetShape) -> tuple[np.ndarray, np.ndarray]:
+    """Pose of the target frame from a pose of the plane frame X = o + E·[x, y, 0]."""
+    R = Rp @ shape.basis.T
+    t = tp - R @ shape.origin
+    return R, t
+
+
+def initialise(
+    views_object: list[np.ndarray],
+    views_image: list[np.ndarray],
+    sensor: Sensor,
+    fixed_values: dict[str, float] | None = None,
+) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]], dict]:
+    """Step 1 for a set of views: intrinsics (distortion 0) and one pose per view.
+
+    Views with 3-D point sets use the DLT; coplanar ones homographies. ``fixed_values``
+    (e.g. ``{"s_u": 1.0}``) override the linear estimates. Returns (params, [(rvec, t)],
+    report) and raises :class:`DegenerateError` with the reason when the data cannot
+    support an estimate.
+    """
+    fixed_values = dict(fixed_values or {})
+    shapes = [point_set_shape(X) for X in views_object]
+    for i, (s, X) in enumerate(zip(shapes, views_object)):
+        if len(X) < 4:
+            raise DegenerateError(f"view {i}: {len(X)} points, at least 4 are needed")
+        if s.rank < 2:
+            raise DegenerateError(f"view {i}: all points are collinear")
+    spatial = [i for i, s in enumerate(shapes) if s.rank == 3]
+    planar = [i for i, s in enumerate(shapes) if s.rank == 2]
+    report: dict = {"spatial_views": len(spatial), "planar_views": len(planar)}
+    params = np.zeros(N_INTRINSICS)
+    dlt_results = {}
+    for i in spatial:
+        if len(views_object[i]) < 6:
+            raise DegenerateError(f"view {i}: a 3-D view needs at least 6 points, got {len(views_object[i])}")
+        A = dlt(views_object[i], views_image[i])
+        dlt_results[i] = decompose_dlt(A, sensor)
+    if spatial:
+        est = np.median(np.stack([dlt_results[i][0] for i in spatial]), axis=0)
+        params[:] = est
+        report["method"] = "dlt"
+    else:
+        if len(planar) < 2:
+            raise DegenerateError(
+                "a single view of a coplanar target cannot determine the intrinsics: "
+                "give several views at different tilts, or a 3-D target"
+            )
+        u0 = fixed_values.get("u0", (sensor.width - 1) / 2.0)
+        v0 = fixed_values.get("v0", (sensor.height - 1) / 2.0)
+        Hs = [homography((views_object[i] - shapes[i].origin) @ shapes[i].basis[:, :2], views_image[i]) for i in planar]
+        try:
+            fx, fy = planar_focal_lengths(Hs, u0, v0)
+            report["method"] = "homographies"
+        except DegenerateError:
+            if sensor.nominal_focal_mm is None and "f" not in fixed_values:
+                raise DegenerateError(
+                    "the views are too close to parallel to determine the focal length, and the "
+                    "camera config gives no nominal_focal_mm"
+                ) from None
+            f_nom = fixed_values.get("f", sensor.nominal_focal_mm)
+            fx, fy = f_nom * sensor.Du, f_nom * sensor.Dv
+            report["method"] = "homographies+nominal-focal"
+        params[IDX["f"]] = fy / sensor.Dv
+        params[IDX["s_u"]] = (fx / fy) * (sensor.Dv / sensor.Du)
+        params[IDX["u0"]], params[IDX["v0"]] = u0, v0
+    for name, value in fixed_values.items():
+        params[IDX[name]] = value
+    K = camera_matrix(params, sensor)
+    poses = []
+    for i, (X, uv, s) in enumerate(zip(views_object, views_image, shapes)):
+        if s.rank == 3:
+            # pose with the common K: A·diag… ≈ K[R|t] ⇒ [R|t] ∝ K⁻¹A
+            A = dlt(X, uv)
+            G = np.linalg.solve(K, A)
+            scale = np.cbrt(np.linalg.det(G[:, :3]))
+            G = G / scale
+            u, _, vt = np.linalg.svd(G[:, :3])
+            R = u @ vt
+            t = G[:, 3]
+        else:
+            H = homography((X - s.origin) @ s.basis[:, :2], uv)
+            Rp, tp = pose_from_homography(H, K)
+            R, t = pose_in_target_frame(Rp, tp, s)
+        poses.append((rvec_from_matrix(R), t))
+    return params, poses, report

@@ -1,0 +1,368 @@
+"""Step 2 (§2.2): Levenberg–Marquardt over all intrinsics and all views' poses (eq 10).
+
+The Jacobian has a block structure: every residual depends on the intrinsics and on the
+pose of its own view only. The normal equations are therefore solved through the Schur
+complement on the (at most 9) intrinsics, so one iteration costs O(number of points) and
+the whole estimate grows linearly with the number of views.  (scipy's ``least_squares``
+takes sparse Jacobians only with an iterative inner solver; this exact block solver is the
+reason for a hand-written loop. ``tests/test_estimate.py`` checks that both reach the same
+optimum.)
+
+The covariance of the estimates is σ̂²·(JᵀJ)⁻¹ with σ̂² = Σ residual² / (2N − P), where P
+counts the free parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Callable, Sequence
+
+import numpy as np
+
+from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, distort, distort_jacobian
+from heikkila_cli.model.rotation import matrix_from_rvec, rvec_derivatives
+
+OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
+
+
+@dataclass
+class ViewData:
+    """One view's observations: ids (N,), object (N, 3) mm, image (N, 2) px, normals (N, 3)."""
+
+    name: str
+    ids: np.ndarray
+    object: np.ndarray
+    image: np.ndarray
+    normal: np.ndarray | None = None
+
+    @property
+    def n(self) -> int:
+        return len(self.ids)
+
+
+@dataclass
+class LMResult:
+    params: np.ndarray  # (9,)
+    poses: list[tuple[np.ndarray, np.ndarray]]
+    std: np.ndarray  # (9,), NaN for fixed parameters
+    cov: np.ndarray  # (9, 9), zero rows/columns for fixed parameters
+    pose_std: list[np.ndarray]  # per view (6,): rvec, t
+    residuals: list[np.ndarray]  # per view (N, 2): observed − model, px
+    rms_px: float
+    sigma0_px: float
+    iterations: int
+    converged: bool
+    message: str
+    free: list[str] = field(default_factory=list)
+    correlations: list[tuple[str, str, float]] = field(default_factory=list)
+    condition: float = float("nan")
+    dof: int = 0
+
+
+def _batched_model(views, params, poses, sensor, free_idx, want_jac=True):
+    """Predicted pixels for all points and, optionally, the Jacobian blocks.
+
+    Returns pred (M, 2), J_i (M, 2, m) wrt the free intrinsics and J_e (M, 2, 6) wrt the
+    point's own pose (rvec, t).
+    """
+    counts = np.array([v.n for v in views])
+    Rs = np.stack([matrix_from_rvec(p[0]) for p in poses])
+    ts = np.stack([np.asarray(p[1], float) for p in poses])
+    view_of = np.repeat(np.arange(len(views)), counts)
+    X = np.concatenate([v.object for v in views])
+    R = Rs[view_of]
+    xc = np.einsum("nij,nj->ni", R, X) + ts[view_of]
+    x, y, z = xc[:, 0], xc[:, 1], xc[:, 2]
+    s_u, f = params[IDX["s_u"]], params[IDX["f"]]
+    Du, Dv = sensor.Du, sensor.Dv
+    ut, vt = f * x / z, f * y / z
+    ud, vd = distort(ut, vt, params)
+    pred = np.stack([Du * s_u * ud + params[IDX["u0"]], Dv * vd + params[IDX["v0"]]], axis=1)
+    if not want_jac:
+        return pred, None, None, z
+    n = len(X)
+    r2 = ut * ut + vt * vt
+    scale = np.array([Du * s_u, Dv])
+    jd = distort_jacobian(ut, vt, params)
+    full = np.zeros((n, 2, N_INTRINSICS))
+    full[:, 0, IDX["s_u"]] = Du * ud
+    full[:, :, IDX["f"]] = scale * np.einsum("nij,nj->ni", jd, np.stack([x / z, y / z], axis=1))
+    full[:, 0, IDX["u0"]] = 1.0
+    full[:, 1, IDX["v0"]] = 1.0
+    for name, power in (("k1", r2), ("k2", r2 * r2), ("k3", r2 * r2 * r2)):
+        full[:, 0, IDX[name]] = Du * s_u * ut * power
+        full[:, 1, IDX[name]] = Dv * vt * power
+    full[:, 0, IDX["p1"]] = Du * s_u * 2.0 * ut * vt
+    full[:, 1, IDX["p1"]] = Dv * (r2 + 2.0 * vt * vt)
+    full[:, 0, IDX["p2"]] = Du * s_u * (r2 + 2.0 * ut * ut)
+    full[:, 1, IDX["p2"]] = Dv * 2.0 * ut * vt
+    j_i = full[:, :, free_idx]
+    j_proj = np.zeros((n, 2, 3))
+    j_proj[:, 0, 0] = f / z
+    j_proj[:, 0, 2] = -ut / z
+    j_proj[:, 1, 1] = f / z
+    j_proj[:, 1, 2] = -vt / z
+    j_cam = scale[None, :, None] * np.einsum("nij,njk->nik", jd, j_proj)
+    dR = np.stack([rvec_derivatives(p[0]) for p in poses])[view_of]  # (n, 3, 3, 3)
+    dxc = np.einsum("niab,nb->nai", dR, X)
+    j_e = np.empty((n, 2, 6))
+    j_e[:, :, :3] = np.einsum("nij,njk->nik", j_cam, dxc)
+    j_e[:, :, 3:] = j_cam
+    return pred, j_i, j_e, z
+
+
+def _offsets(views, params, poses, offset_fn, free_idx, want_jac):
+    """Offsets added to the model (joint bias estimation) and forward-difference Jacobians."""
+    offs, j_i, j_e = [], [], []
+    for k, v in enumerate(views):
+        rvec, t = np.asarray(poses[k][0], float), np.asarray(poses[k][1], float)
+        o = np.asarray(offset_fn(k, params, rvec, t), float).reshape(v.n, 2)
+        offs.append(o)
+        if not want_jac:
+            continue
+        ji = np.zeros((v.n, 2, len(free_idx)))
+        for c, i in enumerate(free_idx):
+            h = 1e-6 * max(abs(params[i]), 1e-3 if i not in (IDX["k1"], IDX["k2"], IDX["k3"]) else 1e-6)
+            p2 = params.copy()
+            p2[i] += h
+            ji[:, :, c] = (np.asarray(offset_fn(k, p2, rvec, t), float).reshape(v.n, 2) - o) / h
+        je = np.zeros((v.n, 2, 6))
+        pose = np.concatenate([rvec, t])
+        for c in range(6):
+            h = 1e-7 if c < 3 else 1e-6 * max(abs(pose[c]), 1.0)
+            q = pose.copy()
+            q[c] += h
+            je[:, :, c] = (np.asarray(offset_fn(k, params, q[:3], q[3:]), float).reshape(v.n, 2) - o) / h
+        j_i.append(ji)
+        j_e.append(je)
+    o = np.concatenate(offs)
+    if not want_jac:
+        return o, None, None
+    return o, np.concatenate(j_i), np.concatenate(j_e)
+
+
+def _normal_equations(e, j_i, j_e, starts):
+    """Blocks of JᵀJ and Jᵀe: A (m, m), B (V, m, 6), C (V, 6, 6), g_i (m,), g_e (V, 6)."""
+    A = np.einsum("nki,nkj->ij", j_i, j_i)
+    g_i = np.einsum("nki,nk->i", j_i, e)
+    per_B = np.einsum("nki,nkj->nij", j_i, j_e)
+    per_C = np.einsum("nki,nkj->nij", j_e, j_e)
+    per_g = np.einsum("nki,nk->ni", j_e, e)
+    B = np.add.reduceat(per_B, starts, axis=0)
+    C = np.add.reduceat(per_C, starts, axis=0)
+    g_e = np.add.reduceat(per_g, starts, axis=0)
+    return A, B, C, g_i, g_e
+
+
+def _solve(A, B, C, g_i, g_e, lam):
+    """Damped step (Marquardt: λ·diag) via the Schur complement on the intrinsics."""
+    m = A.shape[0]
+    Ad = A + lam * np.diag(np.diag(A))
+    idx = np.arange(6)
+    Cd = C.copy()
+    Cd[:, idx, idx] *= 1.0 + lam
+    Cinv = np.linalg.inv(Cd)
+    CinvBt = np.einsum("vij,vkj->vik", Cinv, B)  # C⁻¹ Bᵀ  (V, 6, m)
+    Cinv_g = np.einsum("vij,vj->vi", Cinv, g_e)
+    if m:
+        S = Ad - np.einsum("vik,vkj->ij", B, CinvBt)
+        rhs = -g_i + np.einsum("vik,vk->i", B, Cinv_g)
+        d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+        di = np.linalg.solve(S / np.outer(d, d), rhs / d) / d
+    else:
+        di = np.zeros(0)
+    de = -Cinv_g - np.einsum("vij,j->vi", CinvBt, di)
+    return di, de
+
+
+def refine(
+    views: Sequence[ViewData],
+    sensor: Sensor,
+    params0: np.ndarray,
+    poses0: Sequence[tuple[np.ndarray, np.ndarray]],
+    fixed: set[str] | frozenset[str] = frozenset(),
+    offset_fn: OffsetFn | None = None,
+    max_iter: int = 200,
+    ftol: float = 1e-15,
+    xtol: float = 1e-12,
+) -> LMResult:
+    """Levenberg–Marquardt on eq 10 over the free intrinsics and every view's pose.
+
+    Parameters
+    ----------
+    views : observations per view
+    sensor : D_u, D_v
+    params0 : (9,) initial intrinsics (``PARAM_NAMES`` order); fixed ones keep these values
+    poses0 : per view (rvec (3,), t (3,))
+    fixed : names of intrinsics held constant
+    offset_fn : optional ``f(view_index, params, rvec, t) -> (N, 2)`` pixel offsets added to
+        the projection (step 3's joint mode); differentiated numerically
+    """
+    unknown = set(fixed) - set(PARAM_NAMES)
+    if unknown:
+        raise ValueError(f"unknown parameter(s) {sorted(unknown)}")
+    free_idx = [i for i, n in enumerate(PARAM_NAMES) if n not in fixed]
+    params = np.asarray(params0, dtype=float).copy()
+    poses = [(np.asarray(r, float).copy(), np.asarray(t, float).copy()) for r, t in poses0]
+    obs = np.concatenate([v.image for v in views])
+    counts = np.array([v.n for v in views])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    n_pts = int(counts.sum())
+    n_par = len(free_idx) + 6 * len(views)
+    dof = 2 * n_pts - n_par
+    if dof <= 0:
+        raise ValueError(f"{2 * n_pts} observations cannot determine {n_par} parameters")
+
+    def evaluate(p, ps, want_jac):
+        pred, j_i, j_e, z = _batched_model(views, p, ps, sensor, free_idx, want_jac)
+        if offset_fn is not None:
+            o, oi, oe = _offsets(views, p, ps, offset_fn, free_idx, want_jac)
+            pred = pred + o
+            if want_jac:
+                j_i = j_i + oi
+                j_e = j_e + oe
+        return pred - obs, j_i, j_e, z
+
+    e, j_i, j_e, z = evaluate(params, poses, True)
+    if np.any(z <= 0):
+        raise ValueError("initial estimate puts target points behind the camera")
+    cost = float(np.sum(e * e))
+    lam = 1e-3
+    converged = False
+    message = "maximum number of iterations reached"
+    it = 0
+    for it in range(1, max_iter + 1):
+        A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+        improved = False
+        for _ in range(30):
+            try:
+                di, de = _solve(A, B, C, g_i, g_e, lam)
+            except np.linalg.LinAlgError:
+                lam *= 10.0
+                continue
+            p_new = params.copy()
+            p_new[free_idx] += di
+            ps_new = [(r + de[k, :3], t + de[k, 3:]) for k, (r, t) in enumerate(poses)]
+            e_new, _, _, z_new = evaluate(p_new, ps_new, False)
+            if np.all(z_new > 0) and np.all(np.isfinite(e_new)):
+                cost_new = float(np.sum(e_new * e_new))
+                if cost_new <= cost:
+                    improved = True
+                    break
+            lam *= 10.0
+        if not improved:
+            converged = True
+            message = "no further decrease of the cost (converged to rounding)"
+            break
+        step = np.concatenate([di, de.ravel()])
+        ref = np.concatenate([params[free_idx], np.concatenate([np.concatenate(p) for p in poses])])
+        rel_step = np.linalg.norm(step) / (np.linalg.norm(ref) + 1e-12)
+        decrease = (cost - cost_new) / max(cost, 1e-300)
+        params, poses = p_new, ps_new
+        cost = cost_new
+        e, j_i, j_e, z = evaluate(params, poses, True)
+        lam = max(lam / 10.0, 1e-12)
+        if decrease < ftol or rel_step < xtol or cost == 0.0:
+            converged = True
+            message = "converged: relative decrease of the cost below tolerance" if decrease < ftol else (
+                "converged: relative step below tolerance")
+            break
+
+    # covariance from the undamped normal equations
+    A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+    sigma2 = cost / dof
+    m = len(free_idx)
+    std = np.full(N_INTRINSICS, np.nan)
+    cov = np.zeros((N_INTRINSICS, N_INTRINSICS))
+    pose_std: list[np.ndarray] = []
+    correlations: list[tuple[str, str, float]] = []
+    condition = float("nan")
+    try:
+        Cinv = np.linalg.inv(C)
+        CinvBt = np.einsum("vij,vkj->vik", Cinv, B)
+        if m:
+            S = A - np.einsum("vik,vkj->ij", B, CinvBt)
+            d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+            Sn = S / np.outer(d, d)
+            condition = float(np.linalg.cond(Sn))
+            Sinv = np.linalg.inv(Sn) / np.outer(d, d)
+            cov_free = sigma2 * Sinv
+            cov[np.ix_(free_idx, free_idx)] = cov_free
+            std[free_idx] = np.sqrt(np.maximum(np.diag(cov_free), 0.0))
+            sd = np.sqrt(np.maximum(np.diag(cov_free), 1e-300))
+            corr = cov_free / np.outer(sd, sd)
+            for a in range(m):
+                for b in range(a + 1, m):
+                    if abs(corr[a, b]) > 0.99:
+                        correlations.append((PARAM_NAMES[free_idx[a]], PARAM_NAMES[free_idx[b]], float(corr[a, b])))
+        else:
+            Sinv = np.zeros((0, 0))
+        for k in range(len(views)):
+            Ck = Cinv[k] + (CinvBt[k] @ Sinv @ CinvBt[k].T if m else 0.0)
+            pose_std.append(np.sqrt(np.maximum(np.diag(sigma2 * Ck), 0.0)))
+    except np.linalg.LinAlgError:
+        pose_std = [np.full(6, np.nan) for _ in views]
+        condition = float("inf")
+    res = -e.reshape(-1, 2)
+    residuals = [res[s : s + c] for s, c in zip(starts, counts)]
+    rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
+    return LMResult(
+        params=params,
+        poses=poses,
+        std=std,
+        cov=cov,
+        pose_std=pose_std,
+        residuals=residuals,
+        rms_px=rms,
+        sigma0_px=float(np.sqrt(sigma2)),
+        iterations=it,
+        converged=converged,
+        message=message,
+        free=[PARAM_NAMES[i] for i in free_idx],
+        correlations=correlations,
+        condition=condition,
+        dof=dof,
+    )
+
+
+def fixed_set(radial_terms: int = 2, fix: Sequence[str] = ()) -> set[str]:
+    """Parameters held fixed: those in ``fix`` and the radial terms beyond ``radial_terms`` (1–3)."""
+    if radial_terms not in (1, 2, 3):
+        raise ValueError("radial_terms must be 1, 2 or 3")
+    return set(fix) | {f"k{k}" for k in range(radial_terms + 1, 4)}
+
+
+@dataclass
+class Calibration:
+    """Steps 1 and 2 together: the linear start and the converged estimate."""
+
+    initial_params: np.ndarray
+    initial_poses: list[tuple[np.ndarray, np.ndarray]]
+    init_report: dict
+    result: LMResult
+
+
+def calibrate(
+    views: Sequence[ViewData],
+    sensor: Sensor,
+    fixed: set[str] | frozenset[str] = frozenset(),
+    fixed_values: dict[str, float] | None = None,
+    max_iter: int = 200,
+) -> Calibration:
+    """Step 1 (DLT / homographies) then step 2 (LM). Distortion starts at zero.
+
+    ``fixed_values`` gives values for fixed parameters (others keep their step-1 value, or 0
+    for distortion terms). Raises :class:`heikkila_cli.model.dlt.DegenerateError` when the
+    data cannot support a calibration.
+    """
+    from heikkila_cli.model.dlt import initialise
+
+    fixed_values = dict(fixed_values or {})
+    params0, poses0, report = initialise(
+        [v.object for v in views], [v.image for v in views], sensor,
+        {k: v for k, v in fixed_values.items() if k in ("s_u", "f", "u0", "v0")},
+    )
+    for name, value in fixed_values.items():
+        params0[IDX[name]] = value
+    result = refine(views, sensor, params0, poses0, fixed=fixed, max_iter=max_iter)
+    return Calibration(params0, poses0, report, result)
