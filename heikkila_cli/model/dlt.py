@@ -38,7 +38,7 @@ def point_set_shape(points: np.ndarray) -> PointSetShape:
     X = np.asarray(points, dtype=float)
     origin = X.mean(axis=0)
     centred = X - origin
-    _, s, vt = np.linalg.svd(centred, full_matrices=True)
+    _, s, vt = np.linalg.svd(centred, full_matrices=len(X) < 3)
     s = np.concatenate([s, np.zeros(3 - len(s))])
     if s[0] <= 0:
         return PointSetShape(0, origin, np.eye(3))
@@ -139,25 +139,22 @@ def decompose_dlt(A: np.ndarray, sensor: Sensor) -> tuple[np.ndarray, np.ndarray
 
 
 def homography(plane_xy: np.ndarray, image_points: np.ndarray) -> np.ndarray:
-    """Least-squares homography (normalised DLT) mapping plane (x, y) to pixels. (3, 3)."""
-    xy = np.asarray(plane_xy, dtype=float)
-    uv = np.asarray(image_points, dtype=float)
+    """Least-squares homography mapping plane (x, y) to pixels, (3, 3) with H[2, 2] = 1.
+
+    OpenCV's ``findHomography`` (method 0: normalised DLT refined by Levenberg–Marquardt on
+    the reprojection error) does the work.
+    """
+    import cv2
+
+    xy = np.asarray(plane_xy, dtype=np.float64)
+    uv = np.asarray(image_points, dtype=np.float64)
     n = xy.shape[0]
     if n < 4:
         raise DegenerateError(f"a homography needs at least 4 points, got {n}")
-    Tx, Tu = _normalisation(xy), _normalisation(uv)
-    p = (np.hstack([xy, np.ones((n, 1))]) @ Tx.T)
-    q = (np.hstack([uv, np.ones((n, 1))]) @ Tu.T)
-    L = np.zeros((2 * n, 9))
-    L[0::2, 0:3] = p
-    L[0::2, 6:9] = -q[:, :1] * p
-    L[1::2, 3:6] = p
-    L[1::2, 6:9] = -q[:, 1:2] * p
-    _, s, vt = np.linalg.svd(L)
-    if s[-2] <= 1e-12 * s[0]:
+    H, _ = cv2.findHomography(xy.reshape(-1, 1, 2), uv.reshape(-1, 1, 2), 0)
+    if H is None or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-300:
         raise DegenerateError("the points do not determine a homography (collinear?)")
-    H = np.linalg.solve(Tu, vt[-1].reshape(3, 3) @ Tx)
-    return H / H[2, 2] if abs(H[2, 2]) > 1e-300 else H
+    return H / H[2, 2]
 
 
 def planar_focal_lengths(homographies: list[np.ndarray], u0: float, v0: float) -> tuple[float, float]:
@@ -204,6 +201,11 @@ def pose_from_homography(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.n
     return R, t
 
 
+def _plane_homography(X, uv, shape: PointSetShape) -> np.ndarray:
+    """Homography of a coplanar view, with the target points expressed in their plane's frame."""
+    return homography((X - shape.origin) @ shape.basis[:, :2], uv)
+
+
 def camera_matrix(params: np.ndarray, sensor: Sensor) -> np.ndarray:
     """Pinhole K in pixels (fx = f·D_u·s_u, fy = f·D_v) from an intrinsic vector."""
     f, s_u = params[IDX["f"]], params[IDX["s_u"]]
@@ -244,6 +246,7 @@ def initialise(
     report: dict = {"spatial_views": len(spatial), "planar_views": len(planar)}
     params = np.zeros(N_INTRINSICS)
     dlt_results = {}
+    homographies: dict[int, np.ndarray] = {}
     for i in spatial:
         if len(views_object[i]) < 6:
             raise DegenerateError(f"view {i}: a 3-D view needs at least 6 points, got {len(views_object[i])}")
@@ -261,7 +264,7 @@ def initialise(
             )
         u0 = fixed_values.get("u0", (sensor.width - 1) / 2.0)
         v0 = fixed_values.get("v0", (sensor.height - 1) / 2.0)
-        Hs = [homography((views_object[i] - shapes[i].origin) @ shapes[i].basis[:, :2], views_image[i]) for i in planar]
+        Hs = [homographies.setdefault(i, _plane_homography(views_object[i], views_image[i], shapes[i])) for i in planar]
         try:
             fx, fy = planar_focal_lengths(Hs, u0, v0)
             report["method"] = "homographies"
@@ -292,7 +295,7 @@ def initialise(
             R = u @ vt
             t = G[:, 3]
         else:
-            H = homography((X - s.origin) @ s.basis[:, :2], uv)
+            H = homographies[i] if i in homographies else _plane_homography(X, uv, s)
             Rp, tp = pose_from_homography(H, K)
             R, t = pose_in_target_frame(Rp, tp, s)
         poses.append((rvec_from_matrix(R), t))

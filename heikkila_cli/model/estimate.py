@@ -20,7 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, distort, distort_jacobian
-from heikkila_cli.model.rotation import matrix_from_rvec, rvec_derivatives
+from heikkila_cli.model.rotation import left_jacobians, matrices_from_rvecs
 
 OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -66,12 +66,13 @@ def _batched_model(views, params, poses, sensor, free_idx, want_jac=True):
     point's own pose (rvec, t).
     """
     counts = np.array([v.n for v in views])
-    Rs = np.stack([matrix_from_rvec(p[0]) for p in poses])
+    W = np.stack([np.asarray(p[0], float) for p in poses])
+    Rs = matrices_from_rvecs(W)
     ts = np.stack([np.asarray(p[1], float) for p in poses])
     view_of = np.repeat(np.arange(len(views)), counts)
     X = np.concatenate([v.object for v in views])
     R = Rs[view_of]
-    xc = np.einsum("nij,nj->ni", R, X) + ts[view_of]
+    xc = (R @ X[:, :, None])[:, :, 0] + ts[view_of]
     x, y, z = xc[:, 0], xc[:, 1], xc[:, 2]
     s_u, f = params[IDX["s_u"]], params[IDX["f"]]
     Du, Dv = sensor.Du, sensor.Dv
@@ -86,7 +87,9 @@ def _batched_model(views, params, poses, sensor, free_idx, want_jac=True):
     jd = distort_jacobian(ut, vt, params)
     full = np.zeros((n, 2, N_INTRINSICS))
     full[:, 0, IDX["s_u"]] = Du * ud
-    full[:, :, IDX["f"]] = scale * np.einsum("nij,nj->ni", jd, np.stack([x / z, y / z], axis=1))
+    xz, yz = x / z, y / z
+    full[:, 0, IDX["f"]] = scale[0] * (jd[:, 0, 0] * xz + jd[:, 0, 1] * yz)
+    full[:, 1, IDX["f"]] = scale[1] * (jd[:, 1, 0] * xz + jd[:, 1, 1] * yz)
     full[:, 0, IDX["u0"]] = 1.0
     full[:, 1, IDX["v0"]] = 1.0
     for name, power in (("k1", r2), ("k2", r2 * r2), ("k3", r2 * r2 * r2)):
@@ -102,11 +105,13 @@ def _batched_model(views, params, poses, sensor, free_idx, want_jac=True):
     j_proj[:, 0, 2] = -ut / z
     j_proj[:, 1, 1] = f / z
     j_proj[:, 1, 2] = -vt / z
-    j_cam = scale[None, :, None] * np.einsum("nij,njk->nik", jd, j_proj)
-    dR = np.stack([rvec_derivatives(p[0]) for p in poses])[view_of]  # (n, 3, 3, 3)
-    dxc = np.einsum("niab,nb->nai", dR, X)
+    j_cam = scale[None, :, None] * (jd @ j_proj)
+    # ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian of SO(3)
+    Jl = left_jacobians(W)[view_of]  # (n, 3, 3)
+    rx = xc - ts[view_of]
+    dxc = np.stack([np.cross(Jl[:, :, i], rx) for i in range(3)], axis=2)  # (n, 3, 3): column i
     j_e = np.empty((n, 2, 6))
-    j_e[:, :, :3] = np.einsum("nij,njk->nik", j_cam, dxc)
+    j_e[:, :, :3] = j_cam @ dxc
     j_e[:, :, 3:] = j_cam
     return pred, j_i, j_e, z
 
@@ -142,15 +147,27 @@ def _offsets(views, params, poses, offset_fn, free_idx, want_jac):
 
 
 def _normal_equations(e, j_i, j_e, starts):
-    """Blocks of JᵀJ and Jᵀe: A (m, m), B (V, m, 6), C (V, 6, 6), g_i (m,), g_e (V, 6)."""
-    A = np.einsum("nki,nkj->ij", j_i, j_i)
-    g_i = np.einsum("nki,nk->i", j_i, e)
-    per_B = np.einsum("nki,nkj->nij", j_i, j_e)
-    per_C = np.einsum("nki,nkj->nij", j_e, j_e)
-    per_g = np.einsum("nki,nk->ni", j_e, e)
-    B = np.add.reduceat(per_B, starts, axis=0)
-    C = np.add.reduceat(per_C, starts, axis=0)
-    g_e = np.add.reduceat(per_g, starts, axis=0)
+    """Blocks of JᵀJ and Jᵀe: A (m, m), B (V, m, 6), C (V, 6, 6), g_i (m,), g_e (V, 6).
+
+    One Gram matrix [J_i J_e e]ᵀ[J_i J_e e] per view (a BLAS call each).
+    """
+    m = j_i.shape[2]
+    full = np.concatenate([j_i, j_e, e[:, :, None]], axis=2)  # (n, 2, m + 7)
+    ends = list(starts[1:]) + [len(e)]
+    V = len(starts)
+    A = np.zeros((m, m))
+    g_i = np.zeros(m)
+    B = np.empty((V, m, 6))
+    C = np.empty((V, 6, 6))
+    g_e = np.empty((V, 6))
+    for v, (a, b) in enumerate(zip(starts, ends)):
+        blk = full[a:b].reshape(-1, m + 7)
+        G = blk.T @ blk
+        A += G[:m, :m]
+        g_i += G[:m, m + 6]
+        B[v] = G[:m, m : m + 6]
+        C[v] = G[m : m + 6, m : m + 6]
+        g_e[v] = G[m : m + 6, m + 6]
     return A, B, C, g_i, g_e
 
 

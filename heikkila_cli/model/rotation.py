@@ -90,3 +90,41 @@ def rvec_derivatives(rvec: np.ndarray) -> np.ndarray:
     for i in range(3):
         out[i] = (w[i] * wx + skew(np.cross(w, (eye - r)[:, i]))) @ r / theta2
     return out
+
+
+def _skew_batch(w: np.ndarray) -> np.ndarray:
+    """[w]× for each row of w (V, 3) → (V, 3, 3)."""
+    out = np.zeros(w.shape[:-1] + (3, 3))
+    out[..., 0, 1], out[..., 0, 2] = -w[..., 2], w[..., 1]
+    out[..., 1, 0], out[..., 1, 2] = w[..., 2], -w[..., 0]
+    out[..., 2, 0], out[..., 2, 1] = -w[..., 1], w[..., 0]
+    return out
+
+
+def matrices_from_rvecs(rvecs: np.ndarray) -> np.ndarray:
+    """Rotation matrices (V, 3, 3) of rotation vectors (V, 3); vectorised Rodrigues."""
+    w = np.asarray(rvecs, dtype=float).reshape(-1, 3)
+    theta2 = np.sum(w * w, axis=1)
+    theta = np.sqrt(theta2)
+    small = theta < 1e-8
+    safe = np.where(small, 1.0, theta)
+    a = np.where(small, 1.0, np.sin(safe) / safe)
+    b = np.where(small, 0.5, (1.0 - np.cos(safe)) / np.where(small, 1.0, theta2))
+    k = _skew_batch(w)
+    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)
+
+
+def left_jacobians(rvecs: np.ndarray) -> np.ndarray:
+    """Left Jacobians J_l(w) of SO(3) for rotation vectors (V, 3) → (V, 3, 3).
+
+    ∂R/∂w_i = [J_l·e_i]× R, so ∂(R·X)/∂w_i = (J_l·e_i) × (R·X): a cross product per point
+    instead of a 3×3×3 tensor. J_l = I + (1 − cos θ)/θ²·[w]× + (θ − sin θ)/θ³·[w]×².
+    """
+    w = np.asarray(rvecs, dtype=float).reshape(-1, 3)
+    theta = np.linalg.norm(w, axis=1)
+    small = theta < 1e-5
+    t = np.where(small, 1.0, theta)
+    a = np.where(small, 0.5 - theta**2 / 24.0, (1.0 - np.cos(t)) / t**2)
+    b = np.where(small, 1.0 / 6.0 - theta**2 / 120.0, (t - np.sin(t)) / t**3)
+    k = _skew_batch(w)
+    return np.eye(3) + a[:, None, None] * k + b[:, None, None] * (k @ k)

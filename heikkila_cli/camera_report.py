@@ -1,0 +1,91 @@
+"""Assembling a camera artefact from an estimate: residual statistics, solver report.
+
+Pure data: no I/O. Used by ``calibrate`` and ``correct-bias``.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable, Sequence
+
+import numpy as np
+
+from heikkila_cli.artefacts import camera_to_dict
+from heikkila_cli.model.camera import PARAM_NAMES, Sensor
+from heikkila_cli.model.estimate import LMResult, ViewData
+
+
+def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarray], worst: int = 10) -> dict:
+    """``rms_px`` (√ mean |r|², as cv2.calibrateCamera), ``std_px`` [x, y], ``max_px``, per view,
+    the worst points, and every point's residual."""
+    allr = np.concatenate(residuals)
+    norms = np.linalg.norm(allr, axis=1)
+    per_view = []
+    points = []
+    for v, r in zip(views, residuals):
+        nv = np.linalg.norm(r, axis=1)
+        per_view.append(
+            {
+                "view": v.name,
+                "n_points": int(v.n),
+                "rms_px": float(np.sqrt(np.mean(nv**2))),
+                "max_px": float(nv.max()),
+            }
+        )
+        for i in range(v.n):
+            points.append({"view": v.name, "id": int(v.ids[i]), "residual": r[i]})
+    order = np.argsort(-norms, kind="stable")[:worst]
+    return {
+        "n_points": int(len(allr)),
+        "rms_px": float(np.sqrt(np.mean(norms**2))),
+        "std_px": np.std(allr, axis=0, ddof=0),
+        "max_px": float(norms.max()),
+        "per_view": per_view,
+        "worst": [
+            {"view": points[i]["view"], "id": points[i]["id"], "residual_px": float(norms[i])} for i in order
+        ],
+        "points": points,
+    }
+
+
+def solver_report(result: LMResult) -> dict:
+    return {
+        "method": "levenberg-marquardt (block Schur complement)",
+        "iterations": result.iterations,
+        "converged": result.converged,
+        "message": result.message,
+        "sigma0_px": result.sigma0_px,
+        "dof": result.dof,
+        "free_parameters": [("f_mm" if n == "f" else n) for n in result.free],
+        "condition_number": result.condition,
+        "high_correlations": [
+            {"a": ("f_mm" if a == "f" else a), "b": ("f_mm" if b == "f" else b), "r": r}
+            for a, b, r in result.correlations
+        ],
+    }
+
+
+def build_camera_artefact(
+    sensor: Sensor,
+    views: Sequence[ViewData],
+    result: LMResult,
+    *,
+    steps: Iterable[str],
+    inputs: Iterable[dict] = (),
+    model: dict | None = None,
+    **sections,
+) -> dict:
+    fixed = [n for n in PARAM_NAMES if n not in result.free]
+    return camera_to_dict(
+        sensor,
+        result.params,
+        std=result.std,
+        poses=[(v.name, r, t) for v, (r, t) in zip(views, result.poses)],
+        pose_std=result.pose_std,
+        fixed=fixed,
+        steps=steps,
+        inputs=inputs,
+        model=model or {},
+        residuals=residual_statistics(views, result.residuals),
+        solver=solver_report(result),
+        **sections,
+    )

@@ -1,0 +1,104 @@
+"""``heikkila calibrate``: steps 1–2 (DLT initialisation, Levenberg–Marquardt)."""
+
+from __future__ import annotations
+
+import click
+
+from heikkila_cli.cli.options import check_output_path, output_option, quiet_option, stderr_console
+
+_ALIASES = {"f_mm": "f", "f": "f", "s_u": "s_u", "su": "s_u", "u0": "u0", "v0": "v0", "k1": "k1", "k2": "k2", "k3": "k3", "p1": "p1", "p2": "p2"}
+
+
+def parse_fix(items) -> dict[str, float | None]:
+    """``--fix s_u=1 --fix p1,p2`` → {"s_u": 1.0, "p1": None, "p2": None} (None: keep initial)."""
+    from heikkila_cli.errors import InputError
+
+    out: dict[str, float | None] = {}
+    for item in items:
+        for part in item.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            name, _, value = part.partition("=")
+            key = _ALIASES.get(name.strip())
+            if key is None:
+                raise InputError(f"--fix: unknown parameter {name.strip()!r} (one of s_u, f, u0, v0, k1, k2, k3, p1, p2)")
+            if value:
+                try:
+                    v = float(value)
+                except ValueError:
+                    raise InputError(f"--fix: {name}: not a number: {value!r}") from None
+                if v != v or v in (float("inf"), float("-inf")):
+                    raise InputError(f"--fix: {name}: not a finite number")
+                out[key] = v
+            else:
+                out[key] = None
+    return out
+
+
+@click.command(
+    "calibrate",
+    epilog="""\b
+Examples:
+  heikkila calibrate obs.json -o camera.json
+  heikkila calibrate obs.json --fix s_u=1 --fix p1,p2 -o camera.yaml
+  heikkila calibrate obs.json --radial-terms 3 -o - | jq .intrinsics
+""",
+)
+@click.argument("observations", metavar="OBSERVATIONS")
+@output_option
+@click.option("--fix", "fix", multiple=True, metavar="NAME[=VALUE][,…]", help="Hold parameters fixed: at VALUE, or at the step-1 value (0 for distortion). Repeatable.")
+@click.option("--radial-terms", type=click.IntRange(1, 3), default=2, show_default=True, help="Radial coefficients k1…k3 (the paper uses 2; k3 is our extension).")
+@click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True, help="Levenberg–Marquardt iteration limit.")
+@quiet_option
+def command(observations, output, fix, radial_terms, max_iter, quiet):
+    """Estimate the camera from observations: step 1 (DLT for 3-D targets, homographies for
+    coplanar ones) gives the start, step 2 (Levenberg–Marquardt on eq 10 over all intrinsics
+    and every view's pose) the estimate, with one-σ uncertainties from the covariance.
+
+    A 3-D target calibrates from a single view; a coplanar one needs several views at
+    different tilts. Views that failed detection are skipped. A summary goes to stderr.
+    """
+    from heikkila_cli.artefacts import input_record, load_observations, write_artefact
+    from heikkila_cli.camera_report import build_camera_artefact
+    from heikkila_cli.cli.summary import print_camera_summary
+    from heikkila_cli.errors import ComputationError, InputError
+    from heikkila_cli.model.dlt import DegenerateError
+    from heikkila_cli.model.estimate import ViewData, calibrate, fixed_set
+
+    check_output_path(output)
+    fixes = parse_fix(fix)
+    obs = load_observations(observations)
+    views = [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in obs.good_views]
+    if not views:
+        raise InputError("no view with observations (all views failed detection or are empty)", observations)
+    fixed = fixed_set(radial_terms, fixes.keys())
+    values = {k: v for k, v in fixes.items() if v is not None}
+    try:
+        cal = calibrate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter)
+    except DegenerateError as exc:
+        raise InputError(str(exc), observations) from None
+    except ValueError as exc:
+        raise ComputationError(f"calibration failed: {exc}", observations) from None
+    res = cal.result
+    if not res.converged:
+        raise ComputationError(f"Levenberg–Marquardt did not converge in {res.iterations} iterations; try --max-iter", observations)
+    art = build_camera_artefact(
+        obs.sensor,
+        views,
+        res,
+        steps=["dlt", "lm"],
+        inputs=[input_record(observations)] if observations != "-" else [],
+        model={"radial_terms": radial_terms, "tangential": not {"p1", "p2"} <= fixed},
+        initialisation={"method": cal.init_report.get("method"), "intrinsics": _intr(cal.initial_params)},
+        target=obs.target,
+        skipped_views=[{"view": v.name, "reason": v.reason} for v in obs.views if not v.ok],
+    )
+    write_artefact(output, art)
+    print_camera_summary(stderr_console(quiet), art)
+
+
+def _intr(vec):
+    from heikkila_cli.artefacts import intrinsics_to_dict
+
+    return intrinsics_to_dict(vec)

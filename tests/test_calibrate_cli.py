@@ -1,0 +1,177 @@
+"""`heikkila import-points` and `heikkila calibrate` as a user runs them."""
+
+import json
+import os
+
+import numpy as np
+import pytest
+from cli_util import REPO, assert_clean_failure, run_cli, snapshot
+from synthetic import SONY, TABLE1, cube_view, planar_views, write_table
+
+CAMERA = os.path.join(REPO, "configs", "cameras", "sony.yaml")
+
+
+@pytest.fixture()
+def cube_obs(tmp_path):
+    view, _ = cube_view(TABLE1, noise=0.02, seed=5)
+    table = tmp_path / "cube.txt"
+    write_table(table, view)
+    obs = tmp_path / "obs.json"
+    p = run_cli("import-points", "--camera", CAMERA, "--dot-radius", 5, table, "-o", obs)
+    assert p.returncode == 0, p.stderr
+    return obs
+
+
+def test_import_and_calibrate_single_cube_view(tmp_path, cube_obs):
+    data = json.loads(cube_obs.read_text())
+    assert data["kind"] == "heikkila/observations" and data["target"]["dot_radius_mm"] == 5.0
+    assert len(data["views"][0]["points"]) == 192 and "normal" in data["views"][0]["points"][0]
+    out = tmp_path / "camera.json"
+    p = run_cli("calibrate", cube_obs, "-o", out)
+    assert p.returncode == 0, p.stderr
+    cam = json.loads(out.read_text())
+    assert cam["kind"] == "heikkila/camera" and cam["steps"] == ["dlt", "lm"]
+    f, sf = cam["intrinsics"]["f_mm"], cam["std"]["f_mm"]
+    assert abs(f - TABLE1[1]) < 4 * sf
+    assert cam["residuals"]["rms_px"] < 0.03 and len(cam["residuals"]["points"]) == 192
+    assert "RMS" in p.stderr and p.stdout == ""
+
+
+def test_calibrate_is_byte_identical_across_runs(tmp_path, cube_obs):
+    a, b = tmp_path / "a.json", tmp_path / "b.yaml"
+    assert run_cli("calibrate", cube_obs, "-o", a, "-q").returncode == 0
+    assert run_cli("calibrate", cube_obs, "-o", tmp_path / "a2.json", "-q").returncode == 0
+    assert a.read_bytes() == (tmp_path / "a2.json").read_bytes()
+    assert run_cli("calibrate", cube_obs, "-o", b, "-q").returncode == 0
+    import yaml
+
+    assert yaml.safe_load(b.read_text())["intrinsics"] == json.loads(a.read_text())["intrinsics"]
+
+
+def test_fix_options(tmp_path):
+    views, _ = planar_views(TABLE1, n_views=6, noise=0.02)
+    tables = []
+    for v in views:
+        t = tmp_path / f"{v.name}.csv"
+        with open(t, "w") as fh:
+            fh.write("X,Y,Z,u,v\n")
+            for o, i in zip(v.object, v.image):
+                fh.write(",".join(repr(float(x)) for x in [*o, *i]) + "\n")
+        tables.append(t)
+    obs = tmp_path / "obs.yaml"
+    assert run_cli("import-points", "--camera", CAMERA, *tables, "-o", obs).returncode == 0
+    out = tmp_path / "cam.json"
+    p = run_cli("calibrate", obs, "--fix", "s_u=1.0039", "--fix", "p1,p2", "--radial-terms", "1", "-o", out)
+    assert p.returncode == 0, p.stderr
+    cam = json.loads(out.read_text())
+    assert cam["intrinsics"]["s_u"] == 1.0039 and cam["intrinsics"]["p1"] == 0.0 and cam["intrinsics"]["k2"] == 0.0
+    assert set(cam["fixed"]) == {"s_u", "k2", "k3", "p1", "p2"}
+    assert cam["std"]["s_u"] is None and cam["std"]["k1"] > 0
+
+
+def test_origin_one_shifts_pixels(tmp_path):
+    view, _ = cube_view(TABLE1)
+    shifted = type(view)(view.name, view.ids, view.object, view.image + 1.0, view.normal)
+    write_table(tmp_path / "m.txt", shifted)
+    obs = tmp_path / "o.json"
+    assert run_cli("import-points", "--camera", CAMERA, "--origin", "1", tmp_path / "m.txt", "-o", obs).returncode == 0
+    pts = json.loads(obs.read_text())["views"][0]["points"]
+    assert np.allclose([p["image"] for p in pts], view.image, atol=1e-9)
+
+
+def _table(tmp_path, text, name="t.txt"):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+@pytest.mark.parametrize(
+    "text,fragment",
+    [
+        ("1 2 3 4 5\n1 2 x 4 5\n", "line 2: not a number"),
+        ("1 2 3 4 5\n1 2 3 4\n", "line 2: expected 5 columns"),
+        ("1 2 3 4 5\n1 2 nan 4 5\n", "line 2: NaN or infinite"),
+        ("1 2 3 4 5\n1 2 3 inf 5\n", "line 2: NaN or infinite"),
+        ("# only a comment\n", "no data rows"),
+        ("1 2 3 4 5 0 0 0\n", "zero normal"),
+    ],
+)
+def test_malformed_tables(tmp_path, text, fragment):
+    t = _table(tmp_path, text)
+    out = tmp_path / "o.json"
+    p = run_cli("import-points", "--camera", CAMERA, t, "-o", out)
+    assert_clean_failure(p, 2, str(t), fragment)
+    assert not out.exists()
+
+
+def _obs_from_views(tmp_path, views, name="obs.json"):
+    tables = []
+    for v in views:
+        t = tmp_path / f"{v.name}.txt"
+        write_table(t, v)
+        tables.append(t)
+    obs = tmp_path / name
+    p = run_cli("import-points", "--camera", CAMERA, *tables, "-o", obs)
+    assert p.returncode == 0, p.stderr
+    return obs
+
+
+def test_degenerate_data_exit_2_and_nothing_written(tmp_path):
+    out = tmp_path / "cam.json"
+    out.write_text("precious")
+    # a single coplanar view
+    views, _ = planar_views(TABLE1, n_views=1)
+    obs = _obs_from_views(tmp_path, views, "single.json")
+    before = snapshot(tmp_path)
+    assert_clean_failure(run_cli("calibrate", obs, "-o", out), 2, "single view of a coplanar target")
+    # a 3-D view with 5 points
+    cube, _ = cube_view()
+    few = type(cube)("few", cube.ids[:5], cube.object[[0, 1, 2, 60, 100]], cube.image[[0, 1, 2, 60, 100]], None)
+    obs5 = _obs_from_views(tmp_path, [few], "few.json")
+    assert_clean_failure(run_cli("calibrate", obs5, "-o", out), 2, "at least 6 points")
+    # collinear
+    line = type(cube)("line", np.arange(8), np.c_[np.arange(8.0) * 10, np.zeros(8), np.zeros(8)], np.c_[np.arange(8.0) * 30, np.arange(8.0)], None)
+    obsl = _obs_from_views(tmp_path, [line], "line.json")
+    assert_clean_failure(run_cli("calibrate", obsl, "-o", out), 2, "collinear")
+    assert out.read_text() == "precious"
+    after = snapshot(tmp_path)
+    assert {k: v for k, v in after.items() if k in before} == before
+
+
+def test_bad_artefacts(tmp_path, cube_obs):
+    out = tmp_path / "cam.json"
+    data = json.loads(cube_obs.read_text())
+    cases = []
+    d = dict(data, kind="heikkila/camera")
+    cases.append((d, "wrong kind 'heikkila/camera'"))
+    d = dict(data, schema_version=99)
+    cases.append((d, "schema_version 99 is newer"))
+    d = json.loads(json.dumps(data))
+    del d["camera"]["image_size"]
+    cases.append((d, "camera.image_size: missing"))
+    d = json.loads(json.dumps(data))
+    d["views"][0]["points"][1]["id"] = d["views"][0]["points"][0]["id"]
+    cases.append((d, "duplicate point id"))
+    d = json.loads(json.dumps(data))
+    d["views"][0]["points"][3]["image"] = ["a", 2]
+    cases.append((d, "expected a number"))
+    for i, (d, frag) in enumerate(cases):
+        bad = tmp_path / f"bad{i}.json"
+        bad.write_text(json.dumps(d))
+        assert_clean_failure(run_cli("calibrate", bad, "-o", out), 2, str(bad), frag)
+    nan = tmp_path / "nan.json"
+    nan.write_text(cube_obs.read_text().replace('"image": [', '"image": [NaN, ', 1))
+    assert_clean_failure(run_cli("calibrate", nan, "-o", out), 2, str(nan))
+    assert_clean_failure(run_cli("calibrate", tmp_path / "missing.json", "-o", out), 2, "missing.json", "no such file")
+    assert_clean_failure(run_cli("calibrate", tmp_path, "-o", out), 2, "is a directory")
+    assert_clean_failure(run_cli("calibrate", cube_obs, "-o", tmp_path / "nodir" / "c.json"), 2, "output directory does not exist")
+    assert not out.exists()
+
+
+def test_help_and_version():
+    p = run_cli("--help")
+    assert p.returncode == 0 and "calibrate" in p.stdout and "import-points" in p.stdout
+    p = run_cli("calibrate", "--help")
+    assert p.returncode == 0 and "Examples" in p.stdout
+    p = run_cli("--version")
+    assert p.returncode == 0 and "heikkila" in p.stdout
