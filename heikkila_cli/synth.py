@@ -28,6 +28,10 @@ Ground truth per dot
 * ``undistorted_projected_centre_px``: C through the pinhole model (eqs 1–3, 6 without 4–5);
 * ``centroid_px`` and ``area_px``: area centroid and area of the dot's distorted image,
   from the renderer's own coverage (first moment over the sub-cells, before blur or noise);
+* ``pixel_centroid_px``: the coverage-weighted mean of the pixel centres, which is what a
+  grey-level centroid of the noise-free image measures exactly (the discrete Gaussian blur
+  preserves it). It differs from ``centroid_px`` by the sampling (aliasing) error of a
+  pixel grid: up to about 1e-3 px for a dot of 10 px diameter, 8e-3 px at 5 px;
 * ``centroid_green_px`` and ``area_green_px``: the same by Green's theorem over the rim
   projected through the forward model (an independent check of the renderer);
 * ``in_frame``: the whole dot image plus a 3σ blur margin lies inside the image.
@@ -235,6 +239,29 @@ def _halfplane_fraction(t, nx, ny):
     return np.clip(out, 0.0, 1.0)
 
 
+def _curvature_correction(t, nx, ny, kappa):
+    """Area (unit-square units) between the tangent line n·x = t and an edge of curvature
+    ``kappa`` (1/cell, > 0 convex) inside the unit square: κ·(λ_b³ − λ_a³)/6 over the chord
+    [λ_a, λ_b] of the line in the square, λ measured along the tangent from the foot point.
+
+    Subtracted from the half-plane fraction it makes the sub-cell coverage exact to second
+    order in the sub-cell size (without it, each dot's area is over-estimated by about
+    2π·h²/24 px² for sub-cells of side h).
+    """
+    tx, ty = -ny, nx
+    lo = np.full(np.shape(t), -np.inf)
+    hi = np.full(np.shape(t), np.inf)
+    for nk, tk in ((nx, tx), (ny, ty)):
+        tk = np.where(np.abs(tk) < 1e-12, 1e-12, tk)
+        a = (-0.5 - t * nk) / tk
+        b = (0.5 - t * nk) / tk
+        lo = np.maximum(lo, np.minimum(a, b))
+        hi = np.minimum(hi, np.maximum(a, b))
+    hi = np.maximum(hi, lo)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return kappa * (hi**3 - lo**3) / 6.0
+
+
 # ---------------------------------------------------------------------------- Green's theorem
 
 
@@ -281,6 +308,7 @@ class DotTruth:
     projected_centre_px: np.ndarray  # (N, 2)
     undistorted_projected_centre_px: np.ndarray  # (N, 2)
     centroid_px: np.ndarray  # (N, 2) from the coverage
+    pixel_centroid_px: np.ndarray  # (N, 2) Σ pixel centre × coverage / Σ coverage
     area_px: np.ndarray  # (N,)
     centroid_green_px: np.ndarray  # (N, 2)
     area_green_px: np.ndarray  # (N,)
@@ -333,6 +361,7 @@ def render_coverage(
     area_g, cent_g = green_centroids(dots, rvec, t, params, sensor, rim_samples)
     areas = np.zeros(n)
     cents = np.zeros((n, 2))
+    pcents = np.zeros((n, 2))
     bboxes = np.zeros((n, 4))
     in_frame = np.zeros(n, dtype=bool)
     offs = _subcell_offsets(supersample)
@@ -375,8 +404,16 @@ def render_coverage(
             sgn = np.hypot(sgu, sgv)
             with np.errstate(invalid="ignore", divide="ignore"):
                 tt = np.where(svalid & (sgn > 0), -ss / (sgn * h), -np.inf)  # in sub-cell units
-                frac = _halfplane_fraction(tt, sgu / sgn, sgv / sgn)
+                nx, ny = sgu / sgn, sgv / sgn
+                frac = _halfplane_fraction(tt, nx, ny)
+                # curvature of the edge (divergence of the unit normal field, per pixel)
+                # over each pixel's S×S block of sub-cells, for the second-order correction
+                shp = (len(eu), supersample, supersample)
+                kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=2)
+                         + np.gradient(ny.reshape(shp), h, axis=1, edge_order=2)).ravel()
+                corr = _curvature_correction(tt, nx, ny, kappa * h)
             frac = np.where(np.isfinite(tt), frac, 0.0)
+            frac = np.clip(frac - np.where(np.isfinite(corr), corr, 0.0), 0.0, 1.0)
             frac = frac.reshape(len(eu), -1)
             pix = frac.mean(axis=1)
             local[edge] = pix
@@ -385,6 +422,7 @@ def render_coverage(
         a = float(local.sum())
         areas[i] = a
         cents[i] = [m_u / a, m_v / a] if a > 0 else [np.nan, np.nan]
+        pcents[i] = [np.sum(local * uu) / a, np.sum(local * vv) / a] if a > 0 else [np.nan, np.nan]
         # paste the part inside the image
         cu0, cv0 = max(u_lo, 0), max(v_lo, 0)
         cu1, cv1 = min(u_hi, W - 1), min(v_hi, H - 1)
@@ -396,6 +434,7 @@ def render_coverage(
         projected_centre_px=centre_full,
         undistorted_projected_centre_px=centre_pin,
         centroid_px=cents,
+        pixel_centroid_px=pcents,
         area_px=areas,
         centroid_green_px=cent_g,
         area_green_px=area_g,

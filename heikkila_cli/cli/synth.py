@@ -257,6 +257,7 @@ def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict
             "projected_centre_px": tr.projected_centre_px[i],
             "undistorted_projected_centre_px": tr.undistorted_projected_centre_px[i],
             "centroid_px": tr.centroid_px[i],
+            "pixel_centroid_px": tr.pixel_centroid_px[i],
             "area_px": float(tr.area_px[i]),
             "centroid_green_px": tr.centroid_green_px[i],
             "area_green_px": float(tr.area_green_px[i]),
