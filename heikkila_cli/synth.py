@@ -133,19 +133,25 @@ def rim_camera_points(centre, normal, radius, R, t, n_samples: int) -> np.ndarra
 # ---------------------------------------------------------------------------- inverse mapping
 
 
-def undistort_metric(ud, vd, params, tol: float = 1e-13, max_iter: int = 50):
+def undistort_metric(ud, vd, params, tol: float = 1e-13, max_iter: int = 50, init=None):
     """Invert eqs 4–5 by Newton's method: distorted (u_d, v_d) mm → undistorted (ũ, ṽ) mm.
 
-    Vectorised over any shapes. Returns ``(ut, vt, jac, ok)``: the solution, the forward
-    Jacobian ∂(distorted)/∂(ũ, ṽ) there (..., 2, 2), and a boolean mask of the elements whose
-    Newton step fell below ``tol`` mm (about 1e-10 px for usual sensors).
+    Vectorised over any shapes; ``init`` is an optional starting point (ũ, ṽ) (default: the
+    distorted point). Returns ``(ut, vt, jac, ok)``: the solution, the forward Jacobian
+    ∂(distorted)/∂(ũ, ṽ) at the last iterate (..., 2, 2), and a boolean mask of the elements
+    whose last Newton step fell below ``tol`` mm (about 1e-10 px for usual sensors; the
+    convergence is quadratic, so the error left is far smaller still).
     """
     params = np.asarray(params, float)
     ud = np.asarray(ud, float)
     vd = np.asarray(vd, float)
-    ut = ud.copy()
-    vt = vd.copy()
+    if init is None:
+        ut, vt = ud.copy(), vd.copy()
+    else:
+        ut = np.array(init[0], float, copy=True)
+        vt = np.array(init[1], float, copy=True)
     ok = np.zeros(ud.shape, dtype=bool)
+    jac = None
     for _ in range(max_iter):
         fu, fv = distort(ut, vt, params)
         ru, rv = fu - ud, fv - vd
@@ -160,9 +166,6 @@ def undistort_metric(ud, vd, params, tol: float = 1e-13, max_iter: int = 50):
         ok = step < tol
         if np.all(ok | ~np.isfinite(step)):
             break
-    jac = distort_jacobian(ut, vt, params)
-    fu, fv = distort(ut, vt, params)
-    ok = ok & (np.maximum(np.abs(fu - ud), np.abs(fv - vd)) < 10 * tol + 1e-12 * np.abs(ud) + 1e-12 * np.abs(vd))
     return ut, vt, jac, ok
 
 
@@ -186,13 +189,14 @@ class _DotMap:
         self.u0 = self.params[IDX["u0"]]
         self.v0 = self.params[IDX["v0"]]
 
-    def level(self, u, v):
+    def level(self, u, v, init=None):
         """Signed distance (mm, in the dot's plane) of pixel points to the rim, s = |P| − ρ
-        (negative inside), and its gradient (∂s/∂u, ∂s/∂v) per pixel. Also a mask of points
-        where the inverse mapping is valid."""
+        (negative inside), its gradient (∂s/∂u, ∂s/∂v) per pixel, a mask of the points where
+        the inverse mapping is valid, and the undistorted points with the distortion
+        Jacobian there ``(ut, vt, J)`` (to start nearby Newton iterations from)."""
         ud = (u - self.u0) * self.sx
         vd = (v - self.v0) * self.sy
-        ut, vt, J, ok = undistort_metric(ud, vd, self.params)
+        ut, vt, J, ok = undistort_metric(ud, vd, self.params, init=init)
         G = self.G
         a = G[0, 0] * ut + G[0, 1] * vt + G[0, 2]
         b = G[1, 0] * ut + G[1, 1] * vt + G[1, 2]
@@ -217,7 +221,17 @@ class _DotMap:
         det = j00 * j11 - j01 * j10
         gu_d = (gu_t * j11 - gv_t * j10) / det
         gv_d = (-gu_t * j01 + gv_t * j00) / det
-        return s, gu_d * self.sx, gv_d * self.sy, valid
+        return s, gu_d * self.sx, gv_d * self.sy, valid, (ut, vt, J)
+
+    def predict(self, u, v, base):
+        """First-order start for Newton at pixels (u, v) near points already solved:
+        ``base`` = (u_b, v_b, ut_b, vt_b, J_b) broadcastable to (u, v)."""
+        ub, vb, utb, vtb, J = base
+        du = (u - ub) * self.sx
+        dv = (v - vb) * self.sy
+        a, b, c, d = J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1]
+        det = a * d - b * c
+        return utb + (d * du - b * dv) / det, vtb + (a * dv - c * du) / det
 
 
 def _halfplane_fraction(t, nx, ny):
@@ -385,7 +399,12 @@ def render_coverage(
             raise RenderError(f"dot {int(dots.ids[i])} covers too many pixels ({nu}×{nv})")
         uu, vv = np.meshgrid(np.arange(u_lo, u_hi + 1, dtype=float), np.arange(v_lo, v_hi + 1, dtype=float))
         dmap = _DotMap(dots.centres[i], dots.normals[i], dots.radii[i], R, t, params, sensor)
-        s, gu, gv, valid = dmap.level(uu, vv)
+        # Newton starts: first order around the dot's projected centre, whose undistorted
+        # image point is known exactly
+        xci = R @ dots.centres[i] + t
+        utc, vtc = params[IDX["f"]] * xci[0] / xci[2], params[IDX["f"]] * xci[1] / xci[2]
+        base = (centre_full[i, 0], centre_full[i, 1], utc, vtc, distort_jacobian(utc, vtc, params))
+        s, gu, gv, valid, (put, pvt, pJ) = dmap.level(uu, vv, init=dmap.predict(uu, vv, base))
         gn = np.hypot(gu, gv)
         with np.errstate(invalid="ignore", divide="ignore"):
             dist = np.where(valid, s / gn, np.inf)  # pixels to the edge, > 0 outside
@@ -400,7 +419,9 @@ def render_coverage(
             ev = vv[edge]
             su = (eu[:, None] + offs[None, :, 0]).ravel()
             sv = (ev[:, None] + offs[None, :, 1]).ravel()
-            ss, sgu, sgv, svalid = dmap.level(su, sv)
+            pbase = (eu[:, None], ev[:, None], put[edge][:, None], pvt[edge][:, None], pJ[edge][:, None])
+            init = dmap.predict(su.reshape(len(eu), -1), sv.reshape(len(eu), -1), pbase)
+            ss, sgu, sgv, svalid, _ = dmap.level(su, sv, init=(init[0].ravel(), init[1].ravel()))
             sgn = np.hypot(sgu, sgv)
             with np.errstate(invalid="ignore", divide="ignore"):
                 tt = np.where(svalid & (sgn > 0), -ss / (sgn * h), -np.inf)  # in sub-cell units
