@@ -28,6 +28,10 @@ Ground truth per dot
 * ``undistorted_projected_centre_px``: C through the pinhole model (eqs 1–3, 6 without 4–5);
 * ``centroid_px`` and ``area_px``: area centroid and area of the dot's distorted image,
   from the renderer's own coverage (first moment over the sub-cells, before blur or noise);
+* ``pixel_centroid_px``: the coverage-weighted mean of the pixel centres, which is what a
+  grey-level centroid of the noise-free image measures exactly (the discrete Gaussian blur
+  preserves it). It differs from ``centroid_px`` by the sampling (aliasing) error of a
+  pixel grid: up to about 1e-3 px for a dot of 10 px diameter, 8e-3 px at 5 px;
 * ``centroid_green_px`` and ``area_green_px``: the same by Green's theorem over the rim
   projected through the forward model (an independent check of the renderer);
 * ``in_frame``: the whole dot image plus a 3σ blur margin lies inside the image.
@@ -129,19 +133,25 @@ def rim_camera_points(centre, normal, radius, R, t, n_samples: int) -> np.ndarra
 # ---------------------------------------------------------------------------- inverse mapping
 
 
-def undistort_metric(ud, vd, params, tol: float = 1e-13, max_iter: int = 50):
+def undistort_metric(ud, vd, params, tol: float = 1e-13, max_iter: int = 50, init=None):
     """Invert eqs 4–5 by Newton's method: distorted (u_d, v_d) mm → undistorted (ũ, ṽ) mm.
 
-    Vectorised over any shapes. Returns ``(ut, vt, jac, ok)``: the solution, the forward
-    Jacobian ∂(distorted)/∂(ũ, ṽ) there (..., 2, 2), and a boolean mask of the elements whose
-    Newton step fell below ``tol`` mm (about 1e-10 px for usual sensors).
+    Vectorised over any shapes; ``init`` is an optional starting point (ũ, ṽ) (default: the
+    distorted point). Returns ``(ut, vt, jac, ok)``: the solution, the forward Jacobian
+    ∂(distorted)/∂(ũ, ṽ) at the last iterate (..., 2, 2), and a boolean mask of the elements
+    whose last Newton step fell below ``tol`` mm (about 1e-10 px for usual sensors; the
+    convergence is quadratic, so the error left is far smaller still).
     """
     params = np.asarray(params, float)
     ud = np.asarray(ud, float)
     vd = np.asarray(vd, float)
-    ut = ud.copy()
-    vt = vd.copy()
+    if init is None:
+        ut, vt = ud.copy(), vd.copy()
+    else:
+        ut = np.array(init[0], float, copy=True)
+        vt = np.array(init[1], float, copy=True)
     ok = np.zeros(ud.shape, dtype=bool)
+    jac = None
     for _ in range(max_iter):
         fu, fv = distort(ut, vt, params)
         ru, rv = fu - ud, fv - vd
@@ -156,9 +166,6 @@ def undistort_metric(ud, vd, params, tol: float = 1e-13, max_iter: int = 50):
         ok = step < tol
         if np.all(ok | ~np.isfinite(step)):
             break
-    jac = distort_jacobian(ut, vt, params)
-    fu, fv = distort(ut, vt, params)
-    ok = ok & (np.maximum(np.abs(fu - ud), np.abs(fv - vd)) < 10 * tol + 1e-12 * np.abs(ud) + 1e-12 * np.abs(vd))
     return ut, vt, jac, ok
 
 
@@ -182,13 +189,14 @@ class _DotMap:
         self.u0 = self.params[IDX["u0"]]
         self.v0 = self.params[IDX["v0"]]
 
-    def level(self, u, v):
+    def level(self, u, v, init=None):
         """Signed distance (mm, in the dot's plane) of pixel points to the rim, s = |P| − ρ
-        (negative inside), and its gradient (∂s/∂u, ∂s/∂v) per pixel. Also a mask of points
-        where the inverse mapping is valid."""
+        (negative inside), its gradient (∂s/∂u, ∂s/∂v) per pixel, a mask of the points where
+        the inverse mapping is valid, and the undistorted points with the distortion
+        Jacobian there ``(ut, vt, J)`` (to start nearby Newton iterations from)."""
         ud = (u - self.u0) * self.sx
         vd = (v - self.v0) * self.sy
-        ut, vt, J, ok = undistort_metric(ud, vd, self.params)
+        ut, vt, J, ok = undistort_metric(ud, vd, self.params, init=init)
         G = self.G
         a = G[0, 0] * ut + G[0, 1] * vt + G[0, 2]
         b = G[1, 0] * ut + G[1, 1] * vt + G[1, 2]
@@ -213,7 +221,17 @@ class _DotMap:
         det = j00 * j11 - j01 * j10
         gu_d = (gu_t * j11 - gv_t * j10) / det
         gv_d = (-gu_t * j01 + gv_t * j00) / det
-        return s, gu_d * self.sx, gv_d * self.sy, valid
+        return s, gu_d * self.sx, gv_d * self.sy, valid, (ut, vt, J)
+
+    def predict(self, u, v, base):
+        """First-order start for Newton at pixels (u, v) near points already solved:
+        ``base`` = (u_b, v_b, ut_b, vt_b, J_b) broadcastable to (u, v)."""
+        ub, vb, utb, vtb, J = base
+        du = (u - ub) * self.sx
+        dv = (v - vb) * self.sy
+        a, b, c, d = J[..., 0, 0], J[..., 0, 1], J[..., 1, 0], J[..., 1, 1]
+        det = a * d - b * c
+        return utb + (d * du - b * dv) / det, vtb + (a * dv - c * du) / det
 
 
 def _halfplane_fraction(t, nx, ny):
@@ -233,6 +251,29 @@ def _halfplane_fraction(t, nx, ny):
 
     out = (sq(t + p) - sq(t + q) - sq(t - q) + sq(t - p)) / (2.0 * a * b)
     return np.clip(out, 0.0, 1.0)
+
+
+def _curvature_correction(t, nx, ny, kappa):
+    """Area (unit-square units) between the tangent line n·x = t and an edge of curvature
+    ``kappa`` (1/cell, > 0 convex) inside the unit square: κ·(λ_b³ − λ_a³)/6 over the chord
+    [λ_a, λ_b] of the line in the square, λ measured along the tangent from the foot point.
+
+    Subtracted from the half-plane fraction it makes the sub-cell coverage exact to second
+    order in the sub-cell size (without it, each dot's area is over-estimated by about
+    2π·h²/24 px² for sub-cells of side h).
+    """
+    tx, ty = -ny, nx
+    lo = np.full(np.shape(t), -np.inf)
+    hi = np.full(np.shape(t), np.inf)
+    for nk, tk in ((nx, tx), (ny, ty)):
+        tk = np.where(np.abs(tk) < 1e-12, 1e-12, tk)
+        a = (-0.5 - t * nk) / tk
+        b = (0.5 - t * nk) / tk
+        lo = np.maximum(lo, np.minimum(a, b))
+        hi = np.minimum(hi, np.maximum(a, b))
+    hi = np.maximum(hi, lo)
+    with np.errstate(invalid="ignore", over="ignore"):
+        return kappa * (hi**3 - lo**3) / 6.0
 
 
 # ---------------------------------------------------------------------------- Green's theorem
@@ -281,6 +322,7 @@ class DotTruth:
     projected_centre_px: np.ndarray  # (N, 2)
     undistorted_projected_centre_px: np.ndarray  # (N, 2)
     centroid_px: np.ndarray  # (N, 2) from the coverage
+    pixel_centroid_px: np.ndarray  # (N, 2) Σ pixel centre × coverage / Σ coverage
     area_px: np.ndarray  # (N,)
     centroid_green_px: np.ndarray  # (N, 2)
     area_green_px: np.ndarray  # (N,)
@@ -333,6 +375,7 @@ def render_coverage(
     area_g, cent_g = green_centroids(dots, rvec, t, params, sensor, rim_samples)
     areas = np.zeros(n)
     cents = np.zeros((n, 2))
+    pcents = np.zeros((n, 2))
     bboxes = np.zeros((n, 4))
     in_frame = np.zeros(n, dtype=bool)
     offs = _subcell_offsets(supersample)
@@ -356,7 +399,12 @@ def render_coverage(
             raise RenderError(f"dot {int(dots.ids[i])} covers too many pixels ({nu}×{nv})")
         uu, vv = np.meshgrid(np.arange(u_lo, u_hi + 1, dtype=float), np.arange(v_lo, v_hi + 1, dtype=float))
         dmap = _DotMap(dots.centres[i], dots.normals[i], dots.radii[i], R, t, params, sensor)
-        s, gu, gv, valid = dmap.level(uu, vv)
+        # Newton starts: first order around the dot's projected centre, whose undistorted
+        # image point is known exactly
+        xci = R @ dots.centres[i] + t
+        utc, vtc = params[IDX["f"]] * xci[0] / xci[2], params[IDX["f"]] * xci[1] / xci[2]
+        base = (centre_full[i, 0], centre_full[i, 1], utc, vtc, distort_jacobian(utc, vtc, params))
+        s, gu, gv, valid, (put, pvt, pJ) = dmap.level(uu, vv, init=dmap.predict(uu, vv, base))
         gn = np.hypot(gu, gv)
         with np.errstate(invalid="ignore", divide="ignore"):
             dist = np.where(valid, s / gn, np.inf)  # pixels to the edge, > 0 outside
@@ -371,12 +419,22 @@ def render_coverage(
             ev = vv[edge]
             su = (eu[:, None] + offs[None, :, 0]).ravel()
             sv = (ev[:, None] + offs[None, :, 1]).ravel()
-            ss, sgu, sgv, svalid = dmap.level(su, sv)
+            pbase = (eu[:, None], ev[:, None], put[edge][:, None], pvt[edge][:, None], pJ[edge][:, None])
+            init = dmap.predict(su.reshape(len(eu), -1), sv.reshape(len(eu), -1), pbase)
+            ss, sgu, sgv, svalid, _ = dmap.level(su, sv, init=(init[0].ravel(), init[1].ravel()))
             sgn = np.hypot(sgu, sgv)
             with np.errstate(invalid="ignore", divide="ignore"):
                 tt = np.where(svalid & (sgn > 0), -ss / (sgn * h), -np.inf)  # in sub-cell units
-                frac = _halfplane_fraction(tt, sgu / sgn, sgv / sgn)
+                nx, ny = sgu / sgn, sgv / sgn
+                frac = _halfplane_fraction(tt, nx, ny)
+                # curvature of the edge (divergence of the unit normal field, per pixel)
+                # over each pixel's S×S block of sub-cells, for the second-order correction
+                shp = (len(eu), supersample, supersample)
+                kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=2)
+                         + np.gradient(ny.reshape(shp), h, axis=1, edge_order=2)).ravel()
+                corr = _curvature_correction(tt, nx, ny, kappa * h)
             frac = np.where(np.isfinite(tt), frac, 0.0)
+            frac = np.clip(frac - np.where(np.isfinite(corr), corr, 0.0), 0.0, 1.0)
             frac = frac.reshape(len(eu), -1)
             pix = frac.mean(axis=1)
             local[edge] = pix
@@ -385,6 +443,7 @@ def render_coverage(
         a = float(local.sum())
         areas[i] = a
         cents[i] = [m_u / a, m_v / a] if a > 0 else [np.nan, np.nan]
+        pcents[i] = [np.sum(local * uu) / a, np.sum(local * vv) / a] if a > 0 else [np.nan, np.nan]
         # paste the part inside the image
         cu0, cv0 = max(u_lo, 0), max(v_lo, 0)
         cu1, cv1 = min(u_hi, W - 1), min(v_hi, H - 1)
@@ -396,6 +455,7 @@ def render_coverage(
         projected_centre_px=centre_full,
         undistorted_projected_centre_px=centre_pin,
         centroid_px=cents,
+        pixel_centroid_px=pcents,
         area_px=areas,
         centroid_green_px=cent_g,
         area_green_px=area_g,
