@@ -58,9 +58,13 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     The view counts as found when the whole grid was identified and at least
     ``min_fraction`` of its dots could be measured.
     """
-    grey = to_grey(image)
-    cand = find_candidates(grey, target.polarity)
+    grey = to_grey(image, keep_uint8=True)
+    # coarse levels first (cheap); the full-resolution level only when they do not suffice
+    cand = find_candidates(grey, target.polarity, first_level=1)
     match = identify(cand.centre, cand.radius, cand.cut, target)
+    if match.index is None:
+        cand = find_candidates(grey, target.polarity, first_level=0)
+        match = identify(cand.centre, cand.radius, cand.cut, target)
     if match.index is None:
         return Detection(False, match.reason, candidates=cand, n_candidates=cand.n)
     idx = match.index

@@ -53,9 +53,15 @@ def signal(grey: np.ndarray, polarity: str) -> np.ndarray:
     return -grey if polarity == "dark-on-light" else grey
 
 
-def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_levels: int = 8) -> Candidates:
-    """Segment dot candidates in a float grey image (0…255 scale)."""
-    f = signal(grey, polarity)
+def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_levels: int = 8,
+                    first_level: int = 0) -> Candidates:
+    """Segment dot candidates in a float grey image (0…255 scale).
+
+    Levels below ``first_level`` are skipped (level 1 already finds dots from ~6 px across;
+    level 0 costs as much as all the others together).
+    """
+    sign = -1.0 if polarity == "dark-on-light" else 1.0
+    f = grey
     h, w = f.shape
     sigma0 = noise_sigma(grey)
     rows = []
@@ -64,25 +70,44 @@ def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_level
     for level in range(max_levels):
         if min(level_img.shape) < MIN_LEVEL_SIZE:
             break
-        sig = sigma0 / scale  # pyrDown averages ~ scale² pixels
-        thresh = max(4.0 * sig, 1.0)
-        rows.extend(_level_blobs(level_img, thresh, scale, (h, w)))
+        if level >= first_level:
+            sig = sigma0 / scale  # pyrDown averages ~ scale² pixels
+            thresh = max(4.0 * sig, 1.0)
+            rows.extend(_level_blobs(level_img, sign, thresh, scale))
         level_img = cv2.pyrDown(level_img)
         scale *= 2
     return _merge(rows, sigma0)
 
 
-def _level_blobs(f: np.ndarray, thresh: float, scale: int, full_shape) -> list:
+def _level_blobs(f: np.ndarray, sign: float, thresh: float, scale: int) -> list:
+    """Connected regions that stand out of the local mean by more than ``thresh`` (in the
+    dots' direction ``sign``), filtered by area and ellipse fill."""
     box = min(BOX, (min(f.shape) // 2) * 2 + 1)
+    if f.dtype == np.uint8:
+        # the same local-mean test, in OpenCV's 8-bit adaptive threshold (mean rounded)
+        t = float(np.ceil(thresh))
+        if sign < 0:
+            mask = cv2.adaptiveThreshold(f, 1, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY_INV, box, t)
+        else:
+            mask = cv2.adaptiveThreshold(f, 1, cv2.ADAPTIVE_THRESH_MEAN_C, cv2.THRESH_BINARY, box, -t)
+        return _components(mask, scale)
     mean = cv2.boxFilter(f, -1, (box, box), borderType=cv2.BORDER_REFLECT)
-    mask = ((f - mean) > thresh).astype(np.uint8)
+    if sign < 0:
+        mask = cv2.compare(mean, f + np.float32(thresh), cv2.CMP_GT)
+    else:
+        mask = cv2.compare(f, mean + np.float32(thresh), cv2.CMP_GT)
+    mask = (mask > 0).view(np.uint8) if mask.dtype != np.uint8 else (mask // 255)
+    return _components(mask, scale)
+
+
+def _components(mask: np.ndarray, scale: int) -> list:
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
     if n <= 1:
         return []
     area = stats[1:, cv2.CC_STAT_AREA]
     x0, y0 = stats[1:, cv2.CC_STAT_LEFT], stats[1:, cv2.CC_STAT_TOP]
     bw, bh = stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]
-    H, W = f.shape
+    H, W = mask.shape
     keep = (area >= MIN_AREA) & (bw < W) & (bh < H) & (area >= 0.25 * bw * bh)
     out = []
     for k in np.nonzero(keep)[0]:

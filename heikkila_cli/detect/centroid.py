@@ -22,11 +22,13 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 from scipy.spatial import cKDTree
+from scipy.special import ndtr
 
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
-RING_MIN = 3.0  # background ring width, pixels (at least)
-ITERATIONS = 3
+RING_MIN = 5.0  # background ring width, pixels (at least)
+RING_MAX = 1500  # ring pixels used for the plane fit (thinned evenly beyond)
+ITERATIONS = 1
 
 
 @dataclass
@@ -63,14 +65,35 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     sign = 1.0 if polarity == "dark-on-light" else -1.0
     others = np.zeros((0, 2)) if others is None else np.asarray(others, float)
     others_cov = np.zeros((0, 2, 2)) if others_cov is None else np.asarray(others_cov, float)
-    st = _State(np.vstack([centre, others]).astype(float), np.concatenate([cov, others_cov]).astype(float), n)
-    first = [_measure_one(grey, sign, k, st, 4.0, noise, 1, False) for k in range(n)]
-    s_view = [r["s"] for r in first if r.get("s") is not None]
+    allc = np.vstack([centre, others]).astype(float)
+    allcov = np.concatenate([cov, others_cov]).astype(float)
+    st = _State(allc.copy(), allcov.copy(), n)
+    # pass 1 for large dots on the 2×2-averaged image: an exact pixel integration at twice the
+    # pixel size, so its centroid and moments are those of the full image (4× fewer pixels)
+    minor = 2.0 * np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0.0)) if n else np.zeros(0)
+    big = minor >= HALF_RES_MINOR
+    half_st = half = None
+    if np.any(big):
+        H2, W2 = grey.shape[0] // 2, grey.shape[1] // 2
+        half = cv2.resize(grey[:2 * H2, :2 * W2], (W2, H2), interpolation=cv2.INTER_AREA)
+        half_st = _State((allc - 0.5) / 2.0, allcov / 4.0, n)
+    first = []
+    for k in range(n):
+        if big[k]:
+            r = _measure_one(half, sign, k, half_st, 1.0, noise / 2.0, 1, False)
+            if r.get("centre") is not None:
+                r["centre"] = 2.0 * r["centre"] + 0.5
+                r["geo_cov"] = 4.0 * r["geo_cov"]
+                r["s"] = None if r.get("s") is None else 4.0 * r["s"] - 0.25
+        else:
+            r = _measure_one(grey, sign, k, st, 4.0, noise, 1, False)
+        first.append(r)
+    s_view = [r["s"] for r in first if r.get("s") is not None and r["s"] > 0]
     s_all = float(np.clip(np.median(s_view), 0.1, None)) if s_view else 4.0
     for k, r in enumerate(first):
         if r.get("centre") is not None:
             st.update(k, r["centre"], r["geo_cov"])
-    out = [_measure_one(grey, sign, k, st, s_all, noise, ITERATIONS, True) if first[k].get("centre") is not None
+    out = [_band_pass(grey, sign, k, st, s_all, noise, first[k]["contrast"]) if first[k].get("centre") is not None
            else first[k] for k in range(n)]
     meas = DotMeasurement(np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                           np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan), [None] * n)
@@ -84,8 +107,89 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         meas.contrast[k] = r["contrast"]
         meas.quality[k] = r["quality"]
         s_dot = first[k].get("s")
-        meas.blur[k] = np.sqrt(s_dot if s_dot is not None else s_all)
+        meas.blur[k] = np.sqrt(s_dot if s_dot is not None and s_dot > 0 else s_all)
     return meas
+
+
+HALF_RES_MINOR = 16.0  # px: dots at least this wide get pass 1 at half resolution
+
+
+def _band_pass(grey, sign, k, st, s, noise, contrast):
+    """Pass 2: the centroid from the edge band's data and the blurred-ellipse model elsewhere.
+
+    With the model M = C·(1_E ∗ G_s) centred on the current estimate c, the window's moments
+    are the model's (analytic: C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus Σ_band (w − M)·(…):
+    only the band's pixels are visited.
+    """
+    H, W = grey.shape
+    c = st.c[k].copy()
+    geo = st.cov[k].copy()
+    sig = np.sqrt(max(s, 0.01))
+    margin = TAIL * sig + TAIL_PX
+    band = BAND * sig + BAND_PX
+    ev, evec = np.linalg.eigh(geo)
+    ev = np.maximum(ev, 0.25)
+    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
+    ring = max(RING_MIN, 0.15 * np.sqrt(a_ax * b_ax))
+    if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
+            or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
+        return {"reason": "cut by the image border"}
+    half = a_ax + margin + 2 * ring + 1.0
+    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
+    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
+    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    dxr = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)
+    dyr = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)
+    qf = q.astype(np.float32)
+    r2 = (qf[0, 0] * dxr * dxr)[None, :] + (2.0 * qf[0, 1] * dyr)[:, None] * dxr[None, :] \
+        + (qf[1, 1] * dyr * dyr)[:, None]
+    lo = max(1.0 - (band + 1.0) / b_ax, 0.0)
+    hi = 1.0 + (margin + 2 * ring + 1.0) / b_ax
+    iy, ix = np.nonzero((r2 >= np.float32(lo * lo)) & (r2 <= np.float32(hi * hi)))
+    dx, dy = dxr[ix], dyr[iy]
+    d_k = _edge_distance(dx, dy, q)
+    vals = grey[iy + y0, ix + x0].astype(np.float64)
+    near = st.tree.query_ball_point(c, half + st.reach + margin)
+    d_other = None
+    in_band = np.abs(d_k) <= band
+    for j in near:
+        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + 2 * ring + st.major[j] + 1.0:
+            continue
+        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
+        if not st.is_dot[j] and np.any((dj <= margin) & in_band):
+            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+        if st.is_dot[j] and np.any((dj <= band) & in_band):
+            return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
+        d_other = dj if d_other is None else np.minimum(d_other, dj)
+    free = np.ones(len(d_k), bool) if d_other is None else d_other > margin
+    ringm = (d_k > margin) & (d_k <= margin + ring) & free
+    if np.count_nonzero(ringm) < 12:
+        ringm = (d_k > margin) & (d_k <= margin + 2 * ring) & free
+        if np.count_nonzero(ringm) < 12:
+            return {"reason": "no background visible around the dot"}
+    bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm], noise)
+    if bg is None:
+        return {"reason": "clutter in the background ring around the dot"}
+    bx, by = dx[in_band].astype(np.float64), dy[in_band].astype(np.float64)
+    w = sign * (bg[0] + bg[1] * bx + bg[2] * by - vals[in_band])
+    delta = w - contrast * ndtr(-d_k[in_band].astype(np.float64) / sig)
+    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
+    total = m0 + float(delta.sum())
+    if not np.isfinite(total) or total <= 0:
+        return {"reason": "dot contrast too low"}
+    shift = np.array([(delta * bx).sum(), (delta * by).sum()]) / total
+    c_new = c + shift
+    second = m0 * (geo + s * np.eye(2)) + np.array(
+        [[(delta * bx * bx).sum(), (delta * bx * by).sum()], [(delta * bx * by).sum(), (delta * by * by).sum()]])
+    mcov = second / total - np.outer(shift, shift)
+    geo_new = mcov - s * np.eye(2)
+    ev2, evec2 = np.linalg.eigh(geo_new)
+    ev2 = np.maximum(ev2, 0.0)
+    ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
+    ang = (ang + 90.0) % 180.0 - 90.0
+    quality = max(resid_sd, 0.29) * np.sqrt(float((bx * bx + by * by).sum())) / total
+    return {"centre": c_new, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
+            "quality": quality, "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
 
 
 class _State:
@@ -110,10 +214,19 @@ class _State:
 def _edge_distance(dx, dy, q):
     """Signed distance (px, negative inside) of points from the ellipse xᵀ·q·x = 1, to first
     order in the distance from the boundary and exact for circles: (ρ − 1)·ρ/|q·x|."""
+    q = np.asarray(q, np.float32)
     qx = q[0, 0] * dx + q[0, 1] * dy
     qy = q[0, 1] * dx + q[1, 1] * dy
-    rho = np.sqrt(np.maximum(dx * qx + dy * qy, 1e-24))
-    return (rho - 1.0) * rho / np.maximum(np.hypot(qx, qy), 1e-12)
+    r2 = dx * qx
+    r2 += dy * qy
+    np.maximum(r2, np.float32(1e-12), out=r2)
+    rho = np.sqrt(r2)
+    g = qx * qx
+    g += qy * qy
+    np.maximum(g, np.float32(1e-20), out=g)
+    rho -= np.float32(1.0)
+    rho *= np.sqrt(r2 / g)
+    return rho
 
 
 BAND = 2.0  # pass 2: data within BAND·σ + BAND_PX of the edge, model elsewhere
@@ -132,7 +245,7 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
         ev, evec = np.linalg.eigh(gcov)
         ev = np.maximum(ev, 0.25)
         a_ax = 2.0 * np.sqrt(ev[1])
-        ring = max(RING_MIN, 0.25 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
+        ring = max(RING_MIN, 0.15 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
         half = a_ax + margin + ring + 1.0
         x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
         y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
@@ -141,8 +254,8 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
             return {"reason": "cut by the image border"}
         x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
         patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-        dx = (np.arange(x0, x1 + 1) - c[0])[None, :]
-        dy = (np.arange(y0, y1 + 1) - c[1])[:, None]
+        dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
+        dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
         dx, dy = np.broadcast_arrays(dx, dy)
         q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
         d_k = _edge_distance(dx, dy, q)
@@ -152,10 +265,9 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
         for j in near:
             if j == k:
                 continue
-            gap = np.hypot(*(st.c[j] - c)) - st.major[j] - margin
-            if gap > half * 1.42:
+            if np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + ring + st.major[j] + 1.0:
                 continue
-            dj = _edge_distance(dx + (c[0] - st.c[j][0]), dy + (c[1] - st.c[j][1]), st.qinv[j])
+            dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
             if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= (band if use_model else margin))):
                 return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
             d_other = dj if d_other is None else np.minimum(d_other, dj)
@@ -171,10 +283,10 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
                 ringm = (d_k > margin) & (d_k <= margin + 2 * ring) & (d_other > margin)
         if np.count_nonzero(ringm) < 12:
             return {"reason": "no background visible around the dot"}
-        bg, resid_sd = _background(dx[ringm], dy[ringm], patch[ringm], noise)
+        bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
         if bg is None:
             return {"reason": "clutter in the background ring around the dot"}
-        wx, wy, dkw = dx[window], dy[window], d_k[window]
+        wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
         w = sign * (bg[0] + bg[1] * wx + bg[2] * wy - patch[window])
         core = dkw < -margin
         if np.count_nonzero(core) >= 5:
@@ -185,13 +297,11 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
             contrast = float(cv2.blur(wimg, (3, 3)).max())
         if not np.isfinite(contrast) or contrast <= 4.0 * max(resid_sd, 1e-3):
             return {"reason": "dot contrast too low"}
-        if it == 0:
+        if not use_model:
             reason = _clutter_in_window(w / contrast, window, patch.shape)
             if reason:
                 return {"reason": reason}
         if use_model:
-            from scipy.special import ndtr
-
             model = contrast * ndtr(-dkw / sig)
             w = np.where(np.abs(dkw) <= band, w, model)
             n_data = np.abs(dkw) <= band
@@ -251,27 +361,33 @@ def _blur_variance(mcov, area):
 
 
 def _background(rx, ry, rv, noise):
-    """Plane a + b·x + c·y through the ring's grey levels, with one round of outlier rejection.
+    """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection.
 
     Returns (coefficients, residual σ), or (None, 0) when too much of the ring is not
     background (clutter).
     """
-    use_plane = len(rx) >= 30 and np.ptp(rx) > 4.0 and np.ptp(ry) > 4.0
-    keep = np.ones(len(rv), bool)
-    coef = np.array([np.median(rv), 0.0, 0.0])
-    r = rv - coef[0]
-    for _ in range(2):
+    if len(rv) > RING_MAX:  # thin the ring evenly
+        step = int(np.ceil(len(rv) / RING_MAX))
+        rx, ry, rv = rx[::step], ry[::step], rv[::step]
+    n = len(rv)
+    use_plane = n >= 30 and np.ptp(rx) > 4.0 and np.ptp(ry) > 4.0
+    keep = None
+    coef = np.zeros(3)
+    r = rv
+    for it in range(3):
+        x, y, v = (rx, ry, rv) if keep is None else (rx[keep], ry[keep], rv[keep])
         if use_plane:
-            x, y, v = rx[keep], ry[keep], rv[keep]
-            A = np.column_stack([np.ones(len(x)), x, y])
-            coef = np.linalg.solve(A.T @ A, A.T @ v)
+            sx, sy = x.sum(), y.sum()
+            M = np.array([[len(x), sx, sy], [sx, (x * x).sum(), (x * y).sum()], [sy, (x * y).sum(), (y * y).sum()]])
+            coef = np.linalg.solve(M, np.array([v.sum(), (v * x).sum(), (v * y).sum()]))
+            r = rv - (coef[0] + coef[1] * rx + coef[2] * ry)
         else:
-            coef = np.array([np.mean(rv[keep]), 0.0, 0.0])
-        r = rv - (coef[0] + coef[1] * rx + coef[2] * ry)
-        sd = float(np.std(r[keep]))
-        lim = max(4.0 * min(sd, 1.4826 * float(np.median(np.abs(r)))) , 4.0 * noise, 1.0)
-        new = np.abs(r) <= lim
-        if np.array_equal(new, keep):
+            coef = np.array([v.mean(), 0.0, 0.0])
+            r = rv - coef[0]
+        rk = r if keep is None else r[keep]
+        sd = float(np.sqrt(np.mean(rk * rk)))
+        new = np.abs(r) <= max((3.0 if it == 0 else 4.0) * sd, 4.0 * noise, 1.0)
+        if keep is not None and np.array_equal(new, keep):
             break
         keep = new
     if 1.0 - keep.mean() > 0.1 or keep.sum() < 10:

@@ -66,6 +66,8 @@ def _unimodular(max_entry: int = 2) -> list[np.ndarray]:
 
 
 _MATS = _unimodular()
+_MATS_SMALL = [m for m in _MATS if np.abs(m).max() <= 1]
+_MATS_LARGE = [m for m in _MATS if np.abs(m).max() > 1]
 _DIRS = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
 
 
@@ -232,18 +234,33 @@ def _place(lat: dict, centre, t, basis, target: CircleGrid):
     sign_img = np.sign(np.linalg.det(E))
     sign_obj = np.sign(np.linalg.det(basis))
     solutions = []
-    for A in _MATS:
-        if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
-            continue  # mirrored
-        at = t @ A.T
-        base = at[0]
-        cs = keys - base  # translations that put target point 0 on a grown point
-        pts = at[None, :, :] + cs[:, None, :] - lo  # (C, N, 2)
-        inside = np.all((pts >= 0) & (pts < occ_shape), axis=(1, 2))
-        for ci in np.nonzero(inside)[0]:
-            idx = occ[pts[ci, :, 0], pts[ci, :, 1]]
-            if np.all(idx >= 0):
-                solutions.append(idx.copy())
+    for A in _MATS_SMALL:
+        _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+    if not solutions:
+        for A in _MATS_LARGE:
+            _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+    return _choose(solutions, centre, target)
+
+
+def _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions):
+    """Append every placement A·T + c ⊆ G (as candidate indices per id) to ``solutions``."""
+    if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
+        return  # mirrored
+    at = t @ A.T
+    ext = at.max(axis=0) - at.min(axis=0)
+    if np.any(ext >= occ_shape):
+        return
+    base = at[0]
+    cs = keys - base  # translations that put target point 0 on a grown point
+    pts = at[None, :, :] + cs[:, None, :] - lo  # (C, N, 2)
+    inside = np.all((pts >= 0) & (pts < occ_shape), axis=(1, 2))
+    for ci in np.nonzero(inside)[0]:
+        idx = occ[pts[ci, :, 0], pts[ci, :, 1]]
+        if np.all(idx >= 0):
+            solutions.append(idx.copy())
+
+
+def _choose(solutions, centre, target):
     if not solutions:
         return "target not found: the lattice of dots does not contain the whole grid"
     sets = {tuple(sorted(s)) for s in solutions}

@@ -9,8 +9,11 @@ from __future__ import annotations
 import numpy as np
 
 
-def to_grey(image: np.ndarray) -> np.ndarray:
+def to_grey(image: np.ndarray, keep_uint8: bool = False) -> np.ndarray:
     """(H, W) float32 grey image on the 0…255 scale.
+
+    With ``keep_uint8`` an 8-bit single-channel image is returned as it is (uint8; the same
+    grey levels, without the cost of a conversion).
 
     ``image``: (H, W), (H, W, 1), (H, W, 3) BGR or (H, W, 4) BGRA array of uint8, uint16,
     integer or float type (floats are taken as 0…1 when their maximum is ≤ 1, else as 0…255).
@@ -19,6 +22,8 @@ def to_grey(image: np.ndarray) -> np.ndarray:
     a = np.asarray(image)
     if a.ndim == 3 and a.shape[2] == 1:
         a = a[:, :, 0]
+    if keep_uint8 and a.ndim == 2 and a.dtype == np.uint8 and a.size:
+        return np.ascontiguousarray(a)
     if a.ndim == 3:
         if a.shape[2] not in (3, 4):
             raise ValueError(f"unsupported number of channels: {a.shape[2]}")
@@ -46,8 +51,8 @@ def to_grey(image: np.ndarray) -> np.ndarray:
 
 def noise_sigma(grey: np.ndarray) -> float:
     """Robust estimate of the pixel noise σ (grey levels) from horizontal neighbour differences."""
-    step = max(1, int(np.sqrt(grey.size / 250_000)))
-    sub = grey[::step]
+    step = max(1, grey.shape[0] // 200)
+    sub = grey[::step].astype(np.float32)
     d = np.abs(sub[:, 1:] - sub[:, :-1]).ravel()
     if d.size == 0:
         return 0.0
