@@ -138,7 +138,8 @@ def _merge(rows: list, noise: float) -> Candidates:
 
     A coarse-level region that contains several finer candidates is a cluster of dots (a
     whole grid seen at low resolution), not a dot: it is dropped. Of the remaining regions
-    that overlap, the largest wins (a fine level may see only part of a large dot).
+    that overlap, the one from the finest level that resolves the dot wins (coarse levels
+    blur it into a larger region, levels too fine for it see only its rim).
     """
     if not rows:
         z = np.zeros((0,))
@@ -153,7 +154,12 @@ def _merge(rows: list, noise: float) -> Candidates:
         near = np.array(tree.query_ball_point(centre[i], radius[i]), dtype=int)
         near = near[(scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])]
         cluster[i] = len(near) >= 2
-    order = sorted(np.nonzero(~cluster)[0], key=lambda i: (-area[i], centre[i][1], centre[i][0]))
+    # the best view of a dot: the finest level where it is resolved (≥ 2.5 level px in radius)
+    # and still well inside the local-mean box; else the largest region
+    rl = radius / scale
+    good = (rl >= 2.5) & (rl <= BOX / 4.0)
+    order = sorted(np.nonzero(~cluster)[0],
+                   key=lambda i: (not good[i], scale[i] if good[i] else 0, -area[i], centre[i][1], centre[i][0]))
     kept: list[int] = []
     taken = np.zeros(len(rows), bool)
     rmax = float(radius.max())

@@ -161,18 +161,26 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
         if st.is_dot[j] and np.any((dj <= band) & in_band):
             return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
         d_other = dj if d_other is None else np.minimum(d_other, dj)
-    free = np.ones(len(d_k), bool) if d_other is None else d_other > margin
-    ringm = (d_k > margin) & (d_k <= margin + ring) & free
-    if np.count_nonzero(ringm) < 12:
-        ringm = (d_k > margin) & (d_k <= margin + 2 * ring) & free
-        if np.count_nonzero(ringm) < 12:
-            return {"reason": "no background visible around the dot"}
+    ringm = _ring(d_k, d_other, margin, band, ring)
+    if ringm is None:
+        return {"reason": "no background visible around the dot"}
     bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm], noise)
     if bg is None:
         return {"reason": "clutter in the background ring around the dot"}
     bx, by = dx[in_band].astype(np.float64), dy[in_band].astype(np.float64)
-    w = sign * (bg[0] + bg[1] * bx + bg[2] * by - vals[in_band])
-    delta = w - contrast * ndtr(-d_k[in_band].astype(np.float64) / sig)
+    w = _deficit(sign, bg, bx, by, vals[in_band])
+    model = ndtr(-d_k[in_band].astype(np.float64) / sig)
+    # contrast: the core's mean where the dot has a core, else a least-squares fit of the model
+    core_y, core_x = np.nonzero(r2 < np.float32(max(1.0 - (band + 1.0) / b_ax, 0.0) ** 2))
+    if len(core_x) >= 20:
+        step = max(1, len(core_x) // 400)
+        cx, cy = dxr[core_x[::step]].astype(np.float64), dyr[core_y[::step]].astype(np.float64)
+        contrast = float(np.mean(_deficit(sign, bg, cx, cy, grey[core_y[::step] + y0, core_x[::step] + x0])))
+    else:
+        contrast = float((w * model).sum() / max((model * model).sum(), 1e-12))
+    if not np.isfinite(contrast) or contrast <= 4.0 * resid_sd:
+        return {"reason": "dot contrast too low"}
+    delta = w - contrast * model
     m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
     total = m0 + float(delta.sum())
     if not np.isfinite(total) or total <= 0:
@@ -278,16 +286,14 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
             if use_model and np.any((np.abs(d_k) <= band) & (d_other <= band)):
                 return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
             window = (d_k <= margin) & ((d_k <= d_other) if not use_model else True)
-            ringm = (d_k > margin) & (d_k <= margin + ring) & (d_other > margin)
-            if np.count_nonzero(ringm) < 12:
-                ringm = (d_k > margin) & (d_k <= margin + 2 * ring) & (d_other > margin)
-        if np.count_nonzero(ringm) < 12:
+            ringm = _ring(d_k, d_other, margin, band, ring)
+        if ringm is None or np.count_nonzero(ringm) < 12:
             return {"reason": "no background visible around the dot"}
         bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
         if bg is None:
             return {"reason": "clutter in the background ring around the dot"}
         wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
-        w = sign * (bg[0] + bg[1] * wx + bg[2] * wy - patch[window])
+        w = _deficit(sign, bg, wx, wy, patch[window])
         core = dkw < -margin
         if np.count_nonzero(core) >= 5:
             contrast = float(np.mean(w[core]))
@@ -334,17 +340,63 @@ def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
     return res
 
 
+def _deficit(sign, bg, x, y, values):
+    """The dot's intensity deficit against the background plane (grey levels at the dot's
+    centre). Dark dots on a light background: relative to the local background, which makes
+    it exactly proportional to the coverage under multiplicative (uneven) illumination.
+    Light dots on a dark background: the plain difference (a dark background is mostly
+    offset, and dividing by it would amplify noise)."""
+    b = bg[0] + bg[1] * x + bg[2] * y
+    if sign > 0:
+        return (b - values) * (bg[0] / np.maximum(b, 1e-6)) if bg[0] > 1.0 else b - values
+    return values - b
+
+
+def _ring(d_k, d_other, margin, band, ring):
+    """Background pixels around a dot: beyond its window, clear of other blobs' windows; in a
+    dense (foreshortened) grid, closer in (beyond the edge bands) when nothing else is left."""
+    for inner, width, clear in ((margin, ring, margin), (margin, 2 * ring, margin), (band, 2 * ring, band)):
+        m = (d_k > inner) & (d_k <= inner + width)
+        if d_other is not None:
+            m &= d_other > clear
+        if np.count_nonzero(m) >= 12:
+            return m
+    return None
+
+
 def _clutter_in_window(wn, window, shape):
-    """A reason when the normalised deficit in the window shows more than one dot."""
+    """A reason when the normalised deficit in the window is not one elliptic dot: bright
+    spots, a second blob, or a blob touching the dot (its half-contrast region then departs
+    from its own moment ellipse by more than ~1.5 px somewhere)."""
     wimg = np.zeros(shape)
     wimg[window] = wn
     if np.count_nonzero(wimg < -0.5) >= 3:
         return "clutter (a bright spot) in the dot's window"
     nlab, lab = cv2.connectedComponents((wimg > 0.5).astype(np.uint8), connectivity=8)
-    if nlab > 2:
-        sizes = np.bincount(lab.ravel(), minlength=nlab)[1:]
-        if np.count_nonzero(sizes >= 3) > 1:
-            return "clutter (another blob) in the dot's window"
+    if nlab < 2:
+        return "dot contrast too low"
+    sizes = np.bincount(lab.ravel(), minlength=nlab)[1:]
+    if np.count_nonzero(sizes >= 3) > 1:
+        return "clutter (another blob) in the dot's window"
+    main = (lab == 1 + int(np.argmax(sizes))).astype(np.uint8)
+    m = cv2.moments(main, binaryImage=True)
+    a = m["m00"]
+    cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / a + np.eye(2) / 12.0
+    ev = np.linalg.eigvalsh(cov)
+    if ev[0] <= 0:
+        return "clutter in the dot's window"
+    q = np.linalg.inv(4.0 * cov)
+    ys, xs = np.mgrid[0:shape[0], 0:shape[1]]
+    dx, dy = xs - m["m10"] / a, ys - m["m01"] / a
+    d = _edge_distance(dx.astype(np.float32), dy.astype(np.float32), q)
+    tol = 1.5
+    outside = np.count_nonzero((main > 0) & (d > tol))
+    missing = np.count_nonzero((main == 0) & (d < -tol) & window)
+    limit = max(4, 0.01 * a)
+    if outside > limit:
+        return "clutter touching the dot (its image is not an ellipse)"
+    if missing > limit:
+        return "dot partly hidden (its image is not an ellipse)"
     return None
 
 
