@@ -150,24 +150,26 @@ def _merge(rows: list, noise: float) -> Candidates:
     scale = np.array([r[4] for r in rows])
     cluster = np.zeros(len(rows), bool)
     tree = cKDTree(centre)
-    for i in np.nonzero(scale > 1)[0]:
-        near = np.array(tree.query_ball_point(centre[i], radius[i]), dtype=int)
-        near = near[(scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])]
-        cluster[i] = len(near) >= 2
+    coarse = np.nonzero(scale > 1)[0]
+    if len(coarse):
+        for i, near in zip(coarse, tree.query_ball_point(centre[coarse], radius[coarse])):
+            near = np.asarray(near, dtype=int)
+            cluster[i] = np.count_nonzero((scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])) >= 2
     # the best view of a dot: the finest level where it is resolved (≥ 2.5 level px in radius)
     # and still well inside the local-mean box; else the largest region
     rl = radius / scale
     good = (rl >= 2.5) & (rl <= BOX / 4.0)
-    order = sorted(np.nonzero(~cluster)[0],
-                   key=lambda i: (not good[i], scale[i] if good[i] else 0, -area[i], centre[i][1], centre[i][0]))
+    idx = np.nonzero(~cluster)[0]
+    order = idx[np.lexsort((centre[idx, 0], centre[idx, 1], -area[idx], np.where(good[idx], scale[idx], 0),
+                            ~good[idx]))]
     kept: list[int] = []
     taken = np.zeros(len(rows), bool)
-    rmax = float(radius.max())
-    for i in order:
+    neighbours = tree.query_ball_point(centre[order], 0.8 * np.maximum(radius[order], float(radius.max())))
+    for i, near in zip(order, neighbours):
         if taken[i]:
             continue
-        kept.append(i)
-        near = np.array(tree.query_ball_point(centre[i], 0.8 * rmax), dtype=int)
+        kept.append(int(i))
+        near = np.asarray(near, dtype=int)
         d = np.hypot(*(centre[near] - centre[i]).T)
         taken[near[d < 0.8 * np.maximum(radius[near], radius[i])]] = True
     kept.sort(key=lambda i: (centre[i][1], centre[i][0]))

@@ -27,7 +27,7 @@ from scipy.special import ndtr
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
 RING_MIN = 5.0  # background ring width, pixels (at least)
-RING_MAX = 1500  # ring pixels used for the plane fit (thinned evenly beyond)
+RING_MAX = 1200  # ring pixels used for the plane fit (thinned evenly beyond)
 ITERATIONS = 1
 
 
@@ -68,25 +68,28 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     allc = np.vstack([centre, others]).astype(float)
     allcov = np.concatenate([cov, others_cov]).astype(float)
     st = _State(allc.copy(), allcov.copy(), n)
-    # pass 1 for large dots on the 2×2-averaged image: an exact pixel integration at twice the
-    # pixel size, so its centroid and moments are those of the full image (4× fewer pixels)
+    # pass 1 for large dots on 2×2-averaged images (level L: 2^L × 2^L pixel means, an exact
+    # pixel integration at 2^L times the pixel size, so centroid and moments are those of
+    # the full image), at the level where the dot's semi-minor axis is 8–16 pixels
     minor = 2.0 * np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 0], 0.0)) if n else np.zeros(0)
-    big = minor >= HALF_RES_MINOR
-    half_st = half = None
-    if np.any(big):
-        H2, W2 = grey.shape[0] // 2, grey.shape[1] // 2
-        half = cv2.resize(grey[:2 * H2, :2 * W2], (W2, H2), interpolation=cv2.INTER_AREA)
-        half_st = _State((allc - 0.5) / 2.0, allcov / 4.0, n)
+    level = np.clip(np.floor(np.log2(np.maximum(minor, 1e-9) / PASS1_MINOR)), 0, PASS1_MAX_LEVEL).astype(int)
+    levels = {0: (grey, st)}
+    img = grey
+    for L in range(1, int(level.max(initial=0)) + 1):
+        h2, w2 = img.shape[0] // 2, img.shape[1] // 2
+        img = cv2.resize(img[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
+        f = 2.0 ** L
+        levels[L] = (img, _State((allc - (f - 1) / 2.0) / f, allcov / (f * f), n))
     first = []
     for k in range(n):
-        if big[k]:
-            r = _measure_one(half, sign, k, half_st, 1.0, noise / 2.0, 1, False)
-            if r.get("centre") is not None:
-                r["centre"] = 2.0 * r["centre"] + 0.5
-                r["geo_cov"] = 4.0 * r["geo_cov"]
-                r["s"] = None if r.get("s") is None else 4.0 * r["s"] - 0.25
-        else:
-            r = _measure_one(grey, sign, k, st, 4.0, noise, 1, False)
+        L = int(level[k])
+        img_l, st_l = levels[L]
+        f = 2.0 ** L
+        r = _measure_one(img_l, sign, k, st_l, 4.0 if L == 0 else 1.0, noise / f, 1, False)
+        if L and r.get("centre") is not None:
+            r["centre"] = f * r["centre"] + (f - 1) / 2.0
+            r["geo_cov"] = f * f * r["geo_cov"]
+            r["s"] = None if r.get("s") is None else f * f * r["s"] - (f * f - 1) / 12.0
         first.append(r)
     s_view = [r["s"] for r in first if r.get("s") is not None and r["s"] > 0]
     s_all = float(np.clip(np.median(s_view), 0.1, None)) if s_view else 4.0
@@ -111,7 +114,8 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     return meas
 
 
-HALF_RES_MINOR = 16.0  # px: dots at least this wide get pass 1 at half resolution
+PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
+PASS1_MAX_LEVEL = 3
 
 
 def _band_pass(grey, sign, k, st, s, noise, contrast):
@@ -421,27 +425,24 @@ def _background(rx, ry, rv, noise):
     if len(rv) > RING_MAX:  # thin the ring evenly
         step = int(np.ceil(len(rv) / RING_MAX))
         rx, ry, rv = rx[::step], ry[::step], rv[::step]
-    n = len(rv)
-    use_plane = n >= 30 and np.ptp(rx) > 4.0 and np.ptp(ry) > 4.0
-    keep = None
-    coef = np.zeros(3)
-    r = rv
+    use_plane = len(rv) >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0
+    A = np.column_stack([np.ones(len(rv)), rx, ry]) if use_plane else np.ones((len(rv), 1))
+    keep = np.ones(len(rv), bool)
     for it in range(3):
-        x, y, v = (rx, ry, rv) if keep is None else (rx[keep], ry[keep], rv[keep])
-        if use_plane:
-            sx, sy = x.sum(), y.sum()
-            M = np.array([[len(x), sx, sy], [sx, (x * x).sum(), (x * y).sum()], [sy, (x * y).sum(), (y * y).sum()]])
-            coef = np.linalg.solve(M, np.array([v.sum(), (v * x).sum(), (v * y).sum()]))
-            r = rv - (coef[0] + coef[1] * rx + coef[2] * ry)
-        else:
-            coef = np.array([v.mean(), 0.0, 0.0])
-            r = rv - coef[0]
-        rk = r if keep is None else r[keep]
-        sd = float(np.sqrt(np.mean(rk * rk)))
+        Ak = A[keep]
+        sol = np.linalg.solve(Ak.T @ Ak, Ak.T @ rv[keep])
+        r = rv - A @ sol
+        rk = r[keep]
+        sd = float(np.sqrt(rk @ rk / len(rk)))
         new = np.abs(r) <= max((3.0 if it == 0 else 4.0) * sd, 4.0 * noise, 1.0)
-        if keep is not None and np.array_equal(new, keep):
+        n_new = int(np.count_nonzero(new))
+        if n_new == len(rk) and np.all(new[keep]):
             break
         keep = new
-    if 1.0 - keep.mean() > 0.1 or keep.sum() < 10:
+        if n_new < 10:
+            break
+    if np.count_nonzero(keep) < max(10, 0.9 * len(rv)):
         return None, 0.0
-    return coef, max(float(np.std(r[keep])), 1e-3)
+    coef = np.zeros(3)
+    coef[:len(sol)] = sol
+    return coef, max(sd, 1e-3)

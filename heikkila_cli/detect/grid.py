@@ -146,36 +146,38 @@ def _seeds(centre, radius, tree):
 
 
 def _grow(seed, v1, v2, centre, radius, cut, tree) -> dict:
-    """Lattice coordinates → candidate index, grown breadth-first from the seed."""
+    """Lattice coordinates → candidate index, grown breadth-first from the seed.
+
+    Positions are handled as Python complex numbers (u + i·v): this loop is scalar work.
+    """
+    z = [complex(x, y) for x, y in centre]
+    rad = [float(r) for r in radius]
+    cut = [bool(c) for c in cut]
     lat = {(0, 0): int(seed)}
     used = {int(seed)}
-    queue = deque()
-    for d in _DIRS[:4]:
-        queue.append(d)
-    first = {(1, 0): centre[seed] + v1, (-1, 0): centre[seed] - v1,
-             (0, 1): centre[seed] + v2, (0, -1): centre[seed] - v2}
+    queue = deque(_DIRS[:4])
+    zs, w1, w2 = z[seed], complex(*v1), complex(*v2)
+    first = {(1, 0): zs + w1, (-1, 0): zs - w1, (0, 1): zs + w2, (0, -1): zs - w2}
     while queue:
         q = queue.popleft()
         if q in lat:
             continue
-        pred, ref = _predict(q, lat, centre)
+        pred, ref = _predict(q, lat, z)
         if pred is None:
             if q not in first:
                 continue
             pred, ref = first[q], seed
-        step = np.hypot(*(pred - centre[ref]))
-        if not np.isfinite(step) or step <= 0:
+        step = abs(pred - z[ref])
+        if not step > 0:
             continue
-        cand = tree.query_ball_point(pred, TOL * step)
         best, best_d = None, np.inf
-        for c in cand:
+        for c in tree.query_ball_point((pred.real, pred.imag), TOL * step):
             if c in used:
                 continue
-            ratio = radius[c] / radius[ref]
-            ok_size = 1 / SIZE_RATIO < ratio < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio < SIZE_RATIO)
-            if not ok_size:
+            ratio = rad[c] / rad[ref]
+            if not (1 / SIZE_RATIO < ratio < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio < SIZE_RATIO)):
                 continue
-            d = np.hypot(*(centre[c] - pred))
+            d = abs(z[c] - pred)
             if d < best_d:
                 best, best_d = c, d
         if best is None:
@@ -189,34 +191,36 @@ def _grow(seed, v1, v2, centre, radius, cut, tree) -> dict:
     return lat
 
 
-def _predict(q, lat, centre):
-    """Predicted image position of lattice point q from its assigned neighbours."""
+def _predict(q, lat, z):
+    """Predicted image position (complex) of lattice point q from its assigned neighbours:
+    quadratic (three points) or linear (two) extrapolation along lattice lines, else
+    parallelogram completion."""
     preds = []
     ref = None
-    for d in _DIRS:
-        a1 = (q[0] - d[0], q[1] - d[1])
-        a2 = (q[0] - 2 * d[0], q[1] - 2 * d[1])
-        if a1 in lat and a2 in lat:
-            a3 = (q[0] - 3 * d[0], q[1] - 3 * d[1])
-            p1, p2 = centre[lat[a1]], centre[lat[a2]]
-            if a3 in lat:
-                preds.append(3 * p1 - 3 * p2 + centre[lat[a3]])
-            else:
-                preds.append(2 * p1 - p2)
-            if ref is None or d in _DIRS[:4]:
-                ref = lat[a1]
+    qa, qb = q
+    for da, db in _DIRS:
+        a1 = lat.get((qa - da, qb - db))
+        if a1 is None:
+            continue
+        a2 = lat.get((qa - 2 * da, qb - 2 * db))
+        if a2 is None:
+            continue
+        a3 = lat.get((qa - 3 * da, qb - 3 * db))
+        p1, p2 = z[a1], z[a2]
+        preds.append(3 * p1 - 3 * p2 + z[a3] if a3 is not None else 2 * p1 - p2)
+        if ref is None or (da == 0 or db == 0):
+            ref = a1
     if not preds:
-        for da, db in ((0, 2), (0, 3), (1, 2), (1, 3)):
-            d1, d2 = _DIRS[da], _DIRS[db]
-            a = (q[0] - d1[0], q[1] - d1[1])
-            b = (q[0] - d2[0], q[1] - d2[1])
-            c = (q[0] - d1[0] - d2[0], q[1] - d1[1] - d2[1])
-            if a in lat and b in lat and c in lat:
-                preds.append(centre[lat[a]] + centre[lat[b]] - centre[lat[c]])
-                ref = lat[a]
+        for (d1a, d1b), (d2a, d2b) in (((1, 0), (0, 1)), ((1, 0), (0, -1)), ((-1, 0), (0, 1)), ((-1, 0), (0, -1))):
+            a = lat.get((qa - d1a, qb - d1b))
+            b = lat.get((qa - d2a, qb - d2b))
+            c = lat.get((qa - d1a - d2a, qb - d1b - d2b))
+            if a is not None and b is not None and c is not None:
+                preds.append(z[a] + z[b] - z[c])
+                ref = a
     if not preds:
         return None, None
-    return np.mean(preds, axis=0), ref
+    return sum(preds) / len(preds), ref
 
 
 def _place(lat: dict, centre, t, basis, target: CircleGrid):
