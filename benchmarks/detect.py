@@ -69,10 +69,19 @@ def accuracy_views():
 
 
 def symmetries(tg):
-    ids = np.arange(tg.n_points).reshape(tg.rows, tg.cols)
-    if tg.asymmetric:
-        return [ids.ravel()]
-    return [ids.ravel(), ids[::-1, ::-1].ravel(), ids[::-1, :].ravel(), ids[:, ::-1].ravel()]
+    """Permutations σ of the ids under which the target's point set maps onto itself by a
+    rotation or reflection (OpenCV's order may be any of them, mirrors included)."""
+    P = tg.object_points()[:, :2]
+    Q = P - P.mean(axis=0)
+    perms = []
+    for M in ([[1, 0], [0, 1]], [[-1, 0], [0, -1]], [[1, 0], [0, -1]], [[-1, 0], [0, 1]],
+              [[0, 1], [1, 0]], [[0, -1], [-1, 0]], [[0, 1], [-1, 0]], [[0, -1], [1, 0]]):
+        R = Q @ np.array(M, float).T
+        d = np.hypot(R[:, None, 0] - Q[None, :, 0], R[:, None, 1] - Q[None, :, 1])
+        j = d.argmin(axis=1)
+        if np.all(d[np.arange(len(Q)), j] < 1e-6):
+            perms.append(j)
+    return perms
 
 
 def opencv_detectors():

@@ -323,12 +323,19 @@ _REAL_SETS = {
 
 
 def _symmetries(tg: CircleGrid):
-    """Index permutations of the target's point set onto itself (as a set of points in the
-    plane, mirrors included: OpenCV's own order is sometimes mirrored)."""
-    ids = np.arange(tg.n_points).reshape(tg.rows, tg.cols)
-    if tg.asymmetric:
-        return [ids.ravel()]
-    return [ids.ravel(), ids[::-1, ::-1].ravel(), ids[::-1, :].ravel(), ids[:, ::-1].ravel()]
+    """Permutations σ of the ids under which the target's point set maps onto itself by a
+    rotation or reflection (OpenCV's order may be any of them, mirrors included)."""
+    P = tg.object_points()[:, :2]
+    Q = P - P.mean(axis=0)
+    perms = []
+    for M in ([[1, 0], [0, 1]], [[-1, 0], [0, -1]], [[1, 0], [0, -1]], [[-1, 0], [0, 1]],
+              [[0, 1], [1, 0]], [[0, -1], [-1, 0]], [[0, 1], [-1, 0]], [[0, -1], [1, 0]]):
+        R = Q @ np.array(M, float).T
+        d = np.hypot(R[:, None, 0] - Q[None, :, 0], R[:, None, 1] - Q[None, :, 1])
+        j = d.argmin(axis=1)
+        if np.all(d[np.arange(len(Q)), j] < 1e-6):
+            perms.append(j)
+    return perms
 
 
 def test_real_images_all_found_and_consistent_with_opencv():
@@ -358,3 +365,23 @@ def test_real_images_all_found_and_consistent_with_opencv():
                 assert np.nanmax(np.hypot(*(full - cc).T)) < 1.0, f.name
             n += 1
     assert n == 35
+
+
+def test_cli_reads_tiff_16_bit_bmp_colour_and_jpeg(tmp_path, views):
+    name, tg, img, truth, area = views[2]
+    cv2.imwrite(str(tmp_path / "a.png"), img)
+    cv2.imwrite(str(tmp_path / "b.tif"), img.astype(np.uint16) * 257)
+    cv2.imwrite(str(tmp_path / "c.bmp"), np.dstack([img, img, img]))
+    cv2.imwrite(str(tmp_path / "d.jpg"), img, [cv2.IMWRITE_JPEG_QUALITY, 95])
+    out = tmp_path / "obs.yaml"
+    p = run_cli("detect", "--target", TARGET_YAML, "--camera", CAMERA_YAML, tmp_path, "-o", out, "-q")
+    assert p.returncode == 0, p.stderr
+    from heikkila_cli.artefacts import load_observations
+
+    obs = load_observations(str(out))
+    assert [v.name for v in obs.views] == ["a", "b", "c", "d"] and all(v.ok for v in obs.views)
+    ref = obs.views[0]
+    for v in obs.views[1:3]:
+        assert np.array_equal(v.ids, ref.ids) and np.abs(v.image - ref.image).max() < 2e-3
+    e = obs.views[3].image - truth[obs.views[3].ids]
+    assert np.sqrt(np.mean(np.sum(e * e, axis=1))) < 0.05  # JPEG: lossy, still close

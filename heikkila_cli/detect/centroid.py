@@ -28,7 +28,6 @@ TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
 RING_MIN = 5.0  # background ring width, pixels (at least)
 RING_MAX = 1200  # ring pixels used for the plane fit (thinned evenly beyond)
-ITERATIONS = 1
 
 
 @dataclass
@@ -54,12 +53,13 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     ``others`` (M, 2) / ``others_cov`` (M, 2, 2): blobs that are not grid dots (clutter);
     a dot whose edge band they reach is dropped.
 
-    Pass 1 takes the plain deficit centroid over a generous window (blur guess 2 px) to get
-    each dot's geometry, contrast and blur; the view's blur is the median. Pass 2 iterates
-    with that blur; there, pixels farther than ``BAND``·σ from the dot's edge take the value
-    of the blurred-ellipse model (C inside, 0 outside, Gaussian tails) instead of their noisy
-    grey levels: only the edge band carries information about the centroid, the model's
-    misfit outside it is a tiny, centrally symmetric fraction of a tail.
+    Pass 1 takes the plain deficit centroid over a generous window (blur guess 2 px; large
+    dots on a 2×2-mean pyramid level) to get each dot's geometry, contrast and blur; the
+    view's blur is the median. Pass 2 (:func:`_band_pass`) uses that blur: pixels farther
+    than ``BAND``·σ from the dot's edge take the value of the blurred-ellipse model (C inside,
+    0 outside, Gaussian tails) instead of their noisy grey levels. Only the edge band carries
+    information about the centroid; the model's misfit outside it is a tiny, centrally
+    symmetric fraction of a tail, and the noise of the core and of the far background is gone.
     """
     n = len(centre)
     sign = 1.0 if polarity == "dark-on-light" else -1.0
@@ -85,7 +85,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         L = int(level[k])
         img_l, st_l = levels[L]
         f = 2.0 ** L
-        r = _measure_one(img_l, sign, k, st_l, 4.0 if L == 0 else 1.0, noise / f, 1, False)
+        r = _plain_pass(img_l, sign, k, st_l, 4.0 if L == 0 else 1.0, noise / f)
         if L and r.get("centre") is not None:
             r["centre"] = f * r["centre"] + (f - 1) / 2.0
             r["geo_cov"] = f * f * r["geo_cov"]
@@ -245,103 +245,84 @@ BAND = 2.0  # pass 2: data within BAND·σ + BAND_PX of the edge, model elsewher
 BAND_PX = 0.7
 
 
-def _measure_one(grey, sign, k, st: _State, s, noise, iterations, use_model):
+def _plain_pass(grey, sign, k, st: _State, s, noise):
+    """Pass 1: the plain deficit centroid over the window (the dot's ellipse grown by the
+    blur margin, shared with neighbouring dots along the line of equal edge distance), with
+    the blur variance, geometric ellipse, contrast and area it implies."""
     H, W = grey.shape
     c = st.c[k].copy()
-    gcov = st.cov[k].copy()
+    gcov = st.cov[k]
     sig = np.sqrt(max(s, 0.01))
     margin = TAIL * sig + TAIL_PX
     band = BAND * sig + BAND_PX
-    res: dict = {}
-    for it in range(iterations):
-        ev, evec = np.linalg.eigh(gcov)
-        ev = np.maximum(ev, 0.25)
-        a_ax = 2.0 * np.sqrt(ev[1])
-        ring = max(RING_MIN, 0.15 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
-        half = a_ax + margin + ring + 1.0
-        x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
-        y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
-        if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
-                or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
-            return {"reason": "cut by the image border"}
-        x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
-        patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-        dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
-        dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
-        dx, dy = np.broadcast_arrays(dx, dy)
-        q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
-        d_k = _edge_distance(dx, dy, q)
-        # other blobs whose blurred extent may reach this patch
-        near = st.tree.query_ball_point(c, half + st.reach + margin)
-        d_other = None
-        for j in near:
-            if j == k:
-                continue
-            if np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + ring + st.major[j] + 1.0:
-                continue
-            dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
-            if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= (band if use_model else margin))):
-                return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
-            d_other = dj if d_other is None else np.minimum(d_other, dj)
-        if d_other is None:
-            window = d_k <= margin
-            ringm = (d_k > margin) & (d_k <= margin + ring)
-        else:
-            if use_model and np.any((np.abs(d_k) <= band) & (d_other <= band)):
-                return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
-            window = (d_k <= margin) & ((d_k <= d_other) if not use_model else True)
-            ringm = _ring(d_k, d_other, margin, band, ring)
-        if ringm is None or np.count_nonzero(ringm) < 12:
-            return {"reason": "no background visible around the dot"}
-        bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
-        if bg is None:
-            return {"reason": "clutter in the background ring around the dot"}
-        wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
-        w = _deficit(sign, bg, wx, wy, patch[window])
-        core = dkw < -margin
-        if np.count_nonzero(core) >= 5:
-            contrast = float(np.mean(w[core]))
-        else:
-            wimg = np.zeros(patch.shape)
-            wimg[window] = w
-            contrast = float(cv2.blur(wimg, (3, 3)).max())
-        if not np.isfinite(contrast) or contrast <= 4.0 * max(resid_sd, 1e-3):
-            return {"reason": "dot contrast too low"}
-        if not use_model:
-            reason = _clutter_in_window(w / contrast, window, patch.shape)
-            if reason:
-                return {"reason": reason}
-        if use_model:
-            model = contrast * ndtr(-dkw / sig)
-            w = np.where(np.abs(dkw) <= band, w, model)
-            n_data = np.abs(dkw) <= band
-        else:
-            n_data = np.ones(len(w), bool)
-        total = float(w.sum())
-        if total <= 0:
-            return {"reason": "dot contrast too low"}
-        mx = float((w * wx).sum() / total)
-        my = float((w * wy).sum() / total)
-        ex, ey = wx - mx, wy - my
-        mcov = np.array([[(w * ex * ex).sum(), (w * ex * ey).sum()],
-                         [(w * ex * ey).sum(), (w * ey * ey).sum()]]) / total
-        c = c + np.array([mx, my])
-        area = total / contrast
-        s_dot = _blur_variance(mcov, area)
-        geo = mcov - (s if (use_model or s_dot is None) else s_dot) * np.eye(2)
-        if np.linalg.eigvalsh(geo)[0] <= 0.0:
-            geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
-        gcov = geo
-        r2 = (ex * ex + ey * ey)[n_data]
-        quality = max(resid_sd, 0.29) * np.sqrt(float(r2.sum())) / total
-        res = {"centre": c.copy(), "geo_cov": geo, "area": area, "contrast": contrast,
-               "quality": quality, "s": s_dot}
-    ev, evec = np.linalg.eigh(res["geo_cov"])
-    ev = np.maximum(ev, 0.0)
-    ang = float(np.degrees(np.arctan2(evec[1, 1], evec[0, 1])))
-    ang = (ang + 90.0) % 180.0 - 90.0
-    res["ellipse"] = np.array([2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0]), ang])
-    return res
+    ev, evec = np.linalg.eigh(gcov)
+    ev = np.maximum(ev, 0.25)
+    a_ax = 2.0 * np.sqrt(ev[1])
+    ring = max(RING_MIN, 0.15 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
+    half = a_ax + margin + ring + 1.0
+    x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
+    y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
+    # pass 1 only needs the dot itself in frame (its margin is a guess); pass 2 checks the
+    # whole blurred dot
+    m1 = min(margin, 2.0)
+    if (c[0] - a_ax - m1 < 0 or c[1] - a_ax - m1 < 0
+            or c[0] + a_ax + m1 > W - 1 or c[1] + a_ax + m1 > H - 1):
+        return {"reason": "cut by the image border"}
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
+    patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
+    dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
+    dx, dy = np.broadcast_arrays(dx, dy)
+    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    d_k = _edge_distance(dx, dy, q)
+    # other blobs whose blurred extent may reach this patch
+    d_other = None
+    for j in st.tree.query_ball_point(c, half + st.reach + margin):
+        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + ring + st.major[j] + 1.0:
+            continue
+        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
+        if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= margin)):
+            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+        d_other = dj if d_other is None else np.minimum(d_other, dj)
+    if d_other is None:
+        window = d_k <= margin
+        ringm = (d_k > margin) & (d_k <= margin + ring)
+    else:
+        window = (d_k <= margin) & (d_k <= d_other)
+        ringm = _ring(d_k, d_other, margin, band, ring)
+    if ringm is None or np.count_nonzero(ringm) < 12:
+        return {"reason": "no background visible around the dot"}
+    bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
+    if bg is None:
+        return {"reason": "clutter in the background ring around the dot"}
+    wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
+    w = _deficit(sign, bg, wx, wy, patch[window])
+    core = dkw < -margin
+    if np.count_nonzero(core) >= 5:
+        contrast = float(np.mean(w[core]))
+    else:
+        wimg = np.zeros(patch.shape)
+        wimg[window] = w
+        contrast = float(cv2.blur(wimg, (3, 3)).max())
+    if not np.isfinite(contrast) or contrast <= 4.0 * max(resid_sd, 1e-3):
+        return {"reason": "dot contrast too low"}
+    reason = _clutter_in_window(w / contrast, window, patch.shape)
+    if reason:
+        return {"reason": reason}
+    total = float(w.sum())
+    if total <= 0:
+        return {"reason": "dot contrast too low"}
+    mx = float((w * wx).sum() / total)
+    my = float((w * wy).sum() / total)
+    ex, ey = wx - mx, wy - my
+    mcov = np.array([[(w * ex * ex).sum(), (w * ex * ey).sum()],
+                     [(w * ex * ey).sum(), (w * ey * ey).sum()]]) / total
+    area = total / contrast
+    s_dot = _blur_variance(mcov, area)
+    geo = mcov - (s if s_dot is None else s_dot) * np.eye(2)
+    if np.linalg.eigvalsh(geo)[0] <= 0.0:
+        geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
+    return {"centre": c + np.array([mx, my]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot}
 
 
 def _deficit(sign, bg, x, y, values):
