@@ -89,15 +89,33 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         if L and r.get("centre") is not None:
             r["centre"] = f * r["centre"] + (f - 1) / 2.0
             r["geo_cov"] = f * f * r["geo_cov"]
+            r["mcov"] = f * f * r["mcov"]
             r["s"] = None if r.get("s") is None else f * f * r["s"] - (f * f - 1) / 12.0
         first.append(r)
     s_view = [r["s"] for r in first if r.get("s") is not None and r["s"] > 0]
     s_all = float(np.clip(np.median(s_view), 0.1, None)) if s_view else 4.0
     for k, r in enumerate(first):
-        if r.get("centre") is not None:
+        if r.get("centre") is None:
+            continue
+        if r.get("s") is None or not 0.25 * s_all < r["s"] < 4.0 * s_all:
+            # no usable blur of its own (small or noisy dot): the view's blur sets its ellipse
+            geo = r["mcov"] - s_all * np.eye(2)
+            if np.linalg.eigvalsh(geo)[0] <= 0.05:
+                first[k] = {"reason": "dot too small for the blur to measure its shape"}
+                continue
+            r["geo_cov"] = geo
+        st.update(k, r["centre"], r["geo_cov"])
+    out = []
+    for k in range(n):
+        if first[k].get("centre") is None:
+            out.append(first[k])
+            continue
+        r = _band_pass(grey, sign, k, st, s_all, noise, first[k]["contrast"])
+        if r.get("centre") is not None and abs(r["area_model_ratio"] - 1.0) > 0.05:
+            # the model's ellipse was off: once more with the ellipse the band pass found
             st.update(k, r["centre"], r["geo_cov"])
-    out = [_band_pass(grey, sign, k, st, s_all, noise, first[k]["contrast"]) if first[k].get("centre") is not None
-           else first[k] for k in range(n)]
+            r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
+        out.append(r)
     meas = DotMeasurement(np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                           np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan), [None] * n)
     for k, r in enumerate(out):
@@ -134,7 +152,7 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ev, evec = np.linalg.eigh(geo)
     ev = np.maximum(ev, 0.25)
     a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
-    ring = max(RING_MIN, 0.15 * np.sqrt(a_ax * b_ax))
+    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
     if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
             or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
         return {"reason": "cut by the image border"}
@@ -201,6 +219,7 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ang = (ang + 90.0) % 180.0 - 90.0
     quality = max(resid_sd, 0.29) * np.sqrt(float((bx * bx + by * by).sum())) / total
     return {"centre": c_new, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
+            "area_model_ratio": total / m0,
             "quality": quality, "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
 
 
@@ -258,7 +277,7 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     ev, evec = np.linalg.eigh(gcov)
     ev = np.maximum(ev, 0.25)
     a_ax = 2.0 * np.sqrt(ev[1])
-    ring = max(RING_MIN, 0.15 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
+    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
     half = a_ax + margin + ring + 1.0
     x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
     y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
@@ -322,7 +341,8 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     geo = mcov - (s if s_dot is None else s_dot) * np.eye(2)
     if np.linalg.eigvalsh(geo)[0] <= 0.0:
         geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
-    return {"centre": c + np.array([mx, my]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot}
+    return {"centre": c + np.array([mx, my]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
+            "mcov": mcov}
 
 
 def _deficit(sign, bg, x, y, values):
@@ -371,12 +391,18 @@ def _clutter_in_window(wn, window, shape):
     if ev[0] <= 0:
         return "clutter in the dot's window"
     q = np.linalg.inv(4.0 * cov)
-    ys, xs = np.mgrid[0:shape[0], 0:shape[1]]
-    dx, dy = xs - m["m10"] / a, ys - m["m01"] / a
-    d = _edge_distance(dx.astype(np.float32), dy.astype(np.float32), q)
+    cx, cy = m["m10"] / a, m["m01"] / a
+    r = 2.0 * np.sqrt(ev[1]) + 3.0
+    x0, x1 = max(int(cx - r), 0), min(int(cx + r) + 2, shape[1])
+    y0, y1 = max(int(cy - r), 0), min(int(cy + r) + 2, shape[0])
+    dx = (np.arange(x0, x1) - cx).astype(np.float32)[None, :]
+    dy = (np.arange(y0, y1) - cy).astype(np.float32)[:, None]
+    dx, dy = np.broadcast_arrays(dx, dy)
+    d = _edge_distance(dx, dy, q)
+    sub = main[y0:y1, x0:x1] > 0
     tol = 1.5
-    outside = np.count_nonzero((main > 0) & (d > tol))
-    missing = np.count_nonzero((main == 0) & (d < -tol) & window)
+    outside = np.count_nonzero(main) - np.count_nonzero(sub & (d <= tol))
+    missing = np.count_nonzero(~sub & (d < -tol) & window[y0:y1, x0:x1])
     limit = max(4, 0.01 * a)
     if outside > limit:
         return "clutter touching the dot (its image is not an ellipse)"

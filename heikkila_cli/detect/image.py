@@ -51,9 +51,9 @@ def to_grey(image: np.ndarray, keep_uint8: bool = False) -> np.ndarray:
 
 def noise_sigma(grey: np.ndarray) -> float:
     """Robust estimate of the pixel noise σ (grey levels) from horizontal neighbour differences."""
-    step = max(1, grey.shape[0] // 200)
+    step = max(1, grey.shape[0] // 64)
     sub = grey[::step].astype(np.float32)
-    d = np.abs(sub[:, 1:] - sub[:, :-1]).ravel()
+    d = np.abs(sub[:, 1::2] - sub[:, 0:-1:2]).ravel()
     if d.size == 0:
         return 0.0
     return float(1.4826 * np.median(d) / np.sqrt(2.0))
