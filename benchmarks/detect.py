@@ -114,7 +114,7 @@ def accuracy(views):
     dets = opencv_detectors()
     big_views = sum(1 for v in views if v[3].max() > 5000)
     for name in names:
-        found, errs, found_big = 0, [], 0
+        found, errs, found_big, wrong = 0, [], 0, 0
         for tg, img, truth, area in views:
             if name == "ours":
                 d = detect_target(img, tg)
@@ -122,6 +122,9 @@ def accuracy(views):
             else:
                 ok, c = run_opencv(img, tg, dets[name])
                 e = opencv_errors(c, truth, tg) if ok else None
+            if ok and np.hypot(*e.T).max() > 1.0:
+                wrong += 1  # a grid was reported, but not this one (wrong blobs or order)
+                continue
             if ok:
                 found += 1
                 found_big += int(area.max() > 5000)
@@ -129,7 +132,7 @@ def accuracy(views):
         e = np.vstack(errs) if errs else np.zeros((0, 2))
         rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
         mx = float(np.hypot(*e.T).max()) if len(e) else float("nan")
-        rows[name] = (found, len(views), found_big, big_views, rms, mx, len(e))
+        rows[name] = (found, len(views), found_big, big_views, rms, mx, len(e), wrong)
     return rows
 
 
@@ -155,14 +158,16 @@ def speed(n_views, repeat):
                 per[n].append(time.perf_counter() - t0)
         for n in times:
             times[n].append(float(np.median(per[n])))
-        if d.found:
+        if d.found and np.hypot(*(d.centre - truth[d.ids]).T).max() <= 1.0:
             found["ours"] += 1
             errs["ours"].append(d.centre - truth[d.ids])
         for n, blob in dets.items():
             ok, c = run_opencv(img, SYM, blob)
             if ok:
-                found[n] += 1
-                errs[n].append(opencv_errors(c, truth, SYM))
+                e = opencv_errors(c, truth, SYM)
+                if np.hypot(*e.T).max() <= 1.0:
+                    found[n] += 1
+                    errs[n].append(e)
     diam = 2 * np.sqrt(np.concatenate([a for _, _, a in images]) / np.pi)
     return times, found, errs, (float(diam.min()), float(diam.max()))
 
@@ -177,9 +182,12 @@ def main(argv=None):
     diam = 2 * np.sqrt(np.concatenate([v[3] for v in views]) / np.pi)
     print(f"accuracy: {len(views)} synthetic views, tilts 0-60 deg, blur 0.5-1.5 px, noise 2 grey levels, "
           f"dot diameters {diam.min():.0f}-{diam.max():.0f} px")
-    print(f"{'detector':<18} {'views found':>12} {'big-dot views':>14} {'points':>7} {'RMS px':>9} {'max px':>9}")
-    for name, (found, n, fb, nb, rms, mx, npts) in accuracy(views).items():
-        print(f"{name:<18} {found:>5} of {n:<5} {fb:>6} of {nb:<5} {npts:>7} {rms:>9.4f} {mx:>9.4f}")
+    print(f"{'detector':<18} {'views found':>12} {'wrong':>6} {'big-dot views':>14} {'points':>7} {'RMS px':>9} "
+          f"{'max px':>9}")
+    for name, (found, n, fb, nb, rms, mx, npts, wrong) in accuracy(views).items():
+        print(f"{name:<18} {found:>5} of {n:<5} {wrong:>6} {fb:>6} of {nb:<5} {npts:>7} {rms:>9.4f} {mx:>9.4f}")
+    print("(views found: the right grid with every point within 1 px of the truth; wrong: a grid was reported\n"
+          " but some point is more than 1 px off, i.e. wrong blobs or order; RMS over the points of the found views)")
 
     times, found, errs, (dmin, dmax) = speed(args.views_5mp, args.repeat)
     print()

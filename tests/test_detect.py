@@ -18,7 +18,7 @@ import pytest
 
 from cli_util import REPO, assert_clean_failure, run_cli, snapshot
 from heikkila_cli import synth
-from heikkila_cli.detect import detect_target, to_grey
+from heikkila_cli.detect import detect_target
 from heikkila_cli.model.camera import Sensor
 from heikkila_cli.targets import CircleGrid
 

@@ -48,11 +48,6 @@ class Candidates:
                           self.cut[mask], self.noise)
 
 
-def signal(grey: np.ndarray, polarity: str) -> np.ndarray:
-    """The image with dots bright: negated for dark-on-light targets."""
-    return -grey if polarity == "dark-on-light" else grey
-
-
 def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_levels: int = 8,
                     first_level: int = 0) -> Candidates:
     """Segment dot candidates in a float grey image (0…255 scale).

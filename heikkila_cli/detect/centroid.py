@@ -80,18 +80,29 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         img = cv2.resize(img[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
         f = 2.0 ** L
         levels[L] = (img, _State((allc - (f - 1) / 2.0) / f, allcov / (f * f), n))
-    first = []
-    for k in range(n):
+    def plain(k, s_full):
         L = int(level[k])
         img_l, st_l = levels[L]
         f = 2.0 ** L
-        r = _plain_pass(img_l, sign, k, st_l, 4.0 if L == 0 else 1.0, noise / f)
+        r = _plain_pass(img_l, sign, k, st_l, (s_full + (f * f - 1) / 12.0) / (f * f), noise / f)
         if L and r.get("centre") is not None:
             r["centre"] = f * r["centre"] + (f - 1) / 2.0
             r["geo_cov"] = f * f * r["geo_cov"]
             r["mcov"] = f * f * r["mcov"]
             r["s"] = None if r.get("s") is None else f * f * r["s"] - (f * f - 1) / 12.0
-        first.append(r)
+        return r
+
+    # a first blur estimate from a few dots with a generous window (σ 2 px), then the other
+    # dots with a window fitted to that blur (smaller windows, fewer neighbours in reach)
+    first: list = [None] * n
+    probe = list(range(0, n, max(1, n // PROBE_DOTS)))
+    for k in probe:
+        first[k] = plain(k, 4.0)
+    s_probe = [first[k]["s"] for k in probe if first[k].get("s") is not None and first[k]["s"] > 0]
+    s_guess = min(4.0, (1.5 ** 2) * float(np.median(s_probe))) if s_probe else 4.0
+    for k in range(n):
+        if first[k] is None:
+            first[k] = plain(k, s_guess)
     s_view = [r["s"] for r in first if r.get("s") is not None and r["s"] > 0]
     s_all = float(np.clip(np.median(s_view), 0.1, None)) if s_view else 4.0
     for k, r in enumerate(first):
@@ -134,6 +145,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
 
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
 PASS1_MAX_LEVEL = 3
+PROBE_DOTS = 12  # dots measured first, with a generous window, for a first blur estimate
 
 
 def _band_pass(grey, sign, k, st, s, noise, contrast):
