@@ -84,6 +84,10 @@ def process_image(path: str, target, image_size, debug_dir: str | None, name: st
         det = detect_target(img, target)
     except ValueError as exc:
         return {**out, "reason": f"cannot use this image: {exc}"}
+    except Exception as exc:  # a bug must not lose the other images' results
+        if os.environ.get("HEIKKILA_DEBUG"):
+            raise
+        return {**out, "reason": f"detection failed (internal error {type(exc).__name__}: {exc})"}
     if debug_dir is not None:
         from heikkila_cli.detect.overlay import draw_overlay
 
