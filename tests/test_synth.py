@@ -133,8 +133,8 @@ def test_coverage_centroid_agrees_with_green_to_1e3_px(rvec):
     assert diam.min() < 12 and diam.max() > 45
     assert tr.in_frame.all()
     err = np.max(np.abs(tr.centroid_px - tr.centroid_green_px))
-    assert err <= 1e-3
-    assert np.max(np.abs(tr.area_px / tr.area_green_px - 1)) < 1e-4
+    assert err <= 1e-4  # the requirement is 1e-3; measured about 2e-5
+    assert np.max(np.abs(tr.area_px / tr.area_green_px - 1)) < 3e-5
     # the coverage image holds the same area
     assert abs(cov.sum() - tr.area_px.sum()) < 1e-6 * tr.area_px.sum()
     # and the perspective bias is real, i.e. the test above was not vacuous
@@ -160,9 +160,9 @@ def test_tilted_undistorted_dot_matches_the_conic_and_intensity_deficit():
     img = synth.shade(cov, opts, quantise=False)
     for i in range(2):
         x0, area = conic_ellipse(dots.centres[i], dots.radii[i], rvec, t, p, SONY)
-        assert np.max(np.abs(tr.centroid_px[i] - x0)) < 2e-4  # ellipse centre = area centroid
+        assert np.max(np.abs(tr.centroid_px[i] - x0)) < 2e-5  # ellipse centre = area centroid
         c, deficit = window_centroid(img, 210.0, tr.bbox[i], 3)
-        assert abs(deficit / 180.0 - area) < 1e-4 * area
+        assert abs(deficit / 180.0 - area) < 1e-5 * area
         # the ellipse centre is not the projected circle centre (else the test is vacuous)
         assert np.linalg.norm(x0 - tr.projected_centre_px[i]) > 0.05
 
