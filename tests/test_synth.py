@@ -294,11 +294,11 @@ def test_cli_writes_views_and_truth_deterministically(tmp_path, camera_file):
     target = ROOT / "configs/targets/acircles_4x11.yaml"
     intr = ROOT / "configs/synth/sony_table1.yaml"
     outs = []
-    for name in ("a", "b"):
+    for name, jobs in (("a", "1"), ("b", "2")):  # also: parallel rendering changes nothing
         out = tmp_path / name
         r = run_cli("synth", "--camera", str(camera_file), "--target", str(target), "--intrinsics", str(intr),
                     "--views", "2", "--seed", "4", "--blur", "1.0", "--noise", "2", "--illumination", "0.3",
-                    "-o", str(out), "-q")
+                    "--jobs", jobs, "-o", str(out), "-q")
         assert r.returncode == 0, r.stderr
         outs.append(out)
     names = sorted(os.listdir(outs[0]))

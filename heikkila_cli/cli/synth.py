@@ -6,7 +6,7 @@ import os
 
 import click
 
-from heikkila_cli.cli.options import progress_bar, quiet_option
+from heikkila_cli.cli.options import default_jobs, jobs_option, progress_bar, quiet_option
 
 _INTR_KEYS = ("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
 
@@ -128,10 +128,11 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Sub-cells per pixel side for pixels cut by a dot edge.")
 @click.option("-o", "--output", "outdir", required=True, metavar="OUTDIR",
               help="Directory for view_NNN.png, view_NNN.truth.json and truth.json (created).")
+@jobs_option
 @quiet_option
 def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
             views, seed, tilt_min, tilt_max, roll_max, fill, blur, noise, illumination, background,
-            foreground, bit_depth, supersample, outdir, quiet):
+            foreground, bit_depth, supersample, outdir, jobs, quiet):
     """Render images of a circle-grid target with known ground truth.
 
     Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
@@ -190,36 +191,32 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
         poses = given_poses
     angles = rng.uniform(0.0, 360.0, len(poses))
 
-    # ---- render (in memory), then write
+    # ---- render (in memory, in parallel when asked), then write in view order
     os.makedirs(outdir, exist_ok=True)
-    import cv2
+    jobs = min(default_jobs(jobs), len(poses))
+    tasks = []
+    for k, (rvec, t) in enumerate(poses):
+        opts = synth.RenderOptions(blur_sigma=blur, noise_sigma=noise, illumination=illumination,
+                                   illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
+                                   polarity=target.polarity, background=background,
+                                   foreground=foreground, supersample=supersample)
+        tasks.append((k, np.asarray(rvec, float), np.asarray(t, float), params, sensor, target, opts, seed))
 
     summary_views = []
     with progress_bar("synth", len(poses), quiet) as advance:
-        for k, (rvec, t) in enumerate(poses):
-            opts = synth.RenderOptions(blur_sigma=blur, noise_sigma=noise, illumination=illumination,
-                                       illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
-                                       polarity=target.polarity, background=background,
-                                       foreground=foreground, supersample=supersample)
-            try:
-                res = synth.render_view(dots, rvec, t, params, sensor, opts, seed=[seed, 1, k])
-            except synth.RenderError as exc:
-                raise ComputationError(f"view {k}: {exc}") from None
-            name = f"view_{k:03d}"
-            ok, buf = cv2.imencode(".png", res.image)
-            if not ok:
-                raise ComputationError(f"{name}: PNG encoding failed")
-            data = buf.tobytes()
-            img_name = f"{name}.png"
-            artefacts.atomic_write_bytes(os.path.join(outdir, img_name), data)
-            img_rec = artefacts.input_record(img_name, artefacts.sha256_bytes(data))
-            view = _view_truth(name, img_name, res, dots, sensor, params, target, opts)
-            doc = artefacts.header("heikkila/ground-truth", [img_rec] + inputs)
-            doc.update(view)
-            artefacts.write_artefact(os.path.join(outdir, f"{name}.truth.json"), doc)
-            summary_views.append({"name": name, "image": img_rec, "truth": f"{name}.truth.json",
-                                  "pose": view["pose"], "stats": view["stats"], "dots": view["dots"]})
-            advance()
+        if jobs > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+                results = pool.map(_render_task, tasks)
+                for name, data, view in results:
+                    summary_views.append(_write_view(outdir, name, data, view, inputs))
+                    advance()
+        else:
+            for task in tasks:
+                name, data, view = _render_task(task)
+                summary_views.append(_write_view(outdir, name, data, view, inputs))
+                advance()
 
     summary = artefacts.header("heikkila/ground-truth", inputs)
     summary["camera"] = artefacts.sensor_to_config(sensor)
@@ -235,6 +232,44 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     if not quiet:
         n_in = sum(v["stats"]["dots_in_frame"] for v in summary_views)
         click.echo(f"synth: wrote {len(summary_views)} views ({n_in} dots in frame) to {outdir}", err=True)
+
+
+def _worker_init():
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core already
+
+
+def _render_task(task):
+    """Render one view (in a worker process): returns (name, PNG bytes, truth mapping)."""
+    import cv2
+
+    from heikkila_cli import synth
+    from heikkila_cli.errors import ComputationError
+
+    k, rvec, t, params, sensor, target, opts, seed = task
+    dots = synth.dots_from_target(target)
+    name = f"view_{k:03d}"
+    try:
+        res = synth.render_view(dots, rvec, t, params, sensor, opts, seed=[seed, 1, k])
+    except synth.RenderError as exc:
+        raise ComputationError(f"{name}: {exc}") from None
+    ok, buf = cv2.imencode(".png", res.image)
+    if not ok:
+        raise ComputationError(f"{name}: PNG encoding failed")
+    return name, buf.tobytes(), _view_truth(name, f"{name}.png", res, dots, sensor, params, target, opts)
+
+
+def _write_view(outdir, name, data, view, inputs) -> dict:
+    from heikkila_cli import artefacts
+
+    artefacts.atomic_write_bytes(os.path.join(outdir, view["image"]), data)
+    img_rec = artefacts.input_record(view["image"], artefacts.sha256_bytes(data))
+    doc = artefacts.header("heikkila/ground-truth", [img_rec] + inputs)
+    doc.update(view)
+    artefacts.write_artefact(os.path.join(outdir, f"{name}.truth.json"), doc)
+    return {"name": name, "image": img_rec, "truth": f"{name}.truth.json",
+            "pose": view["pose"], "stats": view["stats"], "dots": view["dots"]}
 
 
 def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict:
