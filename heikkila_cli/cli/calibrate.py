@@ -49,9 +49,20 @@ Examples:
 @output_option
 @click.option("--fix", "fix", multiple=True, metavar="NAME[=VALUE][,…]", help="Hold parameters fixed: at VALUE, or at the step-1 value (0 for distortion). Repeatable.")
 @click.option("--radial-terms", type=click.IntRange(1, 3), default=2, show_default=True, help="Radial coefficients k1…k3 (the paper uses 2; k3 is our extension).")
+@click.option(
+    "--reject-outliers",
+    "reject_k",
+    type=click.FloatRange(min=2.0),
+    default=None,
+    is_flag=False,
+    flag_value=4.0,
+    metavar="[K]",
+    help="Drop points whose residual exceeds K·σ (σ from the median absolute deviation; K = 4 "
+    "when given without a value), re-estimate, and repeat until none does. Dropped points are listed.",
+)
 @click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True, help="Levenberg–Marquardt iteration limit.")
 @quiet_option
-def command(observations, output, fix, radial_terms, max_iter, quiet):
+def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     """Estimate the camera from observations: step 1 (DLT for 3-D targets, homographies for
     coplanar ones) gives the start, step 2 (Levenberg–Marquardt on eq 10 over all intrinsics
     and every view's pose) the estimate, with one-σ uncertainties from the covariance.
@@ -61,10 +72,10 @@ def command(observations, output, fix, radial_terms, max_iter, quiet):
     """
     from heikkila_cli.artefacts import input_record, load_observations, write_artefact
     from heikkila_cli.camera_report import build_camera_artefact
-    from heikkila_cli.cli.summary import print_camera_summary
+    from heikkila_cli.cli.summary import print_camera_summary, print_outliers
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model.dlt import DegenerateError
-    from heikkila_cli.model.estimate import ViewData, calibrate, fixed_set
+    from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers, fixed_set, robust_sigma
 
     check_output_path(output)
     fixes = parse_fix(fix)
@@ -74,8 +85,14 @@ def command(observations, output, fix, radial_terms, max_iter, quiet):
         raise InputError("no view with observations (all views failed detection or are empty)", observations)
     fixed = fixed_set(radial_terms, fixes.keys())
     values = {k: v for k, v in fixes.items() if v is not None}
+    rejected = []
     try:
-        cal = calibrate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter)
+        if reject_k is None:
+            cal = calibrate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter)
+        else:
+            cal, views, rejected = calibrate_rejecting_outliers(
+                views, obs.sensor, fixed=fixed, fixed_values=values, k=reject_k, max_iter=max_iter
+            )
     except DegenerateError as exc:
         raise InputError(str(exc), observations) from None
     except ValueError as exc:
@@ -93,9 +110,30 @@ def command(observations, output, fix, radial_terms, max_iter, quiet):
         initialisation={"method": cal.init_report.get("method"), "intrinsics": _intr(cal.initial_params)},
         target=obs.target,
         skipped_views=[{"view": v.name, "reason": v.reason} for v in obs.views if not v.ok],
+        outliers=_outlier_report(res, views, rejected, reject_k, robust_sigma),
     )
     write_artefact(output, art)
-    print_camera_summary(stderr_console(quiet), art)
+    console = stderr_console(quiet)
+    print_camera_summary(console, art)
+    print_outliers(console, art)
+
+
+def _outlier_report(res, views, rejected, reject_k, robust_sigma) -> dict:
+    """Rejected points (with --reject-outliers) and suspects: residual > 4σ̂ among those kept."""
+    import numpy as np
+
+    sigma = robust_sigma(res.residuals)
+    suspects = []
+    for v, r in zip(views, res.residuals):
+        norms = np.linalg.norm(r, axis=1)
+        for i in np.flatnonzero(norms > 4.0 * sigma):
+            suspects.append({"view": v.name, "id": int(v.ids[i]), "residual_px": float(norms[i])})
+    return {
+        "rule": None if reject_k is None else f"|residual| > {reject_k:g}·σ̂ (σ̂ = 1.4826·MAD), iterated",
+        "robust_sigma_px": sigma,
+        "rejected": [{"view": x.view, "id": x.id, "residual_px": x.residual_px, "round": x.round} for x in rejected],
+        "suspects": suspects,
+    }
 
 
 def _intr(vec):

@@ -43,3 +43,19 @@ def print_camera_summary(console, camera: dict, title: str = "calibration") -> N
                 f"[yellow]warning:[/] {c['a']} and {c['b']} are correlated (r = {c['r']:.4f}): the data hardly "
                 f"separate them; consider --fix for one of them"
             )
+
+
+def print_outliers(console, camera: dict) -> None:
+    if console is None:
+        return
+    out = camera.get("outliers") or {}
+    rej, sus = out.get("rejected") or [], out.get("suspects") or []
+    if rej:
+        console.print(f"rejected {len(rej)} points ({out.get('rule')}): " + ", ".join(f"{r['view']}#{r['id']}" for r in rej[:10]) + (" …" if len(rej) > 10 else ""))
+    if sus:
+        console.print(
+            f"[yellow]warning:[/] {len(sus)} points have residuals above 4σ̂ ({4 * out['robust_sigma_px']:.3f} px): "
+            + ", ".join(f"{s['view']}#{s['id']} {s['residual_px']:.2f}" for s in sus[:8])
+            + (" …" if len(sus) > 8 else "")
+            + "; --reject-outliers removes them"
+        )

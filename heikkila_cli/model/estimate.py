@@ -383,3 +383,68 @@ def calibrate(
         params0[IDX[name]] = value
     result = refine(views, sensor, params0, poses0, fixed=fixed, max_iter=max_iter)
     return Calibration(params0, poses0, report, result)
+
+
+@dataclass
+class Rejection:
+    view: str
+    id: int
+    residual_px: float
+    round: int
+
+
+def robust_sigma(residuals: Sequence[np.ndarray]) -> float:
+    """σ of one residual coordinate from the median absolute deviation (1.4826·MAD)."""
+    r = np.concatenate([np.asarray(x).reshape(-1) for x in residuals])
+    return float(1.4826 * np.median(np.abs(r - np.median(r))))
+
+
+def calibrate_rejecting_outliers(
+    views: Sequence[ViewData],
+    sensor: Sensor,
+    fixed: set[str] | frozenset[str] = frozenset(),
+    fixed_values: dict[str, float] | None = None,
+    k: float = 4.0,
+    max_rounds: int = 10,
+    max_iter: int = 200,
+) -> tuple[Calibration, list[ViewData], list[Rejection]]:
+    """Calibrate, then reject points whose residual norm exceeds k·σ̂ and re-estimate, until
+    the set of accepted points no longer changes.
+
+    σ̂ is the robust σ (1.4826·MAD) of the residual coordinates of the accepted points, so a
+    few blunders do not inflate it. Each round tests *every* point against the current
+    estimate, so a good point rejected while blunders still pulled the fit comes back. For
+    Gaussian noise a point exceeds 4σ̂ with probability exp(−8) ≈ 3·10⁻⁴. Returns the final
+    calibration, the views it used and the rejected points.
+    """
+    from heikkila_cli.model.camera import project
+
+    keep = [np.ones(v.n, dtype=bool) for v in views]
+    cal = calibrate(views, sensor, fixed, fixed_values, max_iter=max_iter)
+    current = list(views)
+    rejected: list[Rejection] = []
+    for rnd in range(1, max_rounds + 1):
+        sigma = robust_sigma(cal.result.residuals)
+        if sigma <= 0:
+            break
+        new_keep = []
+        norms_all = []
+        for v, (rvec, t) in zip(views, cal.result.poses):
+            r = v.image - project(v.object, rvec, t, cal.result.params, sensor)
+            norms = np.linalg.norm(r, axis=1)
+            norms_all.append(norms)
+            new_keep.append(norms <= k * sigma)
+        if all(np.array_equal(a, b) for a, b in zip(keep, new_keep)):
+            break
+        keep = new_keep
+        current = [
+            ViewData(v.name, v.ids[m], v.object[m], v.image[m], None if v.normal is None else v.normal[m])
+            for v, m in zip(views, keep)
+        ]
+        rejected = [
+            Rejection(v.name, int(v.ids[i]), float(n[i]), rnd)
+            for v, m, n in zip(views, keep, norms_all)
+            for i in np.flatnonzero(~m)
+        ]
+        cal = calibrate(current, sensor, fixed, fixed_values, max_iter=max_iter)
+    return cal, current, rejected

@@ -1,0 +1,58 @@
+"""Outliers and degenerate geometry: found and explained, not converged into nonsense."""
+
+import numpy as np
+from synthetic import SONY, TABLE1, planar_views
+
+from heikkila_cli.model.camera import IDX
+from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers
+
+
+def _with_blunders(views, fraction, size, seed):
+    rng = np.random.default_rng(seed)
+    out, truth = [], set()
+    for v in views:
+        img = v.image.copy()
+        idx = rng.choice(v.n, size=int(round(fraction * v.n)), replace=False)
+        angle = rng.uniform(0, 2 * np.pi, len(idx))
+        img[idx] += size * np.c_[np.cos(angle), np.sin(angle)]
+        truth |= {(v.name, int(v.ids[i])) for i in idx}
+        out.append(ViewData(v.name, v.ids, v.object, img, v.normal))
+    return out, truth
+
+
+def test_blunders_are_rejected_and_clean_result_recovered():
+    views, _ = planar_views(TABLE1, n_views=8, noise=0.05, seed=21)
+    clean = calibrate(views, SONY, fixed={"k3"}).result
+    dirty, blunders = _with_blunders(views, 0.05, 10.0, seed=2)
+    naive = calibrate(dirty, SONY, fixed={"k3"}).result
+    cal, used, rejected = calibrate_rejecting_outliers(dirty, SONY, fixed={"k3"})
+    found = {(r.view, r.id) for r in rejected}
+    assert blunders <= found  # every blunder found
+    assert len(found - blunders) <= 3  # and hardly any good point lost
+    res = cal.result
+    for name in ("f", "u0", "v0", "k1", "k2"):
+        i = IDX[name]
+        # within the noise: the clean estimate's σ, and far better than the naive estimate
+        assert abs(res.params[i] - clean.params[i]) < clean.std[i], name
+        assert abs(res.params[i] - TABLE1[i]) < 3 * clean.std[i], name
+    assert naive.rms_px > 1.0 and res.rms_px < 0.08
+
+
+def test_parallel_views_report_undetermined_parameters():
+    """All views parallel to the image plane, at one distance: focal length and distance are
+    inseparable. The estimate must say so (high correlation / condition), not hide it."""
+    from heikkila_cli.model.camera import project
+    from heikkila_cli.model.rotation import rvec_from_matrix, matrix_from_euler
+    from heikkila_cli.targets import CircleGrid
+
+    g = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0)
+    X = g.object_points() - [100.0, 70.0, 0.0]
+    rng = np.random.default_rng(0)
+    views = []
+    for k in range(5):
+        rvec = rvec_from_matrix(matrix_from_euler(0.0, 0.0, rng.uniform(-1, 1)))
+        t = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), 500.0])
+        uv = project(X, rvec, t, TABLE1, SONY) + rng.normal(0, 0.05, (len(X), 2))
+        views.append(ViewData(f"v{k}", g.ids(), X, uv))
+    res = calibrate(views, SONY, fixed={"k3"}).result
+    assert res.condition > 1e6 or res.correlations
