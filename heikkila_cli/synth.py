@@ -18,9 +18,19 @@ are split into S×S sub-cells, and each sub-cell's coverage is the exact area of
 square on the inner side of the local tangent line (second-order exact; the residual error
 is of order h²/R per unit of rim length for sub-cells of side h, and central symmetric).
 
-Then, in this order: an optional smooth multiplicative illumination (a linear ramp across
-the image), an optional Gaussian optical blur (σ in pixels; a symmetric kernel does not move
-the centroid), additive Gaussian noise, and quantisation to 8 or 16 bits.
+Sub-cell first moments include the dipole of each sub-cell's covered part (exact for a
+straight edge), so the area centroid from the coverage agrees with Green's theorem to a few
+1e-6 px.
+
+Optical blur (Gaussian PSF, σ in pixels) is applied *before* pixel integration, as in a
+camera: whole pixels spread through the kernel G_σ ⊛ box ⊛ box, edge sub-cells (area and
+dipole) through G_σ ⊛ box sub-cell kernels, all in closed form. A symmetric PSF does not move
+the centroid, and it suppresses the pixel-sampling (aliasing) error of the grey-level
+centroid as a real lens does: with σ ≥ 1 px the grey-level centroid of the noise-free image
+equals the area centroid to ~1e-10 px (σ = 0.5: ~1e-5 px). A discrete cv2.GaussianBlur of
+the pixel image is available too (``blur_model="discrete"``). Then a smooth multiplicative
+illumination (a linear ramp across the image), additive Gaussian noise, and quantisation to
+8 or 16 bits.
 
 Ground truth per dot
 --------------------
@@ -253,6 +263,28 @@ def _halfplane_fraction(t, nx, ny):
     return np.clip(out, 0.0, 1.0)
 
 
+def _halfplane_moment(t, nx, ny):
+    """First moment ∫ n·x dA over the part of the unit square where n·x ≤ t (≤ 0).
+
+    It is t·F(t) − ∫F, with F of :func:`_halfplane_fraction` and ∫F a sum of one-sided
+    cubes; the moment vector of the covered part about the square's centre is n times it.
+    """
+    a = np.maximum(np.abs(nx), np.abs(ny))
+    b = np.maximum(np.minimum(np.abs(nx), np.abs(ny)), 1e-6)
+    p = 0.5 * (a + b)
+    q = 0.5 * (a - b)
+    tc = np.clip(t, -p, p)
+
+    def sq(x):
+        x = np.maximum(x, 0.0)
+        return x * x
+
+    f = (sq(tc + p) - sq(tc + q) - sq(tc - q) + sq(tc - p)) / (2.0 * a * b)
+    g = (sq(tc + p) * (tc + p) - sq(tc + q) * (tc + q) - sq(tc - q) * (tc - q) + sq(tc - p) * (tc - p)) / (
+        6.0 * a * b)
+    return tc * f - g
+
+
 def _curvature_correction(t, nx, ny, kappa):
     """Area (unit-square units) between the tangent line n·x = t and an edge of curvature
     ``kappa`` (1/cell, > 0 convex) inside the unit square: κ·(λ_b³ − λ_a³)/6 over the chord
@@ -274,6 +306,46 @@ def _curvature_correction(t, nx, ny, kappa):
     hi = np.maximum(hi, lo)
     with np.errstate(invalid="ignore", over="ignore"):
         return kappa * (hi**3 - lo**3) / 6.0
+
+
+def _psf_kernel(sigma: float, r: int, offsets: np.ndarray, h: float) -> np.ndarray:
+    """(len(offsets), 2r + 1): in one axis, the integral over a cell of width ``h`` centred at
+    ``offset`` (pixels, relative to a pixel centre) of (G_σ ⊛ box₁)(x − m), for pixels m = −r…r.
+
+    With F₁(x) = x·Φ(x/σ) + σ·φ(x/σ) (the second antiderivative of the Gaussian), the value is
+    a second difference of F₁; rows are renormalised to sum to h (the tails beyond r are
+    below 1e-6).
+    """
+    from scipy.special import ndtr
+
+    def f1(x):
+        return x * ndtr(x / sigma) + sigma * np.exp(-0.5 * (x / sigma) ** 2) / np.sqrt(2.0 * np.pi)
+
+    z = np.asarray(offsets, float)[:, None] - np.arange(-r, r + 1)[None, :]
+    k = f1(z + 0.5 + h / 2) - f1(z + 0.5 - h / 2) - f1(z - 0.5 + h / 2) + f1(z - 0.5 - h / 2)
+    return k * (h / k.sum(axis=1, keepdims=True))
+
+
+def _psf_kernel_derivative(sigma: float, r: int, offsets: np.ndarray, h: float) -> np.ndarray:
+    """(len(offsets), 2r + 1): the mean over a cell of width ``h`` centred at ``offset`` of
+    d/dz (G_σ ⊛ box₁)(z − m), for pixels m = −r…r (the dipole kernel)."""
+    from scipy.special import ndtr
+
+    def k(z):
+        return ndtr((z + 0.5) / sigma) - ndtr((z - 0.5) / sigma)
+
+    z = np.asarray(offsets, float)[:, None] - np.arange(-r, r + 1)[None, :]
+    return (k(z + h / 2) - k(z - h / 2)) / h
+
+
+def _paste(image: np.ndarray, patch: np.ndarray, u0: int, v0: int) -> None:
+    """Add ``patch`` (whose top-left pixel is at (u0, v0)) into ``image``, cropped to it."""
+    H, W = image.shape
+    ph, pw = patch.shape
+    cu0, cv0 = max(u0, 0), max(v0, 0)
+    cu1, cv1 = min(u0 + pw, W), min(v0 + ph, H)
+    if cu0 < cu1 and cv0 < cv1:
+        image[cv0:cv1, cu0:cu1] += patch[cv0 - v0 : cv1 - v0, cu0 - u0 : cu1 - u0]
 
 
 # ---------------------------------------------------------------------------- Green's theorem
@@ -357,12 +429,18 @@ def render_coverage(
     margin_px: float = 0.0,
     rim_samples: int = 1024,
     max_bbox_pixels: int = 20_000_000,
+    blur_sigma: float = 0.0,
 ) -> tuple[np.ndarray, DotTruth]:
     """Coverage image (H, W) float64 in [0, 1] and the ground truth of every dot.
 
     ``supersample``: sub-cells per pixel side in pixels cut by an edge; ``margin_px``: the
     margin (e.g. 3σ of the blur) a dot must keep from the image border to be ``in_frame``;
-    ``rim_samples``: rim points for the bounding boxes and Green's theorem.
+    ``rim_samples``: rim points for the bounding boxes and Green's theorem;
+    ``blur_sigma`` > 0: the returned image is the coverage seen through a Gaussian optical
+    point-spread function of that σ (pixels) *before* pixel integration, i.e. each pixel is
+    ∫ χ(x)·(G_σ ⊛ box)(x − p) dx, computed exactly for whole pixels and per sub-cell at the
+    edges. Unlike a discrete blur of the pixel image, this attenuates the pixel-sampling
+    error of the grey-level centroid as a real lens does (by about exp(−2π²σ²)).
     Raises :class:`RenderError` for dots not wholly in front of the camera.
     """
     params = np.asarray(params, float)
@@ -430,25 +508,56 @@ def render_coverage(
                 # curvature of the edge (divergence of the unit normal field, per pixel)
                 # over each pixel's S×S block of sub-cells, for the second-order correction
                 shp = (len(eu), supersample, supersample)
-                kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=2)
-                         + np.gradient(ny.reshape(shp), h, axis=1, edge_order=2)).ravel()
+                eo = 2 if supersample >= 3 else 1
+                kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=eo)
+                         + np.gradient(ny.reshape(shp), h, axis=1, edge_order=eo)).ravel()
                 corr = _curvature_correction(tt, nx, ny, kappa * h)
             frac = np.where(np.isfinite(tt), frac, 0.0)
             frac = np.clip(frac - np.where(np.isfinite(corr), corr, 0.0), 0.0, 1.0)
             frac = frac.reshape(len(eu), -1)
             pix = frac.mean(axis=1)
             local[edge] = pix
-            m_u += h * h * np.sum(frac * (eu[:, None] + offs[None, :, 0]))
-            m_v += h * h * np.sum(frac * (ev[:, None] + offs[None, :, 1]))
+            # first moments: each sub-cell's covered area at its centre plus the dipole of the
+            # covered part about that centre (exact for a straight edge)
+            with np.errstate(invalid="ignore"):
+                mom = np.where(np.isfinite(tt), _halfplane_moment(tt, nx, ny), 0.0) * h * h
+            dip_u = np.where(np.isfinite(mom * nx), mom * nx, 0.0).reshape(len(eu), -1)
+            dip_v = np.where(np.isfinite(mom * ny), mom * ny, 0.0).reshape(len(eu), -1)
+            m_u += h * h * np.sum(frac * (eu[:, None] + offs[None, :, 0])) + h * np.sum(dip_u)
+            m_v += h * h * np.sum(frac * (ev[:, None] + offs[None, :, 1])) + h * np.sum(dip_v)
         a = float(local.sum())
         areas[i] = a
         cents[i] = [m_u / a, m_v / a] if a > 0 else [np.nan, np.nan]
         pcents[i] = [np.sum(local * uu) / a, np.sum(local * vv) / a] if a > 0 else [np.nan, np.nan]
-        # paste the part inside the image
-        cu0, cv0 = max(u_lo, 0), max(v_lo, 0)
-        cu1, cv1 = min(u_hi, W - 1), min(v_hi, H - 1)
-        if cu0 <= cu1 and cv0 <= cv1:
-            cov[cv0 : cv1 + 1, cu0 : cu1 + 1] += local[cv0 - v_lo : cv1 - v_lo + 1, cu0 - u_lo : cu1 - u_lo + 1]
+        if blur_sigma > 0:
+            # optical blur before pixel integration: interior pixels spread through the
+            # pixel-to-pixel kernel, edge sub-cells through the sub-cell-to-pixel kernel
+            import cv2
+
+            r = int(np.ceil(5.0 * blur_sigma + 1.5))
+            full = np.where((dist < 0) & ~edge, 1.0, 0.0)
+            canvas = np.zeros((nv + 2 * r, nu + 2 * r))
+            canvas[r:-r, r:-r] = full
+            k_pix = _psf_kernel(blur_sigma, r, np.zeros(1), 1.0)[0]
+            canvas = cv2.sepFilter2D(canvas, cv2.CV_64F, k_pix, k_pix, borderType=cv2.BORDER_CONSTANT)
+            if np.any(edge):
+                # each sub-cell: its covered area spread uniformly over the sub-cell, plus the
+                # dipole of the covered part about the sub-cell centre (first-order term)
+                k_sub = _psf_kernel(blur_sigma, r, offs[:supersample, 0], h)  # (S, L)
+                dk_sub = _psf_kernel_derivative(blur_sigma, r, offs[:supersample, 0], h)
+                shp3 = (len(eu), supersample, supersample)  # [pixel, v sub-cell, u sub-cell]
+                frac3 = frac.reshape(shp3)
+                # patch[m, j, i] = Σ_ba w[m, b, a]·Kv[b, j]·Ku[a, i], as two matrix products
+                patch = k_sub.T @ ((frac3 @ k_sub) + (dip_u.reshape(shp3) @ dk_sub))
+                patch += dk_sub.T @ (dip_v.reshape(shp3) @ k_sub)
+                steps = np.arange(-r, r + 1)
+                rows = (ev - v_lo + r).astype(np.int64)[:, None, None] + steps[None, :, None]
+                cols = (eu - u_lo + r).astype(np.int64)[:, None, None] + steps[None, None, :]
+                canvas += np.bincount((rows * canvas.shape[1] + cols).ravel(), weights=patch.ravel(),
+                                      minlength=canvas.size).reshape(canvas.shape)
+            _paste(cov, canvas, u_lo - r, v_lo - r)
+        else:
+            _paste(cov, local, u_lo, v_lo)
     np.clip(cov, 0.0, 1.0, out=cov)
     truth = DotTruth(
         ids=dots.ids.copy(),
@@ -476,7 +585,10 @@ class RenderOptions:
     (0–255); 16-bit output scales them by 257. ``None`` levels follow the polarity:
     dark-on-light is background 200, dots 40; light-on-dark the reverse.
     ``illumination``: relative gain change across the image along ``illumination_angle_deg``
-    (0.4 means the gain goes from 0.8 to 1.2). ``blur_sigma`` in pixels.
+    (0.4 means the gain goes from 0.8 to 1.2). ``blur_sigma`` in pixels; ``blur_model``
+    "optical" (default) blurs before pixel integration (see :func:`render_coverage`),
+    "discrete" convolves the pixel image with a sampled Gaussian (cv2.GaussianBlur), which
+    keeps the grey-level centroid exactly at ``pixel_centroid_px``.
     """
 
     blur_sigma: float = 0.0
@@ -488,6 +600,7 @@ class RenderOptions:
     background: float | None = None
     foreground: float | None = None
     supersample: int = 8
+    blur_model: str = "optical"
 
     def levels(self) -> tuple[float, float]:
         light, dark = 200.0, 40.0
@@ -509,6 +622,7 @@ class RenderOptions:
             "foreground_grey": fg,
             "grey_scale": 257.0 if self.bit_depth == 16 else 1.0,
             "supersample": int(self.supersample),
+            "blur_model": self.blur_model,
         }
 
 
@@ -530,6 +644,10 @@ def shade(coverage: np.ndarray, options: RenderOptions, rng: np.random.Generator
           quantise: bool = True) -> np.ndarray:
     """Coverage (H, W) → image: levels, illumination, blur, noise, quantisation.
 
+    The blur is applied here only for ``blur_model="discrete"``; optical blur is part of the
+    coverage (:func:`render_coverage` with ``blur_sigma``), and the illumination gain then
+    multiplies the blurred image (the gain is smooth, so the order does not matter).
+
     With ``quantise=False`` returns the float image (grey levels of the output bit depth).
     """
     import cv2
@@ -539,7 +657,7 @@ def shade(coverage: np.ndarray, options: RenderOptions, rng: np.random.Generator
     img = (bg + (fg - bg) * coverage) * scale
     if options.illumination:
         img = img * illumination_gain(img.shape, options.illumination, options.illumination_angle_deg)
-    if options.blur_sigma > 0:
+    if options.blur_sigma > 0 and options.blur_model == "discrete":
         sig = float(options.blur_sigma)
         k = 2 * int(np.ceil(4.0 * sig)) + 1
         img = cv2.GaussianBlur(img, (k, k), sigmaX=sig, sigmaY=sig, borderType=cv2.BORDER_REPLICATE)
@@ -568,8 +686,11 @@ def render_view(dots: Dots, rvec, t, params, sensor: Sensor, options: RenderOpti
                 seed: int | None = 0) -> RenderResult:
     """Render one view: coverage, shading and ground truth. Deterministic for a given seed."""
     margin = 3.0 * float(options.blur_sigma)
+    if options.blur_model not in ("optical", "discrete"):
+        raise ValueError(f"unknown blur model {options.blur_model!r}")
+    optical = options.blur_sigma if options.blur_model == "optical" else 0.0
     cov, truth = render_coverage(dots, rvec, t, params, sensor, supersample=options.supersample,
-                                 margin_px=margin)
+                                 margin_px=margin, blur_sigma=optical)
     rng = np.random.default_rng(seed)
     img = shade(cov, options, rng)
     return RenderResult(img, cov, truth, np.asarray(rvec, float), np.asarray(t, float), options)

@@ -168,21 +168,53 @@ def test_tilted_undistorted_dot_matches_the_conic_and_intensity_deficit():
 
 
 def test_blur_does_not_move_the_intensity_centroid():
+    """Optical blur (before pixel integration): the grey-level centroid of the image is the
+    area centroid; discrete blur of the pixel image keeps it at the pixel-sampled centroid."""
     dots = _spread_dots([2.0, 3.0, 5.0, 8.0])
     rvec, t = np.array([0.6, -0.5, 0.2]), np.array([0.0, 0.0, 400.0])
     cov, tr = synth.render_coverage(dots, rvec, t, TABLE1, SONY)
     sharp = synth.shade(cov, synth.RenderOptions(), quantise=False)
-    for sigma in (0.5, 1.5):
-        blurred = synth.shade(cov, synth.RenderOptions(blur_sigma=sigma), quantise=False)
-        assert np.abs(blurred - sharp).max() > 10  # the blur did something
+    alias = []
+    for sigma, tol in ((0.5, 3e-5), (1.0, 1e-6), (1.5, 1e-6)):
+        cov_b, tr_b = synth.render_coverage(dots, rvec, t, TABLE1, SONY, blur_sigma=sigma)
+        optical = synth.shade(cov_b, synth.RenderOptions(), quantise=False)
+        discrete = synth.shade(cov, synth.RenderOptions(blur_sigma=sigma, blur_model="discrete"), quantise=False)
+        assert np.abs(optical - sharp).max() > 10 and np.abs(discrete - sharp).max() > 10  # blur did something
+        assert np.max(np.abs(tr_b.centroid_px - tr.centroid_px)) == 0.0  # truth is before blur
         for i in range(len(dots)):
-            c0, d0 = window_centroid(sharp, 200.0, tr.bbox[i], 8)
-            c1, d1 = window_centroid(blurred, 200.0, tr.bbox[i], 8)
-            assert np.max(np.abs(c1 - c0)) < 1e-6
-            assert abs(d1 / d0 - 1) < 1e-6
-            assert np.max(np.abs(c1 - tr.pixel_centroid_px[i])) < 1e-6
-            # pixel sampling (aliasing) keeps the grey-level centroid near the area centroid
-            assert np.max(np.abs(c1 - tr.centroid_px[i])) < 3e-3
+            c0, d0 = window_centroid(sharp, 200.0, tr.bbox[i], 10)
+            c1, d1 = window_centroid(optical, 200.0, tr.bbox[i], 10)
+            c2, d2 = window_centroid(discrete, 200.0, tr.bbox[i], 10)
+            assert abs(d1 / d0 - 1) < 1e-6 and abs(d2 / d0 - 1) < 1e-6
+            assert np.max(np.abs(c1 - tr.centroid_px[i])) < tol
+            assert np.max(np.abs(c2 - tr.pixel_centroid_px[i])) < 1e-6
+            assert np.max(np.abs(c0 - tr.pixel_centroid_px[i])) < 1e-9
+            alias.append(np.max(np.abs(c0 - tr.centroid_px[i])))
+    # pixel sampling without optical blur: a real, small, error of the grey-level centroid
+    assert 1e-4 < max(alias) < 3e-3
+
+
+def test_optical_blur_matches_a_brute_force_render():
+    """Optical blur against rendering 16× finer, blurring that with cv2 and averaging
+    16×16 blocks (the pixel integration)."""
+    import cv2
+
+    dots = synth.Dots([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]], [3.0], None)
+    rvec, t = np.array([0.6, -0.5, 0.2]), np.array([10.0, -5.0, 400.0])
+    _, tr = synth.render_coverage(dots, rvec, t, TABLE1, SONY)
+    u0, v0, n, k = int(tr.bbox[0, 0]) - 8, int(tr.bbox[0, 1]) - 8, 32, 16
+    fine = Sensor((n * k, n * k), (n / SONY.Du, n / SONY.Dv))
+    pf = TABLE1.copy()
+    pf[2], pf[3] = (TABLE1[2] - u0 + 0.5) * k - 0.5, (TABLE1[3] - v0 + 0.5) * k - 0.5
+    cov_f, _ = synth.render_coverage(dots, rvec, t, pf, fine, supersample=4)
+    for sigma in (0.5, 1.0):
+        cov, _ = synth.render_coverage(dots, rvec, t, TABLE1, SONY, blur_sigma=sigma)
+        # the fine pixels' own box adds the variance 1/(12 k²); take it off cv2's σ
+        ref = cv2.GaussianBlur(cov_f, (0, 0), np.sqrt(sigma**2 - 1 / (12 * k * k)) * k,
+                               borderType=cv2.BORDER_CONSTANT)
+        ref = ref.reshape(n, k, n, k).mean(axis=(1, 3))
+        assert np.abs(ref - cov[v0 : v0 + n, u0 : u0 + n]).max() < 4e-4  # measured 1-2e-4
+        assert abs(cov.sum() - tr.area_px[0]) < 1e-6 * tr.area_px[0]
 
 
 def test_dot_partly_outside_is_not_in_frame_and_behind_camera_fails():
@@ -297,7 +329,7 @@ def test_cli_writes_views_and_truth_deterministically(tmp_path, camera_file):
     for name, jobs in (("a", "1"), ("b", "2")):  # also: parallel rendering changes nothing
         out = tmp_path / name
         r = run_cli("synth", "--camera", str(camera_file), "--target", str(target), "--intrinsics", str(intr),
-                    "--views", "2", "--seed", "4", "--blur", "1.0", "--noise", "2", "--illumination", "0.3",
+                    "--views", "2", "--seed", "4", "--blur", "1.0", "--noise", "2", "--illumination", "0.3", "--blur-model", "optical",
                     "--jobs", jobs, "-o", str(out), "-q")
         assert r.returncode == 0, r.stderr
         outs.append(out)

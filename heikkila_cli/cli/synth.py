@@ -113,6 +113,9 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Fraction of the image the target's projection spans (tighter axis).")
 @click.option("--blur", type=click.FloatRange(0, 50), default=0.8, show_default=True,
               help="Gaussian optical blur σ in pixels (0: none).")
+@click.option("--blur-model", type=click.Choice(["optical", "discrete"]), default="optical", show_default=True,
+              help="optical: PSF before pixel integration (exact, as a lens); discrete: "
+                   "cv2.GaussianBlur of the pixel image.")
 @click.option("--noise", type=click.FloatRange(0, 1000), default=2.0, show_default=True,
               help="Additive Gaussian noise σ in 8-bit grey levels.")
 @click.option("--illumination", type=click.FloatRange(0, 1.9), default=0.0, show_default=True,
@@ -131,14 +134,15 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
 @jobs_option
 @quiet_option
 def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
-            views, seed, tilt_min, tilt_max, roll_max, fill, blur, noise, illumination, background,
+            views, seed, tilt_min, tilt_max, roll_max, fill, blur, blur_model, noise, illumination, background,
             foreground, bit_depth, supersample, outdir, jobs, quiet):
     """Render images of a circle-grid target with known ground truth.
 
     Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
     image) unless --poses gives them. Each pixel is the exact fraction of its area covered by
-    the dots' images through the full camera model (lens distortion included); then
-    illumination, blur, noise and quantisation. For every view the tool writes
+    the dots' images through the full camera model (lens distortion included), seen through
+    a Gaussian optical blur applied before pixel integration (--blur-model optical); then
+    uneven illumination, noise and quantisation. For every view the tool writes
     OUTDIR/view_NNN.png and OUTDIR/view_NNN.truth.json (kind heikkila/ground-truth: camera,
     intrinsics, pose, target, rendering options, and per dot its projected centre, the area
     centroid and area of its image, and whether it is wholly in frame), plus a summary
@@ -199,7 +203,7 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
         opts = synth.RenderOptions(blur_sigma=blur, noise_sigma=noise, illumination=illumination,
                                    illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
                                    polarity=target.polarity, background=background,
-                                   foreground=foreground, supersample=supersample)
+                                   foreground=foreground, supersample=supersample, blur_model=blur_model)
         tasks.append((k, np.asarray(rvec, float), np.asarray(t, float), params, sensor, target, opts, seed))
 
     summary_views = []
@@ -222,7 +226,8 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     summary["camera"] = artefacts.sensor_to_config(sensor)
     summary["intrinsics"] = artefacts.intrinsics_to_dict(params)
     summary["target"] = target.as_dict()
-    summary["rendering"] = {"seed": seed, "blur_sigma_px": blur, "noise_sigma_grey": noise,
+    summary["rendering"] = {"seed": seed, "blur_sigma_px": blur, "blur_model": blur_model,
+                            "noise_sigma_grey": noise,
                             "illumination": illumination, "bit_depth": int(bit_depth),
                             "supersample": supersample, "tilt_range_deg": [tilt_min, tilt_max],
                             "roll_max_deg": roll_max, "fill": fill,
