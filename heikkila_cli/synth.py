@@ -231,6 +231,16 @@ class _DotMap:
         det = j00 * j11 - j01 * j10
         gu_d = (gu_t * j11 - gv_t * j10) / det
         gv_d = (-gu_t * j01 + gv_t * j00) / det
+        # largest singular value of ∂(pa, pb)/∂(u, v) (mm per pixel): |s| / stretch is a
+        # lower bound on the distance to the rim in pixels, whatever the direction
+        m00 = (h00 * j11 - h01 * j10) / det * self.sx
+        m01 = (h01 * j00 - h00 * j01) / det * self.sy
+        m10 = (h10 * j11 - h11 * j10) / det * self.sx
+        m11 = (h11 * j00 - h10 * j01) / det * self.sy
+        tr2 = m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11
+        dm = m00 * m11 - m01 * m10
+        stretch = np.sqrt(0.5 * (tr2 + np.sqrt(np.maximum(tr2 * tr2 - 4.0 * dm * dm, 0.0))))
+        self.stretch = stretch
         return s, gu_d * self.sx, gv_d * self.sy, valid, (ut, vt, J)
 
     def predict(self, u, v, base):
@@ -400,6 +410,7 @@ class DotTruth:
     area_green_px: np.ndarray  # (N,)
     bbox: np.ndarray  # (N, 4) u_min, v_min, u_max, v_max of the rim, pixels
     in_frame: np.ndarray  # (N,) bool
+    supersample: np.ndarray | None = None  # (N,) sub-cells per pixel side used for each dot
 
 
 def _project_centres(dots: Dots, R, t, params, sensor):
@@ -430,12 +441,16 @@ def render_coverage(
     rim_samples: int = 1024,
     max_bbox_pixels: int = 20_000_000,
     blur_sigma: float = 0.0,
+    adaptive: bool = True,
+    max_supersample: int = 32,
 ) -> tuple[np.ndarray, DotTruth]:
     """Coverage image (H, W) float64 in [0, 1] and the ground truth of every dot.
 
     ``supersample``: sub-cells per pixel side in pixels cut by an edge; ``margin_px``: the
     margin (e.g. 3σ of the blur) a dot must keep from the image border to be ``in_frame``;
-    ``rim_samples``: rim points for the bounding boxes and Green's theorem;
+    ``adaptive``: raise the sub-cell count (up to ``max_supersample``) for dots whose image
+    has a radius of curvature below 1 px (b²/a for semi-axes a ≥ b), so that very tilted
+    dots stay accurate; ``rim_samples``: rim points for the bounding boxes and Green's theorem;
     ``blur_sigma`` > 0: the returned image is the coverage seen through a Gaussian optical
     point-spread function of that σ (pixels) *before* pixel integration, i.e. each pixel is
     ∫ χ(x)·(G_σ ⊛ box)(x − p) dx, computed exactly for whole pixels and per sub-cell at the
@@ -455,9 +470,8 @@ def render_coverage(
     cents = np.zeros((n, 2))
     pcents = np.zeros((n, 2))
     bboxes = np.zeros((n, 4))
+    sub_used = np.zeros(n, dtype=int)
     in_frame = np.zeros(n, dtype=bool)
-    offs = _subcell_offsets(supersample)
-    h = 1.0 / supersample
     for i in range(n):
         xc = rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, t, rim_samples)
         if np.any(xc[:, 2] <= 0):
@@ -466,6 +480,17 @@ def render_coverage(
         lo = rim.min(axis=0)
         hi = rim.max(axis=0)
         bboxes[i] = [lo[0], lo[1], hi[0], hi[1]]
+        # sub-cells: finer for strongly curved edges (thin ellipses of very tilted dots); the
+        # smallest radius of curvature of an ellipse with semi-axes a ≥ b is b²/a
+        lam = np.linalg.eigvalsh(np.cov(rim.T))
+        ax_a, ax_b = np.sqrt(2.0 * max(lam[1], 1e-12)), np.sqrt(2.0 * max(lam[0], 1e-12))
+        rho_min = ax_b * ax_b / ax_a
+        n_sub = int(supersample)
+        if adaptive and rho_min < 1.0:
+            n_sub = int(min(max_supersample, max(n_sub, 4 * np.ceil(n_sub / rho_min / 4))))
+        sub_used[i] = n_sub
+        offs = _subcell_offsets(n_sub)
+        h = 1.0 / n_sub
         in_frame[i] = bool(
             lo[0] - margin_px >= -0.5 and lo[1] - margin_px >= -0.5
             and hi[0] + margin_px <= W - 0.5 and hi[1] + margin_px <= H - 0.5
@@ -483,10 +508,25 @@ def render_coverage(
         utc, vtc = params[IDX["f"]] * xci[0] / xci[2], params[IDX["f"]] * xci[1] / xci[2]
         base = (centre_full[i, 0], centre_full[i, 1], utc, vtc, distort_jacobian(utc, vtc, params))
         s, gu, gv, valid, (put, pvt, pJ) = dmap.level(uu, vv, init=dmap.predict(uu, vv, base))
-        gn = np.hypot(gu, gv)
         with np.errstate(invalid="ignore", divide="ignore"):
-            dist = np.where(valid, s / gn, np.inf)  # pixels to the edge, > 0 outside
-        edge = np.abs(dist) <= 1.0
+            # a lower bound on the distance to the edge in pixels (> 0 outside): a pixel
+            # farther than 1 px (its half-diagonal is 0.71) is wholly inside or outside
+            dist = np.where(valid, s / dmap.stretch, np.inf)
+        # pixels that the rim crosses: the rim sampled at ≤ 0.4 px steps marks the pixels it
+        # passes, and their 8 neighbours catch corners cut between two samples
+        perim = float(np.sum(np.hypot(*np.diff(np.vstack([rim, rim[:1]]), axis=0).T)))
+        dense = rim
+        if perim / len(rim) > 0.4:
+            n_dense = int(np.ceil(perim / 0.4))
+            dense = project_camera_points(
+                rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, t, n_dense), params, sensor)
+        crossed = np.zeros((nv + 2, nu + 2), dtype=bool)
+        crossed[np.rint(dense[:, 1]).astype(int) - v_lo + 1, np.rint(dense[:, 0]).astype(int) - u_lo + 1] = True
+        band = np.zeros((nv, nu), dtype=bool)
+        for dv_ in range(3):
+            for du_ in range(3):
+                band |= crossed[dv_ : dv_ + nv, du_ : du_ + nu]
+        edge = (np.abs(dist) <= 1.0) & band
         local = np.where((dist < 0) & ~edge, 1.0, 0.0)
         if np.any(valid & ~edge & (dist < 0) & ((uu == u_lo) | (uu == u_hi) | (vv == v_lo) | (vv == v_hi))):
             raise RenderError(f"dot {int(dots.ids[i])}: its image leaves its bounding box")
@@ -507,8 +547,8 @@ def render_coverage(
                 frac = _halfplane_fraction(tt, nx, ny)
                 # curvature of the edge (divergence of the unit normal field, per pixel)
                 # over each pixel's S×S block of sub-cells, for the second-order correction
-                shp = (len(eu), supersample, supersample)
-                eo = 2 if supersample >= 3 else 1
+                shp = (len(eu), n_sub, n_sub)
+                eo = 2 if n_sub >= 3 else 1
                 kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=eo)
                          + np.gradient(ny.reshape(shp), h, axis=1, edge_order=eo)).ravel()
                 corr = _curvature_correction(tt, nx, ny, kappa * h)
@@ -543,9 +583,9 @@ def render_coverage(
             if np.any(edge):
                 # each sub-cell: its covered area spread uniformly over the sub-cell, plus the
                 # dipole of the covered part about the sub-cell centre (first-order term)
-                k_sub = _psf_kernel(blur_sigma, r, offs[:supersample, 0], h)  # (S, L)
-                dk_sub = _psf_kernel_derivative(blur_sigma, r, offs[:supersample, 0], h)
-                shp3 = (len(eu), supersample, supersample)  # [pixel, v sub-cell, u sub-cell]
+                k_sub = _psf_kernel(blur_sigma, r, offs[:n_sub, 0], h)  # (S, L)
+                dk_sub = _psf_kernel_derivative(blur_sigma, r, offs[:n_sub, 0], h)
+                shp3 = (len(eu), n_sub, n_sub)  # [pixel, v sub-cell, u sub-cell]
                 frac3 = frac.reshape(shp3)
                 # patch[m, j, i] = Σ_ba w[m, b, a]·Kv[b, j]·Ku[a, i], as two matrix products
                 patch = k_sub.T @ ((frac3 @ k_sub) + (dip_u.reshape(shp3) @ dk_sub))
@@ -570,6 +610,7 @@ def render_coverage(
         area_green_px=area_g,
         bbox=bboxes,
         in_frame=in_frame,
+        supersample=sub_used,
     )
     return cov, truth
 

@@ -143,6 +143,45 @@ def test_coverage_centroid_agrees_with_green_to_1e3_px(rvec):
     print(f"\ncoverage vs Green: max {err:.2e} px over dots {diam.min():.1f}-{diam.max():.1f} px")
 
 
+@pytest.mark.parametrize("tilt_deg", [75.0, 85.0])
+def test_very_tilted_dots_stay_accurate(tilt_deg):
+    """Thin ellipses (radius of curvature below a pixel) get more sub-cells."""
+    dots = synth.Dots([[0, 0, 0], [30, 0, 0], [0, 30, 0]], [[0, 0, 1.0]] * 3, [5.0, 4.0, 3.0], None)
+    rvec = np.radians(tilt_deg) * np.array([np.cos(0.4), np.sin(0.4), 0.0])
+    t = np.array([-10.0, -10.0, 450.0])
+    _, tr = synth.render_coverage(dots, rvec, t, TABLE1, SONY)
+    assert np.max(np.abs(tr.centroid_px - tr.centroid_green_px)) < 1e-3
+    assert np.max(np.abs(tr.area_px / tr.area_green_px - 1)) < 1e-3
+    # the foreshortening is real: area ≪ that of a fronto-parallel dot at that distance
+    fronto = np.pi * (5.0 * SONY.Du * TABLE1[1] / 450.0) ** 2
+    assert tr.area_px[0] < 1.5 * np.cos(np.radians(tilt_deg)) * fronto
+    if tilt_deg > 80:
+        assert tr.supersample.max() > 8
+
+
+def test_dots_on_a_3d_target():
+    """Dots on three faces of a cube (normals along x, y, z) seen from a corner."""
+    c = [[20, 20, 0], [20, 0, 20], [0, 20, 20], [35, 15, 0], [15, 0, 35], [0, 35, 15]]
+    nrm = [[0, 0, 1.0], [0, 1.0, 0], [1.0, 0, 0]] * 2
+    dots = synth.Dots(c, nrm, 4.0, np.arange(6))
+    # camera on the (1, 1, 1) diagonal looking at the origin
+    z = -np.ones(3) / np.sqrt(3)
+    x = np.cross([0, 0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.vstack([x, y, z])
+    from heikkila_cli.model.rotation import rvec_from_matrix
+
+    t = -R @ (np.ones(3) * 300.0)
+    cov, tr = synth.render_coverage(dots, rvec_from_matrix(R), t, TABLE1, SONY)
+    assert tr.in_frame.all()
+    assert np.max(np.abs(tr.centroid_px - tr.centroid_green_px)) < 1e-4
+    # every face's dots are foreshortened the same way (tilt arccos(1/√3) ≈ 54.7°)
+    assert np.ptp(tr.area_px) / tr.area_px.mean() < 0.5
+    xc = np.asarray(c, float) @ R.T + t
+    assert np.all(xc[:, 2] > 0)
+
+
 def test_fronto_parallel_dot_centroid_is_the_projected_centre():
     p = no_distortion(TABLE1)
     dots = synth.Dots([[0, 0, 0], [-80, 50, 0], [60, -45, 0]], [[0, 0, 1.0]] * 3, [5.0, 2.5, 7.0], None)
