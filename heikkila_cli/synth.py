@@ -762,7 +762,7 @@ def generate_poses(
     n_views: int,
     seed: int = 0,
     tilt_range_deg: tuple[float, float] = (0.0, 60.0),
-    fill: float = 0.7,
+    fill: float | list[float] = 0.7,
     roll_range_deg: tuple[float, float] = (-30.0, 30.0),
     margin_px: float = 8.0,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -770,7 +770,8 @@ def generate_poses(
 
     Tilts (angle between the target normal and the optical axis) are stratified over
     ``tilt_range_deg``; tilt directions are spread round the circle, in-plane rotations drawn
-    from ``roll_range_deg``; the target's projection spans about ``fill`` of the image along
+    from ``roll_range_deg``; the target's projection spans about ``fill`` (one value, or one
+    per view) of the image along
     its tighter axis and is shifted at random inside the room left. x_cam = R·X + t.
     """
     dots = dots_from_target(target)
@@ -791,8 +792,10 @@ def generate_poses(
     extent_mm = np.ptp(dots.centres @ R0.T, axis=0)[:2].max() + 2 * dots.radii.max()
     lo, hi = tilt_range_deg
     phase = rng.uniform(0, 2 * np.pi)
+    fills = np.broadcast_to(np.asarray(fill, float), (n_views,))
     poses = []
     for k in range(n_views):
+        fill_k = float(fills[k])
         for _attempt in range(50):
             tilt = np.radians(lo + (hi - lo) * (k + rng.uniform()) / n_views) if n_views > 1 else np.radians(
                 rng.uniform(lo, hi))
@@ -801,7 +804,7 @@ def generate_poses(
             tilt_axis = np.array([np.cos(direction), np.sin(direction), 0.0])
             R = _axis_angle(tilt_axis, tilt) @ _axis_angle(z, roll) @ R0
             # distance so that the target spans `fill` of the tighter image side
-            Z = f_px * extent_mm / (fill * min(W, H))
+            Z = f_px * extent_mm / (fill_k * min(W, H))
             t = np.array([0.0, 0.0, Z]) - R @ centre
             ok = False
             for _ in range(30):
@@ -810,7 +813,7 @@ def generate_poses(
                     t[2] *= 1.5
                     continue
                 span = np.ptp(rim, axis=0)
-                ratio = max(span[0] / W, span[1] / H) / fill
+                ratio = max(span[0] / W, span[1] / H) / fill_k
                 if abs(ratio - 1.0) < 0.02:
                     ok = True
                     break
@@ -838,5 +841,5 @@ def generate_poses(
                 poses.append((rvec_from_matrix(R), t.copy()))
                 break
         else:
-            raise RenderError(f"could not place view {k} inside the image (fill {fill}, tilt {np.degrees(tilt):.1f}°)")
+            raise RenderError(f"could not place view {k} inside the image (fill {fill_k}, tilt {np.degrees(tilt):.1f}°)")
     return poses

@@ -443,6 +443,21 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, camera_file, bad):
     assert not out.exists()
 
 
+def test_cli_blur_and_fill_ranges_spread_over_views(tmp_path, camera_file):
+    out = tmp_path / "r"
+    r = run_cli("synth", "--camera", str(camera_file), "--target", str(ROOT / "configs/targets/acircles_4x11.yaml"),
+                "--views", "3", "--blur", "0.5:1.5", "--fill", "0.4:0.8", "--tilt-max", "20", "-o", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    views = [json.loads((out / f"view_{k:03d}.truth.json").read_text()) for k in range(3)]
+    assert sorted(v["rendering"]["blur_sigma_px"] for v in views) == [0.5, 1.0, 1.5]
+    sizes = sorted(v["stats"]["dot_diameter_px"][1] for v in views)
+    assert sizes[2] > 1.6 * sizes[0]
+    for bad in (["--blur", "1:0.5"], ["--fill", "0.9:2"], ["--blur", "x"]):
+        r = run_cli("synth", "--camera", str(camera_file), "--target",
+                    str(ROOT / "configs/targets/acircles_4x11.yaml"), *bad, "-o", str(tmp_path / "bad"))
+        assert r.returncode == 2 and not (tmp_path / "bad").exists(), r.stderr
+
+
 def test_cli_help_has_examples():
     r = run_cli("synth", "--help")
     assert r.returncode == 0 and "Examples:" in r.stdout and "--intrinsics" in r.stdout

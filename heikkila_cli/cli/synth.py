@@ -11,6 +11,24 @@ from heikkila_cli.cli.options import default_jobs, jobs_option, progress_bar, qu
 _INTR_KEYS = ("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
 
 
+def _float_range(text: str, option: str, lo: float, hi: float) -> tuple[float, float]:
+    """``"X"`` or ``"A:B"`` → (a, b) within [lo, hi]; bad values are usage errors (exit 2)."""
+    import math
+
+    parts = str(text).split(":")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (1, 2) or not all(math.isfinite(v) and lo <= v <= hi for v in vals):
+        raise click.BadParameter(f"expected a number or MIN:MAX from {lo:g} to {hi:g}, got {text!r}",
+                                 param_hint=option)
+    a, b = vals[0], vals[-1]
+    if a > b:
+        raise click.BadParameter(f"MIN {a:g} is larger than MAX {b:g}", param_hint=option)
+    return a, b
+
+
 def _load_intrinsics(path: str, sensor) -> dict:
     """Intrinsics mapping from a YAML/JSON file: plain keys, ``intrinsics:`` or a camera artefact."""
     from heikkila_cli import artefacts
@@ -109,10 +127,11 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Largest tilt (degrees); tilts are spread evenly between min and max.")
 @click.option("--roll-max", type=click.FloatRange(0, 180), default=30.0, show_default=True,
               help="Largest in-plane rotation (degrees, either way).")
-@click.option("--fill", type=click.FloatRange(0.05, 0.98), default=0.7, show_default=True,
-              help="Fraction of the image the target's projection spans (tighter axis).")
-@click.option("--blur", type=click.FloatRange(0, 50), default=0.8, show_default=True,
-              help="Gaussian optical blur σ in pixels (0: none).")
+@click.option("--fill", default="0.7", show_default=True, metavar="F|MIN:MAX",
+              help="Fraction of the image the target's projection spans (tighter axis), 0.05-0.98; "
+                   "MIN:MAX spreads it over the views (varied dot sizes).")
+@click.option("--blur", default="0.8", show_default=True, metavar="SIGMA|MIN:MAX",
+              help="Gaussian optical blur σ in pixels (0: none); MIN:MAX spreads it over the views.")
 @click.option("--blur-model", type=click.Choice(["optical", "discrete"]), default="optical", show_default=True,
               help="optical: PSF before pixel integration (exact, as a lens); discrete: "
                    "cv2.GaussianBlur of the pixel image.")
@@ -154,6 +173,8 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
           --intrinsics configs/synth/sony_table1.yaml --views 12 --seed 1 -o out/synth
       heikkila synth --camera cam.yaml --target configs/targets/acircles_4x11.yaml \\
           --k1 -2e-3 --blur 1.2 --noise 2 --illumination 0.4 --bit-depth 16 -o out/s16
+      heikkila synth --camera cam.yaml --target configs/targets/circles_11x8.yaml --views 12 \\
+          --tilt-max 60 --blur 0.5:1.5 --fill 0.3:0.9 --noise 2 -o out/varied
     """
     import numpy as np
 
@@ -161,6 +182,8 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     from heikkila_cli.errors import ComputationError, InputError
 
     # ---- validate every input before writing anything
+    fill_lo, fill_hi = _float_range(fill, "--fill", 0.05, 0.98)
+    blur_lo, blur_hi = _float_range(blur, "--blur", 0.0, 50.0)
     sensor = artefacts.load_camera_config(camera_path)
     target = targets.target_from_dict(artefacts.load_data(target_path), target_path)
     params = _intrinsics_vector(sensor, camera_path, intr_path,
@@ -183,12 +206,16 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
 
     dots = synth.dots_from_target(target)
     rng = np.random.default_rng([seed, 0])
+    n_views = views if given_poses is None else len(given_poses)
+    # per-view fill and blur: evenly spread over the range, in an order drawn from the seed
+    fills = rng.permutation(np.linspace(fill_lo, fill_hi, n_views))
+    blurs = rng.permutation(np.linspace(blur_lo, blur_hi, n_views))
     if given_poses is None:
         try:
             poses = synth.generate_poses(sensor, params, dots, views, seed=int(rng.integers(2**63)),
-                                         tilt_range_deg=(tilt_min, tilt_max), fill=fill,
+                                         tilt_range_deg=(tilt_min, tilt_max), fill=list(fills),
                                          roll_range_deg=(-roll_max, roll_max),
-                                         margin_px=max(8.0, 3 * blur + 2))
+                                         margin_px=max(8.0, 3 * blur_hi + 2))
         except synth.RenderError as exc:
             raise ComputationError(f"pose generation failed: {exc}") from None
     else:
@@ -200,7 +227,7 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     jobs = min(default_jobs(jobs), len(poses))
     tasks = []
     for k, (rvec, t) in enumerate(poses):
-        opts = synth.RenderOptions(blur_sigma=blur, noise_sigma=noise, illumination=illumination,
+        opts = synth.RenderOptions(blur_sigma=float(blurs[k]), noise_sigma=noise, illumination=illumination,
                                    illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
                                    polarity=target.polarity, background=background,
                                    foreground=foreground, supersample=supersample, blur_model=blur_model)
@@ -226,11 +253,11 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     summary["camera"] = artefacts.sensor_to_config(sensor)
     summary["intrinsics"] = artefacts.intrinsics_to_dict(params)
     summary["target"] = target.as_dict()
-    summary["rendering"] = {"seed": seed, "blur_sigma_px": blur, "blur_model": blur_model,
+    summary["rendering"] = {"seed": seed, "blur_sigma_px": [blur_lo, blur_hi], "blur_model": blur_model,
                             "noise_sigma_grey": noise,
                             "illumination": illumination, "bit_depth": int(bit_depth),
                             "supersample": supersample, "tilt_range_deg": [tilt_min, tilt_max],
-                            "roll_max_deg": roll_max, "fill": fill,
+                            "roll_max_deg": roll_max, "fill": [fill_lo, fill_hi],
                             "poses": "given" if given_poses is not None else "generated"}
     summary["views"] = summary_views
     artefacts.write_artefact(os.path.join(outdir, "truth.json"), summary)
