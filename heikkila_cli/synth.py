@@ -44,6 +44,9 @@ Ground truth per dot
   pixel grid: up to about 1e-3 px for a dot of 10 px diameter, 8e-3 px at 5 px;
 * ``centroid_green_px`` and ``area_green_px``: the same by Green's theorem over the rim
   projected through the forward model (an independent check of the renderer);
+* ``ellipse_centre_undistorted_px`` / ``ellipse_centre_px``: the centre of the circle's
+  image conic under the pinhole model (§2.3's ellipse centre), without and with distortion
+  applied to it (the paper's approximation of the distorted image's centre);
 * ``in_frame``: the whole dot image plus a 3σ blur margin lies inside the image.
 
 Pixel coordinates have their origin at the centre of the top-left pixel (as OpenCV).
@@ -71,6 +74,7 @@ __all__ = [
     "render_coverage",
     "render_view",
     "shade",
+    "ellipse_centres",
     "generate_poses",
     "illumination_gain",
 ]
@@ -411,6 +415,8 @@ class DotTruth:
     bbox: np.ndarray  # (N, 4) u_min, v_min, u_max, v_max of the rim, pixels
     in_frame: np.ndarray  # (N,) bool
     supersample: np.ndarray | None = None  # (N,) sub-cells per pixel side used for each dot
+    ellipse_centre_undistorted_px: np.ndarray | None = None  # (N, 2) conic centre, pinhole
+    ellipse_centre_px: np.ndarray | None = None  # (N, 2) that point through eqs 4–6
 
 
 def _project_centres(dots: Dots, R, t, params, sensor):
@@ -421,6 +427,28 @@ def _project_centres(dots: Dots, R, t, params, sensor):
         p0[IDX[name]] = 0.0
     pin = project_camera_points(xc, p0, sensor)
     return full, pin
+
+
+def ellipse_centres(dots: Dots, R, t, params, sensor: Sensor):
+    """Centre of each circle's image under the pinhole model (the ellipse centre of §2.3).
+
+    The circle maps to the conic Q = H⁻ᵀ·diag(1, 1, −ρ²)·H⁻¹ in the undistorted metric image
+    plane, H = diag(f, f, 1)·[R·e1, R·e2, R·C + t]. Returns ``(undistorted_px, distorted_px)``:
+    the conic centre in pixels without distortion, and the same metric point pushed through
+    eqs 4–6 (what the paper's step 3 compares with the projected centre), both (N, 2).
+    """
+    params = np.asarray(params, float)
+    f = params[IDX["f"]]
+    cm = np.zeros((len(dots), 2))
+    for i in range(len(dots)):
+        Hi = np.linalg.inv(_dot_homography(dots.centres[i], dots.normals[i], R, t, f))
+        Q = Hi.T @ np.diag([1.0, 1.0, -dots.radii[i] ** 2]) @ Hi
+        cm[i] = -np.linalg.solve(Q[:2, :2], Q[:2, 2])
+    s_u, u0, v0 = params[IDX["s_u"]], params[IDX["u0"]], params[IDX["v0"]]
+    und = np.stack([sensor.Du * s_u * cm[:, 0] + u0, sensor.Dv * cm[:, 1] + v0], axis=1)
+    ud, vd = distort(cm[:, 0], cm[:, 1], params)
+    dist = np.stack([sensor.Du * s_u * ud + u0, sensor.Dv * vd + v0], axis=1)
+    return und, dist
 
 
 def _subcell_offsets(n_sub: int) -> np.ndarray:
@@ -465,6 +493,7 @@ def render_coverage(
     n = len(dots)
     cov = np.zeros((H, W))
     centre_full, centre_pin = _project_centres(dots, R, t, params, sensor)
+    ell_und, ell_dist = ellipse_centres(dots, R, t, params, sensor)
     area_g, cent_g = green_centroids(dots, rvec, t, params, sensor, rim_samples)
     areas = np.zeros(n)
     cents = np.zeros((n, 2))
@@ -611,6 +640,8 @@ def render_coverage(
         bbox=bboxes,
         in_frame=in_frame,
         supersample=sub_used,
+        ellipse_centre_undistorted_px=ell_und,
+        ellipse_centre_px=ell_dist,
     )
     return cov, truth
 

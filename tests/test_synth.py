@@ -202,6 +202,8 @@ def test_tilted_undistorted_dot_matches_the_conic_and_intensity_deficit():
         assert np.max(np.abs(tr.centroid_px[i] - x0)) < 2e-5  # ellipse centre = area centroid
         c, deficit = window_centroid(img, 210.0, tr.bbox[i], 3)
         assert abs(deficit / 180.0 - area) < 1e-5 * area
+        assert np.max(np.abs(tr.ellipse_centre_undistorted_px[i] - x0)) < 1e-9
+        assert np.max(np.abs(tr.ellipse_centre_px[i] - x0)) < 1e-9  # no distortion here
         # the ellipse centre is not the projected circle centre (else the test is vacuous)
         assert np.linalg.norm(x0 - tr.projected_centre_px[i]) > 0.05
 

@@ -327,6 +327,8 @@ def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict
             "pixel_centroid_px": tr.pixel_centroid_px[i],
             "area_px": float(tr.area_px[i]),
             "centroid_green_px": tr.centroid_green_px[i],
+            "ellipse_centre_undistorted_px": tr.ellipse_centre_undistorted_px[i],
+            "ellipse_centre_px": tr.ellipse_centre_px[i],
             "area_green_px": float(tr.area_green_px[i]),
             "bbox_px": tr.bbox[i],
             "in_frame": bool(tr.in_frame[i]),
