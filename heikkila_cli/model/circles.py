@@ -1,0 +1,337 @@
+"""Step 3 (§2.3): the bias of circular control points, vectorised over all points.
+
+A circular dot of radius ρ, centre C and unit normal n (target coordinates, mm) is seen
+through the camera as a blob whose measured centre (ellipse fit, centre of gravity) is not
+the projection of C. Two models of the offset Δ = (measured centre) − (projection of C),
+in pixels, are implemented; eq 17's correction is then U' = U − Δ.
+
+``ellipse`` — the paper, faithfully (eqs 11–17, with ``seed/ERRATA.md``): the centre of
+    the ellipse that the circle projects to in the *undistorted* metric image plane (eq 15)
+    minus the projected circle centre (eq 16), converted to pixels by eq 17's
+    (D_u·s_u, D_v) factors. It ignores lens distortion.
+
+``centroid`` — exact for a centroid detector: the area centroid, in pixels, of the image
+    of the circle through the full camera model *including distortion* (eqs 1–6), minus
+    the projection of C. Computed by Green's theorem on the projected rim, θ ↦ u(θ), with
+    the trapezoid rule in θ; the integrand is smooth and periodic, so the error decays
+    exponentially with the number of samples, which is doubled until two successive
+    results agree to ``tol`` pixels.
+
+Also here, as an independent check of eqs 15–16 (ERRATA.md): the image conic
+Q' = H⁻ᵀ·diag(1, 1, −ρ²)·H⁻¹ with H = diag(f, f, 1)·[R·e1, R·e2, R·C + t].
+
+Conventions: rotation R maps target to camera coordinates, x_c = R·X + t (eq 1). Pose
+arguments ``R`` may be one (3, 3) matrix or one per point (N, 3, 3), ``t`` (3,) or (N, 3);
+``radius`` a scalar or (N,). Metric image coordinates (ũ, ṽ) in mm, offsets in pixels.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from heikkila_cli.model.camera import IDX, Sensor, distort, distort_jacobian, metric_to_pixels
+
+MODELS = ("centroid", "ellipse")
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def _broadcast_pose(R, t, n: int) -> tuple[np.ndarray, np.ndarray]:
+    R = np.asarray(R, dtype=float)
+    t = np.asarray(t, dtype=float)
+    R = np.broadcast_to(R, (n, 3, 3)) if R.ndim == 2 else R.reshape(n, 3, 3)
+    t = np.broadcast_to(t, (n, 3)) if t.ndim == 1 else t.reshape(n, 3)
+    return R, t
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v, axis=-1, keepdims=True)
+
+
+def plane_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Orthonormal (e1, e2), each (N, 3), spanning the plane perpendicular to each normal.
+
+    e1 × e2 = n. Deterministic: e1 is the component of the coordinate axis least aligned
+    with n that is perpendicular to n.
+    """
+    n = _unit(np.asarray(normals, dtype=float).reshape(-1, 3))
+    axis = np.zeros_like(n)
+    axis[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
+    e1 = _unit(axis - np.sum(axis * n, axis=1, keepdims=True) * n)
+    e2 = np.cross(n, e1)
+    return e1, e2
+
+
+def _inputs(centres, normals, radius, R, t):
+    C = np.asarray(centres, dtype=float).reshape(-1, 3)
+    n_pts = len(C)
+    nrm = np.asarray(normals, dtype=float)
+    nrm = _unit(np.broadcast_to(nrm, (n_pts, 3)) if nrm.ndim == 1 else nrm.reshape(n_pts, 3))
+    rho = np.broadcast_to(np.asarray(radius, dtype=float), (n_pts,))
+    R, t = _broadcast_pose(R, t, n_pts)
+    return C, nrm, rho, R, t
+
+
+# ---------------------------------------------------------------------------- the paper: eqs 11–17
+
+
+def cone_frame(centres, normals, radius, R, t):
+    """Eq 12's rotation and eq 11's cone parameters for each dot.
+
+    Ω₁ is centred at the camera focus with its Z axis along the dot plane's normal (signed
+    so that the plane lies at Z = d > 0). Returns ``a`` (N, 3, 3), the matrix of eq 12
+    (X = a·x, x in camera coordinates), and α, β, γ (N,) of eq 11: in Ω₁ the circle is
+    centred at (α·d, β·d, d) with radius γ·d.
+    """
+    C, nrm, rho, R, t = _inputs(centres, normals, radius, R, t)
+    c_cam = np.einsum("nij,nj->ni", R, C) + t  # the dot centre in camera coordinates
+    n_cam = np.einsum("nij,nj->ni", R, nrm)
+    d = np.sum(n_cam * c_cam, axis=1)
+    sign = np.where(d < 0, -1.0, 1.0)
+    n_cam = n_cam * sign[:, None]
+    d = d * sign
+    e1, e2 = plane_basis(n_cam)
+    a = np.stack([e1, e2, n_cam], axis=1)  # rows: the Ω₁ axes in camera coordinates
+    alpha = np.sum(e1 * c_cam, axis=1) / d
+    beta = np.sum(e2 * c_cam, axis=1) / d
+    gamma = rho / d
+    return a, alpha, beta, gamma
+
+
+def conic_coefficients(a, alpha, beta, gamma, f):
+    """The coefficients k, l, m, n, p, q, r, s, t under eq 14 (ERRATA.md), each (N,).
+
+    The image of the cone (eq 13) in the plane z = f is
+    (k·ũ + l·ṽ + m)² + (n·ũ + p·ṽ + q)² − (r·ũ + s·ṽ + t)² = 0, which is eq 14 expanded.
+    """
+    a11, a12, a13 = a[:, 0, 0], a[:, 0, 1], a[:, 0, 2]
+    a21, a22, a23 = a[:, 1, 0], a[:, 1, 1], a[:, 1, 2]
+    a31, a32, a33 = a[:, 2, 0], a[:, 2, 1], a[:, 2, 2]
+    k = a11 - alpha * a31
+    l = a12 - alpha * a32  # noqa: E741 - the paper's name
+    m = (a13 - alpha * a33) * f
+    n = a21 - beta * a31
+    p = a22 - beta * a32
+    q = (a23 - beta * a33) * f
+    r = gamma * a31
+    s = gamma * a32
+    t = gamma * a33 * f
+    return k, l, m, n, p, q, r, s, t
+
+
+def eq14_conic(k, l, m, n, p, q, r, s, t):  # noqa: E741
+    """Eq 14 as the six coefficients (A, B, C, D, E, F) of
+    A·ũ² + 2B·ũṽ + C·ṽ² + 2D·ũ + 2E·ṽ + F = 0, each (N,)."""
+    return (
+        n * n + k * k - r * r,
+        k * l + n * p - r * s,
+        l * l + p * p - s * s,
+        k * m + n * q - r * t,
+        l * m + p * q - s * t,  # ERRATA: the printed term lacks its y
+        m * m + q * q - t * t,
+    )
+
+
+def ellipse_centre_eq15(k, l, m, n, p, q, r, s, t):  # noqa: E741
+    """Eq 15 (with ERRATA's tp − qs): the ellipse centre (ũ_c, ṽ_c) in mm, (N, 2)."""
+    kp_nl = k * p - n * l
+    ks_lr = k * s - l * r
+    ns_pr = n * s - p * r
+    den = kp_nl**2 - ks_lr**2 - ns_pr**2
+    uc = (kp_nl * (l * q - p * m) - ks_lr * (t * l - m * s) - ns_pr * (t * p - q * s)) / den
+    vc = (kp_nl * (m * n - k * q) - ks_lr * (m * r - k * t) - ns_pr * (q * r - n * t)) / den
+    return np.stack([uc, vc], axis=-1)
+
+
+def circle_centre_eq16(k, l, m, n, p, q):  # noqa: E741
+    """Eq 16: the projected circle centre (ũ₀, ṽ₀) in mm, (N, 2) — eq 15 with γ = 0."""
+    kp_nl = k * p - n * l
+    return np.stack([(l * q - p * m) / kp_nl, (m * n - k * q) / kp_nl], axis=-1)
+
+
+def ellipse_centres(centres, normals, radius, R, t, f):
+    """Eqs 11–16 for each dot: (ellipse centre, projected circle centre), each (N, 2) mm
+    in the undistorted metric image plane."""
+    a, alpha, beta, gamma = cone_frame(centres, normals, radius, R, t)
+    k, l, m, n, p, q, r, s, tt = conic_coefficients(a, alpha, beta, gamma, f)  # noqa: E741
+    return ellipse_centre_eq15(k, l, m, n, p, q, r, s, tt), circle_centre_eq16(k, l, m, n, p, q)
+
+
+def ellipse_bias(centres, normals, radius, R, t, params, sensor: Sensor) -> np.ndarray:
+    """The paper's step-3 offset in pixels, (N, 2): eq 17's (D_u·s_u·Δũ, D_v·Δṽ) with
+    Δ = (eq 15) − (eq 16). Subtract it from the observations (U' = U − Δ)."""
+    params = np.asarray(params, dtype=float)
+    uc, u0 = ellipse_centres(centres, normals, radius, R, t, params[IDX["f"]])
+    d = uc - u0
+    return np.stack([sensor.Du * params[IDX["s_u"]] * d[:, 0], sensor.Dv * d[:, 1]], axis=-1)
+
+
+# ---------------------------------------------------------------------------- the image conic (ERRATA)
+
+
+def homographies(centres, normals, R, t, f) -> np.ndarray:
+    """H = diag(f, f, 1)·[R·e1, R·e2, R·C + t] for each dot, (N, 3, 3): the map from
+    (a, b, 1) in the dot's plane (C + a·e1 + b·e2) to homogeneous (ũ, ṽ, 1)."""
+    C = np.asarray(centres, dtype=float).reshape(-1, 3)
+    nrm = np.asarray(normals, dtype=float)
+    nrm = np.broadcast_to(nrm, C.shape) if nrm.ndim == 1 else nrm.reshape(C.shape)
+    R, t = _broadcast_pose(R, t, len(C))
+    e1, e2 = plane_basis(nrm)
+    cols = np.stack(
+        [np.einsum("nij,nj->ni", R, e1), np.einsum("nij,nj->ni", R, e2), np.einsum("nij,nj->ni", R, C) + t],
+        axis=2,
+    )
+    return np.array([f, f, 1.0])[None, :, None] * cols
+
+
+def conic_centres(centres, normals, radius, R, t, f):
+    """Ellipse centre and projected circle centre, each (N, 2) mm, from the image conic
+    Q' = H⁻ᵀ·diag(1, 1, −ρ²)·H⁻¹ (an implementation independent of eqs 11–16)."""
+    C = np.asarray(centres, dtype=float).reshape(-1, 3)
+    rho = np.broadcast_to(np.asarray(radius, dtype=float), (len(C),))
+    H = homographies(C, normals, R, t, f)
+    Hi = np.linalg.inv(H)
+    D = np.zeros((len(C), 3, 3))
+    D[:, 0, 0] = 1.0
+    D[:, 1, 1] = 1.0
+    D[:, 2, 2] = -(rho**2)
+    Q = np.einsum("nji,njk,nkl->nil", Hi, D, Hi)
+    # centre of the conic xᵀQx = 0: Q[:2, :2]·c = −Q[:2, 2]
+    centre = np.linalg.solve(Q[:, :2, :2], -Q[:, :2, 2][..., None])[..., 0]
+    h0 = H[:, :, 2]
+    return centre, h0[:, :2] / h0[:, 2:3]
+
+
+# ---------------------------------------------------------------------------- exact: area centroid
+
+
+def _rim_pixels(C, e1, e2, rho, R, t, params, sensor, theta):
+    """Pixels (N, M, 2) of the rim points C + ρ(cos θ e1 + sin θ e2) through eqs 1–6 and
+    their derivatives d(u, v)/dθ (N, M, 2)."""
+    f = params[IDX["f"]]
+    c_cam = np.einsum("nij,nj->ni", R, C) + t
+    a1 = np.einsum("nij,nj->ni", R, e1) * rho[:, None]
+    a2 = np.einsum("nij,nj->ni", R, e2) * rho[:, None]
+    cos, sin = np.cos(theta)[None, :, None], np.sin(theta)[None, :, None]
+    xc = c_cam[:, None, :] + cos * a1[:, None, :] + sin * a2[:, None, :]  # (N, M, 3)
+    dxc = -sin * a1[:, None, :] + cos * a2[:, None, :]
+    x, y, z = xc[..., 0], xc[..., 1], xc[..., 2]
+    ut, vt = f * x / z, f * y / z
+    dut = f * (dxc[..., 0] * z - x * dxc[..., 2]) / (z * z)
+    dvt = f * (dxc[..., 1] * z - y * dxc[..., 2]) / (z * z)
+    ud, vd = distort(ut, vt, params)
+    jd = distort_jacobian(ut, vt, params)
+    dud = jd[..., 0, 0] * dut + jd[..., 0, 1] * dvt
+    dvd = jd[..., 1, 0] * dut + jd[..., 1, 1] * dvt
+    u, v = metric_to_pixels(ud, vd, params, sensor)
+    scale_u = sensor.Du * params[IDX["s_u"]]
+    return np.stack([u, v], axis=-1), np.stack([scale_u * dud, sensor.Dv * dvd], axis=-1)
+
+
+def _centroid_offsets(C, e1, e2, rho, R, t, params, sensor, n_samples: int, origin):
+    """Area centroid of the projected rim minus ``origin`` (N, 2), trapezoid rule with
+    ``n_samples`` points: A = ½∮(x dy − y dx), ∬x dA = ⅓∮x(x dy − y dx), same for y."""
+    theta = 2.0 * np.pi * np.arange(n_samples) / n_samples
+    uv, duv = _rim_pixels(C, e1, e2, rho, R, t, params, sensor, theta)
+    rel = uv - origin[:, None, :]  # relative coordinates: no cancellation in the moments
+    x, y = rel[..., 0], rel[..., 1]
+    w = x * duv[..., 1] - y * duv[..., 0]
+    area2 = np.sum(w, axis=1)  # 2A·(M / 2π)
+    return (2.0 / 3.0) * np.stack([np.sum(x * w, axis=1), np.sum(y * w, axis=1)], axis=-1) / area2[:, None]
+
+
+def _project_centres(C, R, t, params, sensor):
+    f = params[IDX["f"]]
+    xc = np.einsum("nij,nj->ni", R, C) + t
+    ud, vd = distort(f * xc[:, 0] / xc[:, 2], f * xc[:, 1] / xc[:, 2], params)
+    u, v = metric_to_pixels(ud, vd, params, sensor)
+    return np.stack([u, v], axis=-1)
+
+
+def centroid_bias(
+    centres,
+    normals,
+    radius,
+    R,
+    t,
+    params,
+    sensor: Sensor,
+    *,
+    tol: float = 1e-7,
+    n_start: int = 16,
+    n_max: int = 4096,
+    return_samples: bool = False,
+):
+    """The exact step-3 offset in pixels, (N, 2): area centroid of the distorted image of
+    each circle minus the projection of its centre (both through eqs 1–6).
+
+    The number of rim samples starts at ``n_start`` and is doubled until the results for
+    N and 2N agree to ``tol`` pixels for every dot (the 2N result is returned; with
+    exponential convergence its own error is far below ``tol``). Raises ``ValueError`` if
+    ``n_max`` is reached first (a dot behind or across the camera's focal plane).
+    With ``return_samples`` returns (offsets, N used).
+    """
+    params = np.asarray(params, dtype=float)
+    C, nrm, rho, R, t = _inputs(centres, normals, radius, R, t)
+    e1, e2 = plane_basis(nrm)
+    origin = _project_centres(C, R, t, params, sensor)
+    n = int(n_start)
+    prev = _centroid_offsets(C, e1, e2, rho, R, t, params, sensor, n, origin)
+    while True:
+        n *= 2
+        cur = _centroid_offsets(C, e1, e2, rho, R, t, params, sensor, n, origin)
+        err = np.max(np.abs(cur - prev)) if len(C) else 0.0
+        if err <= tol:
+            break
+        if n >= n_max or not np.isfinite(err):
+            raise ValueError(f"centroid of the projected dots did not converge (change {err:.3g} px at N = {n})")
+        prev = cur
+    return (cur, n) if return_samples else cur
+
+
+def polygon_centroid_bias(centres, normals, radius, R, t, params, sensor: Sensor, n_vertices: int = 20000):
+    """Reference: the centroid of the polygon through ``n_vertices`` projected rim points
+    (shoelace formula, error O(1/N²)), minus the projected centre. For tests and checks."""
+    params = np.asarray(params, dtype=float)
+    C, nrm, rho, R, t = _inputs(centres, normals, radius, R, t)
+    e1, e2 = plane_basis(nrm)
+    origin = _project_centres(C, R, t, params, sensor)
+    theta = 2.0 * np.pi * np.arange(n_vertices) / n_vertices
+    uv, _ = _rim_pixels(C, e1, e2, rho, R, t, params, sensor, theta)
+    p = uv - origin[:, None, :]
+    q = np.roll(p, -1, axis=1)
+    cross = p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1]
+    a6 = 3.0 * np.sum(cross, axis=1)
+    cx = np.sum((p[..., 0] + q[..., 0]) * cross, axis=1) / a6
+    cy = np.sum((p[..., 1] + q[..., 1]) * cross, axis=1) / a6
+    return np.stack([cx, cy], axis=-1)
+
+
+# ---------------------------------------------------------------------------- dispatch
+
+
+def bias(model: str, centres, normals, radius, R, t, params, sensor: Sensor, **kw) -> np.ndarray:
+    """Offsets (N, 2) in pixels for ``model`` in ``MODELS``."""
+    if model == "centroid":
+        return centroid_bias(centres, normals, radius, R, t, params, sensor, **kw)
+    if model == "ellipse":
+        return ellipse_bias(centres, normals, radius, R, t, params, sensor)
+    raise ValueError(f"unknown bias model {model!r} (expected one of {', '.join(MODELS)})")
+
+
+def bias_views(model: str, views, poses, radius, params, sensor: Sensor, **kw) -> list[np.ndarray]:
+    """Offsets for several views at once, evaluated in one vectorised call.
+
+    ``views``: objects with ``object`` (N_i, 3) and ``normal`` (N_i, 3); ``poses``: list of
+    (R (3, 3), t (3,)). Returns one (N_i, 2) array per view.
+    """
+    counts = [len(v.object) for v in views]
+    if sum(counts) == 0:
+        return [np.zeros((0, 2)) for _ in views]
+    C = np.concatenate([np.asarray(v.object, float).reshape(-1, 3) for v in views])
+    nrm = np.concatenate([np.asarray(v.normal, float).reshape(-1, 3) for v in views])
+    R = np.concatenate([np.broadcast_to(np.asarray(p[0], float), (c, 3, 3)) for p, c in zip(poses, counts)])
+    t = np.concatenate([np.broadcast_to(np.asarray(p[1], float), (c, 3)) for p, c in zip(poses, counts)])
+    out = bias(model, C, nrm, radius, R, t, params, sensor, **kw)
+    return np.split(out, np.cumsum(counts)[:-1])
