@@ -27,9 +27,12 @@ arguments ``R`` may be one (3, 3) matrix or one per point (N, 3, 3), ``t`` (3,) 
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
+
 import numpy as np
 
 from heikkila_cli.model.camera import IDX, Sensor, distort, distort_jacobian, metric_to_pixels
+from heikkila_cli.model.rotation import matrix_from_rvec
 
 MODELS = ("centroid", "ellipse")
 
@@ -261,6 +264,7 @@ def centroid_bias(
     tol: float = 1e-7,
     n_start: int = 16,
     n_max: int = 4096,
+    n_samples: int | None = None,
     return_samples: bool = False,
 ):
     """The exact step-3 offset in pixels, (N, 2): area centroid of the distorted image of
@@ -270,12 +274,17 @@ def centroid_bias(
     N and 2N agree to ``tol`` pixels for every dot (the 2N result is returned; with
     exponential convergence its own error is far below ``tol``). Raises ``ValueError`` if
     ``n_max`` is reached first (a dot behind or across the camera's focal plane).
+    A given ``n_samples`` is used as it is, without the doubling: a function that is
+    differentiated numerically must not switch N between nearby arguments.
     With ``return_samples`` returns (offsets, N used).
     """
     params = np.asarray(params, dtype=float)
     C, nrm, rho, R, t = _inputs(centres, normals, radius, R, t)
     e1, e2 = plane_basis(nrm)
     origin = _project_centres(C, R, t, params, sensor)
+    if n_samples is not None:
+        cur = _centroid_offsets(C, e1, e2, rho, R, t, params, sensor, int(n_samples), origin)
+        return (cur, int(n_samples)) if return_samples else cur
     n = int(n_start)
     prev = _centroid_offsets(C, e1, e2, rho, R, t, params, sensor, n, origin)
     while True:
@@ -335,3 +344,117 @@ def bias_views(model: str, views, poses, radius, params, sensor: Sensor, **kw) -
     t = np.concatenate([np.broadcast_to(np.asarray(p[1], float), (c, 3)) for p, c in zip(poses, counts)])
     out = bias(model, C, nrm, radius, R, t, params, sensor, **kw)
     return np.split(out, np.cumsum(counts)[:-1])
+
+
+# ---------------------------------------------------------------------------- step 3 as a procedure
+
+
+@dataclass
+class BiasIteration:
+    """One cycle: the offsets evaluated with the parameters going in, and the estimate after."""
+
+    offsets: list[np.ndarray]  # per view (N, 2) px
+    result: object  # estimate.LMResult
+
+
+@dataclass
+class BiasCorrection:
+    """Outcome of :func:`correct_bias`.
+
+    ``offsets``: per view (N, 2) px, the Δ subtracted from the observations (recursive
+    mode: evaluated with the parameters of the last cycle's start; joint mode: at the
+    optimum). ``corrected``: the observations U' = U − Δ (eq 17 form). ``result``: the
+    final estimate. ``iterations``: the cycles (recursive mode), first to last.
+    """
+
+    model: str
+    mode: str
+    offsets: list[np.ndarray]
+    corrected: list
+    result: object
+    iterations: list[BiasIteration] = field(default_factory=list)
+    n_samples: int | None = None
+
+
+def _with_image(view, image):
+    from dataclasses import replace
+
+    return replace(view, image=np.asarray(image, float))
+
+
+def correct_bias(
+    views,
+    sensor: Sensor,
+    params0,
+    poses0,
+    radius,
+    *,
+    model: str = "centroid",
+    mode: str = "recursive",
+    iterations: int = 1,
+    fixed=frozenset(),
+    max_iter: int = 200,
+) -> BiasCorrection:
+    """Step 3: remove the bias of circular dots and re-estimate (step 2) from the current
+    parameters.
+
+    ``views``: ``estimate.ViewData`` with normals; ``params0``/``poses0``: the step-2
+    estimate ((rvec, t) per view); ``radius``: dot radius in mm (scalar, or per view a
+    scalar or (N,) array).
+
+    ``mode="recursive"`` (the paper): evaluate Δ with the current parameters, correct the
+    original observations U' = U − Δ, re-estimate; ``iterations`` repeats that cycle, each
+    time evaluating Δ with the previous cycle's estimate.
+    ``mode="joint"``: one estimation whose observation model is projection + Δ(params, pose)
+    (the paper's "optimal in a least squares sense" option).
+    """
+    from heikkila_cli.model.estimate import refine
+
+    if model not in MODELS:
+        raise ValueError(f"unknown bias model {model!r}")
+    if mode not in ("recursive", "joint"):
+        raise ValueError(f"unknown mode {mode!r}")
+    if iterations < 1:
+        raise ValueError("iterations must be at least 1")
+    for v in views:
+        if v.normal is None:
+            raise ValueError(f"view {v.name!r} has no point normals")
+    radii = list(radius) if isinstance(radius, (list, tuple)) else [radius] * len(views)
+    params = np.asarray(params0, dtype=float).copy()
+    poses = [(np.asarray(r, float).copy(), np.asarray(t, float).copy()) for r, t in poses0]
+
+    def offsets_for(p, ps, n_samples=None):
+        out = []
+        for v, rad, (rvec, t) in zip(views, radii, ps):
+            kw = {"n_samples": n_samples} if model == "centroid" and n_samples else {}
+            out.append(bias(model, v.object, v.normal, rad, matrix_from_rvec(rvec), t, p, sensor, **kw))
+        return out
+
+    if mode == "joint":
+        n_samples = None
+        if model == "centroid":
+            # fix N once (twice the converged count) so the numerical derivatives are smooth
+            n_samples = 0
+            for v, rad, (rvec, t) in zip(views, radii, poses):
+                _, n = centroid_bias(v.object, v.normal, rad, matrix_from_rvec(rvec), t, params, sensor,
+                                     return_samples=True)
+                n_samples = max(n_samples, 2 * n)
+
+        def offset_fn(k, p, rvec, t):
+            kw = {"n_samples": n_samples} if model == "centroid" else {}
+            return bias(model, views[k].object, views[k].normal, radii[k], matrix_from_rvec(rvec), t, p, sensor,
+                        **kw)
+
+        result = refine(views, sensor, params, poses, fixed=fixed, offset_fn=offset_fn, max_iter=max_iter)
+        offs = offsets_for(result.params, result.poses, n_samples)
+        corrected = [_with_image(v, v.image - o) for v, o in zip(views, offs)]
+        return BiasCorrection(model, mode, offs, corrected, result, [BiasIteration(offs, result)], n_samples)
+
+    cycles: list[BiasIteration] = []
+    for _ in range(iterations):
+        offs = offsets_for(params, poses)
+        corrected = [_with_image(v, v.image - o) for v, o in zip(views, offs)]
+        result = refine(corrected, sensor, params, poses, fixed=fixed, max_iter=max_iter)
+        cycles.append(BiasIteration(offs, result))
+        params, poses = result.params, result.poses
+    return BiasCorrection(model, mode, cycles[-1].offsets, corrected, cycles[-1].result, cycles)

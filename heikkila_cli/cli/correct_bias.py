@@ -1,0 +1,276 @@
+"""``heikkila correct-bias``: step 3, the perspective (and distortion) bias of circular dots."""
+
+from __future__ import annotations
+
+import click
+
+from heikkila_cli.cli.options import check_output_path, output_option, quiet_option
+
+
+@click.command(
+    "correct-bias",
+    epilog="""\b
+Examples:
+  heikkila correct-bias obs.json camera.json -o camera_bias.json
+  heikkila correct-bias obs.json camera.json -o camera_bias.json \\
+      --corrected-observations obs_corrected.json
+  heikkila correct-bias obs.json camera.json -o cam_paper.json --model ellipse
+  heikkila correct-bias obs.json camera.json -o cam2.json --iterations 2
+  heikkila correct-bias obs.json camera.json -o camj.json --mode joint --radius 5
+""",
+)
+@click.argument("observations", metavar="OBSERVATIONS")
+@click.argument("camera", metavar="CAMERA")
+@output_option
+@click.option(
+    "--corrected-observations",
+    "corrected_out",
+    metavar="FILE",
+    default=None,
+    help="Also write the observations with the bias removed (U' = U − Δ, eq 17 form).",
+)
+@click.option(
+    "--model",
+    type=click.Choice(["centroid", "ellipse"]),
+    default="centroid",
+    show_default=True,
+    help="centroid: area centroid of the distorted image of each dot (what a centroid "
+    "detector measures; exact). ellipse: the paper's eqs 15–17 (undistorted image plane).",
+)
+@click.option(
+    "--mode",
+    type=click.Choice(["recursive", "joint"]),
+    default="recursive",
+    show_default=True,
+    help="recursive: correct the observations with the current parameters, then re-estimate "
+    "(the paper). joint: estimate with the bias inside the observation model.",
+)
+@click.option(
+    "--iterations",
+    type=click.IntRange(min=1, max=20),
+    default=1,
+    show_default=True,
+    metavar="N",
+    help="Correct-and-re-estimate cycles (recursive mode); the artefact records how much "
+    "each later cycle changed the parameters.",
+)
+@click.option(
+    "--radius",
+    type=click.FloatRange(min=0.0, min_open=True),
+    default=None,
+    metavar="MM",
+    help="Dot radius in mm (default: the observations' target.dot_radius_mm).",
+)
+@quiet_option
+def command(observations, camera, output, corrected_out, model, mode, iterations, radius, quiet):
+    """Step 3 (§2.3): remove the bias of circular control points and re-estimate.
+
+    The centre a detector measures for a circular dot is not the projection of the dot's
+    centre: perspective turns the circle into an ellipse whose centre is displaced, and lens
+    distortion moves the centroid again. With the step-2 parameters in CAMERA this command
+    evaluates that offset Δ for every point of OBSERVATIONS, corrects the observations
+    (U' = U − Δ), re-runs the step-2 estimation from the current parameters, and writes the
+    new camera artefact; its `steps` gain `bias` and its `bias` section records the model,
+    the mode, and the corrections (max, RMS, per view).
+
+    The dot radius comes from the observations' target (`dot_radius_mm`) or --radius, the
+    surface normals from the observations' points (`normal`).
+
+    Exit status: 0 success, 2 bad input (missing normals or radius, a view without a pose
+    in CAMERA), 1 the estimation failed.
+    """
+    import numpy as np
+
+    from heikkila_cli.artefacts import (
+        input_record,
+        load_camera,
+        load_observations,
+        observations_to_dict,
+        write_artefact,
+    )
+    from heikkila_cli.errors import ComputationError, InputError
+    from heikkila_cli.model import circles
+    from heikkila_cli.model.camera import PARAM_NAMES
+    from heikkila_cli.model.estimate import ViewData
+
+    check_output_path(output)
+    if corrected_out is not None:
+        check_output_path(corrected_out)
+        if corrected_out == output and output != "-":
+            raise InputError("--corrected-observations and -o name the same file", output)
+    if mode == "joint" and iterations != 1:
+        raise click.UsageError("--iterations applies to --mode recursive only (joint mode is one estimation)")
+
+    obs = load_observations(observations)
+    cam = load_camera(camera)
+    if tuple(obs.sensor.image_size) != tuple(cam.sensor.image_size):
+        raise InputError(
+            f"image size {list(cam.sensor.image_size)} differs from the observations' "
+            f"{list(obs.sensor.image_size)} ({observations})",
+            camera,
+        )
+    sensor = cam.sensor
+
+    rad = radius if radius is not None else obs.dot_radius_mm
+    if rad is None:
+        raise InputError("no dot radius: the target has no dot_radius_mm; give --radius MM", observations)
+
+    used = obs.good_views
+    if not used:
+        raise InputError("no views with points", observations)
+    missing_normals = [v.name for v in used if v.normal is None]
+    if missing_normals:
+        more = f" and {len(missing_normals) - 1} more" if len(missing_normals) > 1 else ""
+        raise InputError(
+            f"no surface normals: view {missing_normals[0]!r}{more} has points without 'normal'",
+            observations,
+        )
+    missing_poses = [v.name for v in used if v.name not in cam.poses]
+    if missing_poses:
+        raise InputError(f"no pose for view {missing_poses[0]!r} of {observations}", camera)
+
+    fixed_raw = cam.raw.get("fixed")
+    if fixed_raw is None:
+        fixed = {"k3"}
+    elif isinstance(fixed_raw, list) and all(isinstance(x, str) for x in fixed_raw):
+        fixed = {"f" if x == "f_mm" else x for x in fixed_raw}
+        bad = sorted(fixed - set(PARAM_NAMES))
+        if bad:
+            raise InputError(f"fixed: unknown parameter {bad[0]!r}", camera)
+    else:
+        raise InputError("fixed: expected a list of parameter names", camera)
+
+    views = [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in used]
+    poses0 = [cam.poses[v.name] for v in used]
+    try:
+        bc = circles.correct_bias(
+            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed
+        )
+    except ValueError as exc:
+        raise ComputationError(f"bias correction failed: {exc}", camera) from None
+    res = bc.result
+    if not res.converged:
+        raise ComputationError(f"the re-estimation did not converge ({res.message})", camera)
+
+    artefact = _camera_artefact(cam, obs, used, bc, rad, fixed, [input_record(observations), input_record(camera)])
+    artefact["bias"] = _bias_section(bc, used, rad, iterations, cam.params)
+    write_artefact(output, artefact)
+
+    if corrected_out is not None:
+        corrected = {v.name: cv.image for v, cv in zip(used, bc.corrected)}
+        for v in obs.views:
+            if v.name in corrected:
+                v.image = corrected[v.name]
+        obs.inputs = [input_record(observations), input_record(camera)]
+        obs.info = dict(obs.info)
+        obs.info["bias_corrected"] = {"model": model, "mode": mode, "iterations": iterations, "radius_mm": rad}
+        write_artefact(corrected_out, observations_to_dict(obs))
+
+    if not quiet:
+        all_off = np.concatenate(bc.offsets)
+        f0, f1 = cam.params[1], res.params[1]
+        click.echo(
+            f"correct-bias ({model}, {mode}): |Δ| max {np.max(np.linalg.norm(all_off, axis=1)):.4f} px, "
+            f"f {f0:.6f} → {f1:.6f} mm ({(f1 / f0 - 1) * 100:+.4f} %), "
+            f"residual RMS {res.rms_px:.4f} px",
+            err=True,
+        )
+
+
+def _residuals_section(res, used) -> dict:
+    import numpy as np
+
+    allr = np.concatenate(res.residuals)
+    norms = np.linalg.norm(allr, axis=1)
+    per_view = []
+    for v, r in zip(used, res.residuals):
+        nv = np.linalg.norm(r, axis=1)
+        per_view.append(
+            {"view": v.name, "n": int(len(r)), "rms_px": float(np.sqrt(np.mean(nv**2))), "max_px": float(nv.max())}
+        )
+    return {
+        "rms_px": float(res.rms_px),
+        "std_px": np.std(allr, axis=0),
+        "max_px": float(norms.max()),
+        "sigma0_px": float(res.sigma0_px),
+        "per_view": per_view,
+    }
+
+
+def _camera_artefact(cam, obs, used, bc, rad, fixed, inputs) -> dict:
+    from heikkila_cli.artefacts import camera_to_dict
+
+    res = bc.result
+    steps = list(cam.steps) if cam.steps else ["dlt", "lm"]
+    if "bias" not in steps:
+        steps.append("bias")
+    return camera_to_dict(
+        cam.sensor,
+        res.params,
+        std=res.std,
+        poses=[(v.name, r, t) for v, (r, t) in zip(used, res.poses)],
+        pose_std=res.pose_std,
+        fixed=fixed,
+        steps=steps,
+        inputs=inputs,
+        residuals=_residuals_section(res, used),
+        solver={
+            "method": "levenberg-marquardt",
+            "iterations": int(res.iterations),
+            "converged": bool(res.converged),
+            "message": res.message,
+            "dof": int(res.dof),
+            "condition": res.condition,
+        },
+    )
+
+
+def _bias_section(bc, used, rad, iterations, params_in) -> dict:
+    import numpy as np
+
+    from heikkila_cli.artefacts import intrinsics_to_dict
+
+    all_off = np.concatenate(bc.offsets)
+    norms = np.linalg.norm(all_off, axis=1)
+    per_view = []
+    for v, o in zip(used, bc.offsets):
+        nv = np.linalg.norm(o, axis=1)
+        per_view.append(
+            {
+                "view": v.name,
+                "max_px": float(nv.max()),
+                "rms_px": float(np.sqrt(np.mean(nv**2))),
+                "mean_px": o.mean(axis=0),
+            }
+        )
+    section = {
+        "model": bc.model,
+        "mode": bc.mode,
+        "iterations": int(iterations),
+        "radius_mm": float(rad),
+        "corrections": {"max_px": float(norms.max()), "rms_px": float(np.sqrt(np.mean(norms**2))), "per_view": per_view},
+        "change_from_input": intrinsics_to_dict(bc.result.params - np.asarray(params_in)),
+    }
+    if bc.model == "centroid" and bc.n_samples:
+        section["rim_samples"] = int(bc.n_samples)
+    if len(bc.iterations) > 1:
+        changes = []
+        std = bc.result.std
+        for k in range(1, len(bc.iterations)):
+            prev, cur = bc.iterations[k - 1].result, bc.iterations[k].result
+            d = cur.params - prev.params
+            with np.errstate(invalid="ignore", divide="ignore"):
+                in_sigma = np.where(np.isfinite(std) & (std > 0), np.abs(d) / std, np.nan)
+            changes.append(
+                {
+                    "iteration": k + 1,
+                    "intrinsics": intrinsics_to_dict(d),
+                    "max_in_sigma": float(np.nanmax(in_sigma)) if np.any(np.isfinite(in_sigma)) else None,
+                    "rms_px": float(cur.rms_px),
+                    "max_correction_change_px": float(
+                        np.max(np.abs(np.concatenate(bc.iterations[k].offsets) - np.concatenate(bc.iterations[k - 1].offsets)))
+                    ),
+                }
+            )
+        section["iteration_changes"] = changes
+    return section

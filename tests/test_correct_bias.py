@@ -1,0 +1,225 @@
+"""``heikkila correct-bias`` on synthetic data with known ground truth.
+
+The observations are the exact area centroids of the dots' distorted images, computed here
+independently of ``model/circles.py`` (a 16 384-gon through ``camera.project``). Step 2 on
+them is biased; step 3 with the centroid model must recover the true camera.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from heikkila_cli.artefacts import (
+    Observations,
+    View,
+    camera_to_dict,
+    load_camera,
+    load_observations,
+    observations_to_dict,
+    write_artefact,
+)
+from heikkila_cli.cli.main import main
+from heikkila_cli.model.camera import Sensor, project
+from heikkila_cli.model.estimate import ViewData, calibrate, fixed_set
+from heikkila_cli.model.rotation import matrix_from_euler, rvec_from_matrix
+from heikkila_cli.targets import CircleGrid
+
+SENSOR = Sensor((1280, 960), (6.4, 4.8), 8.0, "synthetic")  # 200 px/mm
+# f = 8 mm = 1600 px; k1·f² = −0.144 (about −5 % at the corners), small tangential terms
+TRUTH = np.array([1.0005, 8.0, 645.0, 478.0, -2.25e-3, 0.0, 0.0, 4e-5, -3e-5])
+RADIUS = 7.0
+GRID = CircleGrid("asymmetric-circle-grid", 11, 4, 20.0, RADIUS)
+
+
+def exact_centroids(X, rvec, t, params, rho, n=16384):
+    """Area centroids (N, 2) px of the images of circles (radius rho, in the plane Z = 0)."""
+    th = 2 * np.pi * np.arange(n) / n
+    rim = X[:, None, :] + rho * np.stack([np.cos(th), np.sin(th), np.zeros(n)], axis=1)[None]
+    p = project(rim.reshape(-1, 3), rvec, t, params, SENSOR).reshape(len(X), n, 2)
+    mean = p.mean(axis=1)
+    p = p - mean[:, None, :]  # relative coordinates for accuracy
+    q = np.roll(p, -1, axis=1)
+    cr = p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1]
+    c = np.stack([np.sum((p[..., 0] + q[..., 0]) * cr, 1), np.sum((p[..., 1] + q[..., 1]) * cr, 1)], 1)
+    return mean + c / (3 * np.sum(cr, 1))[:, None]
+
+
+def make_views(n_views=12, seed=0):
+    rng = np.random.default_rng(seed)
+    X = GRID.object_points()
+    X = X - [X[:, 0].mean(), X[:, 1].mean(), 0.0]
+    views, poses = [], []
+    for i in range(n_views):
+        tilt = np.radians(rng.uniform(30, 60))
+        az = rng.uniform(0, 2 * np.pi)
+        R = matrix_from_euler(tilt * np.cos(az), tilt * np.sin(az), rng.uniform(-0.3, 0.3))
+        t = np.array([rng.uniform(-40, 40), rng.uniform(-30, 30), rng.uniform(330, 450)])
+        rvec = rvec_from_matrix(R)
+        uv = exact_centroids(X, rvec, t, TRUTH, RADIUS)
+        views.append(View(f"view{i:02d}", GRID.ids(), X.copy(), uv, GRID.normals()))
+        poses.append((rvec, t))
+    return views, poses
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory):
+    d = tmp_path_factory.mktemp("bias")
+    views, true_poses = make_views()
+    target = GRID.as_dict()
+    obs = Observations(SENSOR, target, views)
+    write_artefact(d / "obs.json", observations_to_dict(obs))
+    # a version without the radius, and one without normals
+    no_r = dict(target)
+    del no_r["dot_radius_mm"]
+    write_artefact(d / "obs_noradius.json", observations_to_dict(Observations(SENSOR, no_r, views)))
+    bare = [View(v.name, v.ids, v.object, v.image, None) for v in views]
+    write_artefact(d / "obs_nonormals.json", observations_to_dict(Observations(SENSOR, target, bare)))
+    # step 2 on the biased observations
+    fixed = fixed_set(2)
+    cal = calibrate([ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in views], SENSOR, fixed=fixed)
+    r = cal.result
+    assert r.converged
+    cam = camera_to_dict(
+        SENSOR, r.params, std=r.std, poses=[(v.name, p[0], p[1]) for v, p in zip(views, r.poses)],
+        fixed=fixed, steps=["dlt", "lm"],
+    )
+    write_artefact(d / "camera.json", cam)
+    return {"dir": d, "two_step": r, "views": views, "true_poses": true_poses}
+
+
+def run(*args):
+    try:
+        main([str(a) for a in args])
+    except SystemExit as exc:
+        return exc.code
+    return 0
+
+
+def f_err(params):
+    return params[1] / TRUTH[1] - 1.0
+
+
+def test_two_step_estimate_is_biased(data):
+    # the premise: without step 3 the focal length is off by well over 0.01 %
+    assert abs(f_err(data["two_step"].params)) > 1e-4
+
+
+def test_centroid_model_recovers_the_camera(data, capsys):
+    d = data["dir"]
+    out = d / "cam_centroid.json"
+    corr = d / "obs_corr.json"
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", out, "--corrected-observations", corr) == 0
+    cam = load_camera(str(out))
+    assert abs(f_err(cam.params)) < 5e-6  # noise-free: 0.0005 %
+    assert abs(f_err(cam.params)) < abs(f_err(data["two_step"].params)) / 20
+    assert abs(cam.params[2] - TRUTH[2]) < 0.01 and abs(cam.params[3] - TRUTH[3]) < 0.01
+    assert cam.steps == ["dlt", "lm", "bias"]
+    raw = cam.raw
+    assert raw["bias"]["model"] == "centroid" and raw["bias"]["mode"] == "recursive"
+    assert raw["bias"]["radius_mm"] == RADIUS
+    assert len(raw["bias"]["corrections"]["per_view"]) == 12
+    assert 0.1 < raw["bias"]["corrections"]["max_px"] < 2.0
+    assert raw["residuals"]["rms_px"] < 1e-3
+    assert "f" in capsys.readouterr().err
+    # the corrected observations are the projections of the dot centres (ground truth)
+    obs = load_observations(str(corr))
+    for v, (rvec, t) in zip(obs.views, data["true_poses"]):
+        true_centres = project(v.object, rvec, t, TRUTH, SENSOR)
+        assert np.max(np.abs(v.image - true_centres)) < 2e-3
+    assert obs.info["bias_corrected"]["model"] == "centroid"
+
+
+def test_ellipse_model_is_the_papers(data):
+    d = data["dir"]
+    out = d / "cam_ellipse.json"
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", out, "--model", "ellipse", "-q") == 0
+    cam = load_camera(str(out))
+    assert cam.raw["bias"]["model"] == "ellipse"
+    # it moves f, but the distortion it ignores leaves an error of the same order (issue 4)
+    centroid = load_camera(str(d / "cam_centroid.json")) if (d / "cam_centroid.json").exists() else None
+    assert abs(f_err(cam.params) - f_err(data["two_step"].params)) > 1e-4
+    if centroid is not None:
+        assert abs(f_err(cam.params)) > 10 * abs(f_err(centroid.params))
+
+
+def test_second_iteration_is_recorded_and_small(data):
+    d = data["dir"]
+    out = d / "cam_it2.json"
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", out, "--iterations", "2", "-q") == 0
+    cam = load_camera(str(out))
+    ch = cam.raw["bias"]["iteration_changes"]
+    assert len(ch) == 1 and ch[0]["iteration"] == 2
+    assert abs(ch[0]["intrinsics"]["f_mm"]) < 1e-4 * TRUTH[1]
+    assert abs(f_err(cam.params)) < 1e-6  # the second cycle removes the rest
+
+
+def test_joint_mode(data):
+    d = data["dir"]
+    out = d / "cam_joint.json"
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", out, "--mode", "joint", "-q") == 0
+    cam = load_camera(str(out))
+    assert cam.raw["bias"]["mode"] == "joint"
+    assert abs(f_err(cam.params)) < 1e-6
+    assert abs(cam.params[2] - TRUTH[2]) < 1e-3
+
+
+def test_deterministic(data):
+    d = data["dir"]
+    a, b = d / "det_a.yaml", d / "det_b.yaml"
+    for p in (a, b):
+        assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", p, "-q") == 0
+    assert a.read_bytes() == b.read_bytes()
+
+
+def test_radius_option_and_missing_radius(data, capsys):
+    d = data["dir"]
+    out = d / "cam_r.json"
+    capsys.readouterr()
+    assert run("correct-bias", d / "obs_noradius.json", d / "camera.json", "-o", out) == 2
+    err = capsys.readouterr().err
+    assert "radius" in err and "obs_noradius.json" in err and len(err.strip().splitlines()) == 1
+    assert not out.exists()
+    assert run("correct-bias", d / "obs_noradius.json", d / "camera.json", "-o", out, "--radius", RADIUS, "-q") == 0
+    assert abs(f_err(load_camera(str(out)).params)) < 5e-6
+    # a wrong radius gives a measurably different (worse) camera: the option is used
+    out2 = d / "cam_r2.json"
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", out2, "--radius", 3.5, "-q") == 0
+    assert abs(f_err(load_camera(str(out2)).params)) > 2e-5
+
+
+def test_missing_normals(data, capsys):
+    d = data["dir"]
+    out = d / "cam_n.json"
+    capsys.readouterr()
+    assert run("correct-bias", d / "obs_nonormals.json", d / "camera.json", "-o", out) == 2
+    err = capsys.readouterr().err
+    assert "normal" in err and "obs_nonormals.json" in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_view_without_pose(data, capsys, tmp_path):
+    d = data["dir"]
+    cam = json.loads((d / "camera.json").read_text())
+    cam["extrinsics"] = cam["extrinsics"][:-1]
+    (tmp_path / "cam.json").write_text(json.dumps(cam))
+    out = tmp_path / "o.json"
+    assert run("correct-bias", d / "obs.json", tmp_path / "cam.json", "-o", out) == 2
+    assert "view11" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_joint_with_iterations_is_a_usage_error(data, tmp_path):
+    d = data["dir"]
+    out = tmp_path / "o.json"
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", out, "--mode", "joint",
+               "--iterations", "2") == 2
+    assert not out.exists()
+
+
+def test_help_has_examples(capsys):
+    assert run("correct-bias", "--help") == 0
+    text = capsys.readouterr().out
+    assert "Examples:" in text and "--model" in text and "--mode" in text
