@@ -293,3 +293,58 @@ def test_projected_centre_is_the_camera_models_projection():
         cr = p[:, 0] * q[:, 1] - q[:, 0] * p[:, 1]
         cent.append([np.sum((p[:, 0] + q[:, 0]) * cr), np.sum((p[:, 1] + q[:, 1]) * cr)] / (3 * np.sum(cr)))
     np.testing.assert_allclose(off + proj, np.array(cent), atol=1e-6)
+
+
+# ---------------------------------------------------------------------------- against synth's rendered truth
+
+
+def _rendered_dots():
+    """Dots of 10–60 px (equivalent diameter) rendered by ``synth`` at tilts of 30–60°
+    under ordinary distortion; returns (diameter_px, measured offset, centroid model,
+    ellipse model), the measured offset being synth's coverage centroid minus the
+    projection of the dot centre."""
+    synth = pytest.importorskip("heikkila_cli.synth")
+    sensor = Sensor((1280, 960), (6.4, 4.8), 8.0, "synthetic")
+    params = np.array([1.0005, 8.0, 645.0, 478.0, -2.25e-3, 0.0, 0.0, 4e-5, -3e-5])  # k1·f² = −0.144
+    rng = np.random.default_rng(1)
+    g = np.arange(7) * 22.0
+    gx, gy = np.meshgrid(g, g[:5])
+    C = np.column_stack([gx.ravel(), gy.ravel(), np.zeros(gx.size)])
+    normals = np.tile([0.0, 0.0, 1.0], (len(C), 1))
+    out = []
+    for k in range(6):
+        radii = rng.uniform(1.2, 6.5, len(C))
+        dots = synth.Dots(C, normals, radii, None)
+        (rvec, t), = synth.generate_poses(sensor, params, dots, 1, seed=k,
+                                         tilt_range_deg=(30 + 5 * k, 35 + 5 * k), fill=0.85)
+        _, truth = synth.render_coverage(dots, rvec, t, params, sensor, supersample=8)
+        R = matrix_from_rvec(rvec)
+        out.append(np.column_stack([
+            2 * np.sqrt(truth.area_px / np.pi),
+            truth.centroid_px - truth.projected_centre_px,
+            circles.centroid_bias(C, normals, radii, R, t, params, sensor),
+            circles.ellipse_bias(C, normals, radii, R, t, params, sensor),
+        ]))
+    a = np.concatenate(out)
+    a = a[(a[:, 0] >= 10) & (a[:, 0] <= 60)]
+    return a[:, 0], a[:, 1:3], a[:, 3:5], a[:, 5:7]
+
+
+def test_centroid_model_predicts_synth_coverage_centroids():
+    diam, measured, cen, ell = _rendered_dots()
+    assert len(diam) >= 120 and diam.min() < 15 and diam.max() > 50
+
+    def rms(x):
+        return float(np.sqrt(np.mean(np.sum(x * x, axis=1))))
+
+    lines = ["", "dot size [px]   n   centroid model RMS [px]   ellipse model RMS [px]   max |bias| [px]"]
+    for lo, hi in ((10, 20), (20, 30), (30, 45), (45, 60), (10, 60)):
+        m = (diam >= lo) & (diam <= hi)
+        lines.append(f"{lo:>4}–{hi:<4}  {m.sum():>5}   {rms(measured[m] - cen[m]):>20.2e}   "
+                     f"{rms(measured[m] - ell[m]):>20.2e}   {np.max(np.linalg.norm(measured[m], axis=1)):>12.3f}")
+    print("\n".join(lines))
+    assert rms(measured - cen) <= 0.005  # the requirement
+    assert rms(measured - cen) <= 5e-4  # what it achieves, with margin (renderer-limited)
+    # the paper's model, which ignores distortion, is an order of magnitude worse here
+    assert rms(measured - ell) > 10 * rms(measured - cen)
+    assert np.max(np.linalg.norm(measured, axis=1)) > 0.1  # the bias is real
