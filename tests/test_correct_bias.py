@@ -223,3 +223,79 @@ def test_help_has_examples(capsys):
     assert run("correct-bias", "--help") == 0
     text = capsys.readouterr().out
     assert "Examples:" in text and "--model" in text and "--mode" in text
+
+
+# ---------------------------------------------------------------------------- acceptance on synth's truth
+#
+# Observations are synth's supersampled coverage centroids (what an ideal centroid detector
+# measures) plus 0.005 px of Gaussian noise; `detect` is not in this chain.
+
+
+def _chain(sc, tmp_path, *extra):
+    """Step 2 on the scenario's observations, then `heikkila correct-bias`; returns
+    (two-step LMResult, corrected camera artefact)."""
+    views = [View(v.name, v.ids, v.object, v.image, v.normal) for v in sc.views]
+    write_artefact(tmp_path / "obs.json", observations_to_dict(Observations(sc.sensor, sc.target, views)))
+    fixed = fixed_set(2)
+    r = calibrate(sc.views, sc.sensor, fixed=fixed).result
+    assert r.converged
+    write_artefact(tmp_path / "cam.json", camera_to_dict(
+        sc.sensor, r.params, std=r.std, poses=[(v.name, p[0], p[1]) for v, p in zip(sc.views, r.poses)],
+        fixed=fixed, steps=["dlt", "lm"]))
+    out = tmp_path / "cam_bias.json"
+    assert run("correct-bias", tmp_path / "obs.json", tmp_path / "cam.json", "-o", out, "-q", *extra) == 0
+    return r, load_camera(str(out))
+
+
+def _check_acceptance(sc, r, cam, f_tol=5e-5):
+    T = sc.truth
+    two_step = r.params[1] / T[1] - 1
+    err = cam.params[1] / T[1] - 1
+    std = cam.raw["std"]
+    assert abs(err) <= f_tol  # |f error| ≤ 0.005 %
+    assert abs(err) <= 3 * std["f_mm"] / T[1] + 1e-7
+    if abs(two_step) > 1e-4:
+        assert abs(err) * 5 <= abs(two_step)
+    assert abs(cam.params[2] - T[2]) <= 3 * std["u0"]
+    assert abs(cam.params[3] - T[3]) <= 3 * std["v0"]
+    # residuals at the noise level: E|r|² = 2σ² (1 − P / 2N)
+    assert cam.raw["residuals"]["rms_px"] < 1.15 * np.sqrt(2) * sc.noise_px
+    assert r.rms_px > cam.raw["residuals"]["rms_px"]
+
+
+def test_acceptance_planar_grid(tmp_path):
+    import bias_scenarios
+
+    sc = bias_scenarios.planar(n_views=12, noise=0.005, seed=0)
+    assert sc.diameters_px.min() >= 20 and sc.diameters_px.max() <= 65
+    r, cam = _chain(sc, tmp_path)
+    _check_acceptance(sc, r, cam)
+    assert abs(r.params[1] / sc.truth[1] - 1) > 1e-4  # two-step error above 0.01 %: reduced ≥ 5×
+    # the paper's model, on the same data, overshoots (it ignores the distortion of the dots)
+    out = tmp_path / "cam_ellipse.json"
+    assert run("correct-bias", tmp_path / "obs.json", tmp_path / "cam.json", "-o", out, "-q",
+               "--model", "ellipse") == 0
+    ell = load_camera(str(out)).params[1] / sc.truth[1] - 1
+    assert abs(ell) > 5 * abs(cam.params[1] / sc.truth[1] - 1)
+
+
+def test_acceptance_3d_corner_single_view(tmp_path):
+    """One view of three perpendicular faces. With a single view σ_f ≈ 0.0025 %, so the
+    0.005 % bound holds at about 2σ (checked here for seed 0, and ≤ 3σ always)."""
+    import bias_scenarios
+
+    sc = bias_scenarios.corner(noise=0.005, seed=0, faces=3)
+    r, cam = _chain(sc, tmp_path, "--iterations", "2")
+    _check_acceptance(sc, r, cam)
+
+
+def test_3d_corner_noise_free_is_exact(tmp_path):
+    """Without noise the only error left is the bias model's: two faces, one view."""
+    import bias_scenarios
+
+    sc = bias_scenarios.corner(noise=0.0, seed=1, faces=2)
+    r, cam = _chain(sc, tmp_path, "--iterations", "2")
+    assert abs(r.params[1] / sc.truth[1] - 1) > 5e-4
+    assert abs(cam.params[1] / sc.truth[1] - 1) < 1e-6
+    assert np.max(np.abs(cam.params[2:4] - sc.truth[2:4])) < 0.01
+    assert cam.raw["residuals"]["rms_px"] < 1e-4
