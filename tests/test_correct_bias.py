@@ -15,7 +15,6 @@ import pytest
 from heikkila_cli.artefacts import (
     Observations,
     View,
-    camera_to_dict,
     load_camera,
     load_observations,
     observations_to_dict,
@@ -23,7 +22,6 @@ from heikkila_cli.artefacts import (
 )
 from heikkila_cli.cli.main import main
 from heikkila_cli.model.camera import Sensor, project
-from heikkila_cli.model.estimate import ViewData, calibrate, fixed_set
 from heikkila_cli.model.rotation import matrix_from_euler, rvec_from_matrix
 from heikkila_cli.targets import CircleGrid
 
@@ -77,17 +75,11 @@ def data(tmp_path_factory):
     write_artefact(d / "obs_noradius.json", observations_to_dict(Observations(SENSOR, no_r, views)))
     bare = [View(v.name, v.ids, v.object, v.image, None) for v in views]
     write_artefact(d / "obs_nonormals.json", observations_to_dict(Observations(SENSOR, target, bare)))
-    # step 2 on the biased observations
-    fixed = fixed_set(2)
-    cal = calibrate([ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in views], SENSOR, fixed=fixed)
-    r = cal.result
-    assert r.converged
-    cam = camera_to_dict(
-        SENSOR, r.params, std=r.std, poses=[(v.name, p[0], p[1]) for v, p in zip(views, r.poses)],
-        fixed=fixed, steps=["dlt", "lm"],
-    )
-    write_artefact(d / "camera.json", cam)
-    return {"dir": d, "two_step": r, "views": views, "true_poses": true_poses}
+    # step 2 on the biased observations: `heikkila calibrate`
+    assert run("calibrate", d / "obs.json", "-o", d / "camera.json", "-q") == 0
+    two_step = load_camera(str(d / "camera.json"))
+    assert two_step.raw["solver"]["converged"]
+    return {"dir": d, "two_step": two_step, "views": views, "true_poses": true_poses}
 
 
 def run(*args):
@@ -232,19 +224,14 @@ def test_help_has_examples(capsys):
 
 
 def _chain(sc, tmp_path, *extra):
-    """Step 2 on the scenario's observations, then `heikkila correct-bias`; returns
-    (two-step LMResult, corrected camera artefact)."""
+    """`heikkila calibrate` then `heikkila correct-bias` on the scenario's observations;
+    returns (two-step camera, corrected camera)."""
     views = [View(v.name, v.ids, v.object, v.image, v.normal) for v in sc.views]
     write_artefact(tmp_path / "obs.json", observations_to_dict(Observations(sc.sensor, sc.target, views)))
-    fixed = fixed_set(2)
-    r = calibrate(sc.views, sc.sensor, fixed=fixed).result
-    assert r.converged
-    write_artefact(tmp_path / "cam.json", camera_to_dict(
-        sc.sensor, r.params, std=r.std, poses=[(v.name, p[0], p[1]) for v, p in zip(sc.views, r.poses)],
-        fixed=fixed, steps=["dlt", "lm"]))
+    assert run("calibrate", tmp_path / "obs.json", "-o", tmp_path / "cam.json", "-q") == 0
     out = tmp_path / "cam_bias.json"
     assert run("correct-bias", tmp_path / "obs.json", tmp_path / "cam.json", "-o", out, "-q", *extra) == 0
-    return r, load_camera(str(out))
+    return load_camera(str(tmp_path / "cam.json")), load_camera(str(out))
 
 
 def _check_acceptance(sc, r, cam, f_tol=5e-5):
@@ -260,7 +247,7 @@ def _check_acceptance(sc, r, cam, f_tol=5e-5):
     assert abs(cam.params[3] - T[3]) <= 3 * std["v0"]
     # residuals at the noise level: E|r|² = 2σ² (1 − P / 2N)
     assert cam.raw["residuals"]["rms_px"] < 1.15 * np.sqrt(2) * sc.noise_px
-    assert r.rms_px > cam.raw["residuals"]["rms_px"]
+    assert r.raw["residuals"]["rms_px"] > cam.raw["residuals"]["rms_px"]
 
 
 def test_acceptance_planar_grid(tmp_path):

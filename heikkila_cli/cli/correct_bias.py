@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from heikkila_cli.cli.options import check_output_path, output_option, quiet_option
+from heikkila_cli.cli.options import check_output_path, output_option, quiet_option, stderr_console
 
 
 @click.command(
@@ -88,6 +88,8 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
         observations_to_dict,
         write_artefact,
     )
+    from heikkila_cli.camera_report import build_camera_artefact
+    from heikkila_cli.cli.summary import print_camera_summary
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model import circles
     from heikkila_cli.model.camera import PARAM_NAMES
@@ -96,7 +98,7 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     check_output_path(output)
     if corrected_out is not None:
         check_output_path(corrected_out)
-        if corrected_out == output and output != "-":
+        if corrected_out == output:
             raise InputError("--corrected-observations and -o name the same file", output)
     if mode == "joint" and iterations != 1:
         raise click.UsageError("--iterations applies to --mode recursive only (joint mode is one estimation)")
@@ -152,77 +154,48 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     if not res.converged:
         raise ComputationError(f"the re-estimation did not converge ({res.message})", camera)
 
-    artefact = _camera_artefact(cam, obs, used, bc, rad, fixed, [input_record(observations), input_record(camera)])
-    artefact["bias"] = _bias_section(bc, used, rad, iterations, cam.params)
-    write_artefact(output, artefact)
+    inputs = [input_record(p) for p in (observations, camera) if p != "-"]
+    steps = list(cam.steps) if cam.steps else ["dlt", "lm"]
+    if "bias" not in steps:
+        steps.append("bias")
+    extra = {}
+    if cam.raw.get("skipped_views"):
+        extra["skipped_views"] = cam.raw["skipped_views"]
+    artefact = build_camera_artefact(
+        sensor,
+        views,
+        res,
+        steps=steps,
+        inputs=inputs,
+        model=cam.raw.get("model") if isinstance(cam.raw.get("model"), dict) else None,
+        target=obs.target,
+        bias=_bias_section(bc, used, rad, iterations, cam.params),
+        **extra,
+    )
 
+    corrected_obs = None
     if corrected_out is not None:
         corrected = {v.name: cv.image for v, cv in zip(used, bc.corrected)}
         for v in obs.views:
             if v.name in corrected:
                 v.image = corrected[v.name]
-        obs.inputs = [input_record(observations), input_record(camera)]
+        obs.inputs = inputs
         obs.info = dict(obs.info)
         obs.info["bias_corrected"] = {"model": model, "mode": mode, "iterations": iterations, "radius_mm": rad}
-        write_artefact(corrected_out, observations_to_dict(obs))
+        corrected_obs = observations_to_dict(obs)
+    write_artefact(output, artefact)
+    if corrected_obs is not None:
+        write_artefact(corrected_out, corrected_obs)
 
-    if not quiet:
+    console = stderr_console(quiet)
+    if console is not None:
         all_off = np.concatenate(bc.offsets)
         f0, f1 = cam.params[1], res.params[1]
-        click.echo(
-            f"correct-bias ({model}, {mode}): |Δ| max {np.max(np.linalg.norm(all_off, axis=1)):.4f} px, "
-            f"f {f0:.6f} → {f1:.6f} mm ({(f1 / f0 - 1) * 100:+.4f} %), "
-            f"residual RMS {res.rms_px:.4f} px",
-            err=True,
+        console.print(
+            f"correct-bias ({model}, {mode}): corrections max {np.max(np.linalg.norm(all_off, axis=1)):.4f} px, "
+            f"RMS {np.sqrt(np.mean(np.sum(all_off**2, axis=1))):.4f} px; f changed by {(f1 / f0 - 1) * 100:+.5f} %"
         )
-
-
-def _residuals_section(res, used) -> dict:
-    import numpy as np
-
-    allr = np.concatenate(res.residuals)
-    norms = np.linalg.norm(allr, axis=1)
-    per_view = []
-    for v, r in zip(used, res.residuals):
-        nv = np.linalg.norm(r, axis=1)
-        per_view.append(
-            {"view": v.name, "n": int(len(r)), "rms_px": float(np.sqrt(np.mean(nv**2))), "max_px": float(nv.max())}
-        )
-    return {
-        "rms_px": float(res.rms_px),
-        "std_px": np.std(allr, axis=0),
-        "max_px": float(norms.max()),
-        "sigma0_px": float(res.sigma0_px),
-        "per_view": per_view,
-    }
-
-
-def _camera_artefact(cam, obs, used, bc, rad, fixed, inputs) -> dict:
-    from heikkila_cli.artefacts import camera_to_dict
-
-    res = bc.result
-    steps = list(cam.steps) if cam.steps else ["dlt", "lm"]
-    if "bias" not in steps:
-        steps.append("bias")
-    return camera_to_dict(
-        cam.sensor,
-        res.params,
-        std=res.std,
-        poses=[(v.name, r, t) for v, (r, t) in zip(used, res.poses)],
-        pose_std=res.pose_std,
-        fixed=fixed,
-        steps=steps,
-        inputs=inputs,
-        residuals=_residuals_section(res, used),
-        solver={
-            "method": "levenberg-marquardt",
-            "iterations": int(res.iterations),
-            "converged": bool(res.converged),
-            "message": res.message,
-            "dof": int(res.dof),
-            "condition": res.condition,
-        },
-    )
+        print_camera_summary(console, artefact, title="correct-bias")
 
 
 def _bias_section(bc, used, rad, iterations, params_in) -> dict:
