@@ -37,7 +37,10 @@ def stderr_console(quiet: bool):
         return None
     from rich.console import Console
 
-    return Console(stderr=True, highlight=False)
+    console = Console(stderr=True, highlight=False)
+    if not console.is_terminal:
+        console = Console(stderr=True, highlight=False, width=110)
+    return console
 
 
 @contextmanager

@@ -59,3 +59,48 @@ def print_outliers(console, camera: dict) -> None:
             + (" …" if len(sus) > 8 else "")
             + "; --reject-outliers removes them"
         )
+
+
+def print_run_summary(console, summary: dict) -> None:
+    """Per camera: f, u0, v0 ± σ and the RMS before and after step 3; then which steps ran or
+    were reused, the inverse-model residual and, when the config names a truth, the errors."""
+    from rich.table import Table
+
+    t = Table(title="heikkila run", title_justify="left")
+    for col in ("camera", "status", "views", "f (mm)", "u0 (px)", "v0 (px)", "RMS (px)"):
+        t.add_column(col, justify="left" if col in ("camera", "status") else "right")
+    notes = []
+    for c in summary["cameras"]:
+        fin = c.get("final") or {}
+        intr, std = fin.get("intrinsics") or {}, fin.get("std") or {}
+
+        def pm(key, fmt):
+            if key not in intr:
+                return "—"
+            s = std.get(key)
+            return f"{intr[key]:{fmt}}" + ("" if s is None else f" ± {s:.2g}")
+
+        two = (c.get("two_step") or {}).get("rms_px")
+        rms = "—" if two is None else f"{two:.4f}"
+        if fin.get("rms_px") is not None and "bias" in (fin.get("steps") or []):
+            rms += f" → {fin['rms_px']:.4f}"
+        views = f"{c.get('views_found', '—')}/{c.get('views_total', '—')}"
+        t.add_row(c["name"], c["status"], views, pm("f_mm", ".6f"), pm("u0", ".3f"), pm("v0", ".3f"), rms)
+        steps = ", ".join(f"{s['step']} {s['status']}" for s in c["steps"])
+        line = f"{c['name']}: {steps}"
+        inv = (((c.get("inverse") or {}).get("residuals") or {}).get("random") or {}).get("max_px")
+        if inv is not None:
+            line += f"; inverse model max error {inv:.2e} px"
+        notes.append(line)
+        e = c.get("errors")
+        if e:
+            notes.append(
+                f"{c['name']}: against the truth: f {100 * e['f_rel']:+.4f} %, u0 {e['u0_px']:+.3f} px, v0 {e['v0_px']:+.3f} px"
+            )
+        if c.get("error"):
+            notes.append(f"[red]{c['name']}: {c['error']}[/]")
+    console.print(t)
+    for n in notes:
+        console.print(n)
+    if summary.get("failed"):
+        console.print(f"[red]{summary['failed']} of {len(summary['cameras'])} cameras failed[/]")

@@ -1,0 +1,70 @@
+"""``heikkila verify``: recompute a pipeline and compare with stored artefacts (CI runs)."""
+
+from __future__ import annotations
+
+import os
+import tempfile
+
+import click
+
+from heikkila_cli.cli.options import quiet_option
+
+
+@click.command(
+    "verify",
+    epilog="""\b
+Examples:
+  heikkila run configs/demo.yaml                       # once: store the artefacts
+  heikkila verify configs/demo.yaml --against runs/demo   # in CI: does it reproduce?
+""",
+)
+@click.argument("config", metavar="CONFIG.yaml")
+@click.option("--against", "against", required=True, metavar="DIR", help="Directory of stored artefacts (a previous run's output_dir).")
+@quiet_option
+def command(config, against, quiet):
+    """Recompute every step of CONFIG in a scratch directory and compare the artefacts with
+    those stored in DIR, within the config's `verify` tolerances: parameters in units of their
+    stored σ (`parameter_sigma`), residual RMS and inverse-model residuals in px
+    (`residual_px`), detected points in px (`point_px`).
+
+    Prints a table of the differences on stdout. Exit status 0 when everything reproduces,
+    1 when something drifted (the table names it), 2 for bad input.
+    """
+    from heikkila_cli.cli.run import invoke_subcommand
+    from heikkila_cli.errors import ComputationError, InputError
+    from heikkila_cli.pipeline import compare_dirs, load_pipeline_config, run_camera
+
+    cfg = load_pipeline_config(config)
+    if not os.path.isdir(against):
+        raise InputError("no such directory of stored artefacts", against)
+    single = len(cfg.cameras) == 1 and os.path.isfile(os.path.join(against, "camera_lm.json"))
+    diffs = []
+    with tempfile.TemporaryDirectory(prefix="heikkila-verify-") as scratch:
+        for job in cfg.cameras:
+            stored = against if single else os.path.join(against, job.name)
+            if not os.path.isdir(stored):
+                raise InputError(f"no stored artefacts for camera {job.name!r}", stored)
+            job.out_dir = os.path.join(scratch, job.name)
+            outcome = run_camera(job, invoke_subcommand, force=True)
+            if outcome.error:
+                raise ComputationError(f"camera {job.name}: recomputation failed: {outcome.error}")
+            diffs += compare_dirs(job.name, stored, job.out_dir, cfg.verify)
+    bad = [d for d in diffs if not d.ok]
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console(highlight=False, width=max(100, Console().width))
+    t = Table(title=f"verify {config} against {against}", title_justify="left")
+    for col in ("camera", "artefact", "item", "stored", "recomputed", "difference", ""):
+        t.add_column(col)
+    for d in diffs:
+        if quiet and d.ok:
+            continue
+        fmt = lambda x: f"{x:.10g}" if isinstance(x, float) else str(x)  # noqa: E731
+        t.add_row(d.camera, d.artefact, d.item, fmt(d.stored), fmt(d.new), d.measure, "ok" if d.ok else "DRIFT")
+    console.print(t)
+    if bad:
+        names = ", ".join(sorted({f"{d.artefact}:{d.item}" for d in bad})[:8])
+        click.echo(f"heikkila: {len(bad)} differences beyond tolerance ({names})", err=True)
+        raise SystemExit(1)
+    console.print(f"reproduces: {len(diffs)} items within tolerance")
