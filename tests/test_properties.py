@@ -1,0 +1,90 @@
+"""Property-based tests (hypothesis) of the camera model and the estimate."""
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from synthetic import SONY, TABLE1, planar_views
+
+from heikkila_cli.model.camera import PARAM_NAMES, Sensor, project, projection_jacobian
+from heikkila_cli.model.estimate import ViewData, calibrate
+from heikkila_cli.model.rotation import matrix_from_rvec, rvec_from_matrix
+
+finite = dict(allow_nan=False, allow_infinity=False)
+intrinsics = st.tuples(
+    st.floats(0.95, 1.05, **finite),  # s_u
+    st.floats(4.0, 25.0, **finite),  # f
+    st.floats(300.0, 460.0, **finite),
+    st.floats(240.0, 340.0, **finite),
+    st.floats(-6e-3, 6e-3, **finite),
+    st.floats(-1e-4, 1e-4, **finite),
+    st.floats(-1e-6, 1e-6, **finite),
+    st.floats(-2e-4, 2e-4, **finite),
+    st.floats(-2e-4, 2e-4, **finite),
+).map(np.array)
+rotation = st.tuples(*[st.floats(-2.5, 2.5, **finite)] * 3).map(np.array)
+
+
+@settings(max_examples=60, deadline=None)
+@given(params=intrinsics, rvec=rotation, seed=st.integers(0, 2**31))
+def test_jacobian_agrees_with_central_differences(params, rvec, seed):
+    rng = np.random.default_rng(seed)
+    R = matrix_from_rvec(rvec)
+    # points in front of the camera, within a ~±35° field of view
+    xc = np.c_[rng.uniform(-0.6, 0.6, (12, 2)) * 500.0, np.full(12, 500.0)] + rng.normal(0, 5, (12, 3))
+    t = np.array([0.0, 0.0, 0.0])
+    X = (xc - t) @ R  # R·X + t = xc
+    _, j_intr, j_pose = projection_jacobian(X, rvec, t, params, SONY)
+    # steps: relative for s_u, f, u0, v0; for the distortion terms (which enter linearly, so
+    # central differences are exact but for rounding) a step that moves points by ~0.1 px
+    scale = {"k1": 1e-3, "k2": 1e-5, "k3": 1e-7, "p1": 1e-4, "p2": 1e-4}
+    for i, name in enumerate(PARAM_NAMES):
+        h = scale[name] if name in scale else 1e-6 * abs(params[i])
+        d = np.zeros(9)
+        d[i] = h
+        num = (project(X, rvec, t, params + d, SONY) - project(X, rvec, t, params - d, SONY)) / (2 * h)
+        assert np.allclose(num, j_intr[:, :, i], rtol=1e-5, atol=1e-6 * np.abs(num).max() + 1e-12)
+    pose = np.r_[rvec, t]
+    for i in range(6):
+        d = np.zeros(6)
+        d[i] = 1e-6 if i < 3 else 1e-4
+        a, b = pose + d, pose - d
+        num = (project(X, a[:3], a[3:], params, SONY) - project(X, b[:3], b[3:], params, SONY)) / (2 * d[i])
+        assert np.allclose(num, j_pose[:, :, i], rtol=1e-5, atol=1e-6 * np.abs(num).max() + 1e-12)
+
+
+@settings(max_examples=15, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(rvec=rotation, shift=st.tuples(*[st.floats(-500, 500, **finite)] * 3), seed=st.integers(0, 1000))
+def test_calibration_invariant_to_rigid_motion_of_target(rvec, shift, seed):
+    """Moving the target's coordinate frame (the same rigid motion for every view) changes
+    the poses only: the intrinsics are the same to rounding."""
+    views, _ = planar_views(TABLE1, n_views=5, noise=0.05, seed=seed % 7)
+    ref = calibrate(views, SONY, fixed={"k3"}).result
+    Q = matrix_from_rvec(rvec)
+    moved = [ViewData(v.name, v.ids, v.object @ Q.T + np.array(shift), v.image, v.normal) for v in views]
+    res = calibrate(moved, SONY, fixed={"k3"}).result
+    assert res.converged
+    for i, n in enumerate(PARAM_NAMES):
+        if n == "k3":
+            continue
+        assert abs(res.params[i] - ref.params[i]) <= 1e-4 * ref.std[i], n
+    assert abs(res.rms_px - ref.rms_px) < 1e-10
+
+
+@settings(max_examples=10, deadline=None)
+@given(perm=st.permutations(list(range(6))))
+def test_calibration_invariant_to_view_order(perm):
+    views, _ = planar_views(TABLE1, n_views=6, noise=0.05, seed=3)
+    ref = calibrate(views, SONY, fixed={"k3"}).result
+    res = calibrate([views[i] for i in perm], SONY, fixed={"k3"}).result
+    for i, n in enumerate(PARAM_NAMES):
+        if n != "k3":
+            assert abs(res.params[i] - ref.params[i]) <= 1e-4 * ref.std[i], n
+    for k, i in enumerate(perm):
+        assert np.allclose(res.poses[k][1], ref.poses[i][1], rtol=1e-7)
+
+
+@settings(max_examples=40, deadline=None)
+@given(rvec=rotation)
+def test_rotation_vector_round_trip(rvec):
+    R = matrix_from_rvec(rvec)
+    assert np.allclose(matrix_from_rvec(rvec_from_matrix(R)), R, atol=1e-12)
