@@ -73,10 +73,28 @@ def cli():
     """
 
 
+class Terminated(BaseException):
+    """SIGTERM, raised in the main thread so that cleanup (temporary files) runs."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv: list[str] | None = None) -> None:
-    """Entry point: runs the group and turns our exceptions into one-line messages."""
+    """Entry point: runs the group and turns our exceptions into one-line messages.
+
+    SIGINT and SIGTERM unwind the stack like an exception, so an artefact being written is
+    abandoned (its temporary file removed) and every existing artefact stays as it was.
+    """
+    import signal
+
     from heikkila_cli.errors import HeikkilaError
 
+    try:
+        signal.signal(signal.SIGTERM, _on_sigterm)
+    except ValueError:  # not the main thread (embedded use)
+        pass
     try:
         rv = cli.main(args=argv, prog_name="heikkila", standalone_mode=False)
     except HeikkilaError as exc:
@@ -91,6 +109,9 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.echo("heikkila: interrupted", err=True)
         sys.exit(130)
+    except Terminated:
+        click.echo("heikkila: terminated", err=True)
+        sys.exit(143)
     except BrokenPipeError:
         sys.exit(1)
     except Exception as exc:  # a bug: one line, and the traceback only when asked for

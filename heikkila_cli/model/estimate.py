@@ -59,18 +59,16 @@ class LMResult:
     dof: int = 0
 
 
-def _batched_model(views, params, poses, sensor, free_idx, want_jac=True):
+def _batched_model(X, view_of, params, poses, sensor, free_idx, want_jac=True):
     """Predicted pixels for all points and, optionally, the Jacobian blocks.
 
+    ``X`` (M, 3): all views' target points stacked; ``view_of`` (M,): each point's view.
     Returns pred (M, 2), J_i (M, 2, m) wrt the free intrinsics and J_e (M, 2, 6) wrt the
-    point's own pose (rvec, t).
+    point's own pose (rvec, t), and the points' depths z (M,).
     """
-    counts = np.array([v.n for v in views])
     W = np.stack([np.asarray(p[0], float) for p in poses])
     Rs = matrices_from_rvecs(W)
     ts = np.stack([np.asarray(p[1], float) for p in poses])
-    view_of = np.repeat(np.arange(len(views)), counts)
-    X = np.concatenate([v.object for v in views])
     R = Rs[view_of]
     xc = (R @ X[:, :, None])[:, :, 0] + ts[view_of]
     x, y, z = xc[:, 0], xc[:, 1], xc[:, 2]
@@ -230,8 +228,11 @@ def refine(
     if dof <= 0:
         raise ValueError(f"{2 * n_pts} observations cannot determine {n_par} parameters")
 
+    X_all = np.concatenate([v.object for v in views])
+    view_of = np.repeat(np.arange(len(views)), counts)
+
     def evaluate(p, ps, want_jac):
-        pred, j_i, j_e, z = _batched_model(views, p, ps, sensor, free_idx, want_jac)
+        pred, j_i, j_e, z = _batched_model(X_all, view_of, p, ps, sensor, free_idx, want_jac)
         if offset_fn is not None:
             o, oi, oe = _offsets(views, p, ps, offset_fn, free_idx, want_jac)
             pred = pred + o

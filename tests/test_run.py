@@ -1,0 +1,143 @@
+"""`heikkila run` and `heikkila verify`: config workflow, step cache, batch, reproducibility."""
+
+import json
+import os
+import shutil
+import time
+
+import pytest
+import yaml
+from cli_util import REPO, assert_clean_failure, run_cli
+
+CAMERA = os.path.join(REPO, "configs", "cameras", "sony.yaml")
+CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
+CUBE_TRUTH = os.path.join(REPO, "sample_data", "cube", "truth.json")
+
+
+def _write(path, data):
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _cube_config(tmp_path, **extra):
+    cfg = {
+        "output_dir": str(tmp_path / "out"),
+        "camera": CAMERA,
+        "point_tables": [CUBE],
+        "truth": CUBE_TRUTH,
+        "import_points": {"dot_radius_mm": 3.0},
+        "correct_bias": {"iterations": 2},
+    }
+    cfg.update(extra)
+    return _write(tmp_path / "cube.yaml", cfg)
+
+
+def test_run_cache_and_downstream_recompute(tmp_path):
+    cfg = _cube_config(tmp_path)
+    p = run_cli("run", cfg)
+    assert p.returncode == 0, p.stderr
+    out = tmp_path / "out"
+    for f in ("observations.json", "camera_lm.json", "camera.json", "observations_corrected.json", "inverse.json", "summary.json"):
+        assert (out / f).is_file(), f
+    summary = json.loads((out / "summary.json").read_text())
+    cam = summary["cameras"][0]
+    assert cam["status"] == "ok" and abs(cam["errors"]["f_rel"]) < 1e-3
+    assert "against the truth" in p.stderr
+    stamps = {f: (out / f).stat().st_mtime_ns for f in os.listdir(out)}
+    t0 = time.perf_counter()
+    p = run_cli("run", cfg)
+    assert p.returncode == 0 and time.perf_counter() - t0 < 2.0 + 3.0  # interpreter start-up included
+    steps = json.loads((out / "summary.json").read_text())["cameras"][0]["steps"]
+    assert all(s["status"] == "cached" for s in steps), steps
+    for f in ("observations.json", "camera_lm.json", "camera.json", "inverse.json"):
+        assert (out / f).stat().st_mtime_ns == stamps[f]
+    # change one option of step 3: steps 1-2 reused, 3 and 4 recomputed
+    cfg = _cube_config(tmp_path, correct_bias={"iterations": 1})
+    assert run_cli("run", cfg).returncode == 0
+    steps = {s["step"]: s["status"] for s in json.loads((out / "summary.json").read_text())["cameras"][0]["steps"]}
+    assert steps == {"import_points": "cached", "calibrate": "cached", "correct_bias": "ran", "fit_inverse": "ran"}
+    # --force recomputes everything
+    assert run_cli("run", cfg, "--force", "-q").returncode == 0
+    steps = {s["step"]: s["status"] for s in json.loads((out / "summary.json").read_text())["cameras"][0]["steps"]}
+    assert set(steps.values()) == {"ran"}
+
+
+def test_verify_passes_then_detects_drift(tmp_path):
+    table = tmp_path / "cube.txt"
+    shutil.copy(CUBE, table)
+    cfg = _cube_config(tmp_path, point_tables=[str(table)])
+    assert run_cli("run", cfg, "-q").returncode == 0
+    p = run_cli("verify", cfg, "--against", tmp_path / "out")
+    assert p.returncode == 0, p.stdout + p.stderr
+    assert "reproduces" in p.stdout
+    # alter one observation by 0.3 px
+    lines = table.read_text().splitlines()
+    i = next(k for k, l in enumerate(lines) if l and l[0].isdigit())
+    f = lines[i].split()
+    f[3] = repr(float(f[3]) + 0.3)
+    lines[i] = " ".join(f)
+    table.write_text("\n".join(lines) + "\n")
+    p = run_cli("verify", cfg, "--against", tmp_path / "out")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "DRIFT" in p.stdout and "observations" in p.stderr
+
+
+def test_batch_one_failing_camera_does_not_stop_the_others(tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("0 0 0 1 1\n1 0 0 2 1\n2 0 0 3 1\n3 0 0 4 1\n4 0 0 5 1\n5 0 0 6 1\n")  # collinear
+    cfg = _write(tmp_path / "batch.yaml", {
+        "output_dir": str(tmp_path / "batch"),
+        "defaults": {"import_points": {"dot_radius_mm": 3.0}},
+        "cameras": [
+            {"name": "good", "camera": CAMERA, "point_tables": [CUBE]},
+            {"name": "broken", "camera": CAMERA, "point_tables": [str(bad)]},
+            {"name": "good2", "camera": CAMERA, "point_tables": [CUBE], "correct_bias": {"model": "ellipse"}},
+        ],
+    })
+    p = run_cli("run", cfg, "--jobs", "2", "-q")
+    assert p.returncode == 1, p.stderr  # one camera failed
+    assert "broken" in p.stderr and "collinear" in p.stderr
+    s = json.loads((tmp_path / "batch" / "summary.json").read_text())
+    assert [c["status"] for c in s["cameras"]] == ["ok", "failed", "ok"] and s["failed"] == 1
+    assert (tmp_path / "batch" / "good" / "camera.json").is_file()
+    assert (tmp_path / "batch" / "good2" / "camera.json").is_file()
+    assert not (tmp_path / "batch" / "broken" / "camera_lm.json").exists()
+
+
+BAD_CONFIGS = [
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "colour": 1}, "colour: unknown key"),
+    ({"camera": CAMERA, "point_tables": [CUBE]}, "output_dir: missing"),
+    ({"output_dir": "o", "point_tables": [CUBE]}, "camera: missing"),
+    ({"output_dir": "o", "camera": "nope.yaml", "point_tables": [CUBE]}, "camera: no such file"),
+    ({"output_dir": "o", "camera": CAMERA}, "give exactly one of images, image_list, point_tables"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "images": ["x.png"]}, "give exactly one of"),
+    ({"output_dir": "o", "camera": CAMERA, "images": ["none*.png"]}, "matches no file"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "calibrate": {"radial": 2}}, "calibrate.radial: unknown option"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "calibrate": {"radial_terms": "two"}}, "calibrate.radial_terms: expected int"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "correct_bias": {"model": "circle"}}, "correct_bias.model: expected one of centroid, ellipse"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "fit_inverse": {"refine": "yes"}}, "fit_inverse.refine: expected bool"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "verify": {"residual_px": -1}}, "verify.residual_px: expected a non-negative number"),
+    ({"output_dir": "o", "camera": CAMERA, "point_tables": [CUBE], "verify": {"rms": 1}}, "verify.rms: unknown tolerance"),
+    ({"output_dir": "o", "cameras": []}, "cameras: expected a non-empty list"),
+    ({"output_dir": "o", "cameras": [{"name": "a", "camera": CAMERA, "point_tables": [CUBE]}, {"name": "a", "camera": CAMERA, "point_tables": [CUBE]}]}, "cameras[1].name: duplicate camera name"),
+    ({"output_dir": "o", "cameras": [{"camera": CAMERA, "point_tables": [CUBE]}]}, "cameras[0].name: missing"),
+    ({"output_dir": "o", "defaults": {"calibration": {}}, "camera": CAMERA, "point_tables": [CUBE]}, "defaults.calibration: unknown step"),
+    ({"output_dir": "o", "camera": CAMERA, "images": [CUBE]}, "target: missing"),
+    ([1, 2, 3], "a pipeline config must be a mapping"),
+]
+
+
+@pytest.mark.parametrize("data,message", BAD_CONFIGS, ids=[m for _, m in BAD_CONFIGS])
+def test_config_validation(tmp_path, data, message):
+    cfg = _write(tmp_path / "c.yaml", data)
+    p = run_cli("run", cfg)
+    assert_clean_failure(p, 2, str(cfg), message)
+    assert not (tmp_path / "o").exists()
+
+
+def test_unsafe_yaml_tag_is_rejected(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text("output_dir: !!python/object/apply:os.system ['echo pwned']\n")
+    p = run_cli("run", cfg)
+    assert_clean_failure(p, 2, str(cfg), "YAML tag not allowed")
+    assert "pwned" not in p.stdout
