@@ -1,0 +1,781 @@
+"""Step 4 (§3): the implicit inverse model of eqs 21–22, and exact undistortion.
+
+Notation (the paper's)
+----------------------
+* (ũ', ṽ'): *distorted* metric image coordinates, mm — what a measured pixel gives through
+  eq 22's ũ' = (u − u0)/(D_u·s_u), ṽ' = (v − v0)/D_v;
+* (ũ, ṽ): *corrected* (undistorted, pinhole) metric coordinates, mm, ũ = f·x/z (eq 2);
+* corrected pixels: the pinhole pixels of eq 3, u = D_u·s_u·ũ + u0, v = D_v·ṽ + v0.
+
+The forward camera model (eqs 4–6, :func:`heikkila_cli.model.camera.distort`) maps (ũ, ṽ)
+→ (ũ', ṽ').  The inverse model (eq 21)::
+
+    ũ = [ũ' + ũ'(a1 r² + a2 r⁴) + 2 a3 ũ'ṽ' + a4 (r² + 2ũ'²)] / G
+    ṽ = [ṽ' + ṽ'(a1 r² + a2 r⁴) + a3 (r² + 2ṽ'²) + 2 a4 ũ'ṽ'] / G
+    G = (a5 r² + a6 ũ' + a7 ṽ' + a8) r² + 1,           r² = ũ'² + ṽ'²        (eq 22)
+
+is linear in a1…a8 once multiplied by G, which gives eq 23, e = T·p, with the rows of T
+and e as in the paper (e = ũ' − ũ, ṽ' − ṽ).  Eq 24 is solved here with an SVD-based least
+squares solver on a column-scaled T (never the normal equations, whose condition number
+is the square of T's), and may be refined by nonlinear least squares on the true
+correction error in pixels.
+
+Units of the coefficients: a1, a8 mm⁻²; a2, a5 mm⁻⁴; a3, a4 mm⁻¹; a6, a7 mm⁻³.
+
+Exact undistortion is Newton's method on the forward model, per point, to a tolerance in
+pixels, with a convergence check per point: a point that does not converge (or converges
+to a point outside the region where the distortion is one-to-one) is returned as NaN and
+counted, never silently wrong.  The hybrid method starts Newton from the inverse model.
+Everything is vectorised and processed in cache-sized chunks, so millions of points are
+cheap.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from heikkila_cli.model.camera import IDX, Sensor, distort, pixels_to_metric
+
+N_COEFFS = 8
+COEFF_NAMES = tuple(f"a{i}" for i in range(1, N_COEFFS + 1))
+COEFF_UNITS = {
+    "a1": "mm^-2", "a2": "mm^-4", "a3": "mm^-1", "a4": "mm^-1",
+    "a5": "mm^-4", "a6": "mm^-3", "a7": "mm^-3", "a8": "mm^-2",
+}
+CHUNK = 1 << 13  # points per block: temporaries (64 KB) stay in cache and below malloc's mmap threshold
+METHODS = ("inverse", "exact", "hybrid")
+
+
+# ---------------------------------------------------------------------------- helpers
+
+
+def pixel_scale(params: np.ndarray, sensor: Sensor) -> tuple[float, float]:
+    """(D_u·s_u, D_v): pixels per mm of the metric image plane along u and v."""
+    return float(sensor.Du * params[IDX["s_u"]]), float(sensor.Dv)
+
+
+def metric_to_corrected_pixels(ut, vt, params: np.ndarray, sensor: Sensor):
+    """Eq 3: corrected metric (ũ, ṽ) → corrected (pinhole) pixels."""
+    su, sv = pixel_scale(params, sensor)
+    return su * ut + params[IDX["u0"]], sv * vt + params[IDX["v0"]]
+
+
+def _distortion_coeffs(params: np.ndarray) -> tuple[float, float, float, float, float]:
+    return tuple(float(params[IDX[n]]) for n in ("k1", "k2", "k3", "p1", "p2"))  # type: ignore
+
+
+def radial_fold_radius(params: np.ndarray) -> float:
+    """The smallest radius r > 0 (mm) where the radial mapping r ↦ r(1 + k1 r² + k2 r⁴ + k3 r⁶)
+    stops increasing (its derivative 1 + 3k1 r² + 5k2 r⁴ + 7k3 r⁶ vanishes); ``inf`` when it
+    never does.  Beyond it the forward model folds over and is not invertible."""
+    k1, k2, k3, _, _ = _distortion_coeffs(params)
+    # polynomial in s = r²: 7k3 s³ + 5k2 s² + 3k1 s + 1
+    coeffs = np.array([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0])
+    nz = np.flatnonzero(coeffs != 0.0)
+    coeffs = coeffs[nz[0]:]
+    if len(coeffs) < 2:
+        return float("inf")
+    roots = np.roots(coeffs)
+    real = roots[(np.abs(roots.imag) <= 1e-12 * np.maximum(1.0, np.abs(roots.real))) & (roots.real > 0)]
+    if real.size == 0:
+        return float("inf")
+    return float(np.sqrt(real.real.min()))
+
+
+# ---------------------------------------------------------------------------- the inverse model
+
+
+@dataclass(frozen=True)
+class InverseModel:
+    """The eight coefficients of eqs 21–22 for one camera.
+
+    ``a``: (8,) a1…a8; ``params``/``sensor``: the camera (intrinsic vector, Sensor) that
+    gives ũ', ṽ' from pixels (eq 22) and corrected pixels from ũ, ṽ (eq 3).
+    """
+
+    a: np.ndarray
+    params: np.ndarray
+    sensor: Sensor
+
+    def correct_metric(self, ud, vd):
+        """Eqs 21–22: distorted (ũ', ṽ') mm → corrected (ũ, ṽ) mm (arrays of any shape)."""
+        return apply_inverse(self.a, ud, vd)
+
+    def correct_pixels(self, u, v):
+        """Distorted pixels → corrected (pinhole) pixels, through eqs 22, 21 and 3."""
+        ud, vd = pixels_to_metric(u, v, self.params, self.sensor)
+        ut, vt = apply_inverse(self.a, ud, vd)
+        return metric_to_corrected_pixels(ut, vt, self.params, self.sensor)
+
+
+def apply_inverse(a, ud, vd):
+    """Eqs 21–22 with coefficients ``a`` (8,): distorted (ũ', ṽ') → corrected (ũ, ṽ), mm."""
+    a1, a2, a3, a4, a5, a6, a7, a8 = (float(x) for x in np.asarray(a, float).reshape(N_COEFFS))
+    ud = np.asarray(ud, dtype=float)
+    vd = np.asarray(vd, dtype=float)
+    shape = np.broadcast_shapes(ud.shape, vd.shape)
+    ud = np.broadcast_to(ud, shape).ravel()
+    vd = np.broadcast_to(vd, shape).ravel()
+    ut = np.empty(ud.shape)
+    vt = np.empty(ud.shape)
+    c2a3, c2a4 = 2.0 * a3, 2.0 * a4
+    for s in range(0, ud.size, CHUNK):
+        x, y = ud[s:s + CHUNK], vd[s:s + CHUNK]
+        xy = x * y
+        x2 = x * x
+        y2 = y * y
+        r2 = x2 + y2
+        # 1/G of eq 22
+        g = a5 * r2
+        g += a8
+        t = a6 * x
+        g += t
+        np.multiply(a7, y, out=t)
+        g += t
+        g *= r2
+        g += 1.0
+        np.divide(1.0, g, out=g)
+        # eq 21, numerators
+        rad = a2 * r2
+        rad += a1
+        rad *= r2
+        rad += 1.0
+        x2 *= 2.0
+        x2 += r2
+        y2 *= 2.0
+        y2 += r2
+        nu = x * rad
+        np.multiply(a4, x2, out=t)
+        nu += t
+        np.multiply(c2a3, xy, out=t)
+        nu += t
+        nu *= g
+        nv = y * rad
+        np.multiply(a3, y2, out=t)
+        nv += t
+        np.multiply(c2a4, xy, out=t)
+        nv += t
+        nv *= g
+        ut[s:s + CHUNK] = nu
+        vt[s:s + CHUNK] = nv
+    return ut.reshape(shape), vt.reshape(shape)
+
+
+def inverse_jacobian_coeffs(a, ud, vd) -> np.ndarray:
+    """∂(ũ, ṽ)/∂(a1…a8) of eq 21 at the points (ũ', ṽ'). Returns (2, N, 8)."""
+    a = np.asarray(a, float)
+    ud = np.asarray(ud, float).ravel()
+    vd = np.asarray(vd, float).ravel()
+    r2 = ud * ud + vd * vd
+    g = 1.0 + r2 * (a[4] * r2 + a[5] * ud + a[6] * vd + a[7])
+    ut, vt = apply_inverse(a, ud, vd)
+    ju = np.stack(
+        [ud * r2, ud * r2 * r2, 2.0 * ud * vd, r2 + 2.0 * ud * ud,
+         -ut * r2 * r2, -ut * ud * r2, -ut * vd * r2, -ut * r2], axis=1) / g[:, None]
+    jv = np.stack(
+        [vd * r2, vd * r2 * r2, r2 + 2.0 * vd * vd, 2.0 * ud * vd,
+         -vt * r2 * r2, -vt * ud * r2, -vt * vd * r2, -vt * r2], axis=1) / g[:, None]
+    return np.stack([ju, jv])
+
+
+# ---------------------------------------------------------------------------- tie points
+
+
+@dataclass(frozen=True)
+class TieGrid:
+    """Tie points of §3: an equally spaced grid of corrected points (ũ, ṽ) and their
+    distorted images (ũ', ṽ') under the camera model.
+
+    ``extent_px``: (u_min, u_max, v_min, v_max) of the grid in corrected pixels;
+    arrays are flat (n_u·n_v,), row-major over v then u, in mm.
+    """
+
+    n_u: int
+    n_v: int
+    margin: float
+    extent_px: tuple[float, float, float, float]
+    ut: np.ndarray
+    vt: np.ndarray
+    ud: np.ndarray
+    vd: np.ndarray
+    cover: str = "image"
+
+    @property
+    def n(self) -> int:
+        return int(self.ut.size)
+
+
+def image_area_px(sensor: Sensor) -> tuple[float, float, float, float]:
+    """The image area in pixels (origin at the centre of the top-left pixel): pixel
+    centres run 0 … W−1, and the area their squares cover is −0.5 … W−0.5."""
+    return -0.5, sensor.width - 0.5, -0.5, sensor.height - 0.5
+
+
+def tie_grid(params, sensor: Sensor, n: int | tuple[int, int] = 40, margin: float = 0.1,
+             cover: str = "image") -> TieGrid:
+    """The tie-point grid: ``n`` × ``n`` points (or ``(n_u, n_v)``) equally spaced in the
+    *corrected* (undistorted) plane and distorted with eqs 4–5.
+
+    ``cover="image"`` (the paper's choice): the grid spans the image area extended by
+    ``margin`` (a fraction of the width/height) on each side, in corrected pixels.
+    ``cover="measured"``: the span is widened, where needed, to the corrected image of the
+    *measured* (distorted) image area extended likewise, so that every measured pixel's
+    correction is interpolated, not extrapolated — under strong barrel distortion the image
+    corners correct to points outside the first span.
+    """
+    params = np.asarray(params, dtype=float)
+    n_u, n_v = (n, n) if np.isscalar(n) else (int(n[0]), int(n[1]))
+    if n_u < 3 or n_v < 3:
+        raise ValueError("the tie-point grid needs at least 3 points along each axis")
+    if not (0.0 <= margin < 5.0):
+        raise ValueError("margin must be in [0, 5)")
+    if cover not in ("image", "measured"):
+        raise ValueError("cover must be 'image' or 'measured'")
+    u_lo, u_hi, v_lo, v_hi = image_area_px(sensor)
+    w, h = u_hi - u_lo, v_hi - v_lo
+    ext = (u_lo - margin * w, u_hi + margin * w, v_lo - margin * h, v_hi + margin * h)
+    if cover == "measured":
+        bu, bv = rectangle_outline((u_lo, u_hi, v_lo, v_hi), 256)
+        uc, vc, ok, _ = undistort_pixels(bu, bv, params, sensor, "exact")
+        if ok.any():
+            ext = (min(ext[0], float(uc[ok].min())), max(ext[1], float(uc[ok].max())),
+                   min(ext[2], float(vc[ok].min())), max(ext[3], float(vc[ok].max())))
+    uu, vv = np.meshgrid(np.linspace(ext[0], ext[1], n_u), np.linspace(ext[2], ext[3], n_v))
+    ut, vt = pixels_to_metric(uu.ravel(), vv.ravel(), params, sensor)  # eq 3 inverted: pinhole
+    ud, vd = distort(ut, vt, params)  # eqs 4–5
+    return TieGrid(n_u, n_v, float(margin), tuple(float(x) for x in ext), ut, vt, ud, vd, cover)
+
+
+def rectangle_outline(rect, per_side: int) -> tuple[np.ndarray, np.ndarray]:
+    """``per_side`` points along each side of (u_min, u_max, v_min, v_max), corners once."""
+    u0, u1, v0, v1 = rect
+    t = np.linspace(0.0, 1.0, per_side, endpoint=False)
+    u = np.concatenate([u0 + (u1 - u0) * t, np.full(per_side, u1), u1 - (u1 - u0) * t, np.full(per_side, u0)])
+    v = np.concatenate([np.full(per_side, v0), v0 + (v1 - v0) * t, np.full(per_side, v1), v1 - (v1 - v0) * t])
+    return u, v
+
+
+def design_matrix(ud, vd, ut, vt) -> tuple[np.ndarray, np.ndarray]:
+    """Eq 23: T (2N, 8) and e (2N,), rows interleaved u1, v1, u2, v2, … as in the paper."""
+    ud, vd, ut, vt = (np.asarray(x, float).ravel() for x in (ud, vd, ut, vt))
+    r2 = ud * ud + vd * vd
+    r4 = r2 * r2
+    n = ud.size
+    T = np.empty((2 * n, N_COEFFS))
+    T[0::2] = np.stack(
+        [-ud * r2, -ud * r4, -2.0 * ud * vd, -(r2 + 2.0 * ud * ud),
+         ut * r4, ut * ud * r2, ut * vd * r2, ut * r2], axis=1)
+    T[1::2] = np.stack(
+        [-vd * r2, -vd * r4, -(r2 + 2.0 * vd * vd), -2.0 * ud * vd,
+         vt * r4, vt * ud * r2, vt * vd * r2, vt * r2], axis=1)
+    e = np.empty(2 * n)
+    e[0::2] = ud - ut
+    e[1::2] = vd - vt
+    return T, e
+
+
+@dataclass
+class FitReport:
+    """How eq 24 was solved: ranks, condition numbers and the refinement's outcome."""
+
+    rank: int
+    condition_number: float  # of T as it is
+    condition_number_scaled: float  # of T with unit-norm columns (what was solved)
+    singular_values_scaled: list[float]
+    algebraic_rms_mm: float  # √mean(e − T·p)²
+    refine: dict | None = None
+
+    def as_dict(self) -> dict:
+        d = {
+            "solver": "least squares via SVD (numpy.linalg.lstsq) on column-scaled T, eq 24",
+            "rank": self.rank,
+            "condition_number": self.condition_number,
+            "condition_number_scaled": self.condition_number_scaled,
+            "singular_values_scaled": self.singular_values_scaled,
+            "algebraic_rms_mm": self.algebraic_rms_mm,
+        }
+        if self.refine is not None:
+            d["refine"] = self.refine
+        return d
+
+
+def solve_eq24(T: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, FitReport]:
+    """Least-squares p̂ of e = T·p (eq 24) without forming TᵀT: columns are scaled to unit
+    norm (their magnitudes differ by orders, r⁴ against r), then solved by SVD."""
+    scale = np.linalg.norm(T, axis=0)
+    scale[scale == 0.0] = 1.0
+    Ts = T / scale
+    p_s, _, rank, sv = np.linalg.lstsq(Ts, e, rcond=None)
+    p = p_s / scale
+    sv_raw = np.linalg.svd(T, compute_uv=False)
+    report = FitReport(
+        rank=int(rank),
+        condition_number=float(sv_raw[0] / sv_raw[-1]) if sv_raw[-1] > 0 else float("inf"),
+        condition_number_scaled=float(sv[0] / sv[-1]) if sv[-1] > 0 else float("inf"),
+        singular_values_scaled=[float(x) for x in sv],
+        algebraic_rms_mm=float(np.sqrt(np.mean((e - T @ p) ** 2))),
+    )
+    return p, report
+
+
+def correction_error_px(a, ud, vd, ut, vt, params, sensor: Sensor) -> np.ndarray:
+    """The correction error of eqs 21–22 in pixels: (N, 2) [Δu, Δv] = corrected pixels from
+    the model minus the true corrected pixels."""
+    su, sv = pixel_scale(np.asarray(params, float), sensor)
+    uc, vc = apply_inverse(a, ud, vd)
+    return np.stack([su * (uc - np.ravel(ut)), sv * (vc - np.ravel(vt))], axis=-1).reshape(-1, 2)
+
+
+def refine_coeffs(a0, grid: TieGrid, params, sensor: Sensor) -> tuple[np.ndarray, dict]:
+    """Nonlinear least squares (scipy's Levenberg–Marquardt) of a1…a8 on the true
+    correction error in pixels over the tie points, started from ``a0``."""
+    from scipy.optimize import least_squares
+
+    su, sv = pixel_scale(np.asarray(params, float), sensor)
+    w = np.array([su, sv])
+
+    def residuals(a):
+        return correction_error_px(a, grid.ud, grid.vd, grid.ut, grid.vt, params, sensor).ravel()
+
+    def jacobian(a):
+        j = inverse_jacobian_coeffs(a, grid.ud, grid.vd)  # (2, N, 8)
+        return (j * w[:, None, None]).transpose(1, 0, 2).reshape(-1, N_COEFFS)
+
+    r0 = residuals(a0)
+    x_scale = np.maximum(np.abs(a0), 1e-12)
+    sol = least_squares(residuals, a0, jac=jacobian, method="lm", x_scale=x_scale,
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
+    a = sol.x
+    if not np.all(np.isfinite(a)) or np.sum(sol.fun**2) > np.sum(r0**2):
+        a, status = np.asarray(a0, float), "kept linear solution (refinement did not improve it)"
+    else:
+        status = sol.message
+    info = {
+        "method": "scipy.optimize.least_squares (lm) on the correction error in pixels over the tie points",
+        "evaluations": int(sol.nfev),
+        "status": str(status),
+        "tie_rms_px_before": float(np.sqrt(np.mean(r0.reshape(-1, 2) ** 2) * 2)),
+        "tie_rms_px_after": float(np.sqrt(np.mean(residuals(a).reshape(-1, 2) ** 2) * 2)),
+    }
+    return a, info
+
+
+@dataclass
+class InverseFit:
+    model: InverseModel
+    grid: TieGrid
+    report: FitReport
+    a_linear: np.ndarray = field(default_factory=lambda: np.zeros(N_COEFFS))
+
+
+def fit_inverse(params, sensor: Sensor, n: int | tuple[int, int] = 40, margin: float = 0.1,
+                refine: bool = False, cover: str = "image") -> InverseFit:
+    """Fit eqs 21–22 for a camera: tie grid (:func:`tie_grid`) → eq 23 → eq 24, then
+    optionally the nonlinear refinement of :func:`refine_coeffs`."""
+    params = np.asarray(params, dtype=float)
+    grid = tie_grid(params, sensor, n, margin, cover)
+    T, e = design_matrix(grid.ud, grid.vd, grid.ut, grid.vt)
+    a_lin, report = solve_eq24(T, e)
+    a = a_lin
+    if refine:
+        a, report.refine = refine_coeffs(a_lin, grid, params, sensor)
+    return InverseFit(InverseModel(np.asarray(a, float), params, sensor), grid, report, a_lin)
+
+
+def error_stats(err: np.ndarray) -> dict:
+    """max and RMS of the error length in pixels, and the largest |Δu|, |Δv| separately."""
+    err = np.asarray(err, float).reshape(-1, 2)
+    d = np.hypot(err[:, 0], err[:, 1])
+    return {
+        "n": int(d.size),
+        "max_px": float(d.max()),
+        "rms_px": float(np.sqrt(np.mean(d * d))),
+        "max_abs_du_px": float(np.abs(err[:, 0]).max()),
+        "max_abs_dv_px": float(np.abs(err[:, 1]).max()),
+    }
+
+
+def evaluate(model: InverseModel, grid: TieGrid | None = None, n_random: int = 2000, seed: int = 0,
+             tol_px: float = 1e-12) -> dict:
+    """Correction error of the inverse model in pixels.
+
+    * ``tie_points``: over the tie grid (the fitting residual, Fig. 3);
+    * ``random_points``: the paper's second experiment — ``n_random`` uniform random
+      corrected points in the image area (seeded), distorted, then corrected;
+    * ``random_distorted_points``: ``n_random`` uniform random *measured* (distorted) pixel
+      positions anywhere in the image, the truth from exact undistortion (Newton to
+      ``tol_px``): what a user's points see, including the image corners, which lie outside
+      the corrected image area under barrel distortion.
+    """
+    p, s = model.params, model.sensor
+    out: dict = {}
+    if grid is not None:
+        out["tie_points"] = error_stats(correction_error_px(model.a, grid.ud, grid.vd, grid.ut, grid.vt, p, s))
+    rng = np.random.default_rng(seed)
+    u_lo, u_hi, v_lo, v_hi = image_area_px(s)
+    u = rng.uniform(u_lo, u_hi, n_random)
+    v = rng.uniform(v_lo, v_hi, n_random)
+    ut, vt = pixels_to_metric(u, v, p, s)
+    ud, vd = distort(ut, vt, p)
+    out["random_points"] = {"seed": int(seed), "space": "corrected image area, then distorted",
+                            **error_stats(correction_error_px(model.a, ud, vd, ut, vt, p, s))}
+    u = rng.uniform(u_lo, u_hi, n_random)
+    v = rng.uniform(v_lo, v_hi, n_random)
+    ud, vd = pixels_to_metric(u, v, p, s)
+    res = undistort_metric(ud, vd, p, s, method="exact", tol_px=tol_px)
+    ok = res.converged
+    stats = {"seed": int(seed), "space": "distorted (measured) image area, truth by Newton",
+             "not_invertible": int((~ok).sum())}
+    if ok.any():
+        stats.update(error_stats(correction_error_px(model.a, ud[ok], vd[ok], res.ut[ok], res.vt[ok], p, s)))
+    out["random_distorted_points"] = stats
+    return out
+
+
+# ---------------------------------------------------------------------------- exact undistortion
+
+
+@dataclass
+class Undistorted:
+    """Result of undistortion: corrected metric coordinates (mm; NaN where not converged),
+    a per-point convergence mask and the Newton iterations each point took."""
+
+    ut: np.ndarray
+    vt: np.ndarray
+    converged: np.ndarray
+    iterations: np.ndarray
+
+    @property
+    def n_failed(self) -> int:
+        return int(np.count_nonzero(~self.converged))
+
+
+def _max_abs_poly(c: tuple[float, ...], s_max: float) -> float:
+    """max |c0 + c1·s + c2·s²| over 0 ≤ s ≤ s_max (exact: endpoints and the vertex)."""
+    c0, c1, c2 = (tuple(c) + (0.0, 0.0))[:3]
+
+    def val(x):
+        return abs(c0 + x * (c1 + x * c2))
+
+    best = max(val(0.0), val(s_max))
+    if c2 != 0.0:
+        x = -c1 / (2.0 * c2)
+        if 0.0 < x < s_max:
+            best = max(best, val(x))
+    return best
+
+
+def second_derivative_bound(coeffs, r: float) -> float:
+    """M(r): a bound on |d²F/dε²| of eqs 4–5 along any unit direction, for |x| ≤ r (mm⁻¹).
+
+    With F(x) = x·h(|x|²) + t(x), h(s) = 1 + k1 s + k2 s² + k3 s³ and t the quadratic
+    tangential part, the second derivative of the radial part along a unit d is
+    h'·(4d(x·d) + 2x) + 4h''·x(x·d)², of length ≤ 6|h'|·r + 4|h''|·r³; the tangential
+    part's is constant, of length ≤ 8(|p1| + |p2|).  |h'| and |h''| are maximised
+    exactly over 0 ≤ s ≤ r².
+    """
+    k1, k2, k3, p1, p2 = coeffs
+    s = r * r
+    h1 = _max_abs_poly((k1, 2.0 * k2, 3.0 * k3), s)
+    h2 = _max_abs_poly((2.0 * k2, 6.0 * k3), s)
+    return 6.0 * h1 * r + 4.0 * h2 * r * s + 8.0 * (abs(p1) + abs(p2))
+
+
+def _nanmax(x: np.ndarray) -> float:
+    """Largest value ignoring NaN (−inf if none); much faster than np.nanmax."""
+    return float(np.fmax.reduce(x)) if x.size else -np.inf
+
+
+def _absmax(x: np.ndarray) -> float:
+    return float(max(np.fmax.reduce(x), -np.fmin.reduce(x))) if x.size else 0.0
+
+
+COMPACT_BELOW = 0.3  # iterate on compacted copies once fewer than this fraction is left
+CHORD_RATE = 0.01  # reuse J while ‖J⁻¹‖·M·(distance from where J was taken) stays below this
+
+
+def _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2):
+    """Newton on one block, in place on (xu, xv); returns (converged, iterations).
+
+    (tu, tv): the distorted targets (ũ', ṽ'); (xu, xv): the start, overwritten with the
+    answer (ũ, ṽ).  Each iteration evaluates the residual F(x) − (ũ', ṽ') of eqs 4–5 and
+    steps by δ = J₀⁻¹·residual, where J₀ is the Jacobian at the last "anchor" iterate:
+    it is re-evaluated (a full Newton step) until the block is so close to its roots that
+    reusing it (a chord step) contracts the error by a factor ≤ 0.01 per step.
+
+    Convergence check, per point, on the point returned.  With M the bound of
+    :func:`second_derivative_bound` over the block's radius, d the distance from the
+    anchor and x* the root, x₁ − x* = J₀⁻¹·(J₀ − J̄)(x − x*) with |J₀ − J̄| ≤ M·(d + |x −
+    x*|/2), and |x − x*| ≤ 1.05·|δ| once that bound is small, so
+    |x₁ − x*| ≤ 1.05·‖J₀⁻¹‖·M·(d + 0.525·|δ|)·|δ|.  A point is converged once this bound,
+    in pixels, is below ``tol_px`` (the rounding error of evaluating F, ~1e-13 px, comes on
+    top).  A point where the Jacobian's determinant is not positive (the model folds over
+    there), whose step is not finite, that ends outside the one-to-one region, or that
+    runs out of iterations, fails.
+    """
+    k1, k2, k3, p1, p2 = coeffs
+    c2p1, c2p2, c6p1, c6p2 = 2.0 * p1, 2.0 * p2, 6.0 * p1, 6.0 * p2
+    g1, g2, g3 = 2.0 * k1, 4.0 * k2, 6.0 * k3
+    s_min, s_max = min(su, sv), max(su, sv)
+    tol_mm = float(tol_px) / s_max
+    n = tu.size
+    converged = np.zeros(n, dtype=bool)
+    iterations = np.full(n, max_iter, dtype=np.int32)
+    idx = None  # None: the working set is the whole block, in order
+    # working set: current iterate, targets, J₀⁻¹ (symmetric: m00, m01, m11)
+    au, av, bu, bv = xu, xv, tu, tv
+    m00, m01, m11 = np.empty(n), np.empty(n), np.empty(n)
+    # scratch buffers, reused by every iteration (views [:size] once the set shrinks)
+    buf = np.empty((11, n))
+    have_j = False
+    dist = 0.0  # mm: largest distance of a working point from its anchor
+    jn = 1.0  # bound on ‖J₀⁻¹‖ over the working set
+    conv_w = np.zeros(n, dtype=bool)  # status of the working set's points
+    fail_w = np.zeros(n, dtype=bool)
+    bb = np.empty((3, n), dtype=bool)
+    mul, add, sub = np.multiply, np.add, np.subtract
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for it in range(1, max_iter + 1):
+            m = au.size
+            x2, y2, xy, r2, rad, ru, rv, t, du, dv, w = (b[:m] for b in buf)
+            mul(au, au, out=x2)
+            mul(av, av, out=y2)
+            mul(au, av, out=xy)
+            add(x2, y2, out=r2)
+            # rad = k1 r² + k2 r⁴ + k3 r⁶ (eq 4's radial factor minus 1)
+            if k3 != 0.0:
+                mul(r2, k3, out=rad)
+                rad += k2
+                rad *= r2
+            else:
+                mul(r2, k2, out=rad)
+            rad += k1
+            rad *= r2
+            # residual F(x) − target (eqs 4–5)
+            mul(au, rad, out=ru)
+            ru += au
+            ru -= bu
+            mul(xy, c2p1, out=t)
+            ru += t
+            mul(x2, 2.0, out=w)
+            w += r2
+            w *= p2
+            ru += w
+            mul(av, rad, out=rv)
+            rv += av
+            rv -= bv
+            mul(xy, c2p2, out=t)
+            rv += t
+            mul(y2, 2.0, out=w)
+            w += r2
+            w *= p1
+            rv += w
+            if not have_j:
+                # Jacobian of eqs 4–5 (as camera.distort_jacobian; symmetric), inverted
+                if k3 != 0.0:
+                    mul(r2, g3, out=w)
+                    w += g2
+                    w *= r2
+                else:
+                    mul(r2, g2, out=w)
+                w += g1  # w = g = 2·d(rad)/d(r²)
+                rad += 1.0
+                j00, j11, j01 = m11, m00, m01  # J's entries, swapped in place below
+                mul(w, x2, out=j00)
+                j00 += rad
+                mul(av, c2p1, out=t)
+                j00 += t
+                mul(au, c6p2, out=t)
+                j00 += t
+                mul(w, y2, out=j11)
+                j11 += rad
+                mul(av, c6p1, out=t)
+                j11 += t
+                mul(au, c2p2, out=t)
+                j11 += t
+                mul(w, xy, out=j01)
+                mul(au, c2p1, out=t)
+                j01 += t
+                mul(av, c2p2, out=t)
+                j01 += t
+                det = w
+                mul(j00, j11, out=det)
+                mul(j01, j01, out=t)
+                det -= t
+                pos = bb[0, :m]
+                np.greater(det, 0.0, out=pos)
+                np.divide(1.0, det, out=det)
+                if not pos.all():
+                    det[~pos] = np.nan  # the model folds over there: the point fails
+                m11 *= det  # m11 held J00, m00 held J11: J⁻¹ = [[J11, −J01], [−J01, J00]]/det
+                m00 *= det
+                m01 *= det
+                np.negative(m01, out=m01)
+                a01 = _absmax(m01)
+                jn = max(_absmax(m00) + a01, _absmax(m11) + a01)  # Gershgorin: ‖J⁻¹‖₂ ≤ jn
+                if not np.isfinite(jn):
+                    jn = 1.0  # only NaN points (which fail) make it non-finite
+                dist = 0.0
+            # δ = J₀⁻¹·residual; x ← x − δ
+            mul(m00, ru, out=du)
+            mul(m01, rv, out=t)
+            du += t
+            mul(m01, ru, out=dv)
+            mul(m11, rv, out=t)
+            dv += t
+            au -= du
+            av -= dv
+            du *= su
+            dv *= sv
+            du *= du
+            dv *= dv
+            du += dv
+            step2 = du  # |δ|² in pixels²
+            max_step_mm = float(np.sqrt(max(_nanmax(step2), 0.0))) / s_min
+            r_b = float(np.sqrt(max(_nanmax(r2), 0.0)))
+            if not np.isfinite(max_step_mm):
+                max_step_mm = 0.0
+            if not np.isfinite(r_b):
+                r_b = 0.0
+            mb = second_derivative_bound(coeffs, r_b + max_step_mm)
+            a = 1.05 * jn * mb
+            if a > 0.0:
+                # largest |δ| (mm) with a·(dist + 0.525·δ)·δ ≤ tol_mm
+                ad = a * dist
+                d_ok = (np.sqrt(ad * ad + 2.1 * a * tol_mm) - ad) / (1.05 * a)
+            else:
+                d_ok = tol_mm
+            thr = (d_ok * s_min) ** 2
+            # per-point status; points that are done keep iterating with the set (their
+            # error only shrinks further) until few are left, which avoids masked copies
+            tmp, pending = bb[1, :m], bb[2, :m]
+            np.less_equal(step2, thr, out=tmp)
+            conv_w |= tmp
+            np.less(step2, np.inf, out=tmp)  # False for NaN/inf: failed
+            np.logical_not(tmp, out=tmp)
+            fail_w |= tmp
+            np.logical_or(conv_w, fail_w, out=pending)
+            np.logical_not(pending, out=pending)
+            n_pending = int(np.count_nonzero(pending))
+            if n_pending == 0 or n_pending < COMPACT_BELOW * m:
+                # write back the working set, then carry on with the pending points only
+                ok = conv_w & ~fail_w
+                if idx is None:
+                    xu[:] = au
+                    xv[:] = av
+                    converged[:] = ok
+                    iterations[:] = it
+                else:
+                    xu[idx] = au
+                    xv[idx] = av
+                    converged[idx] = ok
+                    iterations[idx] = it
+                if n_pending == 0:
+                    break
+                idx = np.flatnonzero(pending) if idx is None else idx[pending]
+                au, av, bu, bv = au[pending], av[pending], bu[pending], bv[pending]
+                m00, m01, m11 = m00[pending], m01[pending], m11[pending]
+                max_step_mm = float(np.sqrt(max(_nanmax(step2[pending]), 0.0))) / s_min
+                conv_w = np.zeros(n_pending, dtype=bool)
+                fail_w = np.zeros(n_pending, dtype=bool)
+            dist += max_step_mm
+            have_j = jn * mb * (dist + max_step_mm) <= CHORD_RATE
+        else:  # out of iterations: the pending points fail
+            ok = conv_w & ~fail_w
+            if idx is None:
+                xu[:], xv[:], converged[:] = au, av, ok
+            else:
+                xu[idx], xv[idx], converged[idx] = au, av, ok
+    converged &= np.isfinite(xu) & np.isfinite(xv)
+    # the answer must lie in the one-to-one region (r below the radial fold)
+    if np.isfinite(r_fold2):
+        converged &= (xu * xu + xv * xv) <= r_fold2
+    return converged, iterations
+
+
+def undistort_metric(ud, vd, params, sensor: Sensor, method: str = "exact", model: InverseModel | None = None,
+                     tol_px: float = 1e-10, max_iter: int = 50, workers: int = 1) -> Undistorted:
+    """Distorted (ũ', ṽ') mm → corrected (ũ, ṽ) mm, arrays of any (matching) shape.
+
+    ``method``: ``inverse`` (eqs 21–22 only), ``exact`` (Newton from the distorted point),
+    ``hybrid`` (Newton from the inverse model's answer).  ``tol_px``: the bound on each
+    returned point's error, in pixels (see :func:`_newton_block`).  ``workers``: threads
+    over blocks of points (numpy releases the GIL; the result does not depend on it).
+    """
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}")
+    if method in ("inverse", "hybrid") and model is None:
+        raise ValueError(f"method {method!r} needs an inverse model")
+    if not (tol_px > 0.0):
+        raise ValueError("tol_px must be positive")
+    params = np.asarray(params, dtype=float)
+    ud = np.asarray(ud, dtype=float)
+    vd = np.asarray(vd, dtype=float)
+    shape = np.broadcast_shapes(ud.shape, vd.shape)
+    fu = np.ascontiguousarray(np.broadcast_to(ud, shape).ravel())
+    fv = np.ascontiguousarray(np.broadcast_to(vd, shape).ravel())
+    n = fu.size
+    ut = np.empty(n)
+    vt = np.empty(n)
+    conv = np.empty(n, dtype=bool)
+    iters = np.zeros(n, dtype=np.int32)
+    su, sv = pixel_scale(params, sensor)
+    coeffs = _distortion_coeffs(params)
+    r_fold = radial_fold_radius(params)
+    r_fold2 = r_fold * r_fold
+
+    def block(s: int) -> None:
+        e = min(s + CHUNK, n)
+        tu, tv = fu[s:e], fv[s:e]
+        if method == "exact":
+            xu, xv = tu.copy(), tv.copy()
+        else:
+            xu, xv = apply_inverse(model.a, tu, tv)
+            if method == "inverse":
+                ok = np.isfinite(xu) & np.isfinite(xv)
+                xu[~ok] = np.nan
+                xv[~ok] = np.nan
+                ut[s:e], vt[s:e], conv[s:e] = xu, xv, ok
+                return
+            bad0 = ~(np.isfinite(xu) & np.isfinite(xv))
+            if bad0.any():  # fall back to the distorted point as the start
+                xu[bad0], xv[bad0] = tu[bad0], tv[bad0]
+        c, k = _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2)
+        xu[~c] = np.nan
+        xv[~c] = np.nan
+        ut[s:e], vt[s:e], conv[s:e], iters[s:e] = xu, xv, c, k
+
+    starts = range(0, n, CHUNK)
+    if workers > 1 and n > CHUNK:
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=int(workers)) as pool:
+            list(pool.map(block, starts))
+    else:
+        for s in starts:
+            block(s)
+    return Undistorted(ut.reshape(shape), vt.reshape(shape), conv.reshape(shape), iters.reshape(shape))
+
+
+def undistort_pixels(u, v, params, sensor: Sensor, method: str = "exact", model: InverseModel | None = None,
+                     tol_px: float = 1e-10, max_iter: int = 50, workers: int = 1):
+    """Distorted (measured) pixels → corrected pixels (eq 3's pinhole pixels,
+    u = D_u·s_u·ũ + u0, v = D_v·ṽ + v0).
+
+    Returns ``(u_c, v_c, converged, iterations)``; non-converged points are NaN.
+    """
+    params = np.asarray(params, dtype=float)
+    ud, vd = pixels_to_metric(u, v, params, sensor)
+    res = undistort_metric(ud, vd, params, sensor, method, model, tol_px, max_iter, workers)
+    uc, vc = metric_to_corrected_pixels(res.ut, res.vt, params, sensor)
+    return uc, vc, res.converged, res.iterations
+
+
+def distort_pixels(u, v, params, sensor: Sensor):
+    """Corrected (pinhole) pixels → distorted pixels: the forward model (eqs 3⁻¹, 4–6)."""
+    params = np.asarray(params, dtype=float)
+    ut, vt = pixels_to_metric(u, v, params, sensor)
+    ud, vd = distort(ut, vt, params)
+    return metric_to_corrected_pixels(ud, vd, params, sensor)
