@@ -1,0 +1,340 @@
+"""``heikkila undistort``: correct measured image points, or whole images.
+
+Points mode output coordinates are *corrected pixels*: the pinhole pixels of eq 3 of the
+same camera, u = D_u·s_u·ũ + u0, v = D_v·ṽ + v0, where (ũ, ṽ) = f·(x, y)/z is the
+undistorted metric image point.  They equal OpenCV's ``undistortPoints(..., P=K)`` with
+the exported camera matrix K.
+"""
+
+from __future__ import annotations
+
+import os
+
+import click
+
+from heikkila_cli.cli.options import jobs_option, quiet_option
+
+INTERPOLATION = {"linear": "INTER_LINEAR", "cubic": "INTER_CUBIC", "lanczos": "INTER_LANCZOS4"}
+
+
+# ---------------------------------------------------------------------------- point tables
+
+
+def _is_artefact_path(path: str) -> bool:
+    return path.lower().endswith((".json", ".yaml", ".yml"))
+
+
+def read_point_table(path: str):
+    """A CSV/TSV/whitespace table with a header naming ``u`` and ``v`` columns.
+
+    Returns (delimiter, header fields, rows as lists of strings, u index, v index, u, v).
+    """
+    import numpy as np
+
+    from heikkila_cli.artefacts import read_text
+    from heikkila_cli.errors import InputError
+
+    text = read_text(path)
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        raise InputError("no header line (expected columns named u and v)", path)
+    head = lines[0]
+    delim = "\t" if "\t" in head else ("," if "," in head else None)
+
+    def split(ln):
+        return [x.strip() for x in ln.split(delim)] if delim else ln.split()
+
+    fields = split(head)
+    names = [f.lower() for f in fields]
+    if "u" not in names or "v" not in names:
+        raise InputError(f"header must name columns 'u' and 'v' (got {', '.join(fields)})", path)
+    iu, iv = names.index("u"), names.index("v")
+    rows = []
+    u = np.empty(len(lines) - 1)
+    v = np.empty(len(lines) - 1)
+    for k, ln in enumerate(lines[1:]):
+        row = split(ln)
+        if len(row) != len(fields):
+            raise InputError(f"line {k + 2}: {len(row)} fields, header has {len(fields)}", path)
+        try:
+            u[k], v[k] = float(row[iu]), float(row[iv])
+        except ValueError:
+            raise InputError(f"line {k + 2}: u, v are not numbers ({row[iu]!r}, {row[iv]!r})", path) from None
+        if not (np.isfinite(u[k]) and np.isfinite(v[k])):
+            raise InputError(f"line {k + 2}: u, v must be finite", path)
+        rows.append(row)
+    return delim, fields, rows, iu, iv, u, v
+
+
+def format_point_table(delim, fields, rows, iu, iv, u, v) -> str:
+    sep = delim if delim else " "
+    out = [sep.join(fields)]
+    for row, x, y in zip(rows, u, v):
+        row = list(row)
+        row[iu] = _fmt(x)
+        row[iv] = _fmt(y)
+        out.append(sep.join(row))
+    return "\n".join(out) + "\n"
+
+
+def _fmt(x: float) -> str:
+    import math
+
+    if not math.isfinite(x):
+        return "nan"
+    s = format(float(x), ".15g")
+    return "0" if s == "-0" else s
+
+
+# ---------------------------------------------------------------------------- command
+
+
+@click.command("undistort")
+@click.argument("camera", metavar="CAMERA")
+@click.argument("image_files", nargs=-1, metavar="[IMAGES]...")
+@click.option("--inverse", "inverse_path", metavar="INVERSE",
+              help="Inverse-model artefact (fit-inverse) for --method inverse or hybrid.")
+@click.option("--method", type=click.Choice(["inverse", "exact", "hybrid"]), default=None,
+              help="Points: eqs 21–22 (default with --inverse), Newton on the forward model "
+                   "(default without), or both (inverse start, then Newton).")
+@click.option("--tol", "tol_px", type=click.FloatRange(min=1e-14, max=1.0), default=1e-10, show_default=True,
+              help="Newton: bound on each point's error, pixels.")
+@click.option("--points", "points_path", metavar="FILE",
+              help="Points mode: CSV/TSV with a header naming u and v, or an observations artefact.")
+@click.option("-o", "--output", metavar="FILE", help="Points mode: output file (same format); '-' is stdout.")
+@click.option("--images", "images_flag", is_flag=True, help="Images mode: correct the IMAGES given after CAMERA.")
+@click.option("--out-dir", metavar="DIR", help="Images mode: directory for the corrected images (same names).")
+@click.option("--interpolation", type=click.Choice(list(INTERPOLATION)), default="linear", show_default=True)
+@click.option("--keep", type=click.Choice(["same", "all", "valid"]), default="same", show_default=True,
+              help="Images: 'same' = the camera's own pinhole pixels; 'all' = new camera matrix keeping every "
+                   "measured pixel; 'valid' = keeping only valid pixels.")
+@click.option("--alpha", type=click.FloatRange(0.0, 1.0), default=None,
+              help="Images: like OpenCV's alpha, 0 = --keep valid … 1 = --keep all.")
+@click.option("--summary", metavar="FILE", help="Images mode: write a summary artefact (new camera matrix, files).")
+@jobs_option
+@quiet_option
+def command(camera, image_files, inverse_path, method, tol_px, points_path, output, images_flag, out_dir,
+            interpolation, keep, alpha, summary, jobs, quiet):
+    """Correct measured (distorted) points or whole images.
+
+    Points mode writes corrected pixels: the pinhole pixels of the same camera,
+    u = D_u·s_u·ũ + u0, v = D_v·ṽ + v0 (eq 3), with (ũ, ṽ) = f·(x, y)/z.  Exact and hybrid
+    points that do not converge (beyond the model's fold) are written as nan (tables) or
+    dropped and listed (observations), with a count on stderr.
+
+    Images mode samples each output pixel through the forward model (one table per
+    camera, cv2.remap), in parallel.
+
+    \b
+    Examples:
+      heikkila undistort camera.json --inverse inverse.json --points pts.csv -o corrected.csv
+      heikkila undistort camera.json --method exact --points obs.json -o obs-corrected.json
+      heikkila undistort camera.json --images img/*.png --out-dir corrected/ --interpolation cubic
+      heikkila undistort camera.json --images img/*.png --out-dir out/ --keep valid --summary out/k.json
+    """
+    from heikkila_cli.errors import InputError
+
+    if images_flag or image_files:
+        if points_path:
+            raise InputError("give either --points or --images, not both")
+        if not images_flag:
+            raise InputError(f"unexpected argument {image_files[0]!r} (images need --images)")
+        if not image_files:
+            raise InputError("--images needs at least one image file")
+        if not out_dir:
+            raise InputError("--images needs --out-dir")
+        if output:
+            raise InputError("-o/--output is for points mode; images go to --out-dir")
+        if alpha is not None and keep != "same":
+            raise InputError("give --alpha or --keep, not both")
+        _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, jobs, quiet)
+        return
+    if not points_path:
+        raise InputError("nothing to do: give --points FILE -o OUT, or --images IMAGES... --out-dir DIR")
+    if not output:
+        raise InputError("--points needs -o/--output")
+    _points(camera, points_path, output, inverse_path, method, tol_px, jobs, quiet)
+
+
+def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, quiet):
+    import numpy as np
+
+    from heikkila_cli.artefacts import atomic_write_text, input_record, load_camera, load_observations
+    from heikkila_cli.cli.options import check_output_path, stderr_console
+    from heikkila_cli.errors import InputError
+    from heikkila_cli.model.inverse import fit_inverse, undistort_pixels
+
+    check_output_path(output)
+    if output != "-" and os.path.exists(output) and os.path.samefile(output, points_path):
+        raise InputError("output would overwrite the input", output)
+    cam = load_camera(camera)
+    model = None
+    inputs = [input_record(camera)]
+    if inverse_path:
+        from heikkila_cli.cli.fit_inverse import check_same_camera, load_inverse
+
+        model, _ = load_inverse(inverse_path)
+        check_same_camera(model, cam, inverse_path)
+        inputs.append(input_record(inverse_path))
+    if method is None:
+        method = "inverse" if model is not None else "exact"
+    is_obs = _is_artefact_path(points_path)
+    if is_obs:
+        obs = load_observations(points_path)
+        if (tuple(obs.sensor.image_size) != tuple(cam.sensor.image_size)):
+            raise InputError("observations were made with a different image size than the camera's", points_path)
+        u = np.concatenate([vw.image[:, 0] for vw in obs.views]) if obs.views else np.zeros(0)
+        v = np.concatenate([vw.image[:, 1] for vw in obs.views]) if obs.views else np.zeros(0)
+    else:
+        table = read_point_table(points_path)
+        u, v = table[5], table[6]
+    fitted_here = False
+    if method in ("inverse", "hybrid") and model is None:
+        model = fit_inverse(cam.params, cam.sensor).model  # default grid, deterministic
+        fitted_here = True
+    from heikkila_cli.cli.options import default_jobs
+
+    uc, vc, ok, _ = undistort_pixels(u, v, cam.params, cam.sensor, method, model, tol_px=tol_px,
+                                     workers=min(default_jobs(jobs), 8))
+    n_bad = int((~ok).sum())
+    if is_obs:
+        from heikkila_cli.artefacts import observations_to_dict, write_artefact
+
+        k = 0
+        for vw in obs.views:
+            m = vw.n
+            sl = slice(k, k + m)
+            k += m
+            good = ok[sl]
+            if not good.all():
+                vw.info = dict(vw.info)
+                vw.info["undistort_failed_ids"] = [int(i) for i in vw.ids[~good]]
+            vw.image = np.stack([uc[sl], vc[sl]], axis=1)[good]
+            vw.ids, vw.object = vw.ids[good], vw.object[good]
+            if vw.normal is not None:
+                vw.normal = vw.normal[good]
+            vw.extra = {key: arr[good] for key, arr in vw.extra.items()}
+        obs.info = dict(obs.info)
+        obs.info["undistorted"] = {
+            "method": method,
+            "coordinates": "corrected pixels: u = Du*s_u*u~ + u0, v = Dv*v~ + v0 (pinhole, eq 3)",
+            "tolerance_px": tol_px if method != "inverse" else None,
+            "inverse_model": "fitted on the fly (default grid)" if fitted_here else (inverse_path or None),
+            "not_converged": n_bad,
+        }
+        obs.inputs = list(obs.inputs) + inputs + [input_record(points_path)]
+        write_artefact(output, observations_to_dict(obs))
+    else:
+        atomic_write_text(output, format_point_table(table[0], table[1], table[2], table[3], table[4], uc, vc))
+    con = stderr_console(quiet)
+    if con is not None:
+        msg = f"undistort: {len(u)} points, method {method}"
+        if fitted_here:
+            msg += " (inverse model fitted on the fly)"
+        con.print(msg)
+    if n_bad:
+        click.echo(f"heikkila: warning: {n_bad} point(s) did not converge (beyond the model's fold?)"
+                   f" and are {'dropped' if is_obs else 'nan'}", err=True)
+
+
+# ---------------------------------------------------------------------------- images
+
+
+def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, jobs, quiet):
+    import cv2
+
+    from heikkila_cli.artefacts import header, input_record, load_camera, write_artefact
+    from heikkila_cli.cli.options import check_output_path, default_jobs, progress_bar
+    from heikkila_cli.errors import ComputationError, InputError
+    from heikkila_cli.model.camera import IDX
+    from heikkila_cli.model.remap import new_camera, remap_tables, same_camera
+
+    cam = load_camera(camera)
+    if not os.path.isdir(out_dir):
+        raise InputError("output directory does not exist", out_dir)
+    if summary:
+        check_output_path(summary)
+    outputs = []
+    seen = set()
+    for path in image_files:
+        if not os.path.isfile(path):
+            raise InputError("no such image file", path)
+        dst = os.path.join(out_dir, os.path.basename(path))
+        if dst in seen:
+            raise InputError("two images have the same file name; outputs would collide", path)
+        seen.add(dst)
+        if os.path.exists(dst) and os.path.samefile(dst, path):
+            raise InputError("output would overwrite the input (choose another --out-dir)", path)
+        ext = os.path.splitext(path)[1].lower()
+        if not ext or not cv2.haveImageWriter("x" + ext):
+            raise InputError(f"cannot write images of type {ext or '(none)'!r}", path)
+        outputs.append(dst)
+    if alpha is None and keep != "same":
+        alpha = 1.0 if keep == "all" else 0.0
+    try:
+        out_cam, n_bad = (same_camera(cam.params, cam.sensor), 0) if alpha is None else \
+            new_camera(cam.params, cam.sensor, alpha)
+    except ValueError as exc:
+        raise ComputationError(f"cannot build the output camera: {exc}", camera) from None
+    map_x, map_y = remap_tables(cam.params, cam.sensor, out_cam)  # once per camera
+    flag = getattr(cv2, INTERPOLATION[interpolation])
+    w, h = cam.sensor.image_size
+    tmp_paths: list[str] = []
+
+    def work(i):
+        src, dst = image_files[i], outputs[i]
+        img = cv2.imread(src, cv2.IMREAD_UNCHANGED)
+        if img is None:
+            return InputError("cannot read the image (not an image file or unsupported format)", src)
+        if img.shape[1] != w or img.shape[0] != h:
+            return InputError(f"image is {img.shape[1]}×{img.shape[0]}, the camera's is {w}×{h}", src)
+        res = cv2.remap(img, map_x, map_y, flag, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        base, ext = os.path.splitext(os.path.basename(dst))
+        tmp = os.path.join(out_dir, f".{base}.heikkila-tmp{ext}")
+        if not cv2.imwrite(tmp, res):
+            return InputError("cannot write the corrected image", dst)
+        tmp_paths.append(tmp)
+        return tmp
+
+    from concurrent.futures import ThreadPoolExecutor
+
+    results: list = [None] * len(image_files)
+    try:
+        with progress_bar("undistort", len(image_files), quiet) as advance:
+            with ThreadPoolExecutor(max_workers=default_jobs(jobs)) as pool:
+                for i, r in zip(range(len(image_files)), pool.map(work, range(len(image_files)))):
+                    results[i] = r
+                    advance()
+        errors = [r for r in results if isinstance(r, Exception)]
+        if errors:
+            raise errors[0]
+        for tmp, dst in zip(results, outputs):
+            os.replace(tmp, dst)
+        tmp_paths.clear()
+    finally:
+        for t in tmp_paths:
+            try:
+                os.unlink(t)
+            except OSError:
+                pass
+    if summary:
+        f = float(cam.params[IDX["f"]])
+        out = header("heikkila/summary", [input_record(camera)])
+        out["undistort"] = {
+            "mode": "images",
+            "interpolation": interpolation,
+            "keep": keep if alpha is None or keep != "same" else None,
+            "alpha": alpha,
+            "output_camera": {
+                "image_size": list(out_cam.size),
+                "camera_matrix": out_cam.camera_matrix(f),
+                "pixels_per_mm": [out_cam.a_u, out_cam.a_v],
+                "centre_px": [out_cam.c_u, out_cam.c_v],
+                "distortion_coefficients": [0.0, 0.0, 0.0, 0.0, 0.0],
+            },
+            "outline_points_not_invertible": n_bad,
+            "images": [{"source": input_record(s), "output": o} for s, o in zip(image_files, outputs)],
+        }
+        write_artefact(summary, out)
+    if not quiet:
+        click.echo(f"undistort: {len(outputs)} image(s) → {out_dir}", err=True)
