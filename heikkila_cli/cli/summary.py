@@ -1,0 +1,106 @@
+"""Human-readable summaries on stderr (rich tables). Nothing here goes to stdout."""
+
+from __future__ import annotations
+
+import numpy as np
+
+_UNITS = {"s_u": "", "f_mm": "mm", "u0": "px", "v0": "px", "k1": "mm⁻²", "k2": "mm⁻⁴", "k3": "mm⁻⁶", "p1": "mm⁻¹", "p2": "mm⁻¹"}
+
+
+def print_camera_summary(console, camera: dict, title: str = "calibration") -> None:
+    """Parameters ± σ, RMS, per-view RMS and the worst points of a camera artefact."""
+    if console is None:
+        return
+    from rich.table import Table
+
+    intr, std = camera["intrinsics"], camera.get("std") or {}
+    fixed = set(camera.get("fixed") or [])
+    t = Table(title=f"{title}: {', '.join(camera.get('steps', []))}", title_justify="left")
+    t.add_column("parameter")
+    t.add_column("value", justify="right")
+    t.add_column("± σ", justify="right")
+    t.add_column("unit")
+    for key, value in intr.items():
+        s = std.get(key)
+        t.add_row(key, f"{value:.10g}", "fixed" if key in fixed else ("—" if s is None else f"{s:.3g}"), _UNITS.get(key, ""))
+    console.print(t)
+    res = camera.get("residuals") or {}
+    if res:
+        console.print(
+            f"RMS {res['rms_px']:.4f} px  (σ x {res['std_px'][0]:.4f}, y {res['std_px'][1]:.4f}; max {res['max_px']:.4f} px) "
+            f"over {res['n_points']} points in {len(res['per_view'])} views"
+        )
+        pv = sorted(res["per_view"], key=lambda r: -r["rms_px"])
+        shown = ", ".join(f"{r['view']} {r['rms_px']:.3f}" for r in pv[:8])
+        console.print(f"per-view RMS (worst first, px): {shown}{' …' if len(pv) > 8 else ''}")
+        worst = ", ".join(f"{w['view']}#{w['id']} {w['residual_px']:.3f}" for w in res.get("worst", [])[:5])
+        console.print(f"worst points (px): {worst}")
+    sol = camera.get("solver") or {}
+    if sol:
+        console.print(f"solver: {sol.get('message')} after {sol.get('iterations')} iterations")
+        for c in sol.get("high_correlations") or []:
+            console.print(
+                f"[yellow]warning:[/] {c['a']} and {c['b']} are correlated (r = {c['r']:.4f}): the data hardly "
+                f"separate them; consider --fix for one of them"
+            )
+
+
+def print_outliers(console, camera: dict) -> None:
+    if console is None:
+        return
+    out = camera.get("outliers") or {}
+    rej, sus = out.get("rejected") or [], out.get("suspects") or []
+    if rej:
+        console.print(f"rejected {len(rej)} points ({out.get('rule')}): " + ", ".join(f"{r['view']}#{r['id']}" for r in rej[:10]) + (" …" if len(rej) > 10 else ""))
+    if sus:
+        console.print(
+            f"[yellow]warning:[/] {len(sus)} points have residuals above 4σ̂ ({4 * out['robust_sigma_px']:.3f} px): "
+            + ", ".join(f"{s['view']}#{s['id']} {s['residual_px']:.2f}" for s in sus[:8])
+            + (" …" if len(sus) > 8 else "")
+            + "; --reject-outliers removes them"
+        )
+
+
+def print_run_summary(console, summary: dict) -> None:
+    """Per camera: f, u0, v0 ± σ and the RMS before and after step 3; then which steps ran or
+    were reused, the inverse-model residual and, when the config names a truth, the errors."""
+    from rich.table import Table
+
+    t = Table(title="heikkila run", title_justify="left")
+    for col in ("camera", "status", "views", "f (mm)", "u0 (px)", "v0 (px)", "RMS (px)"):
+        t.add_column(col, justify="left" if col in ("camera", "status") else "right")
+    notes = []
+    for c in summary["cameras"]:
+        fin = c.get("final") or {}
+        intr, std = fin.get("intrinsics") or {}, fin.get("std") or {}
+
+        def pm(key, fmt):
+            if key not in intr:
+                return "—"
+            s = std.get(key)
+            return f"{intr[key]:{fmt}}" + ("" if s is None else f" ± {s:.2g}")
+
+        two = (c.get("two_step") or {}).get("rms_px")
+        rms = "—" if two is None else f"{two:.4f}"
+        if fin.get("rms_px") is not None and "bias" in (fin.get("steps") or []):
+            rms += f" → {fin['rms_px']:.4f}"
+        views = f"{c.get('views_found', '—')}/{c.get('views_total', '—')}"
+        t.add_row(c["name"], c["status"], views, pm("f_mm", ".6f"), pm("u0", ".3f"), pm("v0", ".3f"), rms)
+        steps = ", ".join(f"{s['step']} {s['status']}" for s in c["steps"])
+        line = f"{c['name']}: {steps}"
+        inv = (((c.get("inverse") or {}).get("residuals") or {}).get("random") or {}).get("max_px")
+        if inv is not None:
+            line += f"; inverse model max error {inv:.2e} px"
+        notes.append(line)
+        e = c.get("errors")
+        if e:
+            notes.append(
+                f"{c['name']}: against the truth: f {100 * e['f_rel']:+.4f} %, u0 {e['u0_px']:+.3f} px, v0 {e['v0_px']:+.3f} px"
+            )
+        if c.get("error"):
+            notes.append(f"[red]{c['name']}: {c['error']}[/]")
+    console.print(t)
+    for n in notes:
+        console.print(n)
+    if summary.get("failed"):
+        console.print(f"[red]{summary['failed']} of {len(summary['cameras'])} cameras failed[/]")
