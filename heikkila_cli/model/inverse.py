@@ -535,7 +535,8 @@ def _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2):
     conv_w = np.zeros(n, dtype=bool)  # status of the working set's points
     fail_w = np.zeros(n, dtype=bool)
     bb = np.empty((3, n), dtype=bool)
-    mul, add, sub = np.multiply, np.add, np.subtract
+    mul, add = np.multiply, np.add
+    fold = bool(np.isfinite(r_fold2))
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         for it in range(1, max_iter + 1):
             m = au.size
@@ -627,6 +628,26 @@ def _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2):
             dv += t
             au -= du
             av -= dv
+            over = None
+            if fold:
+                # a step that would cross the radial fold is halved until it does not:
+                # the root we want lies inside it
+                mul(au, au, out=t)
+                mul(av, av, out=w)
+                t += w
+                over = t > r_fold2
+                if over.any():
+                    k = np.flatnonzero(over)
+                    for _ in range(60):  # halve until inside (the old iterate is inside)
+                        du[k] *= 0.5
+                        dv[k] *= 0.5
+                        au[k] += du[k]
+                        av[k] += dv[k]
+                        k = k[(au[k] * au[k] + av[k] * av[k]) > r_fold2]
+                        if k.size == 0:
+                            break
+                else:
+                    over = None
             du *= su
             dv *= sv
             du *= du
@@ -652,6 +673,8 @@ def _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2):
             # error only shrinks further) until few are left, which avoids masked copies
             tmp, pending = bb[1, :m], bb[2, :m]
             np.less_equal(step2, thr, out=tmp)
+            if over is not None:
+                tmp &= ~over  # a shortened step certifies nothing
             conv_w |= tmp
             np.less(step2, np.inf, out=tmp)  # False for NaN/inf: failed
             np.logical_not(tmp, out=tmp)
@@ -740,7 +763,9 @@ def undistort_metric(ud, vd, params, sensor: Sensor, method: str = "exact", mode
                 ut[s:e], vt[s:e], conv[s:e] = xu, xv, ok
                 return
             bad0 = ~(np.isfinite(xu) & np.isfinite(xv))
-            if bad0.any():  # fall back to the distorted point as the start
+            if np.isfinite(r_fold2):
+                bad0 |= (xu * xu + xv * xv) > r_fold2
+            if bad0.any():  # not finite, or beyond the fold: start from the distorted point
                 xu[bad0], xv[bad0] = tu[bad0], tv[bad0]
         c, k = _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2)
         xu[~c] = np.nan
