@@ -32,7 +32,7 @@ def read_opencv_file(path: str):
     try:
         fs = cv2.FileStorage(text if ext != ".yaml" or text.startswith("%YAML") else "%YAML:1.0\n" + text,
                              cv2.FILE_STORAGE_READ | cv2.FILE_STORAGE_MEMORY)
-    except cv2.error:
+    except (cv2.error, SystemError):  # a parse error surfaces as either
         fs = None
     if fs is None or not fs.isOpened():
         raise InputError("not an OpenCV calibration file (cv2.FileStorage cannot parse it)", path)
