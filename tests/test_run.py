@@ -79,7 +79,7 @@ def test_verify_passes_then_detects_drift(tmp_path):
     table.write_text("\n".join(lines) + "\n")
     p = run_cli("verify", cfg, "--against", tmp_path / "out")
     assert p.returncode == 1, p.stdout + p.stderr
-    assert "DRIFT" in p.stdout and "observations" in p.stderr
+    assert "DRIFT" in p.stdout and "f_mm" in p.stderr
 
 
 def test_batch_one_failing_camera_does_not_stop_the_others(tmp_path):

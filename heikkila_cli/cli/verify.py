@@ -53,7 +53,9 @@ def command(config, against, quiet):
     from rich.console import Console
     from rich.table import Table
 
-    console = Console(highlight=False, width=max(100, Console().width))
+    console = Console(highlight=False)
+    if not console.is_terminal:
+        console = Console(highlight=False, width=140)
     t = Table(title=f"verify {config} against {against}", title_justify="left")
     for col in ("camera", "artefact", "item", "stored", "recomputed", "difference", ""):
         t.add_column(col)
