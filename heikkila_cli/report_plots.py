@@ -71,12 +71,16 @@ def _colours(n: int):
 def _quiver(ax, pos, vec, scale, colour="C0"):
     # scale_units="xy" with scale = 1/N: a vector of length r px is drawn N·r px long
     return ax.quiver(pos[:, 0], pos[:, 1], vec[:, 0], vec[:, 1], angles="xy", scale_units="xy",
-                     scale=1.0 / scale, width=0.004, color=colour)
+                     scale=1.0 / scale, units="dots", width=1.8, headwidth=3.5, headlength=4.5,
+                     headaxislength=4.0, color=colour)
 
 
 def _key(q, length: float) -> None:
-    """A quiver key in the bottom right corner of the figure."""
-    q.axes.quiverkey(q, X=0.86, Y=0.015, U=length, label=f"{length:g} px", labelpos="E", coordinates="figure",
+    """A quiver key in the bottom right corner of the figure (kept clear of the axes)."""
+    fig = q.axes.figure
+    height_px = fig.get_figheight() * DPI
+    fig.get_layout_engine().set(rect=(0.0, 28.0 / height_px, 1.0, 1.0 - 28.0 / height_px))
+    q.axes.quiverkey(q, X=0.86, Y=12.0 / height_px, U=length, label=f"{length:g} px", labelpos="E", coordinates="figure",
                      fontproperties={"size": 8})
 
 
