@@ -145,6 +145,18 @@ def test_bias_from_observations_is_u_minus_u_corrected():
     np.testing.assert_allclose(out[0].vectors, [[-0.01, 0.02], [0.1, -0.05]], atol=1e-12)
 
 
+def test_value_formatting_follows_sigma():
+    from heikkila_cli.cli.report import fmt_plain, fmt_pm
+
+    assert fmt_pm(8.342729, 0.0014) == "8.3427 ± 0.0014"
+    assert fmt_pm(305.7624, 0.4015) == "305.76 ± 0.40"
+    assert fmt_pm(1.003929, 1.3e-5) == "1.003929 ± 0.000013"
+    assert fmt_pm(-3.2063e-3, 1.3e-5) == "-3.206e-03 ± 1.3e-05"
+    assert fmt_pm(1234.5, 12.0) == "1234 ± 12" or fmt_pm(1234.5, 12.0) == "1235 ± 12"
+    assert fmt_pm(2.5, None) == "2.5" and fmt_pm(None, 1.0) == "—"
+    assert fmt_plain(-0.003186) == "-3.186e-03" and fmt_plain(367.6093) == "367.6093" and fmt_plain(None) == "—"
+
+
 # ---------------------------------------------------------------------------- a run directory
 
 

@@ -384,6 +384,18 @@ def fmt_pm(value, sigma) -> str:
     return f"{v:.{decimals}f} ± {s:.{decimals}f}"
 
 
+def fmt_plain(value) -> str:
+    """A value without σ: shortest round-trip digits, in e-notation below 0.01 as fmt_pm."""
+    if not isinstance(value, (int, float)) or isinstance(value, bool):
+        return "—"
+    import numpy as np
+
+    v = float(value)
+    if v != 0 and abs(v) < 1e-2:
+        return np.format_float_scientific(v, trim="-", exp_digits=2)
+    return np.format_float_positional(v, trim="-")
+
+
 def _g(x, spec=".3g") -> str:
     return "—" if not isinstance(x, (int, float)) or isinstance(x, bool) else format(float(x), spec)
 
@@ -440,7 +452,7 @@ def render_markdown(run: Run, rep: Report, title: str) -> str:
                 cells.append(f"{_g(v, '.10g')} (fixed)" if key in fx else fmt_pm(v, (c.raw.get("std") or {}).get(key)))
             row = f"| {key} | " + " | ".join(cells)
             if truth:
-                row += f" | {_g(truth.get(key), '.10g')}"
+                row += f" | {fmt_plain(truth.get(key))}"
             L.append(row + f" | {_UNITS[key]} |")
         L.append("")
         rows = []
