@@ -12,7 +12,7 @@ from synthetic import SONY, TABLE1, planar_views, write_table
 
 from heikkila_cli import report_data as rd
 from heikkila_cli.model.camera import IDX
-from heikkila_cli.model.inverse import InverseModel, distort_pixels, fit_inverse
+from heikkila_cli.model.inverse import InverseModel, fit_inverse
 
 CAMERA = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 FIGURES = ("residual_histograms.png", "residual_vectors.png", "distortion.png", "inverse_residual.png",
