@@ -521,7 +521,7 @@ def compare_observations(name: str, old: dict, new: dict, tol: dict) -> list[Dif
 
 def compare_inverse(name: str, old: dict, new: dict, tol: dict) -> list[Difference]:
     out = []
-    for group in ("tie_points", "random"):
+    for group in ("tie_points", "random_points", "random_distorted_points"):
         a = _num(((old.get("residuals") or {}).get(group) or {}).get("max_px"))
         b = _num(((new.get("residuals") or {}).get(group) or {}).get("max_px"))
         if a is None and b is None:

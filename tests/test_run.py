@@ -42,7 +42,7 @@ def test_run_cache_and_downstream_recompute(tmp_path):
     summary = json.loads((out / "summary.json").read_text())
     cam = summary["cameras"][0]
     assert cam["status"] == "ok" and abs(cam["errors"]["f_rel"]) < 1e-3
-    assert "against the truth" in p.stderr
+    assert "against the truth" in p.stderr and "inverse model max error" in p.stderr
     stamps = {f: (out / f).stat().st_mtime_ns for f in os.listdir(out)}
     t0 = time.perf_counter()
     p = run_cli("run", cfg)
@@ -69,7 +69,7 @@ def test_verify_passes_then_detects_drift(tmp_path):
     assert run_cli("run", cfg, "-q").returncode == 0
     p = run_cli("verify", cfg, "--against", tmp_path / "out")
     assert p.returncode == 0, p.stdout + p.stderr
-    assert "reproduces" in p.stdout
+    assert "reproduces" in p.stdout and "random_points max_px" in p.stdout and "camera.json" in p.stdout
     # alter one observation by 0.3 px
     lines = table.read_text().splitlines()
     i = next(k for k, l in enumerate(lines) if l and l[0].isdigit())

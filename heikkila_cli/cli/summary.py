@@ -88,7 +88,7 @@ def print_run_summary(console, summary: dict) -> None:
         t.add_row(c["name"], c["status"], views, pm("f_mm", ".6f"), pm("u0", ".3f"), pm("v0", ".3f"), rms)
         steps = ", ".join(f"{s['step']} {s['status']}" for s in c["steps"])
         line = f"{c['name']}: {steps}"
-        inv = (((c.get("inverse") or {}).get("residuals") or {}).get("random") or {}).get("max_px")
+        inv = (((c.get("inverse") or {}).get("residuals") or {}).get("random_points") or {}).get("max_px")
         if inv is not None:
             line += f"; inverse model max error {inv:.2e} px"
         notes.append(line)
