@@ -1,6 +1,6 @@
 # A 2448 × 2048 px machine-vision camera (3.45 µm pixels: chip 8.4456 × 7.0656 mm) with a
 # 12 mm lens and moderate barrel distortion (about 95 px at the image corners).
-# Use with `heikkila synth --intrinsics` and a camera config of that size.
+# Use with `heikkila synth --intrinsics` and configs/cameras/machine_vision_5mp.yaml.
 name: large_12mm
 s_u: 1.0
 f_mm: 12.0
