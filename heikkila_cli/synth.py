@@ -18,9 +18,19 @@ are split into S×S sub-cells, and each sub-cell's coverage is the exact area of
 square on the inner side of the local tangent line (second-order exact; the residual error
 is of order h²/R per unit of rim length for sub-cells of side h, and central symmetric).
 
-Then, in this order: an optional smooth multiplicative illumination (a linear ramp across
-the image), an optional Gaussian optical blur (σ in pixels; a symmetric kernel does not move
-the centroid), additive Gaussian noise, and quantisation to 8 or 16 bits.
+Sub-cell first moments include the dipole of each sub-cell's covered part (exact for a
+straight edge), so the area centroid from the coverage agrees with Green's theorem to a few
+1e-6 px.
+
+Optical blur (Gaussian PSF, σ in pixels) is applied *before* pixel integration, as in a
+camera: whole pixels spread through the kernel G_σ ⊛ box ⊛ box, edge sub-cells (area and
+dipole) through G_σ ⊛ box sub-cell kernels, all in closed form. A symmetric PSF does not move
+the centroid, and it suppresses the pixel-sampling (aliasing) error of the grey-level
+centroid as a real lens does: with σ ≥ 1 px the grey-level centroid of the noise-free image
+equals the area centroid to ~1e-10 px (σ = 0.5: ~1e-5 px). A discrete cv2.GaussianBlur of
+the pixel image is available too (``blur_model="discrete"``). Then a smooth multiplicative
+illumination (a linear ramp across the image), additive Gaussian noise, and quantisation to
+8 or 16 bits.
 
 Ground truth per dot
 --------------------
@@ -34,6 +44,9 @@ Ground truth per dot
   pixel grid: up to about 1e-3 px for a dot of 10 px diameter, 8e-3 px at 5 px;
 * ``centroid_green_px`` and ``area_green_px``: the same by Green's theorem over the rim
   projected through the forward model (an independent check of the renderer);
+* ``ellipse_centre_undistorted_px`` / ``ellipse_centre_px``: the centre of the circle's
+  image conic under the pinhole model (§2.3's ellipse centre), without and with distortion
+  applied to it (the paper's approximation of the distorted image's centre);
 * ``in_frame``: the whole dot image plus a 3σ blur margin lies inside the image.
 
 Pixel coordinates have their origin at the centre of the top-left pixel (as OpenCV).
@@ -61,6 +74,7 @@ __all__ = [
     "render_coverage",
     "render_view",
     "shade",
+    "ellipse_centres",
     "generate_poses",
     "illumination_gain",
 ]
@@ -221,6 +235,16 @@ class _DotMap:
         det = j00 * j11 - j01 * j10
         gu_d = (gu_t * j11 - gv_t * j10) / det
         gv_d = (-gu_t * j01 + gv_t * j00) / det
+        # largest singular value of ∂(pa, pb)/∂(u, v) (mm per pixel): |s| / stretch is a
+        # lower bound on the distance to the rim in pixels, whatever the direction
+        m00 = (h00 * j11 - h01 * j10) / det * self.sx
+        m01 = (h01 * j00 - h00 * j01) / det * self.sy
+        m10 = (h10 * j11 - h11 * j10) / det * self.sx
+        m11 = (h11 * j00 - h10 * j01) / det * self.sy
+        tr2 = m00 * m00 + m01 * m01 + m10 * m10 + m11 * m11
+        dm = m00 * m11 - m01 * m10
+        stretch = np.sqrt(0.5 * (tr2 + np.sqrt(np.maximum(tr2 * tr2 - 4.0 * dm * dm, 0.0))))
+        self.stretch = stretch
         return s, gu_d * self.sx, gv_d * self.sy, valid, (ut, vt, J)
 
     def predict(self, u, v, base):
@@ -253,6 +277,28 @@ def _halfplane_fraction(t, nx, ny):
     return np.clip(out, 0.0, 1.0)
 
 
+def _halfplane_moment(t, nx, ny):
+    """First moment ∫ n·x dA over the part of the unit square where n·x ≤ t (≤ 0).
+
+    It is t·F(t) − ∫F, with F of :func:`_halfplane_fraction` and ∫F a sum of one-sided
+    cubes; the moment vector of the covered part about the square's centre is n times it.
+    """
+    a = np.maximum(np.abs(nx), np.abs(ny))
+    b = np.maximum(np.minimum(np.abs(nx), np.abs(ny)), 1e-6)
+    p = 0.5 * (a + b)
+    q = 0.5 * (a - b)
+    tc = np.clip(t, -p, p)
+
+    def sq(x):
+        x = np.maximum(x, 0.0)
+        return x * x
+
+    f = (sq(tc + p) - sq(tc + q) - sq(tc - q) + sq(tc - p)) / (2.0 * a * b)
+    g = (sq(tc + p) * (tc + p) - sq(tc + q) * (tc + q) - sq(tc - q) * (tc - q) + sq(tc - p) * (tc - p)) / (
+        6.0 * a * b)
+    return tc * f - g
+
+
 def _curvature_correction(t, nx, ny, kappa):
     """Area (unit-square units) between the tangent line n·x = t and an edge of curvature
     ``kappa`` (1/cell, > 0 convex) inside the unit square: κ·(λ_b³ − λ_a³)/6 over the chord
@@ -274,6 +320,46 @@ def _curvature_correction(t, nx, ny, kappa):
     hi = np.maximum(hi, lo)
     with np.errstate(invalid="ignore", over="ignore"):
         return kappa * (hi**3 - lo**3) / 6.0
+
+
+def _psf_kernel(sigma: float, r: int, offsets: np.ndarray, h: float) -> np.ndarray:
+    """(len(offsets), 2r + 1): in one axis, the integral over a cell of width ``h`` centred at
+    ``offset`` (pixels, relative to a pixel centre) of (G_σ ⊛ box₁)(x − m), for pixels m = −r…r.
+
+    With F₁(x) = x·Φ(x/σ) + σ·φ(x/σ) (the second antiderivative of the Gaussian), the value is
+    a second difference of F₁; rows are renormalised to sum to h (the tails beyond r are
+    below 1e-6).
+    """
+    from scipy.special import ndtr
+
+    def f1(x):
+        return x * ndtr(x / sigma) + sigma * np.exp(-0.5 * (x / sigma) ** 2) / np.sqrt(2.0 * np.pi)
+
+    z = np.asarray(offsets, float)[:, None] - np.arange(-r, r + 1)[None, :]
+    k = f1(z + 0.5 + h / 2) - f1(z + 0.5 - h / 2) - f1(z - 0.5 + h / 2) + f1(z - 0.5 - h / 2)
+    return k * (h / k.sum(axis=1, keepdims=True))
+
+
+def _psf_kernel_derivative(sigma: float, r: int, offsets: np.ndarray, h: float) -> np.ndarray:
+    """(len(offsets), 2r + 1): the mean over a cell of width ``h`` centred at ``offset`` of
+    d/dz (G_σ ⊛ box₁)(z − m), for pixels m = −r…r (the dipole kernel)."""
+    from scipy.special import ndtr
+
+    def k(z):
+        return ndtr((z + 0.5) / sigma) - ndtr((z - 0.5) / sigma)
+
+    z = np.asarray(offsets, float)[:, None] - np.arange(-r, r + 1)[None, :]
+    return (k(z + h / 2) - k(z - h / 2)) / h
+
+
+def _paste(image: np.ndarray, patch: np.ndarray, u0: int, v0: int) -> None:
+    """Add ``patch`` (whose top-left pixel is at (u0, v0)) into ``image``, cropped to it."""
+    H, W = image.shape
+    ph, pw = patch.shape
+    cu0, cv0 = max(u0, 0), max(v0, 0)
+    cu1, cv1 = min(u0 + pw, W), min(v0 + ph, H)
+    if cu0 < cu1 and cv0 < cv1:
+        image[cv0:cv1, cu0:cu1] += patch[cv0 - v0 : cv1 - v0, cu0 - u0 : cu1 - u0]
 
 
 # ---------------------------------------------------------------------------- Green's theorem
@@ -328,6 +414,9 @@ class DotTruth:
     area_green_px: np.ndarray  # (N,)
     bbox: np.ndarray  # (N, 4) u_min, v_min, u_max, v_max of the rim, pixels
     in_frame: np.ndarray  # (N,) bool
+    supersample: np.ndarray | None = None  # (N,) sub-cells per pixel side used for each dot
+    ellipse_centre_undistorted_px: np.ndarray | None = None  # (N, 2) conic centre, pinhole
+    ellipse_centre_px: np.ndarray | None = None  # (N, 2) that point through eqs 4–6
 
 
 def _project_centres(dots: Dots, R, t, params, sensor):
@@ -338,6 +427,28 @@ def _project_centres(dots: Dots, R, t, params, sensor):
         p0[IDX[name]] = 0.0
     pin = project_camera_points(xc, p0, sensor)
     return full, pin
+
+
+def ellipse_centres(dots: Dots, R, t, params, sensor: Sensor):
+    """Centre of each circle's image under the pinhole model (the ellipse centre of §2.3).
+
+    The circle maps to the conic Q = H⁻ᵀ·diag(1, 1, −ρ²)·H⁻¹ in the undistorted metric image
+    plane, H = diag(f, f, 1)·[R·e1, R·e2, R·C + t]. Returns ``(undistorted_px, distorted_px)``:
+    the conic centre in pixels without distortion, and the same metric point pushed through
+    eqs 4–6 (what the paper's step 3 compares with the projected centre), both (N, 2).
+    """
+    params = np.asarray(params, float)
+    f = params[IDX["f"]]
+    cm = np.zeros((len(dots), 2))
+    for i in range(len(dots)):
+        Hi = np.linalg.inv(_dot_homography(dots.centres[i], dots.normals[i], R, t, f))
+        Q = Hi.T @ np.diag([1.0, 1.0, -dots.radii[i] ** 2]) @ Hi
+        cm[i] = -np.linalg.solve(Q[:2, :2], Q[:2, 2])
+    s_u, u0, v0 = params[IDX["s_u"]], params[IDX["u0"]], params[IDX["v0"]]
+    und = np.stack([sensor.Du * s_u * cm[:, 0] + u0, sensor.Dv * cm[:, 1] + v0], axis=1)
+    ud, vd = distort(cm[:, 0], cm[:, 1], params)
+    dist = np.stack([sensor.Du * s_u * ud + u0, sensor.Dv * vd + v0], axis=1)
+    return und, dist
 
 
 def _subcell_offsets(n_sub: int) -> np.ndarray:
@@ -357,12 +468,22 @@ def render_coverage(
     margin_px: float = 0.0,
     rim_samples: int = 1024,
     max_bbox_pixels: int = 20_000_000,
+    blur_sigma: float = 0.0,
+    adaptive: bool = True,
+    max_supersample: int = 32,
 ) -> tuple[np.ndarray, DotTruth]:
     """Coverage image (H, W) float64 in [0, 1] and the ground truth of every dot.
 
     ``supersample``: sub-cells per pixel side in pixels cut by an edge; ``margin_px``: the
     margin (e.g. 3σ of the blur) a dot must keep from the image border to be ``in_frame``;
-    ``rim_samples``: rim points for the bounding boxes and Green's theorem.
+    ``adaptive``: raise the sub-cell count (up to ``max_supersample``) for dots whose image
+    has a radius of curvature below 1 px (b²/a for semi-axes a ≥ b), so that very tilted
+    dots stay accurate; ``rim_samples``: rim points for the bounding boxes and Green's theorem;
+    ``blur_sigma`` > 0: the returned image is the coverage seen through a Gaussian optical
+    point-spread function of that σ (pixels) *before* pixel integration, i.e. each pixel is
+    ∫ χ(x)·(G_σ ⊛ box)(x − p) dx, computed exactly for whole pixels and per sub-cell at the
+    edges. Unlike a discrete blur of the pixel image, this attenuates the pixel-sampling
+    error of the grey-level centroid as a real lens does (by about exp(−2π²σ²)).
     Raises :class:`RenderError` for dots not wholly in front of the camera.
     """
     params = np.asarray(params, float)
@@ -372,14 +493,14 @@ def render_coverage(
     n = len(dots)
     cov = np.zeros((H, W))
     centre_full, centre_pin = _project_centres(dots, R, t, params, sensor)
+    ell_und, ell_dist = ellipse_centres(dots, R, t, params, sensor)
     area_g, cent_g = green_centroids(dots, rvec, t, params, sensor, rim_samples)
     areas = np.zeros(n)
     cents = np.zeros((n, 2))
     pcents = np.zeros((n, 2))
     bboxes = np.zeros((n, 4))
+    sub_used = np.zeros(n, dtype=int)
     in_frame = np.zeros(n, dtype=bool)
-    offs = _subcell_offsets(supersample)
-    h = 1.0 / supersample
     for i in range(n):
         xc = rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, t, rim_samples)
         if np.any(xc[:, 2] <= 0):
@@ -388,6 +509,17 @@ def render_coverage(
         lo = rim.min(axis=0)
         hi = rim.max(axis=0)
         bboxes[i] = [lo[0], lo[1], hi[0], hi[1]]
+        # sub-cells: finer for strongly curved edges (thin ellipses of very tilted dots); the
+        # smallest radius of curvature of an ellipse with semi-axes a ≥ b is b²/a
+        lam = np.linalg.eigvalsh(np.cov(rim.T))
+        ax_a, ax_b = np.sqrt(2.0 * max(lam[1], 1e-12)), np.sqrt(2.0 * max(lam[0], 1e-12))
+        rho_min = ax_b * ax_b / ax_a
+        n_sub = int(supersample)
+        if adaptive and rho_min < 1.0:
+            n_sub = int(min(max_supersample, max(n_sub, 4 * np.ceil(n_sub / rho_min / 4))))
+        sub_used[i] = n_sub
+        offs = _subcell_offsets(n_sub)
+        h = 1.0 / n_sub
         in_frame[i] = bool(
             lo[0] - margin_px >= -0.5 and lo[1] - margin_px >= -0.5
             and hi[0] + margin_px <= W - 0.5 and hi[1] + margin_px <= H - 0.5
@@ -405,10 +537,25 @@ def render_coverage(
         utc, vtc = params[IDX["f"]] * xci[0] / xci[2], params[IDX["f"]] * xci[1] / xci[2]
         base = (centre_full[i, 0], centre_full[i, 1], utc, vtc, distort_jacobian(utc, vtc, params))
         s, gu, gv, valid, (put, pvt, pJ) = dmap.level(uu, vv, init=dmap.predict(uu, vv, base))
-        gn = np.hypot(gu, gv)
         with np.errstate(invalid="ignore", divide="ignore"):
-            dist = np.where(valid, s / gn, np.inf)  # pixels to the edge, > 0 outside
-        edge = np.abs(dist) <= 1.0
+            # a lower bound on the distance to the edge in pixels (> 0 outside): a pixel
+            # farther than 1 px (its half-diagonal is 0.71) is wholly inside or outside
+            dist = np.where(valid, s / dmap.stretch, np.inf)
+        # pixels that the rim crosses: the rim sampled at ≤ 0.4 px steps marks the pixels it
+        # passes, and their 8 neighbours catch corners cut between two samples
+        perim = float(np.sum(np.hypot(*np.diff(np.vstack([rim, rim[:1]]), axis=0).T)))
+        dense = rim
+        if perim / len(rim) > 0.4:
+            n_dense = int(np.ceil(perim / 0.4))
+            dense = project_camera_points(
+                rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, t, n_dense), params, sensor)
+        crossed = np.zeros((nv + 2, nu + 2), dtype=bool)
+        crossed[np.rint(dense[:, 1]).astype(int) - v_lo + 1, np.rint(dense[:, 0]).astype(int) - u_lo + 1] = True
+        band = np.zeros((nv, nu), dtype=bool)
+        for dv_ in range(3):
+            for du_ in range(3):
+                band |= crossed[dv_ : dv_ + nv, du_ : du_ + nu]
+        edge = (np.abs(dist) <= 1.0) & band
         local = np.where((dist < 0) & ~edge, 1.0, 0.0)
         if np.any(valid & ~edge & (dist < 0) & ((uu == u_lo) | (uu == u_hi) | (vv == v_lo) | (vv == v_hi))):
             raise RenderError(f"dot {int(dots.ids[i])}: its image leaves its bounding box")
@@ -429,26 +576,57 @@ def render_coverage(
                 frac = _halfplane_fraction(tt, nx, ny)
                 # curvature of the edge (divergence of the unit normal field, per pixel)
                 # over each pixel's S×S block of sub-cells, for the second-order correction
-                shp = (len(eu), supersample, supersample)
-                kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=2)
-                         + np.gradient(ny.reshape(shp), h, axis=1, edge_order=2)).ravel()
+                shp = (len(eu), n_sub, n_sub)
+                eo = 2 if n_sub >= 3 else 1
+                kappa = (np.gradient(nx.reshape(shp), h, axis=2, edge_order=eo)
+                         + np.gradient(ny.reshape(shp), h, axis=1, edge_order=eo)).ravel()
                 corr = _curvature_correction(tt, nx, ny, kappa * h)
             frac = np.where(np.isfinite(tt), frac, 0.0)
             frac = np.clip(frac - np.where(np.isfinite(corr), corr, 0.0), 0.0, 1.0)
             frac = frac.reshape(len(eu), -1)
             pix = frac.mean(axis=1)
             local[edge] = pix
-            m_u += h * h * np.sum(frac * (eu[:, None] + offs[None, :, 0]))
-            m_v += h * h * np.sum(frac * (ev[:, None] + offs[None, :, 1]))
+            # first moments: each sub-cell's covered area at its centre plus the dipole of the
+            # covered part about that centre (exact for a straight edge)
+            with np.errstate(invalid="ignore"):
+                mom = np.where(np.isfinite(tt), _halfplane_moment(tt, nx, ny), 0.0) * h * h
+            dip_u = np.where(np.isfinite(mom * nx), mom * nx, 0.0).reshape(len(eu), -1)
+            dip_v = np.where(np.isfinite(mom * ny), mom * ny, 0.0).reshape(len(eu), -1)
+            m_u += h * h * np.sum(frac * (eu[:, None] + offs[None, :, 0])) + h * np.sum(dip_u)
+            m_v += h * h * np.sum(frac * (ev[:, None] + offs[None, :, 1])) + h * np.sum(dip_v)
         a = float(local.sum())
         areas[i] = a
         cents[i] = [m_u / a, m_v / a] if a > 0 else [np.nan, np.nan]
         pcents[i] = [np.sum(local * uu) / a, np.sum(local * vv) / a] if a > 0 else [np.nan, np.nan]
-        # paste the part inside the image
-        cu0, cv0 = max(u_lo, 0), max(v_lo, 0)
-        cu1, cv1 = min(u_hi, W - 1), min(v_hi, H - 1)
-        if cu0 <= cu1 and cv0 <= cv1:
-            cov[cv0 : cv1 + 1, cu0 : cu1 + 1] += local[cv0 - v_lo : cv1 - v_lo + 1, cu0 - u_lo : cu1 - u_lo + 1]
+        if blur_sigma > 0:
+            # optical blur before pixel integration: interior pixels spread through the
+            # pixel-to-pixel kernel, edge sub-cells through the sub-cell-to-pixel kernel
+            import cv2
+
+            r = int(np.ceil(5.0 * blur_sigma + 1.5))
+            full = np.where((dist < 0) & ~edge, 1.0, 0.0)
+            canvas = np.zeros((nv + 2 * r, nu + 2 * r))
+            canvas[r:-r, r:-r] = full
+            k_pix = _psf_kernel(blur_sigma, r, np.zeros(1), 1.0)[0]
+            canvas = cv2.sepFilter2D(canvas, cv2.CV_64F, k_pix, k_pix, borderType=cv2.BORDER_CONSTANT)
+            if np.any(edge):
+                # each sub-cell: its covered area spread uniformly over the sub-cell, plus the
+                # dipole of the covered part about the sub-cell centre (first-order term)
+                k_sub = _psf_kernel(blur_sigma, r, offs[:n_sub, 0], h)  # (S, L)
+                dk_sub = _psf_kernel_derivative(blur_sigma, r, offs[:n_sub, 0], h)
+                shp3 = (len(eu), n_sub, n_sub)  # [pixel, v sub-cell, u sub-cell]
+                frac3 = frac.reshape(shp3)
+                # patch[m, j, i] = Σ_ba w[m, b, a]·Kv[b, j]·Ku[a, i], as two matrix products
+                patch = k_sub.T @ ((frac3 @ k_sub) + (dip_u.reshape(shp3) @ dk_sub))
+                patch += dk_sub.T @ (dip_v.reshape(shp3) @ k_sub)
+                steps = np.arange(-r, r + 1)
+                rows = (ev - v_lo + r).astype(np.int64)[:, None, None] + steps[None, :, None]
+                cols = (eu - u_lo + r).astype(np.int64)[:, None, None] + steps[None, None, :]
+                canvas += np.bincount((rows * canvas.shape[1] + cols).ravel(), weights=patch.ravel(),
+                                      minlength=canvas.size).reshape(canvas.shape)
+            _paste(cov, canvas, u_lo - r, v_lo - r)
+        else:
+            _paste(cov, local, u_lo, v_lo)
     np.clip(cov, 0.0, 1.0, out=cov)
     truth = DotTruth(
         ids=dots.ids.copy(),
@@ -461,6 +639,9 @@ def render_coverage(
         area_green_px=area_g,
         bbox=bboxes,
         in_frame=in_frame,
+        supersample=sub_used,
+        ellipse_centre_undistorted_px=ell_und,
+        ellipse_centre_px=ell_dist,
     )
     return cov, truth
 
@@ -476,7 +657,10 @@ class RenderOptions:
     (0–255); 16-bit output scales them by 257. ``None`` levels follow the polarity:
     dark-on-light is background 200, dots 40; light-on-dark the reverse.
     ``illumination``: relative gain change across the image along ``illumination_angle_deg``
-    (0.4 means the gain goes from 0.8 to 1.2). ``blur_sigma`` in pixels.
+    (0.4 means the gain goes from 0.8 to 1.2). ``blur_sigma`` in pixels; ``blur_model``
+    "optical" (default) blurs before pixel integration (see :func:`render_coverage`),
+    "discrete" convolves the pixel image with a sampled Gaussian (cv2.GaussianBlur), which
+    keeps the grey-level centroid exactly at ``pixel_centroid_px``.
     """
 
     blur_sigma: float = 0.0
@@ -488,6 +672,7 @@ class RenderOptions:
     background: float | None = None
     foreground: float | None = None
     supersample: int = 8
+    blur_model: str = "optical"
 
     def levels(self) -> tuple[float, float]:
         light, dark = 200.0, 40.0
@@ -509,6 +694,7 @@ class RenderOptions:
             "foreground_grey": fg,
             "grey_scale": 257.0 if self.bit_depth == 16 else 1.0,
             "supersample": int(self.supersample),
+            "blur_model": self.blur_model,
         }
 
 
@@ -530,6 +716,10 @@ def shade(coverage: np.ndarray, options: RenderOptions, rng: np.random.Generator
           quantise: bool = True) -> np.ndarray:
     """Coverage (H, W) → image: levels, illumination, blur, noise, quantisation.
 
+    The blur is applied here only for ``blur_model="discrete"``; optical blur is part of the
+    coverage (:func:`render_coverage` with ``blur_sigma``), and the illumination gain then
+    multiplies the blurred image (the gain is smooth, so the order does not matter).
+
     With ``quantise=False`` returns the float image (grey levels of the output bit depth).
     """
     import cv2
@@ -539,7 +729,7 @@ def shade(coverage: np.ndarray, options: RenderOptions, rng: np.random.Generator
     img = (bg + (fg - bg) * coverage) * scale
     if options.illumination:
         img = img * illumination_gain(img.shape, options.illumination, options.illumination_angle_deg)
-    if options.blur_sigma > 0:
+    if options.blur_sigma > 0 and options.blur_model == "discrete":
         sig = float(options.blur_sigma)
         k = 2 * int(np.ceil(4.0 * sig)) + 1
         img = cv2.GaussianBlur(img, (k, k), sigmaX=sig, sigmaY=sig, borderType=cv2.BORDER_REPLICATE)
@@ -568,8 +758,11 @@ def render_view(dots: Dots, rvec, t, params, sensor: Sensor, options: RenderOpti
                 seed: int | None = 0) -> RenderResult:
     """Render one view: coverage, shading and ground truth. Deterministic for a given seed."""
     margin = 3.0 * float(options.blur_sigma)
+    if options.blur_model not in ("optical", "discrete"):
+        raise ValueError(f"unknown blur model {options.blur_model!r}")
+    optical = options.blur_sigma if options.blur_model == "optical" else 0.0
     cov, truth = render_coverage(dots, rvec, t, params, sensor, supersample=options.supersample,
-                                 margin_px=margin)
+                                 margin_px=margin, blur_sigma=optical)
     rng = np.random.default_rng(seed)
     img = shade(cov, options, rng)
     return RenderResult(img, cov, truth, np.asarray(rvec, float), np.asarray(t, float), options)
@@ -600,7 +793,7 @@ def generate_poses(
     n_views: int,
     seed: int = 0,
     tilt_range_deg: tuple[float, float] = (0.0, 60.0),
-    fill: float = 0.7,
+    fill: float | list[float] = 0.7,
     roll_range_deg: tuple[float, float] = (-30.0, 30.0),
     margin_px: float = 8.0,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -608,7 +801,8 @@ def generate_poses(
 
     Tilts (angle between the target normal and the optical axis) are stratified over
     ``tilt_range_deg``; tilt directions are spread round the circle, in-plane rotations drawn
-    from ``roll_range_deg``; the target's projection spans about ``fill`` of the image along
+    from ``roll_range_deg``; the target's projection spans about ``fill`` (one value, or one
+    per view) of the image along
     its tighter axis and is shifted at random inside the room left. x_cam = R·X + t.
     """
     dots = dots_from_target(target)
@@ -629,8 +823,10 @@ def generate_poses(
     extent_mm = np.ptp(dots.centres @ R0.T, axis=0)[:2].max() + 2 * dots.radii.max()
     lo, hi = tilt_range_deg
     phase = rng.uniform(0, 2 * np.pi)
+    fills = np.broadcast_to(np.asarray(fill, float), (n_views,))
     poses = []
     for k in range(n_views):
+        fill_k = float(fills[k])
         for _attempt in range(50):
             tilt = np.radians(lo + (hi - lo) * (k + rng.uniform()) / n_views) if n_views > 1 else np.radians(
                 rng.uniform(lo, hi))
@@ -639,7 +835,7 @@ def generate_poses(
             tilt_axis = np.array([np.cos(direction), np.sin(direction), 0.0])
             R = _axis_angle(tilt_axis, tilt) @ _axis_angle(z, roll) @ R0
             # distance so that the target spans `fill` of the tighter image side
-            Z = f_px * extent_mm / (fill * min(W, H))
+            Z = f_px * extent_mm / (fill_k * min(W, H))
             t = np.array([0.0, 0.0, Z]) - R @ centre
             ok = False
             for _ in range(30):
@@ -648,7 +844,7 @@ def generate_poses(
                     t[2] *= 1.5
                     continue
                 span = np.ptp(rim, axis=0)
-                ratio = max(span[0] / W, span[1] / H) / fill
+                ratio = max(span[0] / W, span[1] / H) / fill_k
                 if abs(ratio - 1.0) < 0.02:
                     ok = True
                     break
@@ -676,5 +872,5 @@ def generate_poses(
                 poses.append((rvec_from_matrix(R), t.copy()))
                 break
         else:
-            raise RenderError(f"could not place view {k} inside the image (fill {fill}, tilt {np.degrees(tilt):.1f}°)")
+            raise RenderError(f"could not place view {k} inside the image (fill {fill_k}, tilt {np.degrees(tilt):.1f}°)")
     return poses

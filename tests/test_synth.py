@@ -133,14 +133,53 @@ def test_coverage_centroid_agrees_with_green_to_1e3_px(rvec):
     assert diam.min() < 12 and diam.max() > 45
     assert tr.in_frame.all()
     err = np.max(np.abs(tr.centroid_px - tr.centroid_green_px))
-    assert err <= 1e-3
-    assert np.max(np.abs(tr.area_px / tr.area_green_px - 1)) < 1e-4
+    assert err <= 1e-4  # the requirement is 1e-3; measured about 2e-5
+    assert np.max(np.abs(tr.area_px / tr.area_green_px - 1)) < 3e-5
     # the coverage image holds the same area
     assert abs(cov.sum() - tr.area_px.sum()) < 1e-6 * tr.area_px.sum()
     # and the perspective bias is real, i.e. the test above was not vacuous
     if np.any(rvec):
         assert np.max(np.linalg.norm(tr.centroid_px - tr.projected_centre_px, axis=1)) > 0.02
     print(f"\ncoverage vs Green: max {err:.2e} px over dots {diam.min():.1f}-{diam.max():.1f} px")
+
+
+@pytest.mark.parametrize("tilt_deg", [75.0, 85.0])
+def test_very_tilted_dots_stay_accurate(tilt_deg):
+    """Thin ellipses (radius of curvature below a pixel) get more sub-cells."""
+    dots = synth.Dots([[0, 0, 0], [30, 0, 0], [0, 30, 0]], [[0, 0, 1.0]] * 3, [5.0, 4.0, 3.0], None)
+    rvec = np.radians(tilt_deg) * np.array([np.cos(0.4), np.sin(0.4), 0.0])
+    t = np.array([-10.0, -10.0, 450.0])
+    _, tr = synth.render_coverage(dots, rvec, t, TABLE1, SONY)
+    assert np.max(np.abs(tr.centroid_px - tr.centroid_green_px)) < 1e-3
+    assert np.max(np.abs(tr.area_px / tr.area_green_px - 1)) < 1e-3
+    # the foreshortening is real: area ≪ that of a fronto-parallel dot at that distance
+    fronto = np.pi * (5.0 * SONY.Du * TABLE1[1] / 450.0) ** 2
+    assert tr.area_px[0] < 1.5 * np.cos(np.radians(tilt_deg)) * fronto
+    if tilt_deg > 80:
+        assert tr.supersample.max() > 8
+
+
+def test_dots_on_a_3d_target():
+    """Dots on three faces of a cube (normals along x, y, z) seen from a corner."""
+    c = [[20, 20, 0], [20, 0, 20], [0, 20, 20], [35, 15, 0], [15, 0, 35], [0, 35, 15]]
+    nrm = [[0, 0, 1.0], [0, 1.0, 0], [1.0, 0, 0]] * 2
+    dots = synth.Dots(c, nrm, 4.0, np.arange(6))
+    # camera on the (1, 1, 1) diagonal looking at the origin
+    z = -np.ones(3) / np.sqrt(3)
+    x = np.cross([0, 0, 1.0], z)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    R = np.vstack([x, y, z])
+    from heikkila_cli.model.rotation import rvec_from_matrix
+
+    t = -R @ (np.ones(3) * 300.0)
+    cov, tr = synth.render_coverage(dots, rvec_from_matrix(R), t, TABLE1, SONY)
+    assert tr.in_frame.all()
+    assert np.max(np.abs(tr.centroid_px - tr.centroid_green_px)) < 1e-4
+    # every face's dots are foreshortened the same way (tilt arccos(1/√3) ≈ 54.7°)
+    assert np.ptp(tr.area_px) / tr.area_px.mean() < 0.5
+    xc = np.asarray(c, float) @ R.T + t
+    assert np.all(xc[:, 2] > 0)
 
 
 def test_fronto_parallel_dot_centroid_is_the_projected_centre():
@@ -160,29 +199,63 @@ def test_tilted_undistorted_dot_matches_the_conic_and_intensity_deficit():
     img = synth.shade(cov, opts, quantise=False)
     for i in range(2):
         x0, area = conic_ellipse(dots.centres[i], dots.radii[i], rvec, t, p, SONY)
-        assert np.max(np.abs(tr.centroid_px[i] - x0)) < 2e-4  # ellipse centre = area centroid
+        assert np.max(np.abs(tr.centroid_px[i] - x0)) < 2e-5  # ellipse centre = area centroid
         c, deficit = window_centroid(img, 210.0, tr.bbox[i], 3)
-        assert abs(deficit / 180.0 - area) < 1e-4 * area
+        assert abs(deficit / 180.0 - area) < 1e-5 * area
+        assert np.max(np.abs(tr.ellipse_centre_undistorted_px[i] - x0)) < 1e-9
+        assert np.max(np.abs(tr.ellipse_centre_px[i] - x0)) < 1e-9  # no distortion here
         # the ellipse centre is not the projected circle centre (else the test is vacuous)
         assert np.linalg.norm(x0 - tr.projected_centre_px[i]) > 0.05
 
 
 def test_blur_does_not_move_the_intensity_centroid():
+    """Optical blur (before pixel integration): the grey-level centroid of the image is the
+    area centroid; discrete blur of the pixel image keeps it at the pixel-sampled centroid."""
     dots = _spread_dots([2.0, 3.0, 5.0, 8.0])
     rvec, t = np.array([0.6, -0.5, 0.2]), np.array([0.0, 0.0, 400.0])
     cov, tr = synth.render_coverage(dots, rvec, t, TABLE1, SONY)
     sharp = synth.shade(cov, synth.RenderOptions(), quantise=False)
-    for sigma in (0.5, 1.5):
-        blurred = synth.shade(cov, synth.RenderOptions(blur_sigma=sigma), quantise=False)
-        assert np.abs(blurred - sharp).max() > 10  # the blur did something
+    alias = []
+    for sigma, tol in ((0.5, 3e-5), (1.0, 1e-6), (1.5, 1e-6)):
+        cov_b, tr_b = synth.render_coverage(dots, rvec, t, TABLE1, SONY, blur_sigma=sigma)
+        optical = synth.shade(cov_b, synth.RenderOptions(), quantise=False)
+        discrete = synth.shade(cov, synth.RenderOptions(blur_sigma=sigma, blur_model="discrete"), quantise=False)
+        assert np.abs(optical - sharp).max() > 10 and np.abs(discrete - sharp).max() > 10  # blur did something
+        assert np.max(np.abs(tr_b.centroid_px - tr.centroid_px)) == 0.0  # truth is before blur
         for i in range(len(dots)):
-            c0, d0 = window_centroid(sharp, 200.0, tr.bbox[i], 8)
-            c1, d1 = window_centroid(blurred, 200.0, tr.bbox[i], 8)
-            assert np.max(np.abs(c1 - c0)) < 1e-6
-            assert abs(d1 / d0 - 1) < 1e-6
-            assert np.max(np.abs(c1 - tr.pixel_centroid_px[i])) < 1e-6
-            # pixel sampling (aliasing) keeps the grey-level centroid near the area centroid
-            assert np.max(np.abs(c1 - tr.centroid_px[i])) < 3e-3
+            c0, d0 = window_centroid(sharp, 200.0, tr.bbox[i], 10)
+            c1, d1 = window_centroid(optical, 200.0, tr.bbox[i], 10)
+            c2, d2 = window_centroid(discrete, 200.0, tr.bbox[i], 10)
+            assert abs(d1 / d0 - 1) < 1e-6 and abs(d2 / d0 - 1) < 1e-6
+            assert np.max(np.abs(c1 - tr.centroid_px[i])) < tol
+            assert np.max(np.abs(c2 - tr.pixel_centroid_px[i])) < 1e-6
+            assert np.max(np.abs(c0 - tr.pixel_centroid_px[i])) < 1e-9
+            alias.append(np.max(np.abs(c0 - tr.centroid_px[i])))
+    # pixel sampling without optical blur: a real, small, error of the grey-level centroid
+    assert 1e-4 < max(alias) < 3e-3
+
+
+def test_optical_blur_matches_a_brute_force_render():
+    """Optical blur against rendering 16× finer, blurring that with cv2 and averaging
+    16×16 blocks (the pixel integration)."""
+    import cv2
+
+    dots = synth.Dots([[0.0, 0.0, 0.0]], [[0.0, 0.0, 1.0]], [3.0], None)
+    rvec, t = np.array([0.6, -0.5, 0.2]), np.array([10.0, -5.0, 400.0])
+    _, tr = synth.render_coverage(dots, rvec, t, TABLE1, SONY)
+    u0, v0, n, k = int(tr.bbox[0, 0]) - 8, int(tr.bbox[0, 1]) - 8, 32, 16
+    fine = Sensor((n * k, n * k), (n / SONY.Du, n / SONY.Dv))
+    pf = TABLE1.copy()
+    pf[2], pf[3] = (TABLE1[2] - u0 + 0.5) * k - 0.5, (TABLE1[3] - v0 + 0.5) * k - 0.5
+    cov_f, _ = synth.render_coverage(dots, rvec, t, pf, fine, supersample=4)
+    for sigma in (0.5, 1.0):
+        cov, _ = synth.render_coverage(dots, rvec, t, TABLE1, SONY, blur_sigma=sigma)
+        # the fine pixels' own box adds the variance 1/(12 k²); take it off cv2's σ
+        ref = cv2.GaussianBlur(cov_f, (0, 0), np.sqrt(sigma**2 - 1 / (12 * k * k)) * k,
+                               borderType=cv2.BORDER_CONSTANT)
+        ref = ref.reshape(n, k, n, k).mean(axis=(1, 3))
+        assert np.abs(ref - cov[v0 : v0 + n, u0 : u0 + n]).max() < 4e-4  # measured 1-2e-4
+        assert abs(cov.sum() - tr.area_px[0]) < 1e-6 * tr.area_px[0]
 
 
 def test_dot_partly_outside_is_not_in_frame_and_behind_camera_fails():
@@ -294,11 +367,11 @@ def test_cli_writes_views_and_truth_deterministically(tmp_path, camera_file):
     target = ROOT / "configs/targets/acircles_4x11.yaml"
     intr = ROOT / "configs/synth/sony_table1.yaml"
     outs = []
-    for name in ("a", "b"):
+    for name, jobs in (("a", "1"), ("b", "2")):  # also: parallel rendering changes nothing
         out = tmp_path / name
         r = run_cli("synth", "--camera", str(camera_file), "--target", str(target), "--intrinsics", str(intr),
-                    "--views", "2", "--seed", "4", "--blur", "1.0", "--noise", "2", "--illumination", "0.3",
-                    "-o", str(out), "-q")
+                    "--views", "2", "--seed", "4", "--blur", "1.0", "--noise", "2", "--illumination", "0.3", "--blur-model", "optical",
+                    "--jobs", jobs, "-o", str(out), "-q")
         assert r.returncode == 0, r.stderr
         outs.append(out)
     names = sorted(os.listdir(outs[0]))
@@ -370,6 +443,21 @@ def test_cli_bad_input_exits_2_and_writes_nothing(tmp_path, camera_file, bad):
     named = str(tmp_path / "nope.yaml") if bad == "missing" else str(broken)
     assert named in r.stderr
     assert not out.exists()
+
+
+def test_cli_blur_and_fill_ranges_spread_over_views(tmp_path, camera_file):
+    out = tmp_path / "r"
+    r = run_cli("synth", "--camera", str(camera_file), "--target", str(ROOT / "configs/targets/acircles_4x11.yaml"),
+                "--views", "3", "--blur", "0.5:1.5", "--fill", "0.4:0.8", "--tilt-max", "20", "-o", str(out), "-q")
+    assert r.returncode == 0, r.stderr
+    views = [json.loads((out / f"view_{k:03d}.truth.json").read_text()) for k in range(3)]
+    assert sorted(v["rendering"]["blur_sigma_px"] for v in views) == [0.5, 1.0, 1.5]
+    sizes = sorted(v["stats"]["dot_diameter_px"][1] for v in views)
+    assert sizes[2] > 1.6 * sizes[0]
+    for bad in (["--blur", "1:0.5"], ["--fill", "0.9:2"], ["--blur", "x"]):
+        r = run_cli("synth", "--camera", str(camera_file), "--target",
+                    str(ROOT / "configs/targets/acircles_4x11.yaml"), *bad, "-o", str(tmp_path / "bad"))
+        assert r.returncode == 2 and not (tmp_path / "bad").exists(), r.stderr
 
 
 def test_cli_help_has_examples():

@@ -6,9 +6,27 @@ import os
 
 import click
 
-from heikkila_cli.cli.options import progress_bar, quiet_option
+from heikkila_cli.cli.options import default_jobs, jobs_option, progress_bar, quiet_option
 
 _INTR_KEYS = ("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
+
+
+def _float_range(text: str, option: str, lo: float, hi: float) -> tuple[float, float]:
+    """``"X"`` or ``"A:B"`` → (a, b) within [lo, hi]; bad values are usage errors (exit 2)."""
+    import math
+
+    parts = str(text).split(":")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (1, 2) or not all(math.isfinite(v) and lo <= v <= hi for v in vals):
+        raise click.BadParameter(f"expected a number or MIN:MAX from {lo:g} to {hi:g}, got {text!r}",
+                                 param_hint=option)
+    a, b = vals[0], vals[-1]
+    if a > b:
+        raise click.BadParameter(f"MIN {a:g} is larger than MAX {b:g}", param_hint=option)
+    return a, b
 
 
 def _load_intrinsics(path: str, sensor) -> dict:
@@ -109,10 +127,14 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Largest tilt (degrees); tilts are spread evenly between min and max.")
 @click.option("--roll-max", type=click.FloatRange(0, 180), default=30.0, show_default=True,
               help="Largest in-plane rotation (degrees, either way).")
-@click.option("--fill", type=click.FloatRange(0.05, 0.98), default=0.7, show_default=True,
-              help="Fraction of the image the target's projection spans (tighter axis).")
-@click.option("--blur", type=click.FloatRange(0, 50), default=0.8, show_default=True,
-              help="Gaussian optical blur σ in pixels (0: none).")
+@click.option("--fill", default="0.7", show_default=True, metavar="F|MIN:MAX",
+              help="Fraction of the image the target's projection spans (tighter axis), 0.05-0.98; "
+                   "MIN:MAX spreads it over the views (varied dot sizes).")
+@click.option("--blur", default="0.8", show_default=True, metavar="SIGMA|MIN:MAX",
+              help="Gaussian optical blur σ in pixels (0: none); MIN:MAX spreads it over the views.")
+@click.option("--blur-model", type=click.Choice(["optical", "discrete"]), default="optical", show_default=True,
+              help="optical: PSF before pixel integration (exact, as a lens); discrete: "
+                   "cv2.GaussianBlur of the pixel image.")
 @click.option("--noise", type=click.FloatRange(0, 1000), default=2.0, show_default=True,
               help="Additive Gaussian noise σ in 8-bit grey levels.")
 @click.option("--illumination", type=click.FloatRange(0, 1.9), default=0.0, show_default=True,
@@ -128,16 +150,18 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Sub-cells per pixel side for pixels cut by a dot edge.")
 @click.option("-o", "--output", "outdir", required=True, metavar="OUTDIR",
               help="Directory for view_NNN.png, view_NNN.truth.json and truth.json (created).")
+@jobs_option
 @quiet_option
 def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
-            views, seed, tilt_min, tilt_max, roll_max, fill, blur, noise, illumination, background,
-            foreground, bit_depth, supersample, outdir, quiet):
+            views, seed, tilt_min, tilt_max, roll_max, fill, blur, blur_model, noise, illumination, background,
+            foreground, bit_depth, supersample, outdir, jobs, quiet):
     """Render images of a circle-grid target with known ground truth.
 
     Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
     image) unless --poses gives them. Each pixel is the exact fraction of its area covered by
-    the dots' images through the full camera model (lens distortion included); then
-    illumination, blur, noise and quantisation. For every view the tool writes
+    the dots' images through the full camera model (lens distortion included), seen through
+    a Gaussian optical blur applied before pixel integration (--blur-model optical); then
+    uneven illumination, noise and quantisation. For every view the tool writes
     OUTDIR/view_NNN.png and OUTDIR/view_NNN.truth.json (kind heikkila/ground-truth: camera,
     intrinsics, pose, target, rendering options, and per dot its projected centre, the area
     centroid and area of its image, and whether it is wholly in frame), plus a summary
@@ -149,6 +173,8 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
           --intrinsics configs/synth/sony_table1.yaml --views 12 --seed 1 -o out/synth
       heikkila synth --camera cam.yaml --target configs/targets/acircles_4x11.yaml \\
           --k1 -2e-3 --blur 1.2 --noise 2 --illumination 0.4 --bit-depth 16 -o out/s16
+      heikkila synth --camera cam.yaml --target configs/targets/circles_11x8.yaml --views 12 \\
+          --tilt-max 60 --blur 0.5:1.5 --fill 0.3:0.9 --noise 2 -o out/varied
     """
     import numpy as np
 
@@ -156,6 +182,8 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     from heikkila_cli.errors import ComputationError, InputError
 
     # ---- validate every input before writing anything
+    fill_lo, fill_hi = _float_range(fill, "--fill", 0.05, 0.98)
+    blur_lo, blur_hi = _float_range(blur, "--blur", 0.0, 50.0)
     sensor = artefacts.load_camera_config(camera_path)
     target = targets.target_from_dict(artefacts.load_data(target_path), target_path)
     params = _intrinsics_vector(sensor, camera_path, intr_path,
@@ -178,63 +206,102 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
 
     dots = synth.dots_from_target(target)
     rng = np.random.default_rng([seed, 0])
+    n_views = views if given_poses is None else len(given_poses)
+    # per-view fill and blur: evenly spread over the range, in an order drawn from the seed
+    fills = rng.permutation(np.linspace(fill_lo, fill_hi, n_views))
+    blurs = rng.permutation(np.linspace(blur_lo, blur_hi, n_views))
     if given_poses is None:
         try:
             poses = synth.generate_poses(sensor, params, dots, views, seed=int(rng.integers(2**63)),
-                                         tilt_range_deg=(tilt_min, tilt_max), fill=fill,
+                                         tilt_range_deg=(tilt_min, tilt_max), fill=list(fills),
                                          roll_range_deg=(-roll_max, roll_max),
-                                         margin_px=max(8.0, 3 * blur + 2))
+                                         margin_px=max(8.0, 3 * blur_hi + 2))
         except synth.RenderError as exc:
             raise ComputationError(f"pose generation failed: {exc}") from None
     else:
         poses = given_poses
     angles = rng.uniform(0.0, 360.0, len(poses))
 
-    # ---- render (in memory), then write
+    # ---- render (in memory, in parallel when asked), then write in view order
     os.makedirs(outdir, exist_ok=True)
-    import cv2
+    jobs = min(default_jobs(jobs), len(poses))
+    tasks = []
+    for k, (rvec, t) in enumerate(poses):
+        opts = synth.RenderOptions(blur_sigma=float(blurs[k]), noise_sigma=noise, illumination=illumination,
+                                   illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
+                                   polarity=target.polarity, background=background,
+                                   foreground=foreground, supersample=supersample, blur_model=blur_model)
+        tasks.append((k, np.asarray(rvec, float), np.asarray(t, float), params, sensor, target, opts, seed))
 
     summary_views = []
     with progress_bar("synth", len(poses), quiet) as advance:
-        for k, (rvec, t) in enumerate(poses):
-            opts = synth.RenderOptions(blur_sigma=blur, noise_sigma=noise, illumination=illumination,
-                                       illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
-                                       polarity=target.polarity, background=background,
-                                       foreground=foreground, supersample=supersample)
-            try:
-                res = synth.render_view(dots, rvec, t, params, sensor, opts, seed=[seed, 1, k])
-            except synth.RenderError as exc:
-                raise ComputationError(f"view {k}: {exc}") from None
-            name = f"view_{k:03d}"
-            ok, buf = cv2.imencode(".png", res.image)
-            if not ok:
-                raise ComputationError(f"{name}: PNG encoding failed")
-            data = buf.tobytes()
-            img_name = f"{name}.png"
-            artefacts.atomic_write_bytes(os.path.join(outdir, img_name), data)
-            img_rec = artefacts.input_record(img_name, artefacts.sha256_bytes(data))
-            view = _view_truth(name, img_name, res, dots, sensor, params, target, opts)
-            doc = artefacts.header("heikkila/ground-truth", [img_rec] + inputs)
-            doc.update(view)
-            artefacts.write_artefact(os.path.join(outdir, f"{name}.truth.json"), doc)
-            summary_views.append({"name": name, "image": img_rec, "truth": f"{name}.truth.json",
-                                  "pose": view["pose"], "stats": view["stats"], "dots": view["dots"]})
-            advance()
+        if jobs > 1:
+            from concurrent.futures import ProcessPoolExecutor
+
+            with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+                results = pool.map(_render_task, tasks)
+                for name, data, view in results:
+                    summary_views.append(_write_view(outdir, name, data, view, inputs))
+                    advance()
+        else:
+            for task in tasks:
+                name, data, view = _render_task(task)
+                summary_views.append(_write_view(outdir, name, data, view, inputs))
+                advance()
 
     summary = artefacts.header("heikkila/ground-truth", inputs)
     summary["camera"] = artefacts.sensor_to_config(sensor)
     summary["intrinsics"] = artefacts.intrinsics_to_dict(params)
     summary["target"] = target.as_dict()
-    summary["rendering"] = {"seed": seed, "blur_sigma_px": blur, "noise_sigma_grey": noise,
+    summary["rendering"] = {"seed": seed, "blur_sigma_px": [blur_lo, blur_hi], "blur_model": blur_model,
+                            "noise_sigma_grey": noise,
                             "illumination": illumination, "bit_depth": int(bit_depth),
                             "supersample": supersample, "tilt_range_deg": [tilt_min, tilt_max],
-                            "roll_max_deg": roll_max, "fill": fill,
+                            "roll_max_deg": roll_max, "fill": [fill_lo, fill_hi],
                             "poses": "given" if given_poses is not None else "generated"}
     summary["views"] = summary_views
     artefacts.write_artefact(os.path.join(outdir, "truth.json"), summary)
     if not quiet:
         n_in = sum(v["stats"]["dots_in_frame"] for v in summary_views)
         click.echo(f"synth: wrote {len(summary_views)} views ({n_in} dots in frame) to {outdir}", err=True)
+
+
+def _worker_init():
+    import cv2
+
+    cv2.setNumThreads(1)  # one process per core already
+
+
+def _render_task(task):
+    """Render one view (in a worker process): returns (name, PNG bytes, truth mapping)."""
+    import cv2
+
+    from heikkila_cli import synth
+    from heikkila_cli.errors import ComputationError
+
+    k, rvec, t, params, sensor, target, opts, seed = task
+    dots = synth.dots_from_target(target)
+    name = f"view_{k:03d}"
+    try:
+        res = synth.render_view(dots, rvec, t, params, sensor, opts, seed=[seed, 1, k])
+    except synth.RenderError as exc:
+        raise ComputationError(f"{name}: {exc}") from None
+    ok, buf = cv2.imencode(".png", res.image)
+    if not ok:
+        raise ComputationError(f"{name}: PNG encoding failed")
+    return name, buf.tobytes(), _view_truth(name, f"{name}.png", res, dots, sensor, params, target, opts)
+
+
+def _write_view(outdir, name, data, view, inputs) -> dict:
+    from heikkila_cli import artefacts
+
+    artefacts.atomic_write_bytes(os.path.join(outdir, view["image"]), data)
+    img_rec = artefacts.input_record(view["image"], artefacts.sha256_bytes(data))
+    doc = artefacts.header("heikkila/ground-truth", [img_rec] + inputs)
+    doc.update(view)
+    artefacts.write_artefact(os.path.join(outdir, f"{name}.truth.json"), doc)
+    return {"name": name, "image": img_rec, "truth": f"{name}.truth.json",
+            "pose": view["pose"], "stats": view["stats"], "dots": view["dots"]}
 
 
 def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict:
@@ -260,6 +327,8 @@ def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict
             "pixel_centroid_px": tr.pixel_centroid_px[i],
             "area_px": float(tr.area_px[i]),
             "centroid_green_px": tr.centroid_green_px[i],
+            "ellipse_centre_undistorted_px": tr.ellipse_centre_undistorted_px[i],
+            "ellipse_centre_px": tr.ellipse_centre_px[i],
             "area_green_px": float(tr.area_green_px[i]),
             "bbox_px": tr.bbox[i],
             "in_frame": bool(tr.in_frame[i]),
