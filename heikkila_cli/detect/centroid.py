@@ -436,32 +436,33 @@ def _blur_variance(mcov, area):
 
 
 def _background(rx, ry, rv, noise):
-    """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection.
+    """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection (residuals
+    beyond 4 robust σ, at least 4× the image noise, are refitted without).
 
-    Returns (coefficients, residual σ), or (None, 0) when too much of the ring is not
-    background (clutter).
+    Returns (coefficients, residual σ), or (None, 0) when more than a tenth of the ring is
+    not background (clutter).
     """
     if len(rv) > RING_MAX:  # thin the ring evenly
         step = int(np.ceil(len(rv) / RING_MAX))
         rx, ry, rv = rx[::step], ry[::step], rv[::step]
-    use_plane = len(rv) >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0
-    A = np.column_stack([np.ones(len(rv)), rx, ry]) if use_plane else np.ones((len(rv), 1))
-    keep = np.ones(len(rv), bool)
-    for it in range(3):
+    n = len(rv)
+    use_plane = n >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0
+    A = np.column_stack([np.ones(n), rx, ry]) if use_plane else np.ones((n, 1))
+    sol = np.linalg.solve(A.T @ A, A.T @ rv)
+    r = rv - A @ sol
+    lim = max(4.0 * 1.4826 * float(np.median(np.abs(r))), 4.0 * noise, 1.0)
+    keep = np.abs(r) <= lim
+    n_keep = int(np.count_nonzero(keep))
+    if n_keep < n:
+        if n_keep < max(10, 0.9 * n):
+            return None, 0.0
         Ak = A[keep]
         sol = np.linalg.solve(Ak.T @ Ak, Ak.T @ rv[keep])
         r = rv - A @ sol
-        rk = r[keep]
-        sd = float(np.sqrt(rk @ rk / len(rk)))
-        new = np.abs(r) <= max((3.0 if it == 0 else 4.0) * sd, 4.0 * noise, 1.0)
-        n_new = int(np.count_nonzero(new))
-        if n_new == len(rk) and np.all(new[keep]):
-            break
-        keep = new
-        if n_new < 10:
-            break
-    if np.count_nonzero(keep) < max(10, 0.9 * len(rv)):
-        return None, 0.0
+        keep = np.abs(r) <= lim
+        if np.count_nonzero(keep) < max(10, 0.9 * n):
+            return None, 0.0
+    rk = r[keep] if n_keep < n else r
     coef = np.zeros(3)
     coef[:len(sol)] = sol
-    return coef, max(sd, 1e-3)
+    return coef, max(float(np.sqrt(rk @ rk / len(rk))), 1e-3)
