@@ -60,3 +60,22 @@ def test_interrupted_run_keeps_artefacts(tmp_path):
     assert p.returncode == 0, p.stderr
     full = time.perf_counter() - t0
     _kill_at_random_moments(["run", cfg, "--force", "-q"], tmp_path, tmp_path / "out", n=6, seed=7, full_time=full)
+
+
+def test_interrupted_detect_keeps_artefact(tmp_path):
+    synth = subprocess.run(
+        [sys.executable, "-m", "heikkila_cli", "synth", "--camera", CAMERA, "--target",
+         os.path.join(REPO, "configs", "targets", "circles_11x8.yaml"), "--views", "8", "--seed", "3",
+         "--tilt-max", "40", "-o", str(tmp_path / "img"), "-q"],
+        env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    assert synth.returncode == 0, synth.stderr
+    images = sorted(str(p) for p in (tmp_path / "img").glob("*.png"))
+    out = tmp_path / "obs" / "obs.json"
+    out.parent.mkdir()
+    args = ["detect", "--target", os.path.join(REPO, "configs", "targets", "circles_11x8.yaml"), "--camera", CAMERA,
+            *images, "-o", out, "-q", "--jobs", "2"]
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", *map(str, args)], env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    full = time.perf_counter() - t0
+    _kill_at_random_moments(args, tmp_path, out.parent, n=6, seed=11, full_time=full)
