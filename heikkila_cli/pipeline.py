@@ -87,7 +87,11 @@ def _fail(path: str, key: str, message: str):
 
 
 def _resolve(base: str, p: str) -> str:
-    return os.path.normpath(p if os.path.isabs(p) else os.path.join(base, p))
+    """A config's path, made relative to the working directory when it lies below it, so
+    that artefacts record the same paths in every clone of a repository."""
+    full = os.path.normpath(p if os.path.isabs(p) else os.path.join(base, p))
+    rel = os.path.relpath(full, os.getcwd())
+    return full if rel.startswith("..") else rel
 
 
 def _check_step_options(path: str, where: str, step: str, opts) -> dict:

@@ -141,3 +141,23 @@ def test_unsafe_yaml_tag_is_rejected(tmp_path):
     p = run_cli("run", cfg)
     assert_clean_failure(p, 2, str(cfg), "YAML tag not allowed")
     assert "pwned" not in p.stdout
+
+
+def test_artefacts_do_not_depend_on_where_the_checkout_lives(tmp_path):
+    """Two copies of the same project in different directories give byte-identical artefacts."""
+    outs = []
+    for name in ("a", "deeper/b"):
+        root = tmp_path / name
+        (root / "configs").mkdir(parents=True)
+        (root / "data").mkdir()
+        shutil.copy(CAMERA, root / "configs" / "sony.yaml")
+        shutil.copy(CUBE, root / "data" / "cube.txt")
+        (root / "configs" / "p.yaml").write_text(
+            "output_dir: ../out\ncamera: sony.yaml\npoint_tables: ../data/cube.txt\n"
+            "import_points: {dot_radius_mm: 3.0}\n"
+        )
+        p = run_cli("run", "configs/p.yaml", "-q", cwd=root)
+        assert p.returncode == 0, p.stderr
+        outs.append(root / "out")
+    for f in ("observations.json", "camera_lm.json", "camera.json", "inverse.json", "summary.json"):
+        assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes(), f
