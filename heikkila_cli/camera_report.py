@@ -11,7 +11,7 @@ import numpy as np
 
 from heikkila_cli.artefacts import camera_to_dict
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
-from heikkila_cli.model.estimate import LMResult, ViewData
+from heikkila_cli.model.estimate import LMResult, ViewData, undetermined
 
 
 def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarray], worst: int = 10) -> dict:
@@ -57,6 +57,10 @@ def solver_report(result: LMResult) -> dict:
         "dof": result.dof,
         "free_parameters": [("f_mm" if n == "f" else n) for n in result.free],
         "condition_number": result.condition,
+        "distortion_sigma_px_max": result.distortion_sigma_px,
+        "undetermined": [
+            dict(u, parameters=[("f_mm" if p == "f" else p) for p in u["parameters"]]) for u in undetermined(result)
+        ],
         "high_correlations": [
             {"a": ("f_mm" if a == "f" else a), "b": ("f_mm" if b == "f" else b), "r": r}
             for a, b, r in result.correlations

@@ -107,6 +107,13 @@ CASES = [
     ("export-format", {}, ["export", "{good}/cam.json", "--format", "matlab", "-o", "x.yaml"], 2, ["--format"]),
     ("export-not-camera", {}, ["export", "{good}/inv.json", "--format", "opencv", "-o", "x.yaml"], 2, ["inv.json", "wrong kind"]),
     ("import-not-opencv", {"k.yaml": "foo: 1\n"}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "camera matrix"]),
+    # --- detect (exit 2: the inputs are wrong, not the images)
+    ("detect-target-missing", {}, ["detect", "--target", "t.yaml", "--camera", SONY, "x.png", "-o", "o.json"], 2, ["t.yaml", "no such file"]),
+    ("detect-target-unknown-key", {"t.yaml": "type: symmetric-circle-grid\nrows: 5\ncols: 4\nspacing_mm: 20\ndot_radius_mm: 5\ncolour: red\n"}, ["detect", "--target", "t.yaml", "--camera", SONY, "x.png", "-o", "o.json"], 2, ["t.yaml", "unknown key 'colour'"]),
+    ("detect-target-overlapping-dots", {"t.yaml": "type: symmetric-circle-grid\nrows: 5\ncols: 4\nspacing_mm: 10\ndot_radius_mm: 5\n"}, ["detect", "--target", "t.yaml", "--camera", SONY, "x.png", "-o", "o.json"], 2, ["t.yaml", "overlap"]),
+    ("detect-no-match", {}, ["detect", "--target", TARGET, "--camera", SONY, "none*.png", "-o", "o.json"], 2, ["none*.png", "no files match"]),
+    ("detect-empty-dir", {"imgs/readme.txt": "x"}, ["detect", "--target", TARGET, "--camera", SONY, "imgs", "-o", "o.json"], 2, ["imgs", "holds no PNG"]),
+    ("detect-output-dir-missing", {}, ["detect", "--target", TARGET, "--camera", SONY, os.path.join(REPO, "sample_data", "planar", "view_000.png"), "-o", "no/o.json"], 2, ["no/o.json", "does not exist"]),
     # --- synth, run
     ("synth-target-missing", {}, ["synth", "--camera", SONY, "--target", "t.yaml", "-o", "sd"], 2, ["t.yaml", "no such file"]),
     ("synth-target-bad-type", {"t.yaml": "type: checkerboard\nrows: 5\ncols: 4\nspacing_mm: 20\ndot_radius_mm: 5\n"}, ["synth", "--camera", SONY, "--target", "t.yaml", "-o", "sd"], 2, ["t.yaml", "type"]),
@@ -138,3 +145,39 @@ def test_bad_input(tmp_path, good, name, files, args, code, fragments):
 
 def test_corpus_size():
     assert len(CASES) >= 40
+
+
+def _png_bytes():
+    with open(os.path.join(REPO, "sample_data", "planar", "view_000.png"), "rb") as fh:
+        return fh.read()
+
+
+BAD_IMAGES = [
+    ("text-named-png", "t.png", b"this is not an image\n", "not a readable image"),
+    ("truncated-png", "t.png", lambda: _png_bytes()[:4000], "not a readable image"),
+    ("zero-byte", "t.png", b"", "empty file"),
+    ("wrong-size", "t.png", lambda: __import__("cv2").imencode(".png", __import__("numpy").full((100, 120), 200, "uint8"))[1].tobytes(), "camera config says 768 × 576"),
+    ("no-dots", "t.tiff", lambda: __import__("cv2").imencode(".tiff", __import__("numpy").full((576, 768), 0.5, "float32"))[1].tobytes(), "no dots"),
+    ("jpeg-named-bmp-garbage", "t.bmp", b"BM\x00\x01garbage", "not a readable image"),
+]
+
+
+@pytest.mark.parametrize("name,fname,content,reason", BAD_IMAGES, ids=[b[0] for b in BAD_IMAGES])
+def test_bad_images(tmp_path, name, fname, content, reason):
+    """A bad image is that image's reason in the artefact: alone it makes detect exit 1 with
+    one line naming it; beside a good image the run succeeds."""
+    img = tmp_path / fname
+    img.write_bytes(content() if callable(content) else content)
+    keep = tmp_path / "existing.json"
+    keep.write_text("precious")
+    out = tmp_path / "o.json"
+    p = run_cli("detect", "--target", TARGET, "--camera", SONY, img, "-o", out, "-q")
+    assert_clean_failure(p, 1, fname, reason)
+    views = json.loads(out.read_text())["views"]
+    assert views[0]["status"] == "failed" and reason in views[0]["reason"]
+    good = os.path.join(REPO, "sample_data", "planar", "view_000.png")
+    p = run_cli("detect", "--target", TARGET, "--camera", SONY, img, good, "-o", out, "-q")
+    assert p.returncode == 0, p.stderr
+    views = json.loads(out.read_text())["views"]
+    assert [v["status"] for v in views] == ["failed", "ok"]
+    assert keep.read_text() == "precious"

@@ -175,3 +175,48 @@ def test_help_and_version():
     assert p.returncode == 0 and "Examples" in p.stdout
     p = run_cli("--version")
     assert p.returncode == 0 and "heikkila" in p.stdout
+
+
+def test_parallel_views_warn_and_name_what_to_fix(tmp_path):
+    """All views parallel to the image plane: the calibration runs, but says that f cannot be
+    separated from the distance and how to fix it."""
+    from heikkila_cli.model.camera import project
+    from heikkila_cli.model.estimate import ViewData
+    from heikkila_cli.model.rotation import matrix_from_euler, rvec_from_matrix
+    from heikkila_cli.targets import CircleGrid
+
+    g = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0)
+    X = g.object_points() - [100.0, 70.0, 0.0]
+    rng = np.random.default_rng(0)
+    views = []
+    for k in range(4):
+        rvec = rvec_from_matrix(matrix_from_euler(0.0, 0.0, rng.uniform(-1, 1)))
+        t = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), 500.0])
+        uv = project(X, rvec, t, TABLE1, SONY) + rng.normal(0, 0.05, (len(X), 2))
+        views.append(ViewData(f"v{k}", g.ids(), X, uv, g.normals()))
+    obs = _obs_from_views(tmp_path, views)
+    out = tmp_path / "cam.json"
+    p = run_cli("calibrate", obs, "-o", out)
+    assert p.returncode == 0, p.stderr
+    assert "hardly determine f_mm" in p.stderr and "--fix f=" in p.stderr
+    und = json.loads(out.read_text())["solver"]["undetermined"]
+    assert any(u["parameters"] == ["f_mm"] for u in und)
+
+
+def test_reject_outliers_option(tmp_path):
+    views, _ = planar_views(TABLE1, n_views=6, noise=0.05, seed=9)
+    v0 = views[0]
+    img = v0.image.copy()
+    img[[3, 40]] += [12.0, -9.0]
+    views[0] = type(v0)(v0.name, v0.ids, v0.object, img, v0.normal)
+    obs = _obs_from_views(tmp_path, views)
+    out = tmp_path / "cam.json"
+    p = run_cli("calibrate", obs, "-o", out)
+    assert p.returncode == 0 and "--reject-outliers removes them" in p.stderr
+    sus = {(s["view"], s["id"]) for s in json.loads(out.read_text())["outliers"]["suspects"]}
+    assert {("view000", 3), ("view000", 40)} <= sus
+    p = run_cli("calibrate", obs, "--reject-outliers", "-o", out)
+    assert p.returncode == 0, p.stderr
+    cam = json.loads(out.read_text())
+    assert {(r["view"], r["id"]) for r in cam["outliers"]["rejected"]} == {("view000", 3), ("view000", 40)}
+    assert cam["residuals"]["rms_px"] < 0.08

@@ -4,7 +4,7 @@ import numpy as np
 from synthetic import SONY, TABLE1, planar_views
 
 from heikkila_cli.model.camera import IDX
-from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers
+from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers, undetermined
 
 
 def _with_blunders(views, fraction, size, seed):
@@ -55,4 +55,28 @@ def test_parallel_views_report_undetermined_parameters():
         uv = project(X, rvec, t, TABLE1, SONY) + rng.normal(0, 0.05, (len(X), 2))
         views.append(ViewData(f"v{k}", g.ids(), X, uv))
     res = calibrate(views, SONY, fixed={"k3"}).result
-    assert res.condition > 1e6 or res.correlations
+    issues = undetermined(res)
+    assert any(u["parameters"] == ["f"] and "parallel" in u["why"] for u in issues), issues
+    assert any("fix" in u["advice"] for u in issues)
+    # and the estimate is indeed poor: f is off by far more than on tilted views
+    assert res.std[IDX["f"]] > 0.01
+
+
+def test_sound_geometry_reports_nothing_undetermined():
+    from synthetic import cube_view
+
+    views, _ = planar_views(TABLE1, n_views=8, noise=0.05, seed=5)
+    assert undetermined(calibrate(views, SONY, fixed={"k3"}).result) == []
+    cube, _ = cube_view(TABLE1, noise=0.02)
+    assert undetermined(calibrate([cube], SONY, fixed={"k3"}).result) == []
+
+
+def test_tiny_target_reports_undetermined_distortion():
+    """A target that covers a small patch in the image centre cannot determine the
+    distortion or the principal point."""
+    views, _ = planar_views(TABLE1, n_views=6, noise=0.05, seed=2, distance=(1800.0, 2200.0))
+    res = calibrate(views, SONY, fixed={"k3"}).result
+    issues = undetermined(res)
+    assert issues, (res.condition, res.correlations)
+    named = {p for u in issues for p in u["parameters"]}
+    assert named & {"k1", "k2", "u0", "v0", "p1", "p2"}

@@ -72,6 +72,9 @@ def process_image(path: str, target, image_size, debug_dir: str | None, name: st
     out["sha256"] = sha256_bytes(data)
     if not data:
         return {**out, "reason": "empty file"}
+    # OpenCV's decoders print their own complaints about broken files; the reason goes into
+    # the artefact instead
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
     img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
     if img is None or img.size == 0:
         return {**out, "reason": "not a readable image (PNG, JPEG, TIFF or BMP), or truncated"}
@@ -217,4 +220,9 @@ def command(target_path, camera_path, images, output, jobs, debug_dir, quiet):
                 console.print(f"{v.source['path'] if v.source else v.name}: {v.reason}")
         console.print(f"detect: target found in {n_ok} of {len(views)} images → {output}")
     if n_ok == 0:
-        raise ComputationError(f"the target was found in none of the {len(views)} images")
+        failed = [f"{v.source['path'] if v.source else v.name}: {v.reason}" for v in views]
+        more = f"; … {len(failed) - 3} more" if len(failed) > 3 else ""
+        raise ComputationError(
+            f"the target was found in none of the {len(views)} images ({'; '.join(failed[:3])}{more}); "
+            f"the reasons are in {output}"
+        )

@@ -38,10 +38,10 @@ def print_camera_summary(console, camera: dict, title: str = "calibration") -> N
     sol = camera.get("solver") or {}
     if sol:
         console.print(f"solver: {sol.get('message')} after {sol.get('iterations')} iterations")
-        for c in sol.get("high_correlations") or []:
+        for u in sol.get("undetermined") or []:
             console.print(
-                f"[yellow]warning:[/] {c['a']} and {c['b']} are correlated (r = {c['r']:.4f}): the data hardly "
-                f"separate them; consider --fix for one of them"
+                f"[yellow]warning:[/] the data hardly determine {', '.join(u['parameters'])}: {u['why']}; {u['advice']}",
+                soft_wrap=True,
             )
 
 
@@ -51,13 +51,18 @@ def print_outliers(console, camera: dict) -> None:
     out = camera.get("outliers") or {}
     rej, sus = out.get("rejected") or [], out.get("suspects") or []
     if rej:
-        console.print(f"rejected {len(rej)} points ({out.get('rule')}): " + ", ".join(f"{r['view']}#{r['id']}" for r in rej[:10]) + (" …" if len(rej) > 10 else ""))
+        console.print(
+            f"rejected {len(rej)} points ({out.get('rule')}): " + ", ".join(f"{r['view']}#{r['id']}" for r in rej[:10])
+            + (" …" if len(rej) > 10 else ""),
+            soft_wrap=True,
+        )
     if sus:
         console.print(
             f"[yellow]warning:[/] {len(sus)} points have residuals above 4σ̂ ({4 * out['robust_sigma_px']:.3f} px): "
             + ", ".join(f"{s['view']}#{s['id']} {s['residual_px']:.2f}" for s in sus[:8])
             + (" …" if len(sus) > 8 else "")
-            + "; --reject-outliers removes them"
+            + "; --reject-outliers removes them",
+            soft_wrap=True,
         )
 
 

@@ -56,6 +56,12 @@ class LMResult:
     free: list[str] = field(default_factory=list)
     correlations: list[tuple[str, str, float]] = field(default_factory=list)
     condition: float = float("nan")
+    # per free intrinsic: its largest |correlation| with one view's pose parameter, and which
+    pose_correlation: dict[str, tuple[float, str]] = field(default_factory=dict)
+    # unit eigenvector (over the free intrinsics, σ-normalised) of the least determined combination
+    weakest_direction: dict[str, float] = field(default_factory=dict)
+    # largest 1-σ uncertainty of the distortion field over the whole image, px
+    distortion_sigma_px: float = float("nan")
     dof: int = 0
 
 
@@ -294,6 +300,8 @@ def refine(
     cov = np.zeros((N_INTRINSICS, N_INTRINSICS))
     pose_std: list[np.ndarray] = []
     correlations: list[tuple[str, str, float]] = []
+    pose_corr: dict[str, tuple[float, str]] = {}
+    weakest: dict[str, float] = {}
     condition = float("nan")
     try:
         Cinv = np.linalg.inv(C)
@@ -303,6 +311,8 @@ def refine(
             d = np.sqrt(np.maximum(np.diag(S), 1e-300))
             Sn = S / np.outer(d, d)
             condition = float(np.linalg.cond(Sn))
+            w_eig, v_eig = np.linalg.eigh(Sn)
+            weakest = {PARAM_NAMES[free_idx[a]]: float(v_eig[a, 0]) for a in range(m)}
             Sinv = np.linalg.inv(Sn) / np.outer(d, d)
             cov_free = sigma2 * Sinv
             cov[np.ix_(free_idx, free_idx)] = cov_free
@@ -315,9 +325,22 @@ def refine(
                         correlations.append((PARAM_NAMES[free_idx[a]], PARAM_NAMES[free_idx[b]], float(corr[a, b])))
         else:
             Sinv = np.zeros((0, 0))
+        pose_names = ("rvec_x", "rvec_y", "rvec_z", "t_x", "t_y", "t_z")
+        best = {PARAM_NAMES[i]: (0.0, "") for i in free_idx}
         for k in range(len(views)):
             Ck = Cinv[k] + (CinvBt[k] @ Sinv @ CinvBt[k].T if m else 0.0)
+            sd_k = np.sqrt(np.maximum(np.diag(Ck), 1e-300))
             pose_std.append(np.sqrt(np.maximum(np.diag(sigma2 * Ck), 0.0)))
+            if m:
+                # cov(intrinsics, pose_k) / σ² = −S⁻¹·B_k·C_k⁻¹
+                cross = -(Sinv @ CinvBt[k].T)
+                sd_i = np.sqrt(np.maximum(np.diag(Sinv), 1e-300))
+                r = np.abs(cross / np.outer(sd_i, sd_k))
+                for a in range(m):
+                    j = int(np.argmax(r[a]))
+                    if r[a, j] > best[PARAM_NAMES[free_idx[a]]][0]:
+                        best[PARAM_NAMES[free_idx[a]]] = (float(r[a, j]), f"{views[k].name}.{pose_names[j]}")
+        pose_corr = best
     except np.linalg.LinAlgError:
         pose_std = [np.full(6, np.nan) for _ in views]
         condition = float("inf")
@@ -340,7 +363,68 @@ def refine(
         correlations=correlations,
         condition=condition,
         dof=dof,
+        pose_correlation=pose_corr,
+        weakest_direction=weakest,
+        distortion_sigma_px=distortion_field_sigma(params, cov, sensor),
     )
+
+
+def distortion_field_sigma(params: np.ndarray, cov: np.ndarray, sensor: Sensor, nx: int = 9, ny: int = 7) -> float:
+    """Largest one-σ uncertainty (px) of the distortion over the image, from the covariance of
+    k1, k2, k3, p1, p2, on an nx × ny grid spanning the image to its corners. Where the
+    control points do not reach, the distortion is extrapolated and this grows."""
+    from heikkila_cli.model.camera import pixels_to_metric, projection_jacobian
+
+    us, vs = np.meshgrid(np.linspace(0, sensor.width - 1, nx), np.linspace(0, sensor.height - 1, ny))
+    ut, vt = pixels_to_metric(us.ravel(), vs.ravel(), params, sensor)
+    f = params[IDX["f"]]
+    X = np.c_[ut / f, vt / f, np.ones(ut.size)]
+    _, j_intr, _ = projection_jacobian(X, np.zeros(3), np.zeros(3), params, sensor)
+    idx = [IDX[n] for n in ("k1", "k2", "k3", "p1", "p2")]
+    J = j_intr[:, :, idx]
+    var = np.einsum("nki,ij,nkj->nk", J, cov[np.ix_(idx, idx)], J)
+    return float(np.sqrt(np.maximum(var.sum(axis=1), 0.0)).max())
+
+
+DISTORTION_SIGMA_WARN = 1.0  # px: the distortion field is extrapolated beyond the data
+CONDITION_WARN = 1e3  # condition number of the normalised intrinsic normal matrix
+FOCAL_DISTANCE_WARN = 0.9999  # |corr(f, a view's distance)| above this: f and distance inseparable
+
+
+def undetermined(result: LMResult) -> list[dict]:
+    """What the data cannot determine, with advice; empty when the geometry is sound.
+
+    * pairs of intrinsics correlated above 0.99: fix one of them;
+    * f inseparable from a view's distance (views nearly parallel to the image plane);
+    * an ill-conditioned intrinsic block: the parameters that dominate its weakest direction.
+    """
+    out = []
+    for a, b, r in result.correlations:
+        out.append({"parameters": [a, b], "why": f"correlated (r = {r:+.4f})", "advice": f"fix {b} (or {a})"})
+    r_f, which = result.pose_correlation.get("f", (0.0, ""))
+    if r_f > FOCAL_DISTANCE_WARN:
+        out.append({
+            "parameters": ["f"],
+            "why": f"focal length and distance are inseparable (r = {r_f:.6f} with {which}): views nearly parallel to the image plane",
+            "advice": "add views tilted by 20–60°, or fix f (--fix f=VALUE)",
+        })
+    if result.distortion_sigma_px > DISTORTION_SIGMA_WARN:
+        named = [n for n in ("k1", "k2", "k3", "p1", "p2") if n in result.free]
+        out.append({
+            "parameters": named,
+            "why": f"the distortion is uncertain by up to {result.distortion_sigma_px:.3g} px (1σ) in parts of the "
+                   "image the control points do not reach",
+            "advice": "add views whose points cover the image corners, or fix the higher terms (--fix k2,p1,p2)",
+        })
+    if result.condition > CONDITION_WARN and result.weakest_direction:
+        comps = sorted(result.weakest_direction.items(), key=lambda kv: -abs(kv[1]))
+        main = [k for k, v in comps if abs(v) > 0.3] or [comps[0][0]]
+        out.append({
+            "parameters": main,
+            "why": f"ill-conditioned (condition number {result.condition:.3g}); the least determined combination involves {', '.join(main)}",
+            "advice": f"add views that vary tilt and cover the image corners, or fix {main[-1]}",
+        })
+    return out
 
 
 def fixed_set(radial_terms: int = 2, fix: Sequence[str] = ()) -> set[str]:
