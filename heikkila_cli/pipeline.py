@@ -320,11 +320,15 @@ def plan(job: CameraJob) -> list[Step]:
 def step_key(step: Step) -> str:
     """Content hash of what a step's result depends on: tool version, command, inputs."""
     h = hashlib.sha256()
+    args = list(step.args)
+    if "--jobs" in args:  # the number of worker processes does not change any output
+        i = args.index("--jobs")
+        del args[i : i + 2]
     record = {
         "tool": __version__,
         "step": step.name,
         # the command line with input paths replaced by their content hashes
-        "args": [("sha256:" + sha256_file(a)) if a in step.inputs and os.path.isfile(a) else a for a in step.args],
+        "args": [("sha256:" + sha256_file(a)) if a in step.inputs and os.path.isfile(a) else a for a in args],
     }
     h.update(json.dumps(record, sort_keys=True).encode())
     return h.hexdigest()

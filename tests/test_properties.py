@@ -88,3 +88,32 @@ def test_calibration_invariant_to_view_order(perm):
 def test_rotation_vector_round_trip(rvec):
     R = matrix_from_rvec(rvec)
     assert np.allclose(matrix_from_rvec(rvec_from_matrix(R)), R, atol=1e-12)
+
+
+mild = st.tuples(
+    st.floats(0.98, 1.02, **finite), st.floats(6.0, 16.0, **finite),
+    st.floats(340.0, 420.0, **finite), st.floats(260.0, 320.0, **finite),
+    st.floats(-4e-3, 4e-3, **finite), st.floats(-5e-5, 5e-5, **finite), st.just(0.0),
+    st.floats(-5e-5, 5e-5, **finite), st.floats(-5e-5, 5e-5, **finite),
+).map(np.array)
+
+
+@settings(max_examples=30, deadline=None)
+@given(params=mild, seed=st.integers(0, 2**31))
+def test_projection_correction_round_trip(params, seed):
+    """distort (the forward model) → undistort (exact and hybrid) returns the point to 1e-8 px;
+    the inverse model alone to its fit accuracy."""
+    from heikkila_cli.model.inverse import distort_pixels, fit_inverse, undistort_pixels
+
+    rng = np.random.default_rng(seed)
+    u = rng.uniform(0, SONY.width - 1, 300)
+    v = rng.uniform(0, SONY.height - 1, 300)
+    ud, vd = distort_pixels(u, v, params, SONY)
+    for method in ("exact", "hybrid"):
+        model = fit_inverse(params, SONY).model if method == "hybrid" else None
+        uc, vc, ok, _ = undistort_pixels(ud, vd, params, SONY, method=method, model=model)
+        assert ok.all()
+        assert np.max(np.hypot(uc - u, vc - v)) < 1e-8
+    model = fit_inverse(params, SONY).model
+    ui, vi, ok, _ = undistort_pixels(ud, vd, params, SONY, method="inverse", model=model)
+    assert np.max(np.hypot(ui - u, vi - v)) < 0.01
