@@ -140,8 +140,10 @@ def _expand_images(path: str, key: str, base: str, patterns: list[str]) -> list[
     return out
 
 
-def load_pipeline_config(path: str) -> PipelineConfig:
-    """Read and validate a pipeline config; every error names the key and the file."""
+def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineConfig:
+    """Read and validate a pipeline config; every error names the key and the file.
+
+    ``output_dir`` (relative to the working directory) replaces the config's own."""
     data = load_data(path)
     if not isinstance(data, dict):
         raise InputError("a pipeline config must be a mapping", path)
@@ -150,7 +152,7 @@ def load_pipeline_config(path: str) -> PipelineConfig:
     if unknown:
         _fail(path, unknown[0], "unknown key")
     out_dir = data.get("output_dir")
-    if not isinstance(out_dir, str) or not out_dir:
+    if output_dir is None and (not isinstance(out_dir, str) or not out_dir):
         _fail(path, "output_dir", "missing or not a path")
     defaults = data.get("defaults") or {}
     if not isinstance(defaults, dict):
@@ -230,7 +232,7 @@ def load_pipeline_config(path: str) -> PipelineConfig:
             merged.update(_check_step_options(path, f"{pre}{step}", step, entry.get(step)))
             options[step] = merged
         jobs.append(CameraJob(name, cam, target, images, tables, truth, options, ""))
-    out_root = _resolve(base, out_dir)
+    out_root = _resolve(os.getcwd(), output_dir) if output_dir is not None else _resolve(base, out_dir)
     for j in jobs:
         j.out_dir = out_root if len(jobs) == 1 and prefix is None else os.path.join(out_root, j.name)
     ver = data.get("verify") or {}

@@ -161,3 +161,57 @@ def test_artefacts_do_not_depend_on_where_the_checkout_lives(tmp_path):
         outs.append(root / "out")
     for f in ("observations.json", "camera_lm.json", "camera.json", "inverse.json", "summary.json"):
         assert (outs[0] / f).read_bytes() == (outs[1] / f).read_bytes(), f
+
+
+DEMO = os.path.join(REPO, "configs", "demo.yaml")
+
+
+def test_demo_meets_the_ground_truth_and_second_run_is_fast(tmp_path):
+    """The quick start's pipeline on the bundled sample: f to 0.1 %, u0/v0 to 0.5 px, in
+    under a minute; the second run recomputes nothing and takes under 2 s."""
+    out = tmp_path / "demo"
+    t0 = time.perf_counter()
+    p = run_cli("run", DEMO, "--output-dir", out)
+    first = time.perf_counter() - t0
+    assert p.returncode == 0, p.stderr
+    assert first < 60.0
+    cam = json.loads((out / "summary.json").read_text())["cameras"][0]
+    truth = json.loads(open(os.path.join(REPO, "sample_data", "planar", "truth.json")).read())["intrinsics"]
+    final = cam["final"]["intrinsics"]
+    assert cam["views_found"] == 12
+    assert abs(final["f_mm"] - truth["f_mm"]) / truth["f_mm"] < 1e-3
+    assert abs(final["u0"] - truth["u0"]) < 0.5 and abs(final["v0"] - truth["v0"]) < 0.5
+    t0 = time.perf_counter()
+    p = run_cli("run", DEMO, "--output-dir", out, "-q")
+    second = time.perf_counter() - t0
+    assert p.returncode == 0
+    assert second < 2.0, second
+    steps = json.loads((out / "summary.json").read_text())["cameras"][0]["steps"]
+    assert all(s["status"] == "cached" for s in steps)
+
+
+def test_verify_fails_when_a_sample_image_is_altered(tmp_path):
+    import cv2
+
+    imgs = tmp_path / "imgs"
+    imgs.mkdir()
+    planar = os.path.join(REPO, "sample_data", "planar")
+    for f in sorted(os.listdir(planar))[:16]:
+        if f.endswith(".png"):
+            shutil.copy(os.path.join(planar, f), imgs / f)
+    cfg = _write(tmp_path / "p.yaml", {
+        "output_dir": str(tmp_path / "out"), "camera": CAMERA,
+        "target": os.path.join(REPO, "configs", "targets", "circles_11x8.yaml"), "images": str(imgs / "*.png"),
+    })
+    assert run_cli("run", cfg, "-q").returncode == 0
+    p = run_cli("verify", cfg, "--against", tmp_path / "out")
+    assert p.returncode == 0, p.stdout + p.stderr
+    # alter one image: darken a band across the middle (uneven light on part of the grid)
+    first = sorted(imgs.glob("*.png"))[0]
+    im = cv2.imread(str(first), cv2.IMREAD_UNCHANGED)
+    im[200:260, :] = (im[200:260, :] * 0.7).astype(im.dtype)
+    cv2.imwrite(str(first), im)
+    p = run_cli("verify", cfg, "--against", tmp_path / "out")
+    assert p.returncode == 1, p.stdout + p.stderr
+    assert "DRIFT" in p.stdout and "differences beyond tolerance" in p.stderr
+    assert "f_mm" in p.stderr or "u0" in p.stderr or "observations" in p.stderr

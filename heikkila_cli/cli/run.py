@@ -40,9 +40,10 @@ Examples:
 )
 @click.argument("config", required=False, metavar="[CONFIG.yaml]")
 @click.option("--force", is_flag=True, help="Recompute every step even if its inputs are unchanged.")
+@click.option("--output-dir", "output_dir", default=None, metavar="DIR", help="Write here instead of the config's output_dir.")
 @jobs_option
 @quiet_option
-def command(config, force, jobs, quiet):
+def command(config, force, output_dir, jobs, quiet):
     """Run detect (or import-points) → calibrate → correct-bias → fit-inverse for every
     camera of a pipeline config, writing all artefacts, summary.json and a summary table.
 
@@ -61,7 +62,7 @@ def command(config, force, jobs, quiet):
         config = DEFAULT_CONFIG
         if not os.path.isfile(config):
             raise InputError("no config given and configs/demo.yaml not found here (run from the repository root)")
-    cfg = load_pipeline_config(config)
+    cfg = load_pipeline_config(config, output_dir)
     n_workers = min(default_jobs(jobs), len(cfg.cameras))
     results = []
     if n_workers <= 1:
