@@ -113,7 +113,12 @@ def _batched_model(X, view_of, params, poses, sensor, free_idx, want_jac=True):
     # ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian of SO(3)
     Jl = left_jacobians(W)[view_of]  # (n, 3, 3)
     rx = xc - ts[view_of]
-    dxc = np.stack([np.cross(Jl[:, :, i], rx) for i in range(3)], axis=2)  # (n, 3, 3): column i
+    dxc = np.empty((n, 3, 3))  # column i: (J_l·e_i) × (R·X)
+    for i in range(3):
+        a = Jl[:, :, i]
+        dxc[:, 0, i] = a[:, 1] * rx[:, 2] - a[:, 2] * rx[:, 1]
+        dxc[:, 1, i] = a[:, 2] * rx[:, 0] - a[:, 0] * rx[:, 2]
+        dxc[:, 2, i] = a[:, 0] * rx[:, 1] - a[:, 1] * rx[:, 0]
     j_e = np.empty((n, 2, 6))
     j_e[:, :, :3] = j_cam @ dxc
     j_e[:, :, 3:] = j_cam
@@ -204,7 +209,7 @@ def refine(
     fixed: set[str] | frozenset[str] = frozenset(),
     offset_fn: OffsetFn | None = None,
     max_iter: int = 200,
-    ftol: float = 1e-15,
+    ftol: float = 1e-13,
     xtol: float = 1e-12,
 ) -> LMResult:
     """Levenberg–Marquardt on eq 10 over the free intrinsics and every view's pose.
@@ -273,6 +278,8 @@ def refine(
                 if cost_new <= cost:
                     improved = True
                     break
+                if cost_new - cost <= 1e-13 * cost:
+                    break  # the cost changes only by rounding: this is the minimum
             lam *= 10.0
         if not improved:
             converged = True
