@@ -387,3 +387,18 @@ def test_cli_reads_tiff_16_bit_bmp_colour_and_jpeg(tmp_path, views):
         assert np.array_equal(v.ids, ref.ids) and np.abs(v.image - ref.image).max() < 5e-3
     e = obs.views[3].image - truth[obs.views[3].ids]
     assert np.sqrt(np.mean(np.sum(e * e, axis=1))) < 0.05  # JPEG: lossy, still close
+
+
+def test_sample_views_lose_no_dot(tmp_path):
+    """The bundled sample has no clutter: every dot of every view must be measured (a blob
+    of merged dots at a coarse pyramid level once vetoed six of them as 'clutter')."""
+    import json
+
+    planar = os.path.join(REPO, "sample_data", "planar")
+    out = tmp_path / "o.json"
+    p = run_cli("detect", "--target", TARGET_YAML, "--camera", CAMERA_YAML, planar, "-o", out, "-q")
+    assert p.returncode == 0, p.stderr
+    views = json.loads(out.read_text())["views"]
+    assert len(views) == 12
+    for v in views:
+        assert len(v["points"]) == 88, (v["name"], v.get("info", {}).get("dropped"))

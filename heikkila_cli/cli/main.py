@@ -58,8 +58,12 @@ def _module_exists(mod: str) -> bool:
     context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100},
     epilog="""\b
 Examples:
-  heikkila import-points --camera configs/cameras/sony.yaml sample_data/cube/*.txt -o obs.json
-  heikkila calibrate obs.json -o camera.json
+  heikkila run                                  # the whole pipeline on the sample data
+  heikkila detect --target configs/targets/circles_11x8.yaml \
+      --camera configs/cameras/sony.yaml sample_data/planar -o obs.json
+  heikkila calibrate obs.json -o camera_lm.json
+  heikkila correct-bias obs.json camera_lm.json -o camera.json
+  heikkila fit-inverse camera.json -o inverse.json
   heikkila COMMAND --help
 """,
 )

@@ -52,6 +52,25 @@ class Detection:
     n_candidates: int = 0
 
 
+def _clutter(cand: Candidates, idx: np.ndarray) -> np.ndarray:
+    """Candidates that are not grid dots, less segmentation artefacts: a blob whose ellipse
+    holds the centres of two or more grid dots is several dots merged at a coarse pyramid
+    level, not an object in front of the target, and must not veto those dots."""
+    others = np.setdiff1d(np.arange(cand.n), idx)
+    keep = []
+    dots = cand.centre[idx]
+    for o in others:
+        d = dots - cand.centre[o]
+        try:
+            m2 = np.einsum("ni,ij,nj->n", d, np.linalg.inv(cand.cov[o]), d)
+        except np.linalg.LinAlgError:
+            keep.append(o)
+            continue
+        if np.count_nonzero(m2 <= 4.0) < 2:  # the ellipse of second moments Σ is xᵀΣ⁻¹x = 4
+            keep.append(o)
+    return np.asarray(keep, dtype=int)
+
+
 def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0.5) -> Detection:
     """Find ``target`` in ``image`` and measure its dots.
 
@@ -68,7 +87,7 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     if match.index is None:
         return Detection(False, match.reason, candidates=cand, n_candidates=cand.n)
     idx = match.index
-    others = np.setdiff1d(np.arange(cand.n), idx)
+    others = _clutter(cand, idx)
     meas: DotMeasurement = measure_dots(grey, target.polarity, cand.centre[idx], cand.cov[idx],
                                         cand.centre[others], cand.cov[others], noise=max(cand.noise, 0.1))
     ok = meas.ok
