@@ -48,6 +48,11 @@ Ground truth per dot
   image conic under the pinhole model (§2.3's ellipse centre), without and with distortion
   applied to it (the paper's approximation of the distorted image's centre);
 * ``in_frame``: the whole dot image plus a 3σ blur margin lies inside the image.
+* ``visible`` (one-sided 3-D targets only): the camera is on the dot's printed side,
+  n·(camera − C) > 0 with n its outward normal. Dots seen from behind are not drawn (back
+  faces are culled); occlusion of one face by another is not modelled, so a target's faces
+  must not hide each other (true for the outside of a convex object and for an inside
+  corner seen from within).
 
 Pixel coordinates have their origin at the centre of the top-left pixel (as OpenCV).
 """
@@ -76,6 +81,9 @@ __all__ = [
     "shade",
     "ellipse_centres",
     "generate_poses",
+    "generate_poses_3d",
+    "face_normals",
+    "visible_dots",
     "illumination_gain",
 ]
 
@@ -89,12 +97,18 @@ class RenderError(ValueError):
 
 @dataclass(frozen=True)
 class Dots:
-    """Dots of a target: ``centres`` (N, 3) mm, ``normals`` (N, 3) unit, ``radii`` (N,) mm."""
+    """Dots of a target: ``centres`` (N, 3) mm, ``normals`` (N, 3) unit, ``radii`` (N,) mm.
+
+    ``one_sided``: the normals point out of the printed side, and a dot seen from behind is
+    not drawn (3-D targets). Otherwise (circle grids, whose normal is OpenCV's z axis into
+    the board) every dot is drawn whichever side the camera is on.
+    """
 
     centres: np.ndarray
     normals: np.ndarray
     radii: np.ndarray
     ids: np.ndarray
+    one_sided: bool = False
 
     def __post_init__(self):
         c = np.asarray(self.centres, float).reshape(-1, 3)
@@ -119,7 +133,18 @@ def dots_from_target(target) -> Dots:
     if isinstance(target, Dots):
         return target
     ids = target.ids() if hasattr(target, "ids") else None
-    return Dots(target.object_points(), target.normals(), target.dot_radius_mm, ids)
+    return Dots(target.object_points(), target.normals(), target.dot_radius_mm, ids,
+                bool(getattr(target, "one_sided", False)))
+
+
+def visible_dots(dots: Dots, R, t, min_cos: float = 0.0) -> np.ndarray:
+    """(N,) bool: the camera (at −Rᵀ·t in target coordinates) sees the dot's printed side,
+    n·(camera − C) > min_cos·|camera − C|. All True for a two-sided target."""
+    if not dots.one_sided:
+        return np.ones(len(dots), dtype=bool)
+    cam = -np.asarray(R, float).T @ np.asarray(t, float)
+    ray = cam - dots.centres
+    return np.sum(dots.normals * ray, axis=1) > min_cos * np.linalg.norm(ray, axis=1)
 
 
 def plane_basis(normal: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -417,6 +442,7 @@ class DotTruth:
     supersample: np.ndarray | None = None  # (N,) sub-cells per pixel side used for each dot
     ellipse_centre_undistorted_px: np.ndarray | None = None  # (N, 2) conic centre, pinhole
     ellipse_centre_px: np.ndarray | None = None  # (N, 2) that point through eqs 4–6
+    visible: np.ndarray | None = None  # (N,) bool, one-sided targets: printed side toward the camera
 
 
 def _project_centres(dots: Dots, R, t, params, sensor):
@@ -484,7 +510,9 @@ def render_coverage(
     ∫ χ(x)·(G_σ ⊛ box)(x − p) dx, computed exactly for whole pixels and per sub-cell at the
     edges. Unlike a discrete blur of the pixel image, this attenuates the pixel-sampling
     error of the grey-level centroid as a real lens does (by about exp(−2π²σ²)).
-    Raises :class:`RenderError` for dots not wholly in front of the camera.
+    Dots of a one-sided target seen from behind (:func:`visible_dots`) are not drawn: their
+    area is 0, their centroids NaN and ``in_frame`` False.
+    Raises :class:`RenderError` for visible dots not wholly in front of the camera.
     """
     params = np.asarray(params, float)
     R = matrix_from_rvec(rvec)
@@ -501,7 +529,12 @@ def render_coverage(
     bboxes = np.zeros((n, 4))
     sub_used = np.zeros(n, dtype=int)
     in_frame = np.zeros(n, dtype=bool)
+    visible = visible_dots(dots, R, t)
     for i in range(n):
+        if not visible[i]:
+            cents[i] = pcents[i] = np.nan
+            bboxes[i] = np.nan
+            continue
         xc = rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, t, rim_samples)
         if np.any(xc[:, 2] <= 0):
             raise RenderError(f"dot {int(dots.ids[i])} is not wholly in front of the camera")
@@ -642,6 +675,7 @@ def render_coverage(
         supersample=sub_used,
         ellipse_centre_undistorted_px=ell_und,
         ellipse_centre_px=ell_dist,
+        visible=visible if dots.one_sided else None,
     )
     return cov, truth
 
@@ -786,6 +820,53 @@ def _rims_px(dots: Dots, R, t, params, sensor, n_samples=64):
     return np.concatenate(out), zmin
 
 
+def _place_in_frame(dots: Dots, R, centre, params, sensor: Sensor, fill_k: float, margin_px: float,
+                    rng: np.random.Generator, extent_mm: float):
+    """Translation t for the rotation R so that the target's projection spans ``fill_k`` of
+    the image (tighter axis) and sits at a random place inside the room left, every rim at
+    least ``margin_px`` inside the image; None when that is impossible. ``extent_mm``: the
+    target's size across the line of sight, for the first guess of the distance."""
+    W, H = sensor.width, sensor.height
+    f_px = params[IDX["f"]] * sensor.Du * params[IDX["s_u"]]
+    # distance so that the target spans `fill` of the tighter image side
+    Z = f_px * extent_mm / (fill_k * min(W, H))
+    t = np.array([0.0, 0.0, Z]) - R @ centre
+    ok = False
+    for _ in range(30):
+        rim, zmin = _rims_px(dots, R, t, params, sensor)
+        if zmin <= 0:
+            t[2] *= 1.5
+            continue
+        span = np.ptp(rim, axis=0)
+        ratio = max(span[0] / W, span[1] / H) / fill_k
+        if abs(ratio - 1.0) < 0.02:
+            ok = True
+            break
+        t[2] += (R @ centre + t)[2] * (ratio - 1.0)
+    if not ok:
+        return None
+    # centre the projection, then shift it at random inside the room left
+    rim, _ = _rims_px(dots, R, t, params, sensor)
+    mid = 0.5 * (rim.min(axis=0) + rim.max(axis=0))
+    room = np.array([W, H]) - 1.0 - np.ptp(rim, axis=0) - 2 * margin_px
+    if np.any(room < 0):
+        return None
+    target_mid = np.array([(W - 1) / 2.0, (H - 1) / 2.0]) + rng.uniform(-0.45, 0.45, 2) * room
+    for _ in range(20):
+        zc = (R @ centre + t)[2]
+        shift_px = target_mid - mid
+        t[0] += shift_px[0] * zc / f_px
+        t[1] += shift_px[1] * zc / (params[IDX["f"]] * sensor.Dv)
+        rim, _ = _rims_px(dots, R, t, params, sensor)
+        mid = 0.5 * (rim.min(axis=0) + rim.max(axis=0))
+        if np.max(np.abs(target_mid - mid)) < 0.5:
+            break
+    rim, zmin = _rims_px(dots, R, t, params, sensor, n_samples=256)
+    if zmin > 0 and rim.min() >= margin_px - 0.5 and np.all(rim.max(axis=0) <= np.array([W, H]) - 0.5 - margin_px):
+        return t
+    return None
+
+
 def generate_poses(
     sensor: Sensor,
     params,
@@ -804,11 +885,11 @@ def generate_poses(
     from ``roll_range_deg``; the target's projection spans about ``fill`` (one value, or one
     per view) of the image along
     its tighter axis and is shifted at random inside the room left. x_cam = R·X + t.
+    For 3-D targets (dots with different normals) see :func:`generate_poses_3d`.
     """
     dots = dots_from_target(target)
     params = np.asarray(params, float)
     rng = np.random.default_rng(seed)
-    W, H = sensor.width, sensor.height
     centre = dots.centres.mean(axis=0)
     normal = dots.normals.mean(axis=0)
     normal /= np.linalg.norm(normal)
@@ -819,7 +900,6 @@ def generate_poses(
         R0 = np.eye(3) if normal @ z > 0 else _axis_angle([1.0, 0.0, 0.0], np.pi)
     else:
         R0 = _axis_angle(axis, np.arccos(np.clip(normal @ z, -1.0, 1.0)))
-    f_px = params[IDX["f"]] * sensor.Du * params[IDX["s_u"]]
     extent_mm = np.ptp(dots.centres @ R0.T, axis=0)[:2].max() + 2 * dots.radii.max()
     lo, hi = tilt_range_deg
     phase = rng.uniform(0, 2 * np.pi)
@@ -834,43 +914,108 @@ def generate_poses(
             roll = np.radians(rng.uniform(*roll_range_deg))
             tilt_axis = np.array([np.cos(direction), np.sin(direction), 0.0])
             R = _axis_angle(tilt_axis, tilt) @ _axis_angle(z, roll) @ R0
-            # distance so that the target spans `fill` of the tighter image side
-            Z = f_px * extent_mm / (fill_k * min(W, H))
-            t = np.array([0.0, 0.0, Z]) - R @ centre
-            ok = False
-            for _ in range(30):
-                rim, zmin = _rims_px(dots, R, t, params, sensor)
-                if zmin <= 0:
-                    t[2] *= 1.5
-                    continue
-                span = np.ptp(rim, axis=0)
-                ratio = max(span[0] / W, span[1] / H) / fill_k
-                if abs(ratio - 1.0) < 0.02:
-                    ok = True
-                    break
-                t[2] += (R @ centre + t)[2] * (ratio - 1.0)
-            if not ok:
-                continue
-            # centre the projection, then shift it at random inside the room left
-            rim, _ = _rims_px(dots, R, t, params, sensor)
-            mid = 0.5 * (rim.min(axis=0) + rim.max(axis=0))
-            room = np.array([W, H]) - 1.0 - np.ptp(rim, axis=0) - 2 * margin_px
-            if np.any(room < 0):
-                continue
-            target_mid = np.array([(W - 1) / 2.0, (H - 1) / 2.0]) + rng.uniform(-0.45, 0.45, 2) * room
-            for _ in range(20):
-                zc = (R @ centre + t)[2]
-                shift_px = target_mid - mid
-                t[0] += shift_px[0] * zc / f_px
-                t[1] += shift_px[1] * zc / (params[IDX["f"]] * sensor.Dv)
-                rim, _ = _rims_px(dots, R, t, params, sensor)
-                mid = 0.5 * (rim.min(axis=0) + rim.max(axis=0))
-                if np.max(np.abs(target_mid - mid)) < 0.5:
-                    break
-            rim, zmin = _rims_px(dots, R, t, params, sensor, n_samples=256)
-            if zmin > 0 and rim.min() >= margin_px - 0.5 and np.all(rim.max(axis=0) <= np.array([W, H]) - 0.5 - margin_px):
+            t = _place_in_frame(dots, R, centre, params, sensor, fill_k, margin_px, rng, extent_mm)
+            if t is not None:
                 poses.append((rvec_from_matrix(R), t.copy()))
                 break
         else:
             raise RenderError(f"could not place view {k} inside the image (fill {fill_k}, tilt {np.degrees(tilt):.1f}°)")
+    return poses
+
+
+def face_normals(dots: Dots, tol_deg: float = 1.0) -> np.ndarray:
+    """(K, 3) the distinct unit normals of a target's dots (within ``tol_deg``), in the order
+    they first occur."""
+    out: list[np.ndarray] = []
+    c = np.cos(np.radians(tol_deg))
+    for n in dots.normals:
+        if not any(n @ m > c for m in out):
+            out.append(n)
+    return np.array(out)
+
+
+def generate_poses_3d(
+    sensor: Sensor,
+    params,
+    target,
+    n_views: int,
+    seed: int = 0,
+    tilt_range_deg: tuple[float, float] = (0.0, 10.0),
+    fill: float | list[float] = 0.8,
+    roll_range_deg: tuple[float, float] = (-30.0, 30.0),
+    margin_px: float = 8.0,
+    max_incidence_deg: float = 75.0,
+    up=None,
+    max_attempts: int = 200,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses (rvec, t) of a camera that sees every dot of a 3-D target from its printed side.
+
+    The base line of sight runs from the target's centre along the mean of its distinct
+    outward normals (:func:`face_normals`; for three faces of a cube, the cube's diagonal).
+    Each view tilts it by an angle stratified over ``tilt_range_deg`` in a direction spread
+    round the circle, rolls the camera about it by an angle from ``roll_range_deg`` (0: the
+    target's ``up`` axis, default its z axis or the axis most across the line of sight,
+    points up in the image), and sets distance and shift as :func:`generate_poses` does
+    (``fill``, ``margin_px``). A pose is kept only when every dot faces the camera with a
+    margin: the angle between its outward normal and its line of sight to the camera is
+    below ``max_incidence_deg``. x_cam = R·X + t.
+    """
+    dots = dots_from_target(target)
+    params = np.asarray(params, float)
+    rng = np.random.default_rng(seed)
+    centre = dots.centres.mean(axis=0)
+    normals = face_normals(dots)
+    base = normals.sum(axis=0)
+    if np.linalg.norm(base) < 1e-9:
+        raise RenderError("the target's faces point in opposite directions: no view sees them all")
+    base /= np.linalg.norm(base)
+    if up is None:
+        axes = np.eye(3)
+        up = axes[2] if abs(axes[2] @ base) < 0.9 else axes[np.argmin(np.abs(axes @ base))]
+    up = np.asarray(up, float)
+    # two directions across the base line of sight
+    e1 = up - base * (up @ base)
+    if np.linalg.norm(e1) < 1e-9:
+        raise RenderError("the up direction is along the line of sight")
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(base, e1)
+    min_cos = np.cos(np.radians(max_incidence_deg))
+    f_px = params[IDX["f"]] * sensor.Du * params[IDX["s_u"]]
+    lo, hi = tilt_range_deg
+    phase = rng.uniform(0, 2 * np.pi)
+    fills = np.broadcast_to(np.asarray(fill, float), (n_views,))
+    poses = []
+    for k in range(n_views):
+        fill_k = float(fills[k])
+        for _attempt in range(max_attempts):
+            tilt = np.radians(lo + (hi - lo) * (k + rng.uniform()) / n_views) if n_views > 1 else np.radians(
+                rng.uniform(lo, hi))
+            direction = phase + 2 * np.pi * (k * 0.618034 % 1.0) + rng.normal(0, 0.2)
+            roll = np.radians(rng.uniform(*roll_range_deg))
+            across = np.cos(direction) * e1 + np.sin(direction) * e2
+            view_dir = np.cos(tilt) * base + np.sin(tilt) * across  # from the target toward the camera
+            if np.min(normals @ view_dir) <= min_cos:
+                continue
+            # camera axes in target coordinates: z looks at the target, y points down the image
+            zc = -view_dir
+            yc = -(up - zc * (up @ zc))
+            if np.linalg.norm(yc) < 1e-9:
+                continue
+            yc /= np.linalg.norm(yc)
+            xc = np.cross(yc, zc)
+            R = _axis_angle([0.0, 0.0, 1.0], roll) @ np.stack([xc, yc, zc])
+            extent_mm = np.ptp(dots.centres @ R.T, axis=0)[:2].max() + 2 * dots.radii.max()
+            # cheap test first, from the first guess of the distance
+            z_guess = f_px * extent_mm / (fill_k * min(sensor.width, sensor.height))
+            if not np.all(visible_dots(dots, R, -R @ (centre + z_guess * view_dir), min_cos)):
+                continue
+            t = _place_in_frame(dots, R, centre, params, sensor, fill_k, margin_px, rng, extent_mm)
+            if t is None:
+                continue
+            if np.all(visible_dots(dots, R, t, min_cos)):
+                poses.append((rvec_from_matrix(R), t.copy()))
+                break
+        else:
+            raise RenderError(f"could not place view {k}: no pose found with every dot facing the camera "
+                              f"(incidence below {max_incidence_deg:g}°) and inside the image (fill {fill_k})")
     return poses

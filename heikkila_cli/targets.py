@@ -13,6 +13,33 @@ Object points follow OpenCV's calibration sample: point ``id = i·cols + j`` (ro
 lies at (j·s, i·s, 0) on a symmetric grid and at ((2j + i mod 2)·s, i·s, 0) on an asymmetric
 one; Z = 0 and the surface normal is (0, 0, 1) for every point. With these, ``id`` is the
 index of the point in the list ``cv2.findCirclesGrid`` returns.
+
+3-D targets (one view calibrates a camera; see :class:`PointTarget` and :class:`MultiGrid`)::
+
+    type: points-3d                # arbitrary control points
+    dot_radius_mm: 3.0
+    polarity: dark-on-light
+    points:
+      - {id: 0, xyz: [15.0, 0.0, 15.0], normal: [0, 1, 0]}
+      - ...
+
+    type: multi-grid               # planar circle grids, each placed by a rigid transform
+    dot_radius_mm: 4.0
+    polarity: dark-on-light
+    faces:
+      - name: top
+        grid: {type: symmetric-circle-grid, rows: 8, cols: 8, spacing_mm: 15.0}
+        rotation_deg: [180, 0, 0]  # ω, φ, κ of eq 1 (or rvec: [..], radians)
+        translation_mm: [12.5, 117.5, 130.0]
+
+A face's grid keeps its own OpenCV object frame (x along a row, y down the columns, z into
+the target: a camera sees the printed side from −z) and is placed by X = M·x + t, M the
+rotation of eq 1 (``heikkila_cli.model.rotation.matrix_from_euler``) or of the rotation
+vector. Face k's point j has id ``first_id_k + j``, the faces numbered in the order given.
+For both 3-D types ``normals()`` are the *outward* normals of the printed surface (toward a
+camera that sees the dot: for a face, −M·ẑ), and the targets are one-sided: a dot seen from
+behind is not visible (``one_sided``). A circle grid's normal is OpenCV's z axis (0, 0, 1),
+which points into the board; the sign of a normal does not matter to the camera model.
 """
 
 from __future__ import annotations
@@ -24,6 +51,7 @@ import numpy as np
 from heikkila_cli.errors import InputError
 
 GRID_TYPES = ("symmetric-circle-grid", "asymmetric-circle-grid")
+TYPES_3D = ("points-3d", "multi-grid")
 POLARITIES = ("dark-on-light", "light-on-dark")
 _KEYS = {"name", "type", "rows", "cols", "spacing_mm", "dot_radius_mm", "polarity", "description"}
 
@@ -78,33 +106,317 @@ class CircleGrid:
         }
 
 
-def target_from_dict(d: dict, path: str) -> CircleGrid:
+def target_from_dict(d: dict, path: str) -> "CircleGrid | PointTarget | MultiGrid":
+    """A target from its config mapping: a :class:`CircleGrid`, a :class:`PointTarget`
+    (``type: points-3d``) or a :class:`MultiGrid` (``type: multi-grid``). Raises
+    :class:`InputError` naming the key and ``path``."""
     if not isinstance(d, dict):
         raise InputError("a target definition must be a mapping", path)
-    unknown = sorted(set(d) - _KEYS)
+    ttype = d.get("type")
+    if ttype == "points-3d":
+        return _points_from_dict(d, path)
+    if ttype == "multi-grid":
+        return _multigrid_from_dict(d, path)
+    if ttype not in GRID_TYPES:
+        raise InputError(f"type: expected one of {', '.join(GRID_TYPES + TYPES_3D)}, got {ttype!r}", path)
+    return _grid_from_dict(d, path)
+
+
+def _grid_from_dict(d: dict, path: str, where: str = "", keys=None, need_radius: bool = True,
+                    radius: float | None = None, polarity: str | None = None) -> CircleGrid:
+    unknown = sorted(set(d) - (_KEYS if keys is None else keys))
     if unknown:
-        raise InputError(f"unknown key {unknown[0]!r} in target definition", path)
+        raise InputError(f"unknown key {where + str(unknown[0])!r} in target definition", path)
     ttype = d.get("type")
     if ttype not in GRID_TYPES:
-        raise InputError(f"type: expected one of {', '.join(GRID_TYPES)}, got {ttype!r}", path)
+        raise InputError(f"{where}type: expected one of {', '.join(GRID_TYPES)}, got {ttype!r}", path)
     vals = {}
     for key in ("rows", "cols"):
         v = d.get(key)
         if isinstance(v, bool) or not isinstance(v, int) or v < 2 or v > 1000:
-            raise InputError(f"{key}: expected a whole number from 2 to 1000, got {v!r}", path)
+            raise InputError(f"{where}{key}: expected a whole number from 2 to 1000, got {v!r}", path)
         vals[key] = v
-    for key in ("spacing_mm", "dot_radius_mm"):
+    for key in ("spacing_mm", "dot_radius_mm") if need_radius else ("spacing_mm",):
         v = d.get(key)
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or v <= 0 or v > 1e6:
-            raise InputError(f"{key}: expected a positive number, got {v!r}", path)
+            raise InputError(f"{where}{key}: expected a positive number, got {v!r}", path)
         vals[key] = float(v)
+    if not need_radius:
+        vals["dot_radius_mm"] = float(radius)
     pitch = vals["spacing_mm"] if ttype == "symmetric-circle-grid" else vals["spacing_mm"] * np.sqrt(2.0)
     if 2 * vals["dot_radius_mm"] >= pitch:
-        raise InputError(
-            f"dot_radius_mm: dots of radius {vals['dot_radius_mm']} mm overlap at this spacing", path
-        )
+        key = "dot_radius_mm" if need_radius else f"{where}spacing_mm"
+        raise InputError(f"{key}: dots of radius {vals['dot_radius_mm']} mm overlap at this spacing", path)
+    if polarity is None:
+        polarity = d.get("polarity", "dark-on-light")
+        if polarity not in POLARITIES:
+            raise InputError(f"polarity: expected one of {', '.join(POLARITIES)}, got {polarity!r}", path)
+    name = d.get("name", "")
+    return CircleGrid(ttype, vals["rows"], vals["cols"], vals["spacing_mm"], vals["dot_radius_mm"], polarity, str(name))
+
+
+# ---------------------------------------------------------------------------- 3-D targets
+
+
+@dataclass(frozen=True, eq=False)
+class PointTarget:
+    """Arbitrary 3-D control points (``type: points-3d``): ``points`` (N, 3) mm, outward unit
+    ``point_normals`` (N, 3), integer ``point_ids`` (N,), one dot radius."""
+
+    point_ids: np.ndarray
+    points: np.ndarray
+    point_normals: np.ndarray
+    dot_radius_mm: float
+    polarity: str = "dark-on-light"
+    name: str = ""
+    type: str = "points-3d"
+    one_sided: bool = True  # a dot seen from behind (normal away from the camera) is invisible
+
+    @property
+    def n_points(self) -> int:
+        return int(len(self.point_ids))
+
+    def object_points(self) -> np.ndarray:
+        return self.points.copy()
+
+    def normals(self) -> np.ndarray:
+        return self.point_normals.copy()
+
+    def ids(self) -> np.ndarray:
+        return self.point_ids.copy()
+
+    def as_dict(self) -> dict:
+        return {
+            "name": self.name,
+            "type": self.type,
+            "dot_radius_mm": self.dot_radius_mm,
+            "polarity": self.polarity,
+            "points": [{"id": int(i), "xyz": [float(x) for x in p], "normal": [float(x) for x in n]}
+                       for i, p, n in zip(self.point_ids, self.points, self.point_normals)],
+        }
+
+
+@dataclass(frozen=True, eq=False)
+class Face:
+    """One planar grid of a :class:`MultiGrid`: target X = R·x_grid + t; ids first_id + j."""
+
+    name: str
+    grid: CircleGrid
+    R: np.ndarray
+    t: np.ndarray
+    first_id: int
+    placement: dict  # the rotation and translation as given (for as_dict)
+
+    def object_points(self) -> np.ndarray:
+        return self.grid.object_points() @ self.R.T + self.t
+
+    def outward_normal(self) -> np.ndarray:
+        """Unit normal of the printed side: −R·ẑ (a grid is seen from its −z side)."""
+        return -self.R[:, 2] + 0.0  # + 0.0: no negative zeros
+
+    def ids(self) -> np.ndarray:
+        return self.first_id + np.arange(self.grid.n_points)
+
+
+@dataclass(frozen=True, eq=False)
+class MultiGrid:
+    """Planar circle grids placed by a rigid transform each (``type: multi-grid``), e.g. the
+    faces of a cube; ids run face by face (face k's point j → first_id_k + j)."""
+
+    faces: tuple
+    dot_radius_mm: float
+    polarity: str = "dark-on-light"
+    name: str = ""
+    type: str = "multi-grid"
+    one_sided: bool = True
+
+    @property
+    def n_points(self) -> int:
+        return int(sum(f.grid.n_points for f in self.faces))
+
+    def object_points(self) -> np.ndarray:
+        return np.concatenate([f.object_points() for f in self.faces])
+
+    def normals(self) -> np.ndarray:
+        return np.concatenate([np.tile(f.outward_normal(), (f.grid.n_points, 1)) for f in self.faces])
+
+    def ids(self) -> np.ndarray:
+        return np.arange(self.n_points)
+
+    def face_of(self) -> np.ndarray:
+        """(N,) index of the face of every point (id order)."""
+        return np.concatenate([np.full(f.grid.n_points, k) for k, f in enumerate(self.faces)])
+
+    def as_dict(self) -> dict:
+        faces = []
+        for f in self.faces:
+            g = f.grid
+            faces.append({"name": f.name,
+                          "grid": {"type": g.type, "rows": g.rows, "cols": g.cols, "spacing_mm": g.spacing_mm},
+                          **f.placement})
+        return {"name": self.name, "type": self.type, "dot_radius_mm": self.dot_radius_mm,
+                "polarity": self.polarity, "faces": faces}
+
+
+_POINTS_KEYS = {"name", "type", "dot_radius_mm", "polarity", "description", "points"}
+_MULTI_KEYS = {"name", "type", "dot_radius_mm", "polarity", "description", "faces"}
+_FACE_KEYS = {"name", "grid", "rotation_deg", "rvec", "translation_mm"}
+_FACE_GRID_KEYS = {"type", "rows", "cols", "spacing_mm"}
+MAX_POINTS = 100_000
+
+
+def _check_keys(d: dict, allowed: set, where: str, path: str) -> None:
+    unknown = sorted(set(d) - allowed, key=str)
+    if unknown:
+        raise InputError(f"unknown key {where + str(unknown[0])!r} in target definition", path)
+
+
+def _number(v, key: str, path: str, positive: bool = False) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) or abs(v) > 1e9:
+        raise InputError(f"{key}: expected a {'positive ' if positive else ''}number, got {v!r}", path)
+    if positive and v <= 0:
+        raise InputError(f"{key}: expected a positive number, got {v!r}", path)
+    return float(v)
+
+
+def _vector3(v, key: str, path: str) -> np.ndarray:
+    if not isinstance(v, (list, tuple)) or len(v) != 3:
+        raise InputError(f"{key}: expected 3 numbers, got {v!r}", path)
+    return np.array([_number(x, f"{key}[{i}]", path) for i, x in enumerate(v)])
+
+
+def _common(d: dict, path: str) -> tuple[float, str, str]:
+    radius = _number(d.get("dot_radius_mm"), "dot_radius_mm", path, positive=True)
     polarity = d.get("polarity", "dark-on-light")
     if polarity not in POLARITIES:
         raise InputError(f"polarity: expected one of {', '.join(POLARITIES)}, got {polarity!r}", path)
-    name = d.get("name", "")
-    return CircleGrid(ttype, vals["rows"], vals["cols"], vals["spacing_mm"], vals["dot_radius_mm"], polarity, str(name))
+    return radius, polarity, str(d.get("name", ""))
+
+
+def _check_3d(points: np.ndarray, radius: float, ids: np.ndarray, path: str, key: str, label) -> None:
+    """Non-coplanar, and no two dots closer than a dot's diameter (they would overlap)."""
+    from scipy.spatial import cKDTree
+
+    if len(points) < 6:
+        raise InputError(f"{key}: a 3-D target needs at least 6 points, got {len(points)}", path)
+    centred = points - points.mean(axis=0)
+    s = np.linalg.svd(centred, compute_uv=False)
+    if s[0] <= 0 or s[2] / s[0] < 1e-6:
+        raise InputError(f"{key}: the points are coplanar; a single plane of dots is a circle grid "
+                         f"(symmetric-circle-grid or asymmetric-circle-grid)", path)
+    pairs = cKDTree(points).query_pairs(2.0 * radius, output_type="ndarray")
+    if len(pairs):
+        a, b = sorted(pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))][0])
+        dist = float(np.linalg.norm(points[a] - points[b]))
+        raise InputError(f"{key}: dots {label(a)} and {label(b)} are {dist:.3g} mm apart and overlap "
+                         f"(dot_radius_mm {radius:g})", path)
+
+
+def _points_from_dict(d: dict, path: str) -> PointTarget:
+    _check_keys(d, _POINTS_KEYS, "", path)
+    radius, polarity, name = _common(d, path)
+    raw = d.get("points")
+    if not isinstance(raw, list) or not raw:
+        raise InputError("points: expected a non-empty list of {id, xyz, normal}", path)
+    if len(raw) > MAX_POINTS:
+        raise InputError(f"points: more than {MAX_POINTS} points", path)
+    ids, xyz, nrm = [], [], []
+    seen: set[int] = set()
+    for k, p in enumerate(raw):
+        where = f"points[{k}]"
+        if not isinstance(p, dict):
+            raise InputError(f"{where}: expected a mapping with id, xyz, normal", path)
+        _check_keys(p, {"id", "xyz", "normal"}, f"{where}.", path)
+        for key in ("id", "xyz", "normal"):
+            if key not in p:
+                raise InputError(f"{where}.{key}: missing", path)
+        pid = p["id"]
+        if isinstance(pid, bool) or not isinstance(pid, int) or pid < 0 or pid >= 2**31:
+            raise InputError(f"{where}.id: expected a whole number ≥ 0, got {pid!r}", path)
+        if pid in seen:
+            raise InputError(f"{where}.id: duplicate id {pid}", path)
+        seen.add(pid)
+        n = _vector3(p["normal"], f"{where}.normal", path)
+        norm = float(np.linalg.norm(n))
+        if norm < 1e-9:
+            raise InputError(f"{where}.normal: zero vector", path)
+        ids.append(pid)
+        xyz.append(_vector3(p["xyz"], f"{where}.xyz", path))
+        nrm.append(n / norm)
+    ids_a = np.array(ids, dtype=int)
+    pts = np.array(xyz)
+    _check_3d(pts, radius, ids_a, path, "points", lambda i: f"id {ids_a[i]}")
+    return PointTarget(ids_a, pts, np.array(nrm), radius, polarity, name)
+
+
+def _face_rotation(f: dict, where: str, path: str) -> tuple[np.ndarray, dict]:
+    from heikkila_cli.model.rotation import matrix_from_euler, matrix_from_rvec
+
+    has_e, has_r = f.get("rotation_deg") is not None, f.get("rvec") is not None
+    if has_e == has_r:
+        raise InputError(f"{where}: give exactly one of rotation_deg [ω, φ, κ] and rvec", path)
+    if has_e:
+        ang = _vector3(f["rotation_deg"], f"{where}.rotation_deg", path)
+        return _snap(matrix_from_euler(*np.radians(ang))), {"rotation_deg": [float(a) for a in ang]}
+    rv = _vector3(f["rvec"], f"{where}.rvec", path)
+    return _snap(matrix_from_rvec(rv)), {"rvec": [float(a) for a in rv]}
+
+
+def _snap(R: np.ndarray) -> np.ndarray:
+    """Entries within 1e-12 of 0 or ±1 become exact, so that axis-aligned faces (multiples of
+    90°) get exact object coordinates instead of cos(90°) ≈ 6e-17 residues."""
+    R = np.where(np.abs(R) < 1e-12, 0.0, R)
+    return np.where(np.abs(np.abs(R) - 1.0) < 1e-12, np.sign(R), R)
+
+
+def _multigrid_from_dict(d: dict, path: str) -> MultiGrid:
+    _check_keys(d, _MULTI_KEYS, "", path)
+    radius, polarity, name = _common(d, path)
+    raw = d.get("faces")
+    if not isinstance(raw, list) or not raw:
+        raise InputError("faces: expected a non-empty list of {name, grid, rotation_deg | rvec, translation_mm}",
+                         path)
+    faces = []
+    names: set[str] = set()
+    first = 0
+    for k, f in enumerate(raw):
+        where = f"faces[{k}]"
+        if not isinstance(f, dict):
+            raise InputError(f"{where}: expected a mapping with name, grid, rotation_deg or rvec, translation_mm",
+                             path)
+        _check_keys(f, _FACE_KEYS, f"{where}.", path)
+        fname = f.get("name", f"face{k}")
+        if not isinstance(fname, str) or not fname:
+            raise InputError(f"{where}.name: expected a non-empty string, got {fname!r}", path)
+        if fname in names:
+            raise InputError(f"{where}.name: duplicate face name {fname!r}", path)
+        names.add(fname)
+        g = f.get("grid")
+        if not isinstance(g, dict):
+            raise InputError(f"{where}.grid: expected a mapping with type, rows, cols, spacing_mm", path)
+        grid = _grid_from_dict(g, path, where=f"{where}.grid.", keys=_FACE_GRID_KEYS, need_radius=False,
+                               radius=radius, polarity=polarity)
+        grid = CircleGrid(grid.type, grid.rows, grid.cols, grid.spacing_mm, radius, polarity, fname)
+        R, placement = _face_rotation(f, where, path)
+        if "translation_mm" not in f:
+            raise InputError(f"{where}.translation_mm: missing", path)
+        t = _vector3(f["translation_mm"], f"{where}.translation_mm", path)
+        placement["translation_mm"] = [float(x) for x in t]
+        faces.append(Face(fname, grid, R, t, first, placement))
+        first += grid.n_points
+    if first > MAX_POINTS:
+        raise InputError(f"faces: more than {MAX_POINTS} points", path)
+    target = MultiGrid(tuple(faces), radius, polarity, name)
+    face_of = target.face_of()
+
+    def label(i):
+        fc = faces[face_of[i]]
+        return f"{i} (face {fc.name!r})"
+
+    _check_3d(target.object_points(), radius, target.ids(), path, "faces", label)
+    return target
+
+
+def is_3d(target) -> bool:
+    """True for the 3-D target types (points-3d, multi-grid)."""
+    return getattr(target, "type", None) in TYPES_3D

@@ -123,8 +123,13 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Random seed for poses, illumination direction and noise.")
 @click.option("--tilt-min", type=click.FloatRange(0, 85), default=0.0, show_default=True,
               help="Smallest tilt of the target to the optical axis (degrees).")
-@click.option("--tilt-max", type=click.FloatRange(0, 85), default=60.0, show_default=True,
-              help="Largest tilt (degrees); tilts are spread evenly between min and max.")
+@click.option("--tilt-max", type=click.FloatRange(0, 85), default=None,
+              help="Largest tilt (degrees); tilts are spread evenly between min and max. "
+                   "Default 60 for a circle grid; 10 for a 3-D target, where the tilt is that of the "
+                   "line of sight from the mean of the faces' outward normals.")
+@click.option("--max-incidence", type=click.FloatRange(10, 89), default=75.0, show_default=True,
+              help="3-D targets: every dot must face the camera, the angle between its outward normal "
+                   "and its line of sight below this (degrees); poses that break it are redrawn.")
 @click.option("--roll-max", type=click.FloatRange(0, 180), default=30.0, show_default=True,
               help="Largest in-plane rotation (degrees, either way).")
 @click.option("--fill", default="0.7", show_default=True, metavar="F|MIN:MAX",
@@ -153,12 +158,14 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
 @jobs_option
 @quiet_option
 def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
-            views, seed, tilt_min, tilt_max, roll_max, fill, blur, blur_model, noise, illumination, background,
+            views, seed, tilt_min, tilt_max, max_incidence, roll_max, fill, blur, blur_model, noise, illumination, background,
             foreground, bit_depth, supersample, outdir, jobs, quiet):
-    """Render images of a circle-grid target with known ground truth.
+    """Render images of a circle-grid or 3-D target with known ground truth.
 
     Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
-    image) unless --poses gives them. Each pixel is the exact fraction of its area covered by
+    image) unless --poses gives them. For a 3-D target (points-3d, multi-grid) the generated
+    poses see every dot from its printed side (--max-incidence), and dots seen from behind
+    in given poses are not drawn (their truth says "visible": false). Each pixel is the exact fraction of its area covered by
     the dots' images through the full camera model (lens distortion included), seen through
     a Gaussian optical blur applied before pixel integration (--blur-model optical); then
     uneven illumination, noise and quantisation. For every view the tool writes
@@ -175,6 +182,8 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
           --k1 -2e-3 --blur 1.2 --noise 2 --illumination 0.4 --bit-depth 16 -o out/s16
       heikkila synth --camera cam.yaml --target configs/targets/circles_11x8.yaml --views 12 \\
           --tilt-max 60 --blur 0.5:1.5 --fill 0.3:0.9 --noise 2 -o out/varied
+      heikkila synth --camera configs/cameras/sony.yaml --target configs/targets/cube3_8x8.yaml \\
+          --intrinsics configs/synth/sony_table1.yaml --views 1 --fill 0.85 -o out/cube
     """
     import numpy as np
 
@@ -186,6 +195,9 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     blur_lo, blur_hi = _float_range(blur, "--blur", 0.0, 50.0)
     sensor = artefacts.load_camera_config(camera_path)
     target = targets.target_from_dict(artefacts.load_data(target_path), target_path)
+    spatial = targets.is_3d(target)
+    if tilt_max is None:
+        tilt_max = max(10.0 if spatial else 60.0, tilt_min)
     params = _intrinsics_vector(sensor, camera_path, intr_path,
                                 {"s_u": s_u, "f_mm": f_mm, "u0": u0, "v0": v0, "k1": k1, "k2": k2,
                                  "k3": k3, "p1": p1, "p2": p2})
@@ -212,10 +224,17 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     blurs = rng.permutation(np.linspace(blur_lo, blur_hi, n_views))
     if given_poses is None:
         try:
-            poses = synth.generate_poses(sensor, params, dots, views, seed=int(rng.integers(2**63)),
-                                         tilt_range_deg=(tilt_min, tilt_max), fill=list(fills),
-                                         roll_range_deg=(-roll_max, roll_max),
-                                         margin_px=max(8.0, 3 * blur_hi + 2))
+            if spatial:
+                poses = synth.generate_poses_3d(sensor, params, dots, views, seed=int(rng.integers(2**63)),
+                                                tilt_range_deg=(tilt_min, tilt_max), fill=list(fills),
+                                                roll_range_deg=(-roll_max, roll_max),
+                                                margin_px=max(8.0, 3 * blur_hi + 2),
+                                                max_incidence_deg=max_incidence)
+            else:
+                poses = synth.generate_poses(sensor, params, dots, views, seed=int(rng.integers(2**63)),
+                                             tilt_range_deg=(tilt_min, tilt_max), fill=list(fills),
+                                             roll_range_deg=(-roll_max, roll_max),
+                                             margin_px=max(8.0, 3 * blur_hi + 2))
         except synth.RenderError as exc:
             raise ComputationError(f"pose generation failed: {exc}") from None
     else:
@@ -257,6 +276,7 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
                             "noise_sigma_grey": noise,
                             "illumination": illumination, "bit_depth": int(bit_depth),
                             "supersample": supersample, "tilt_range_deg": [tilt_min, tilt_max],
+                            **({"max_incidence_deg": max_incidence} if spatial else {}),
                             "roll_max_deg": roll_max, "fill": [fill_lo, fill_hi],
                             "poses": "given" if given_poses is not None else "generated"}
     summary["views"] = summary_views
@@ -333,8 +353,13 @@ def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict
             "bbox_px": tr.bbox[i],
             "in_frame": bool(tr.in_frame[i]),
         })
-    diam = 2.0 * np.sqrt(tr.area_px / np.pi)
-    bias = np.linalg.norm(tr.centroid_px - tr.projected_centre_px, axis=1)
+        if tr.visible is not None:
+            pts[-1]["visible"] = bool(tr.visible[i])
+    seen = np.ones(len(dots), bool) if tr.visible is None else tr.visible
+    if not np.any(seen):
+        seen = np.ones(len(dots), bool)  # nothing visible: the figures below are over all dots (NaN)
+    diam = 2.0 * np.sqrt(tr.area_px[seen] / np.pi)
+    bias = np.linalg.norm(tr.centroid_px[seen] - tr.projected_centre_px[seen], axis=1)
     return {
         "name": name,
         "image": img_name,
@@ -348,7 +373,8 @@ def _view_truth(name, img_name, res, dots, sensor, params, target, opts) -> dict
             "dots_in_frame": int(tr.in_frame.sum()),
             "dot_diameter_px": [float(diam.min()), float(diam.max())],
             "max_centroid_minus_projection_px": float(bias.max()),
-            "max_coverage_minus_green_px": float(np.abs(tr.centroid_px - tr.centroid_green_px).max()),
+            "max_coverage_minus_green_px": float(np.abs(tr.centroid_px[seen] - tr.centroid_green_px[seen]).max()),
+            **({"dots_visible": int(tr.visible.sum())} if tr.visible is not None else {}),
         },
         "dots": pts,
     }
