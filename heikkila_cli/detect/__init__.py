@@ -10,6 +10,10 @@ Pure functions, no file I/O::
 Stages: :mod:`.image` (grey, 0…255 scale) → :mod:`.candidates` (segmentation, shape
 filters) → :mod:`.grid` (which dot is which target point, OpenCV's ordering) →
 :mod:`.centroid` (area centroid, ellipse, area, contrast, quality per dot).
+
+3-D targets (points-3d, multi-grid) are identified by :mod:`.spatial` instead of
+:mod:`.grid`: from seeds (``detect_target(image, target, seeds={id: (u, v)}, sensor=…)``),
+or for a multi-grid target without seeds, grid by grid.
 """
 
 from __future__ import annotations
@@ -22,7 +26,7 @@ from heikkila_cli.detect.candidates import Candidates, find_candidates
 from heikkila_cli.detect.centroid import DotMeasurement, measure_dots
 from heikkila_cli.detect.grid import identify
 from heikkila_cli.detect.image import to_grey
-from heikkila_cli.targets import CircleGrid
+from heikkila_cli.targets import CircleGrid, is_3d
 
 __all__ = ["Detection", "detect_target", "to_grey", "find_candidates", "identify", "measure_dots"]
 
@@ -48,16 +52,31 @@ class Detection:
     blur: np.ndarray = field(default_factory=lambda: np.zeros(0))
     dropped: list = field(default_factory=list)
     candidates: Candidates | None = None
-    index: np.ndarray | None = None  # candidate index per target id
+    index: np.ndarray | None = None  # candidate index per target id (3-D targets: per target point, −1 none)
     n_candidates: int = 0
+    dropped_at: np.ndarray | None = None  # (D, 2) rough positions of the dropped dots
+    info: dict = field(default_factory=dict)  # 3-D targets: how the identification went
 
 
-def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0.5) -> Detection:
+def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0.5, seeds: dict | None = None,
+                  sensor=None) -> Detection:
     """Find ``target`` in ``image`` and measure its dots.
 
     The view counts as found when the whole grid was identified and at least
     ``min_fraction`` of its dots could be measured.
+
+    For a 3-D target (:func:`heikkila_cli.targets.is_3d`), ``seeds`` ({id: (u, v)} pixels,
+    ≥ 6, not coplanar) start the identification; without them a multi-grid target is
+    identified grid by grid. ``sensor`` (:class:`~heikkila_cli.model.camera.Sensor`) is the
+    camera whose model verifies the identification (default: the image size with
+    D_u = D_v = 1 and no nominal focal length). The view counts as found when the
+    identification was verified and at least ``min_fraction`` of the identified dots (and
+    at least 6, not coplanar) could be measured.
     """
+    if is_3d(target):
+        return _detect_3d(image, target, min_fraction, seeds, sensor)
+    if seeds:
+        raise ValueError("seeds apply to 3-D targets (points-3d, multi-grid); a circle grid is identified without")
     grey = to_grey(image, keep_uint8=True)
     # coarse levels first (cheap); the full-resolution level only when they do not suffice
     cand = find_candidates(grey, target.polarity, first_level=1)
@@ -80,4 +99,53 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
         det.found = False
         det.reason = (f"only {int(ok.sum())} of {target.n_points} dots could be measured "
                       f"(first reason: {dropped[0][1]})")
+    return det
+
+
+def _detect_3d(image, target, min_fraction, seeds, sensor) -> Detection:
+    from heikkila_cli.detect.spatial import SpatialMatch, identify_multigrid, identify_seeded
+    from heikkila_cli.model.camera import Sensor
+    from heikkila_cli.model.dlt import point_set_shape
+
+    grey = to_grey(image, keep_uint8=True)
+    if sensor is None:
+        h, w = grey.shape[:2]
+        sensor = Sensor((w, h), (float(w), float(h)), None, "image")
+    # coarse levels first; the full-resolution level when the identification asks for it
+    for level in (1, 0):
+        cand = find_candidates(grey, target.polarity, first_level=level)
+        if seeds:
+            match = identify_seeded(cand.centre, target, seeds, sensor)
+        elif getattr(target, "type", None) == "multi-grid":
+            match = identify_multigrid(cand.centre, cand.radius, cand.cut, cand.cov, target, sensor)
+        else:
+            match = SpatialMatch(None, "a points-3d target needs seeds (≥ 6 dots named by id and position)")
+        if match.index is not None or not match.retry:
+            break
+    info = {"method": match.method}
+    if match.index is None:
+        return Detection(False, match.reason, candidates=cand, n_candidates=cand.n, info=info)
+    rows = np.flatnonzero(match.index >= 0)
+    idx = match.index[rows]
+    info.update(identified=int(len(rows)), predicted_in_frame=int(match.n_predicted),
+                model_rms_px=float(match.rms_px))
+    if match.seed_error:
+        info["seed_error_px"] = {int(k): float(v) for k, v in sorted(match.seed_error.items())}
+    others = np.setdiff1d(np.arange(cand.n), idx)
+    meas: DotMeasurement = measure_dots(grey, target.polarity, cand.centre[idx], cand.cov[idx],
+                                        cand.centre[others], cand.cov[others], noise=max(cand.noise, 0.1))
+    ok = meas.ok
+    ids = np.asarray(target.ids())[rows]
+    dropped = [(int(ids[k]), meas.reason[k]) for k in range(len(rows)) if not ok[k]]
+    det = Detection(True, None, ids[ok], meas.centre[ok], meas.ellipse[ok], meas.area[ok], meas.contrast[ok],
+                    meas.quality[ok], meas.blur[ok], dropped, cand, match.index, cand.n,
+                    dropped_at=cand.centre[idx[~ok]], info=info)
+    n_ok = int(ok.sum())
+    if n_ok < max(6, min_fraction * len(rows)):
+        det.found = False
+        first = f" (first reason: {dropped[0][1]})" if dropped else ""
+        det.reason = f"only {n_ok} of the {len(rows)} identified dots could be measured{first}"
+    elif point_set_shape(np.asarray(target.object_points())[rows[ok]]).rank < 3:
+        det.found = False
+        det.reason = "the measured dots are coplanar (one face only); a 3-D target needs dots off one plane"
     return det

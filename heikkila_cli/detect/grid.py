@@ -32,6 +32,7 @@ from heikkila_cli.targets import CircleGrid
 MAX_SEEDS = 25
 TOL = 0.3  # acceptance radius, fraction of the local spacing
 SIZE_RATIO = 1.7  # neighbouring dots differ in size by less than this
+SHAPE_TOL = 1.2  # 3-D targets: neighbouring dots' normalised second moments differ by less than this
 
 
 @dataclass
@@ -145,10 +146,14 @@ def _seeds(centre, radius, tree):
             yield int(p), v1, v2
 
 
-def _grow(seed, v1, v2, centre, radius, cut, tree) -> dict:
+def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float = SHAPE_TOL) -> dict:
     """Lattice coordinates → candidate index, grown breadth-first from the seed.
 
     Positions are handled as Python complex numbers (u + i·v): this loop is scalar work.
+    ``shape`` (M, 2, 2): optional normalised second moments (Σ/√det Σ) of the candidates; a
+    candidate is then taken only when its shape differs from its reference neighbour's by
+    less than ``shape_tol`` (Frobenius norm), which keeps a lattice on one face of a 3-D
+    target, where the dots of the next face are foreshortened in another direction.
     """
     z = [complex(x, y) for x, y in centre]
     rad = [float(r) for r in radius]
@@ -176,6 +181,8 @@ def _grow(seed, v1, v2, centre, radius, cut, tree) -> dict:
                 continue
             ratio = rad[c] / rad[ref]
             if not (1 / SIZE_RATIO < ratio < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio < SIZE_RATIO)):
+                continue
+            if shape is not None and np.linalg.norm(shape[c] - shape[ref]) > shape_tol:
                 continue
             d = abs(z[c] - pred)
             if d < best_d:
@@ -284,3 +291,74 @@ def _opencv_key(index, centre, target: CircleGrid):
     p = centre[index].reshape(target.rows, target.cols, 2)
     row_vec = (p[:, -1] - p[:, 0]).sum(axis=0)
     return (-np.sign(np.round(row_vec[0], 6)), -row_vec[1], -row_vec[0])
+
+
+# ---------------------------------------------------------------------------- 3-D targets
+
+
+def find_lattices(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, cov: np.ndarray,
+                  grids: list[CircleGrid], max_lattices: int = 8) -> list[tuple[dict, list]]:
+    """Disjoint lattices of dots that hold a whole grid of ``grids`` each, for the planar
+    faces of a 3-D target: a list of (lattice, fits) with lattice a dict (a, b) → candidate
+    index and fits[k] the :func:`placements` of grids[k] in it.
+
+    Each lattice is grown (as :func:`identify` does, with the shape test of :func:`_grow`)
+    from the candidates that the earlier ones left; only the dots that some placement uses
+    are taken out of the pool, so that dots of the next face that a lattice swallowed
+    across an edge stay available.
+    """
+    centre = np.asarray(centre, float)
+    shape = np.asarray(cov, float) / np.sqrt(np.maximum(np.linalg.det(cov), 1e-300))[:, None, None]
+    min_points = min(g.n_points for g in grids)
+    remaining = np.arange(len(centre))
+    out: list[tuple[dict, list]] = []
+    while len(out) < max_lattices and len(remaining) >= max(min_points, 9):
+        sub = centre[remaining]
+        tree = cKDTree(sub)
+        found = None
+        for tried, (seed, v1, v2) in enumerate(_seeds(sub, radius[remaining], tree)):
+            if tried >= MAX_SEEDS:
+                break
+            lat = _grow(seed, v1, v2, sub, radius[remaining], cut[remaining], tree, shape[remaining])
+            if len(lat) < min_points:
+                continue
+            lat = {k: int(remaining[v]) for k, v in lat.items()}
+            fits = [placements(lat, centre, g) for g in grids]
+            used = np.unique(np.concatenate([s for f in fits for s in f] or [np.zeros(0, int)]))
+            if len(used):
+                found = (lat, fits, used)
+                break
+        if found is None:
+            break
+        lat, fits, used = found
+        out.append(({k: v for k, v in lat.items() if v in set(used.tolist())}, fits))
+        remaining = np.setdiff1d(remaining, used)
+    return out
+
+
+def placements(lat: dict, centre: np.ndarray, target: CircleGrid) -> list[np.ndarray]:
+    """Every way the whole grid ``target`` fits into the lattice ``lat`` without mirroring:
+    a list of (N,) candidate index arrays (grid id order), distinct. A square grid seen in
+    a lattice of its own size has four (its rotations), a rectangular one two."""
+    keys = np.array(list(lat.keys()))
+    vals = np.array(list(lat.values()))
+    lo = keys.min(axis=0)
+    occ_shape = keys.max(axis=0) - lo + 1
+    occ = -np.ones(tuple(occ_shape), dtype=int)
+    occ[tuple((keys - lo).T)] = vals
+    g1 = np.column_stack([keys, np.ones(len(keys))])
+    coef, *_ = np.linalg.lstsq(g1, np.asarray(centre, float)[vals], rcond=None)
+    sign_img = np.sign(np.linalg.det(coef[:2].T))
+    t, basis = target_lattice(target)
+    sign_obj = np.sign(np.linalg.det(basis))
+    solutions: list[np.ndarray] = []
+    for A in _MATS_SMALL:
+        _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+    if not solutions:
+        for A in _MATS_LARGE:
+            _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+    uniq: list[np.ndarray] = []
+    for s in solutions:
+        if not any(np.array_equal(s, u) for u in uniq):
+            uniq.append(s)
+    return uniq

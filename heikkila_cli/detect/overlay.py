@@ -30,9 +30,11 @@ def draw_overlay(grey: np.ndarray, detection, target) -> np.ndarray:
             cv2.drawMarker(img, centre, (0, 220, 0), cv2.MARKER_CROSS, int(6 * scale), thick)
             cv2.putText(img, str(int(i)), (centre[0] + int(4 * scale), centre[1] - int(4 * scale)),
                         cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, (0, 0, 255), thick, cv2.LINE_AA)
-    if cand is not None and detection.dropped and getattr(detection, "index", None) is not None:
-        for i, _ in detection.dropped:
-            c = cand.centre[detection.index[i]]
+    dropped_at = getattr(detection, "dropped_at", None)
+    if dropped_at is None and cand is not None and detection.dropped and getattr(detection, "index", None) is not None:
+        dropped_at = [cand.centre[detection.index[i]] for i, _ in detection.dropped]
+    if dropped_at is not None:
+        for c in dropped_at:
             cv2.drawMarker(img, (int(round(c[0])), int(round(c[1]))), (0, 0, 255), cv2.MARKER_TILTED_CROSS,
                            int(10 * scale), thick)
     return img
