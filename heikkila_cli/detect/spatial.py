@@ -45,9 +45,9 @@ SNAP = 0.5  # a seed takes the nearest dot within this fraction of the local dot
 GROW_TOL = 0.3  # growth: nearest dot within this fraction of the local spacing
 MODEL_TOL = 0.25  # with the fitted camera model
 NEIGHBOUR = 1.6  # object-space neighbourhood, in target nearest-neighbour distances
-MIN_COVERAGE = 0.5  # verified: at least this fraction of the points predicted in frame have a dot
-MAX_RMS = 0.08  # verified: fit RMS below this fraction of the median dot spacing …
-MAX_RMS_PX = 1.5  # … or below this many pixels
+MIN_COVERAGE = 0.8  # verified: at least this fraction of the points predicted in frame have a dot
+MAX_RMS = 0.04  # verified: fit RMS (of the candidates' rough centres) below this fraction of the
+MAX_RMS_PX = 0.8  # median dot spacing, or below this many pixels
 MAX_HYPOTHESES = 20000  # unseeded: assignments of lattices to faces scored by the DLT
 REFINE_TOP = 6  # unseeded: best-scored assignments refined and verified
 MAX_ROUNDS = 200
@@ -401,14 +401,20 @@ def identify_seeded(centre: np.ndarray, target, seeds: dict, sensor: Sensor) -> 
     for sid in sorted(seeds):
         rest = {k: v for k, v in seeds.items() if k != sid}
         rsnap = {k: v for k, v in snapped.items() if k != sid}
-        r2, a2, *_ = _run_seeded(ctx, rest, rsnap)
+        r2, a2, _, _, rms2, _, _ = _run_seeded(ctx, rest, rsnap)
         if r2 is None:
             row = ctx.row_of[sid]
             c = a2.get(row)
             if c != snapped[sid]:
-                culprits.append((sid, None if c is None else ctx.C[c]))
+                culprits.append((sid, None if c is None else ctx.C[c], len(a2), rms2))
+    if len(culprits) > 1:
+        # several candidates: keep the one whose removal explains clearly more of the image
+        culprits.sort(key=lambda x: (-x[2], x[3]))
+        a, b = culprits[0], culprits[1]
+        if b[2] < 0.9 * a[2] or b[3] > 2.0 * a[3]:
+            culprits = [a]
     if len(culprits) == 1:
-        sid, where = culprits[0]
+        sid, where = culprits[0][:2]
         uv = seeds[sid]
         found = (f"the other seeds put dot {sid} at ({where[0]:.1f}, {where[1]:.1f}), "
                  f"{np.hypot(*(where - uv)):.1f} px away" if where is not None
@@ -416,7 +422,7 @@ def identify_seeded(centre: np.ndarray, target, seeds: dict, sensor: Sensor) -> 
         return SpatialMatch(None, f"wrong seed {sid}: given at ({uv[0]:.1f}, {uv[1]:.1f}), but {found}; "
                                   f"correct or drop it", method="seeds")
     if len(culprits) > 1:
-        ids = ", ".join(str(s) for s, _ in culprits)
+        ids = ", ".join(str(s[0]) for s in culprits)
         return SpatialMatch(None, f"the seeds disagree: leaving out any one of {ids} makes the others "
                                   f"consistent ({reason})", method="seeds")
     return SpatialMatch(None, f"the seeds do not lead to a consistent identification: {reason}", retry=True,
