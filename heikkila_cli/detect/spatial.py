@@ -246,10 +246,11 @@ def _fit(ctx: _Context, assign: dict, start=None):
     cands = np.array([assign[r] for r in rows], dtype=int)
     view = ViewData("view", ctx.ids[rows], ctx.X[rows], ctx.C[cands], ctx.normals[rows])
     try:
-        if start is not None:
-            res = refine([view], ctx.sensor, start[0], [start[1]], fixed={"k3"}, max_iter=50)
-        else:
-            res = calibrate([view], ctx.sensor, fixed={"k3"}, max_iter=50).result
+        with np.errstate(all="ignore"):  # a fit to a wrong assignment may overflow; it is rejected below
+            if start is not None:
+                res = refine([view], ctx.sensor, start[0], [start[1]], fixed={"k3"}, max_iter=50)
+            else:
+                res = calibrate([view], ctx.sensor, fixed={"k3"}, max_iter=50).result
     except (DegenerateError, ValueError, np.linalg.LinAlgError) as exc:
         raise _Fail(f"the camera model cannot be fitted to the assigned dots ({exc})") from None
     if not np.all(np.isfinite(res.params)):
