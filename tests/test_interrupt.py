@@ -56,7 +56,8 @@ def test_interrupted_run_keeps_artefacts(tmp_path):
         "import_points": {"dot_radius_mm": 3.0},
     }))
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], env=dict(os.environ, PYTHONPATH=REPO),
+                       capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     full = time.perf_counter() - t0
     _kill_at_random_moments(["run", cfg, "--force", "-q"], tmp_path, tmp_path / "out", n=6, seed=7, full_time=full)
@@ -75,7 +76,8 @@ def test_interrupted_detect_keeps_artefact(tmp_path):
     args = ["detect", "--target", os.path.join(REPO, "configs", "targets", "circles_11x8.yaml"), "--camera", CAMERA,
             *images, "-o", out, "-q", "--jobs", "2"]
     t0 = time.perf_counter()
-    p = subprocess.run([sys.executable, "-m", "heikkila_cli", *map(str, args)], env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", *map(str, args)], env=dict(os.environ, PYTHONPATH=REPO),
+                       capture_output=True, text=True, cwd=tmp_path)
     assert p.returncode == 0, p.stderr
     full = time.perf_counter() - t0
     _kill_at_random_moments(args, tmp_path, out.parent, n=6, seed=11, full_time=full)
