@@ -17,7 +17,7 @@ Config (paths are relative to the config file)::
         target: targets/circles_11x8.yaml
         images: ["../sample_data/planar/*.png"]   # or image_list: FILE, or point_tables: [...]
         truth: ../sample_data/planar/truth.json   # optional: compare with ground truth
-        detect: {}
+        detect: {seeds: seeds.yaml}           # optional: rough id → pixel seeds (3-D targets)
         calibrate: {fix: [], radial_terms: 2, reject_outliers: null}
         correct_bias: {model: centroid, mode: recursive, iterations: 1}
         fit_inverse: {grid: 40, margin: 0.1, refine: false}
@@ -43,7 +43,7 @@ from heikkila_cli.errors import InputError
 STEP_KEYS = ("detect", "import_points", "calibrate", "correct_bias", "fit_inverse", "undistort")
 STEP_OPTIONS: dict[str, dict[str, tuple]] = {
     # option: (types, validator description)
-    "detect": {"jobs": (int,)},
+    "detect": {"jobs": (int,), "seeds": (str,)},
     "import_points": {"origin": (int,), "dot_radius_mm": (int, float)},
     "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,)},
     "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,)},
@@ -231,6 +231,11 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             merged = dict(_check_step_options(path, f"defaults.{step}", step, defaults.get(step)))
             merged.update(_check_step_options(path, f"{pre}{step}", step, entry.get(step)))
             options[step] = merged
+        if options["detect"].get("seeds"):
+            seeds = _resolve(base, options["detect"]["seeds"])
+            if not os.path.isfile(seeds):
+                _fail(path, f"{pre}detect.seeds", f"no such file {seeds}")
+            options["detect"]["seeds"] = seeds
         jobs.append(CameraJob(name, cam, target, images, tables, truth, options, ""))
     out_root = _resolve(os.getcwd(), output_dir) if output_dir is not None else _resolve(base, out_dir)
     for j in jobs:
@@ -271,7 +276,11 @@ def plan(job: CameraJob) -> list[Step]:
         jobs = o["detect"].get("jobs")
         if jobs:
             args += ["--jobs", str(jobs)]
-        steps.append(Step("detect", args, [job.target, job.camera, *job.images], [obs], {}))
+        inputs = [job.target, job.camera, *job.images]
+        if o["detect"].get("seeds"):
+            args += ["--seeds", o["detect"]["seeds"]]
+            inputs.append(o["detect"]["seeds"])
+        steps.append(Step("detect", args, inputs, [obs], {}))
     else:
         args = ["import-points", "--camera", job.camera, *job.point_tables, "-o", obs, "-q"]
         ip = o["import_points"]

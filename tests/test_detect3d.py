@@ -371,3 +371,24 @@ def test_single_image_of_cube_calibrates_the_camera(cube_view):
     # the errors are consistent with the reported uncertainties (within 4 σ)
     for key in ("f_mm", "u0", "v0", "k1"):
         assert abs(intr[key] - TRUE[key]) < 4 * std[key] + 1e-12, (key, intr[key], std[key])
+
+
+def test_run_config_with_seeds_calibrates_from_one_cube_image(cube_view, tmp_path):
+    """The config workflow on a single image of the 3-D target, identified from a seeds file."""
+    d, truth = cube_view
+    (tmp_path / "seeds.yaml").write_text(yaml.safe_dump({"view_000.png": _seeds(truth)}))
+    cfg = tmp_path / "cube.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "output_dir": str(tmp_path / "out"), "camera": CAMERA, "target": CUBE3,
+        "images": [str(d / "views" / "view_000.png")], "truth": str(d / "views" / "truth.json"),
+        "detect": {"seeds": "seeds.yaml"}, "correct_bias": {"iterations": 2},
+    }))
+    p = run_cli("run", cfg, "-q")
+    assert p.returncode == 0, p.stderr
+    cam = json.loads((tmp_path / "out" / "summary.json").read_text())["cameras"][0]
+    assert abs(cam["errors"]["f_rel"]) < 1e-3
+    assert abs(cam["errors"]["u0_px"]) < 0.5 and abs(cam["errors"]["v0_px"]) < 0.5
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(cfg.read_text().replace("seeds.yaml", "missing.yaml"))
+    p = run_cli("run", bad)
+    assert p.returncode == 2 and "detect.seeds: no such file" in p.stderr
