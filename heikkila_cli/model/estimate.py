@@ -70,58 +70,66 @@ def _batched_model(X, view_of, params, poses, sensor, free_idx, want_jac=True):
 
     ``X`` (M, 3): all views' target points stacked; ``view_of`` (M,): each point's view.
     Returns pred (M, 2), J_i (M, 2, m) wrt the free intrinsics and J_e (M, 2, 6) wrt the
-    point's own pose (rvec, t), and the points' depths z (M,).
+    point's own pose (rvec, t), and the points' depths z (M,). Written component by
+    component: numpy's batched 3 × 3 products are several times slower for this.
     """
     W = np.stack([np.asarray(p[0], float) for p in poses])
-    Rs = matrices_from_rvecs(W)
     ts = np.stack([np.asarray(p[1], float) for p in poses])
-    R = Rs[view_of]
-    xc = (R @ X[:, :, None])[:, :, 0] + ts[view_of]
-    x, y, z = xc[:, 0], xc[:, 1], xc[:, 2]
+    Rv = matrices_from_rvecs(W).reshape(-1, 9)[view_of]  # (n, 9): each point's R, row-major
+    X0, X1, X2 = X[:, 0], X[:, 1], X[:, 2]
+    rx = [Rv[:, 3 * a] * X0 + Rv[:, 3 * a + 1] * X1 + Rv[:, 3 * a + 2] * X2 for a in range(3)]  # R·X
+    tv = ts[view_of]
+    x, y, z = rx[0] + tv[:, 0], rx[1] + tv[:, 1], rx[2] + tv[:, 2]
     s_u, f = params[IDX["s_u"]], params[IDX["f"]]
     Du, Dv = sensor.Du, sensor.Dv
-    ut, vt = f * x / z, f * y / z
+    iz = 1.0 / z
+    xz, yz = x * iz, y * iz
+    ut, vt = f * xz, f * yz
     ud, vd = distort(ut, vt, params)
     pred = np.stack([Du * s_u * ud + params[IDX["u0"]], Dv * vd + params[IDX["v0"]]], axis=1)
     if not want_jac:
         return pred, None, None, z
     n = len(X)
     r2 = ut * ut + vt * vt
-    scale = np.array([Du * s_u, Dv])
+    su, sv = Du * s_u, Dv
     jd = distort_jacobian(ut, vt, params)
+    d00, d01, d10, d11 = jd[:, 0, 0], jd[:, 0, 1], jd[:, 1, 0], jd[:, 1, 1]
     full = np.zeros((n, 2, N_INTRINSICS))
     full[:, 0, IDX["s_u"]] = Du * ud
-    xz, yz = x / z, y / z
-    full[:, 0, IDX["f"]] = scale[0] * (jd[:, 0, 0] * xz + jd[:, 0, 1] * yz)
-    full[:, 1, IDX["f"]] = scale[1] * (jd[:, 1, 0] * xz + jd[:, 1, 1] * yz)
+    full[:, 0, IDX["f"]] = su * (d00 * xz + d01 * yz)
+    full[:, 1, IDX["f"]] = sv * (d10 * xz + d11 * yz)
     full[:, 0, IDX["u0"]] = 1.0
     full[:, 1, IDX["v0"]] = 1.0
-    for name, power in (("k1", r2), ("k2", r2 * r2), ("k3", r2 * r2 * r2)):
-        full[:, 0, IDX[name]] = Du * s_u * ut * power
-        full[:, 1, IDX[name]] = Dv * vt * power
-    full[:, 0, IDX["p1"]] = Du * s_u * 2.0 * ut * vt
-    full[:, 1, IDX["p1"]] = Dv * (r2 + 2.0 * vt * vt)
-    full[:, 0, IDX["p2"]] = Du * s_u * (r2 + 2.0 * ut * ut)
-    full[:, 1, IDX["p2"]] = Dv * 2.0 * ut * vt
+    power = r2
+    for name in ("k1", "k2", "k3"):
+        full[:, 0, IDX[name]] = su * ut * power
+        full[:, 1, IDX[name]] = sv * vt * power
+        power = power * r2
+    uv2 = 2.0 * ut * vt
+    full[:, 0, IDX["p1"]] = su * uv2
+    full[:, 1, IDX["p1"]] = sv * (r2 + 2.0 * vt * vt)
+    full[:, 0, IDX["p2"]] = su * (r2 + 2.0 * ut * ut)
+    full[:, 1, IDX["p2"]] = sv * uv2
     j_i = full[:, :, free_idx]
-    j_proj = np.zeros((n, 2, 3))
-    j_proj[:, 0, 0] = f / z
-    j_proj[:, 0, 2] = -ut / z
-    j_proj[:, 1, 1] = f / z
-    j_proj[:, 1, 2] = -vt / z
-    j_cam = scale[None, :, None] * (jd @ j_proj)
+    # d(u, v)/d(x, y, z) = diag(su, sv)·J_d·d(ũ, ṽ)/d(x, y, z)
+    fz = f * iz
+    cam = [
+        [su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz],
+        [sv * d10 * fz, sv * d11 * fz, -sv * (d10 * ut + d11 * vt) * iz],
+    ]
     # ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian of SO(3)
-    Jl = left_jacobians(W)[view_of]  # (n, 3, 3)
-    rx = xc - ts[view_of]
-    dxc = np.empty((n, 3, 3))  # column i: (J_l·e_i) × (R·X)
-    for i in range(3):
-        a = Jl[:, :, i]
-        dxc[:, 0, i] = a[:, 1] * rx[:, 2] - a[:, 2] * rx[:, 1]
-        dxc[:, 1, i] = a[:, 2] * rx[:, 0] - a[:, 0] * rx[:, 2]
-        dxc[:, 2, i] = a[:, 0] * rx[:, 1] - a[:, 1] * rx[:, 0]
+    Jl = left_jacobians(W).reshape(-1, 9)[view_of]  # row-major: column i of J_l is Jl[:, [i, 3+i, 6+i]]
     j_e = np.empty((n, 2, 6))
-    j_e[:, :, :3] = j_cam @ dxc
-    j_e[:, :, 3:] = j_cam
+    for i in range(3):
+        a0, a1, a2 = Jl[:, i], Jl[:, 3 + i], Jl[:, 6 + i]
+        c0 = a1 * rx[2] - a2 * rx[1]
+        c1 = a2 * rx[0] - a0 * rx[2]
+        c2 = a0 * rx[1] - a1 * rx[0]
+        for r in range(2):
+            j_e[:, r, i] = cam[r][0] * c0 + cam[r][1] * c1 + cam[r][2] * c2
+    for r in range(2):
+        for k in range(3):
+            j_e[:, r, 3 + k] = cam[r][k]
     return pred, j_i, j_e, z
 
 
