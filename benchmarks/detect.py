@@ -29,7 +29,7 @@ import cv2  # noqa: E402
 from heikkila_cli import synth  # noqa: E402
 from heikkila_cli.detect import detect_target  # noqa: E402
 from heikkila_cli.model.camera import Sensor  # noqa: E402
-from heikkila_cli.targets import CircleGrid  # noqa: E402
+from heikkila_cli.targets import CircleGrid, planar_symmetries  # noqa: E402
 
 SONY = Sensor((768, 576), (6.2031, 4.6515), 8.5, "sony")
 TABLE1 = np.array([1.0039, 8.3431, 367.6093, 305.8503, -3.186e-3, 4.755e-5, 0.0, -3.275e-5, -1.565e-5])
@@ -68,22 +68,6 @@ def accuracy_views():
     return views
 
 
-def symmetries(tg):
-    """Permutations σ of the ids under which the target's point set maps onto itself by a
-    rotation or reflection (OpenCV's order may be any of them, mirrors included)."""
-    P = tg.object_points()[:, :2]
-    Q = P - P.mean(axis=0)
-    perms = []
-    for M in ([[1, 0], [0, 1]], [[-1, 0], [0, -1]], [[1, 0], [0, -1]], [[-1, 0], [0, 1]],
-              [[0, 1], [1, 0]], [[0, -1], [-1, 0]], [[0, 1], [-1, 0]], [[0, -1], [1, 0]]):
-        R = Q @ np.array(M, float).T
-        d = np.hypot(R[:, None, 0] - Q[None, :, 0], R[:, None, 1] - Q[None, :, 1])
-        j = d.argmin(axis=1)
-        if np.all(d[np.arange(len(Q)), j] < 1e-6):
-            perms.append(j)
-    return perms
-
-
 def opencv_detectors():
     raised = cv2.SimpleBlobDetector_Params()
     raised.maxArea = 1e8
@@ -101,7 +85,7 @@ def run_opencv(img, tg, blob):
 
 def opencv_errors(c, truth, tg):
     best = None
-    for perm in symmetries(tg):
+    for perm in planar_symmetries(tg.object_points()):
         e = c - truth[perm]
         if best is None or np.abs(e).max() < np.abs(best).max():
             best = e

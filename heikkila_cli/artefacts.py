@@ -10,7 +10,6 @@ one-line description of what is wrong.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 import math
 import os

@@ -420,3 +420,25 @@ def _multigrid_from_dict(d: dict, path: str) -> MultiGrid:
 def is_3d(target) -> bool:
     """True for the 3-D target types (points-3d, multi-grid)."""
     return getattr(target, "type", None) in TYPES_3D
+
+
+def planar_symmetries(points: np.ndarray, mirrors: bool = True, tol: float = 1e-6) -> list[np.ndarray]:
+    """Permutations σ of a planar point set (N, 2+) under which it maps onto itself by a
+    rotation about its centroid by a multiple of 90° (and, with ``mirrors``, a reflection).
+
+    ``points[σ]`` is the image of the points under the symmetry; the identity comes first.
+    OpenCV's order for a grid may be any of them, mirrors included.
+    """
+    P = np.asarray(points, dtype=float)[:, :2]
+    Q = P - P.mean(axis=0)
+    maps = [[[1, 0], [0, 1]], [[-1, 0], [0, -1]], [[0, 1], [-1, 0]], [[0, -1], [1, 0]]]
+    if mirrors:
+        maps += [[[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]]]
+    perms = []
+    for M in maps:
+        R = Q @ np.array(M, float).T
+        d = np.hypot(R[:, None, 0] - Q[None, :, 0], R[:, None, 1] - Q[None, :, 1])
+        j = d.argmin(axis=1)
+        if np.all(d[np.arange(len(Q)), j] < tol * max(1.0, float(np.abs(Q).max()))):
+            perms.append(j)
+    return perms

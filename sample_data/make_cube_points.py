@@ -8,7 +8,6 @@ its real work to do. The truth is written beside the table.
 Run from the repository root: python sample_data/make_cube_points.py
 """
 
-import json
 import os
 
 import numpy as np

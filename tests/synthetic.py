@@ -93,3 +93,18 @@ def write_table(path, view: ViewData, normals=True):
             if normals and view.normal is not None:
                 row += list(view.normal[i])
             fh.write(" ".join(repr(float(x)) for x in row) + "\n")
+
+
+def parallel_views(params=TABLE1, sensor=SONY, n_views=5, noise=0.05, seed=0, distance=500.0):
+    """Views of the 11 × 8 grid all parallel to the image plane at one distance (rolled only):
+    a degenerate set in which f cannot be separated from the distance."""
+    grid = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0)
+    X = grid.object_points() - np.array([100.0, 70.0, 0.0])
+    rng = np.random.default_rng(seed)
+    views = []
+    for k in range(n_views):
+        rvec = rvec_from_matrix(matrix_from_euler(0.0, 0.0, rng.uniform(-1, 1)))
+        t = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), distance])
+        uv = project(X, rvec, t, params, sensor) + rng.normal(0, noise, (len(X), 2))
+        views.append(ViewData(f"v{k}", grid.ids(), X, uv, grid.normals()))
+    return views

@@ -7,7 +7,6 @@ created or modified.
 
 import json
 import os
-import shutil
 
 import pytest
 from cli_util import REPO, assert_clean_failure, run_cli, snapshot

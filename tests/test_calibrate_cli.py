@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 from cli_util import REPO, assert_clean_failure, run_cli, snapshot
-from synthetic import SONY, TABLE1, cube_view, planar_views, write_table
+from synthetic import TABLE1, cube_view, planar_views, write_table
 
 CAMERA = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 
@@ -180,20 +180,9 @@ def test_help_and_version():
 def test_parallel_views_warn_and_name_what_to_fix(tmp_path):
     """All views parallel to the image plane: the calibration runs, but says that f cannot be
     separated from the distance and how to fix it."""
-    from heikkila_cli.model.camera import project
-    from heikkila_cli.model.estimate import ViewData
-    from heikkila_cli.model.rotation import matrix_from_euler, rvec_from_matrix
-    from heikkila_cli.targets import CircleGrid
+    from synthetic import parallel_views
 
-    g = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0)
-    X = g.object_points() - [100.0, 70.0, 0.0]
-    rng = np.random.default_rng(0)
-    views = []
-    for k in range(4):
-        rvec = rvec_from_matrix(matrix_from_euler(0.0, 0.0, rng.uniform(-1, 1)))
-        t = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), 500.0])
-        uv = project(X, rvec, t, TABLE1, SONY) + rng.normal(0, 0.05, (len(X), 2))
-        views.append(ViewData(f"v{k}", g.ids(), X, uv, g.normals()))
+    views = parallel_views(n_views=4)
     obs = _obs_from_views(tmp_path, views)
     out = tmp_path / "cam.json"
     p = run_cli("calibrate", obs, "-o", out)

@@ -124,3 +124,14 @@ def test_projection_against_opencv():
     dist = np.array([k1 * f**2, k2 * f**4, p1 * f, p2 * f, k3 * f**6])
     cv_uv, _ = cv2.projectPoints(X.reshape(-1, 1, 3), w, t, K, dist)
     assert np.allclose(cv_uv.reshape(-1, 2), project(X, w, t, params, SENSOR), atol=1e-8)
+
+
+def test_planar_symmetries_of_grids():
+    from heikkila_cli.targets import CircleGrid, planar_symmetries
+
+    rect = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0).object_points()
+    square = CircleGrid("symmetric-circle-grid", 5, 5, 20.0, 5.0).object_points()
+    assert len(planar_symmetries(rect)) == 4 and len(planar_symmetries(rect, mirrors=False)) == 2
+    assert len(planar_symmetries(square)) == 8 and len(planar_symmetries(square, mirrors=False)) == 4
+    half_turn = planar_symmetries(rect, mirrors=False)[1]
+    assert np.allclose(rect[half_turn][:, :2] - rect[:, :2].mean(0), -(rect[:, :2] - rect[:, :2].mean(0)))

@@ -20,7 +20,7 @@ from cli_util import REPO, assert_clean_failure, run_cli, snapshot
 from heikkila_cli import synth
 from heikkila_cli.detect import detect_target
 from heikkila_cli.model.camera import Sensor
-from heikkila_cli.targets import CircleGrid
+from heikkila_cli.targets import CircleGrid, planar_symmetries
 
 SONY = Sensor((768, 576), (6.2031, 4.6515), 8.5, "sony")
 TABLE1 = np.array([1.0039, 8.3431, 367.6093, 305.8503, -3.186e-3, 4.755e-5, 0.0, -3.275e-5, -1.565e-5])
@@ -324,22 +324,6 @@ _REAL_SETS = {
 }
 
 
-def _symmetries(tg: CircleGrid):
-    """Permutations σ of the ids under which the target's point set maps onto itself by a
-    rotation or reflection (OpenCV's order may be any of them, mirrors included)."""
-    P = tg.object_points()[:, :2]
-    Q = P - P.mean(axis=0)
-    perms = []
-    for M in ([[1, 0], [0, 1]], [[-1, 0], [0, -1]], [[1, 0], [0, -1]], [[-1, 0], [0, 1]],
-              [[0, 1], [1, 0]], [[0, -1], [-1, 0]], [[0, 1], [-1, 0]], [[0, -1], [1, 0]]):
-        R = Q @ np.array(M, float).T
-        d = np.hypot(R[:, None, 0] - Q[None, :, 0], R[:, None, 1] - Q[None, :, 1])
-        j = d.argmin(axis=1)
-        if np.all(d[np.arange(len(Q)), j] < 1e-6):
-            perms.append(j)
-    return perms
-
-
 def test_real_images_all_found_and_consistent_with_opencv():
     if not REAL.is_dir():
         pytest.skip(f"{REAL} is absent")
@@ -359,7 +343,7 @@ def test_real_images_all_found_and_consistent_with_opencv():
             # ours, mapped through one of the target's symmetries, lies on OpenCV's points
             full = np.full((tg.n_points, 2), np.nan)
             full[det.ids] = det.centre
-            best = min(np.nanmax(np.hypot(*(full[perm] - cc).T)) for perm in _symmetries(tg))
+            best = min(np.nanmax(np.hypot(*(full[perm] - cc).T)) for perm in planar_symmetries(tg.object_points()))
             assert best < 1.0, (f.name, best)
             # and where OpenCV's order is not mirrored, it is ours exactly
             J = np.linalg.lstsq(np.column_stack([tg.object_points()[:, :2], np.ones(tg.n_points)]), cc, rcond=None)[0]

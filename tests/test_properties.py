@@ -5,7 +5,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from synthetic import SONY, TABLE1, planar_views
 
-from heikkila_cli.model.camera import PARAM_NAMES, Sensor, project, projection_jacobian
+from heikkila_cli.model.camera import PARAM_NAMES, project, projection_jacobian
 from heikkila_cli.model.estimate import ViewData, calibrate
 from heikkila_cli.model.rotation import matrix_from_rvec, rvec_from_matrix
 

@@ -41,19 +41,9 @@ def test_blunders_are_rejected_and_clean_result_recovered():
 def test_parallel_views_report_undetermined_parameters():
     """All views parallel to the image plane, at one distance: focal length and distance are
     inseparable. The estimate must say so (high correlation / condition), not hide it."""
-    from heikkila_cli.model.camera import project
-    from heikkila_cli.model.rotation import rvec_from_matrix, matrix_from_euler
-    from heikkila_cli.targets import CircleGrid
+    from synthetic import parallel_views
 
-    g = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0)
-    X = g.object_points() - [100.0, 70.0, 0.0]
-    rng = np.random.default_rng(0)
-    views = []
-    for k in range(5):
-        rvec = rvec_from_matrix(matrix_from_euler(0.0, 0.0, rng.uniform(-1, 1)))
-        t = np.array([rng.uniform(-20, 20), rng.uniform(-20, 20), 500.0])
-        uv = project(X, rvec, t, TABLE1, SONY) + rng.normal(0, 0.05, (len(X), 2))
-        views.append(ViewData(f"v{k}", g.ids(), X, uv))
+    views = parallel_views(n_views=5)
     res = calibrate(views, SONY, fixed={"k3"}).result
     issues = undetermined(res)
     assert any(u["parameters"] == ["f"] and "parallel" in u["why"] for u in issues), issues

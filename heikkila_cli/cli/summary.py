@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
 
 _UNITS = {"s_u": "", "f_mm": "mm", "u0": "px", "v0": "px", "k1": "mm⁻²", "k2": "mm⁻⁴", "k3": "mm⁻⁶", "p1": "mm⁻¹", "p2": "mm⁻¹"}
 
