@@ -230,26 +230,31 @@ def _predict(q, lat, z):
     return sum(preds) / len(preds), ref
 
 
-def _place(lat: dict, centre, t, basis, target: CircleGrid):
-    """Candidate index per target id, or a reason string."""
+def _occupancy(lat: dict, centre):
+    """A grown lattice as arrays: its keys (K, 2) and candidate indices (K,), the smallest key,
+    an occupancy grid (candidate index or −1), and E, the image step per lattice unit
+    (columns = lattice axes) from an affine fit image ≈ E·g + e0."""
     keys = np.array(list(lat.keys()))
     vals = np.array(list(lat.values()))
     lo = keys.min(axis=0)
-    occ_shape = keys.max(axis=0) - lo + 1
-    occ = -np.ones(tuple(occ_shape), dtype=int)
+    occ = -np.ones(tuple(keys.max(axis=0) - lo + 1), dtype=int)
     occ[tuple((keys - lo).T)] = vals
-    # image orientation of the grown lattice: affine fit image ≈ E·g + e0
     g1 = np.column_stack([keys, np.ones(len(keys))])
-    coef, *_ = np.linalg.lstsq(g1, centre[vals], rcond=None)
-    E = coef[:2].T  # image step per lattice unit, columns = lattice axes
+    coef, *_ = np.linalg.lstsq(g1, np.asarray(centre, float)[vals], rcond=None)
+    return keys, vals, lo, occ, coef[:2].T
+
+
+def _place(lat: dict, centre, t, basis, target: CircleGrid):
+    """Candidate index per target id, or a reason string."""
+    keys, vals, lo, occ, E = _occupancy(lat, centre)
     sign_img = np.sign(np.linalg.det(E))
     sign_obj = np.sign(np.linalg.det(basis))
     solutions = []
     for A in _MATS_SMALL:
-        _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+        _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
     if not solutions:
         for A in _MATS_LARGE:
-            _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+            _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
     return _choose(solutions, centre, target)
 
 
@@ -340,23 +345,16 @@ def placements(lat: dict, centre: np.ndarray, target: CircleGrid) -> list[np.nda
     """Every way the whole grid ``target`` fits into the lattice ``lat`` without mirroring:
     a list of (N,) candidate index arrays (grid id order), distinct. A square grid seen in
     a lattice of its own size has four (its rotations), a rectangular one two."""
-    keys = np.array(list(lat.keys()))
-    vals = np.array(list(lat.values()))
-    lo = keys.min(axis=0)
-    occ_shape = keys.max(axis=0) - lo + 1
-    occ = -np.ones(tuple(occ_shape), dtype=int)
-    occ[tuple((keys - lo).T)] = vals
-    g1 = np.column_stack([keys, np.ones(len(keys))])
-    coef, *_ = np.linalg.lstsq(g1, np.asarray(centre, float)[vals], rcond=None)
-    sign_img = np.sign(np.linalg.det(coef[:2].T))
+    keys, vals, lo, occ, E = _occupancy(lat, centre)
+    sign_img = np.sign(np.linalg.det(E))
     t, basis = target_lattice(target)
     sign_obj = np.sign(np.linalg.det(basis))
     solutions: list[np.ndarray] = []
     for A in _MATS_SMALL:
-        _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+        _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
     if not solutions:
         for A in _MATS_LARGE:
-            _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions)
+            _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
     uniq: list[np.ndarray] = []
     for s in solutions:
         if not any(np.array_equal(s, u) for u in uniq):
