@@ -122,6 +122,29 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
 
+# temporary files being written right now: removed by remove_temporaries() when a signal
+# ends the process before the normal cleanup can run
+_TEMPORARIES: set[str] = set()
+
+
+def register_temporary(path: str) -> None:
+    _TEMPORARIES.add(str(path))
+
+
+def unregister_temporary(path: str) -> None:
+    _TEMPORARIES.discard(str(path))
+
+
+def remove_temporaries() -> None:
+    """Delete every registered temporary file (safe to call from a signal handler)."""
+    for p in list(_TEMPORARIES):
+        try:
+            os.unlink(p)
+        except OSError:
+            pass
+    _TEMPORARIES.clear()
+
+
 def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
     target = Path(path)
     directory = target.parent if str(target.parent) else Path(".")
@@ -133,6 +156,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
     except OSError as exc:
         raise InputError(f"cannot write: {exc.strerror or exc}", str(path)) from None
+    register_temporary(tmp)
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -146,6 +170,8 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
         except OSError:
             pass
         raise
+    finally:
+        unregister_temporary(tmp)
 
 
 def write_artefact(path: str | os.PathLike, obj: dict) -> None:

@@ -77,26 +77,46 @@ def cli():
     """
 
 
-class Terminated(BaseException):
-    """SIGTERM, raised in the main thread so that cleanup (temporary files) runs."""
+def _on_signal(signum, frame):
+    """SIGINT/SIGTERM: remove the temporary files of artefacts being written, stop worker
+    processes, and exit at once. Existing artefacts are untouched (they are only ever
+    replaced by a rename). Exiting here, rather than raising, means no exception can be
+    swallowed by a finaliser and leave the process running."""
+    import signal
 
-
-def _on_sigterm(signum, frame):
-    raise Terminated()
+    # nothing is imported here: the signal may come in the middle of an import
+    art = sys.modules.get("heikkila_cli.artefacts")
+    remove = getattr(art, "remove_temporaries", None)
+    if remove is not None:  # no temporary file exists before that module has loaded
+        remove()
+    mp = sys.modules.get("multiprocessing")
+    is_worker = False
+    try:
+        if mp is not None:
+            is_worker = mp.parent_process() is not None
+            for child in mp.active_children():
+                child.kill()
+    except Exception:  # noqa: BLE001 - best effort while exiting
+        pass
+    is_int = signum == signal.SIGINT
+    if not is_worker:  # workers exit quietly
+        os.write(2, b"heikkila: interrupted\n" if is_int else b"heikkila: terminated\n")
+    os._exit(130 if is_int else 143)
 
 
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and turns our exceptions into one-line messages.
 
-    SIGINT and SIGTERM unwind the stack like an exception, so an artefact being written is
-    abandoned (its temporary file removed) and every existing artefact stays as it was.
+    SIGINT and SIGTERM abandon an artefact being written (its temporary file is removed);
+    every existing artefact stays as it was.
     """
     import signal
 
     from heikkila_cli.errors import HeikkilaError
 
     try:
-        signal.signal(signal.SIGTERM, _on_sigterm)
+        signal.signal(signal.SIGTERM, _on_signal)
+        signal.signal(signal.SIGINT, _on_signal)
     except ValueError:  # not the main thread (embedded use)
         pass
     try:
@@ -117,9 +137,6 @@ def main(argv: list[str] | None = None) -> None:
     except KeyboardInterrupt:
         click.echo("heikkila: interrupted", err=True)
         sys.exit(130)
-    except Terminated:
-        click.echo("heikkila: terminated", err=True)
-        sys.exit(143)
     except BrokenPipeError:
         sys.exit(1)
     except Exception as exc:  # a bug: one line, and the traceback only when asked for

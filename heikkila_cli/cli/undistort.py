@@ -243,7 +243,7 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
 def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, jobs, quiet):
     import cv2
 
-    from heikkila_cli.artefacts import header, input_record, load_camera, write_artefact
+    from heikkila_cli.artefacts import header, input_record, load_camera, register_temporary, unregister_temporary, write_artefact
     from heikkila_cli.cli.options import check_output_path, default_jobs, progress_bar
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model.camera import IDX
@@ -291,6 +291,7 @@ def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, j
         res = cv2.remap(img, map_x, map_y, flag, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         base, ext = os.path.splitext(os.path.basename(dst))
         tmp = os.path.join(out_dir, f".{base}.heikkila-tmp{ext}")
+        register_temporary(tmp)
         if not cv2.imwrite(tmp, res):
             return InputError("cannot write the corrected image", dst)
         tmp_paths.append(tmp)
@@ -310,9 +311,11 @@ def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, j
             raise errors[0]
         for tmp, dst in zip(results, outputs):
             os.replace(tmp, dst)
+            unregister_temporary(tmp)
         tmp_paths.clear()
     finally:
         for t in tmp_paths:
+            unregister_temporary(t)
             try:
                 os.unlink(t)
             except OSError:
