@@ -8,7 +8,8 @@ from heikkila_cli.model.rotation import (
     euler_from_matrix,
     matrix_from_euler,
     matrix_from_rvec,
-    rvec_derivatives,
+    left_jacobians,
+    skew,
     rvec_from_matrix,
 )
 
@@ -56,7 +57,8 @@ def test_rotation_vector_round_trip(angle):
 def test_rotation_vector_derivatives_numeric():
     rng = np.random.default_rng(5)
     for w in [np.zeros(3), rng.normal(size=3) * 0.1, rng.normal(size=3)]:
-        analytic = rvec_derivatives(w)
+        Jl, R = left_jacobians(w[None])[0], matrix_from_rvec(w)
+        analytic = [skew(Jl[:, i]) @ R for i in range(3)]  # ∂R/∂w_i = [J_l·e_i]× R
         for i in range(3):
             h = np.zeros(3)
             h[i] = 1e-6

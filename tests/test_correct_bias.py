@@ -131,10 +131,11 @@ def test_ellipse_model_is_the_papers(data):
     cam = load_camera(str(out))
     assert cam.raw["bias"]["model"] == "ellipse"
     # it moves f, but the distortion it ignores leaves an error of the same order (issue 4)
-    centroid = load_camera(str(d / "cam_centroid.json")) if (d / "cam_centroid.json").exists() else None
+    ref = d / "cam_centroid_ref.json"  # made here: the test must not depend on another test's file
+    assert run("correct-bias", d / "obs.json", d / "camera.json", "-o", ref, "-q") == 0
+    centroid = load_camera(str(ref))
     assert abs(f_err(cam.params) - f_err(data["two_step"].params)) > 1e-4
-    if centroid is not None:
-        assert abs(f_err(cam.params)) > 10 * abs(f_err(centroid.params))
+    assert abs(f_err(cam.params)) > 10 * abs(f_err(centroid.params))
 
 
 def test_second_iteration_is_recorded_and_small(data):

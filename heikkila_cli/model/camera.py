@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from heikkila_cli.model.rotation import matrix_from_rvec, rvec_derivatives
+from heikkila_cli.model.rotation import left_jacobians, matrices_from_rvecs, matrix_from_rvec
 
 PARAM_NAMES: tuple[str, ...] = ("s_u", "f", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
 N_INTRINSICS = len(PARAM_NAMES)
@@ -179,10 +179,83 @@ def project_undistorted(points, rvec, t, params, sensor: Sensor) -> np.ndarray:
     return np.stack([u, v], axis=-1)
 
 
+def batched_projection(X, view_of, params, poses, sensor: Sensor, free_idx=None, want_jac=True):
+    """Eqs 1–6 for the points of many views at once and, optionally, the analytic Jacobian.
+
+    ``X`` (M, 3): all views' target points stacked; ``view_of`` (M,): each point's view;
+    ``poses``: per view (rvec, t); ``free_idx``: the intrinsic columns wanted (default all).
+    Returns pred (M, 2) pixels, J_i (M, 2, m) wrt those intrinsics, J_e (M, 2, 6) wrt the
+    point's own pose (rvec, t), and the depths z (M,); the Jacobians are None without
+    ``want_jac``. Written component by component: numpy's batched 3 × 3 products are
+    several times slower for this. ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian
+    of SO(3).
+    """
+    if free_idx is None:
+        free_idx = list(range(N_INTRINSICS))
+    W = np.stack([np.asarray(p[0], float) for p in poses])
+    ts = np.stack([np.asarray(p[1], float) for p in poses])
+    Rv = matrices_from_rvecs(W).reshape(-1, 9)[view_of]  # (n, 9): each point's R, row-major
+    X0, X1, X2 = X[:, 0], X[:, 1], X[:, 2]
+    rx = [Rv[:, 3 * a] * X0 + Rv[:, 3 * a + 1] * X1 + Rv[:, 3 * a + 2] * X2 for a in range(3)]  # R·X
+    tv = ts[view_of]
+    x, y, z = rx[0] + tv[:, 0], rx[1] + tv[:, 1], rx[2] + tv[:, 2]
+    s_u, f = params[IDX["s_u"]], params[IDX["f"]]
+    Du, Dv = sensor.Du, sensor.Dv
+    iz = 1.0 / z
+    xz, yz = x * iz, y * iz
+    ut, vt = f * xz, f * yz
+    ud, vd = distort(ut, vt, params)
+    pred = np.stack([Du * s_u * ud + params[IDX["u0"]], Dv * vd + params[IDX["v0"]]], axis=1)
+    if not want_jac:
+        return pred, None, None, z
+    n = len(X)
+    r2 = ut * ut + vt * vt
+    su, sv = Du * s_u, Dv
+    jd = distort_jacobian(ut, vt, params)
+    d00, d01, d10, d11 = jd[:, 0, 0], jd[:, 0, 1], jd[:, 1, 0], jd[:, 1, 1]
+    full = np.zeros((n, 2, N_INTRINSICS))
+    full[:, 0, IDX["s_u"]] = Du * ud
+    full[:, 0, IDX["f"]] = su * (d00 * xz + d01 * yz)
+    full[:, 1, IDX["f"]] = sv * (d10 * xz + d11 * yz)
+    full[:, 0, IDX["u0"]] = 1.0
+    full[:, 1, IDX["v0"]] = 1.0
+    power = r2
+    for name in ("k1", "k2", "k3"):
+        full[:, 0, IDX[name]] = su * ut * power
+        full[:, 1, IDX[name]] = sv * vt * power
+        power = power * r2
+    uv2 = 2.0 * ut * vt
+    full[:, 0, IDX["p1"]] = su * uv2
+    full[:, 1, IDX["p1"]] = sv * (r2 + 2.0 * vt * vt)
+    full[:, 0, IDX["p2"]] = su * (r2 + 2.0 * ut * ut)
+    full[:, 1, IDX["p2"]] = sv * uv2
+    j_i = full[:, :, free_idx]
+    # d(u, v)/d(x, y, z) = diag(su, sv)·J_d·d(ũ, ṽ)/d(x, y, z)
+    fz = f * iz
+    cam = [
+        [su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz],
+        [sv * d10 * fz, sv * d11 * fz, -sv * (d10 * ut + d11 * vt) * iz],
+    ]
+    # ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian of SO(3)
+    Jl = left_jacobians(W).reshape(-1, 9)[view_of]  # row-major: column i of J_l is Jl[:, [i, 3+i, 6+i]]
+    j_e = np.empty((n, 2, 6))
+    for i in range(3):
+        a0, a1, a2 = Jl[:, i], Jl[:, 3 + i], Jl[:, 6 + i]
+        c0 = a1 * rx[2] - a2 * rx[1]
+        c1 = a2 * rx[0] - a0 * rx[2]
+        c2 = a0 * rx[1] - a1 * rx[0]
+        for r in range(2):
+            j_e[:, r, i] = cam[r][0] * c0 + cam[r][1] * c1 + cam[r][2] * c2
+    for r in range(2):
+        for k in range(3):
+            j_e[:, r, 3 + k] = cam[r][k]
+    return pred, j_i, j_e, z
+
+
 def projection_jacobian(
     points: np.ndarray, rvec: np.ndarray, t: np.ndarray, params: np.ndarray, sensor: Sensor
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Projection of N target points and its analytic Jacobian.
+    """Projection of N target points of one view and its analytic Jacobian.
 
     Returns
     -------
@@ -190,46 +263,8 @@ def projection_jacobian(
     j_intr : (N, 2, 9) ∂(u, v)/∂(intrinsic vector), order ``PARAM_NAMES``
     j_pose : (N, 2, 6) ∂(u, v)/∂(rvec, t)
     """
-    params = np.asarray(params, dtype=float)
     X = np.asarray(points, dtype=float)
-    R = matrix_from_rvec(rvec)
-    xc = X @ R.T + np.asarray(t, float)
-    x, y, z = xc[:, 0], xc[:, 1], xc[:, 2]
-    s_u, f = params[IDX["s_u"]], params[IDX["f"]]
-    Du, Dv = sensor.Du, sensor.Dv
-    ut, vt = f * x / z, f * y / z
-    ud, vd = distort(ut, vt, params)
-    u, v = metric_to_pixels(ud, vd, params, sensor)
-    r2 = ut * ut + vt * vt
-    n = X.shape[0]
-    scale = np.array([Du * s_u, Dv])  # d(pixel)/d(distorted metric)
-    jd = distort_jacobian(ut, vt, params)  # (N, 2, 2)
-
-    j_intr = np.zeros((n, 2, N_INTRINSICS))
-    j_intr[:, 0, IDX["s_u"]] = Du * ud
-    # f enters through ũ = f·x/z: d(ũ, ṽ)/df = (ũ, ṽ)/f
-    duv_df = np.stack([x / z, y / z], axis=-1)
-    j_intr[:, :, IDX["f"]] = scale * np.einsum("nij,nj->ni", jd, duv_df)
-    j_intr[:, 0, IDX["u0"]] = 1.0
-    j_intr[:, 1, IDX["v0"]] = 1.0
-    for name, power in (("k1", r2), ("k2", r2**2), ("k3", r2**3)):
-        j_intr[:, 0, IDX[name]] = Du * s_u * ut * power
-        j_intr[:, 1, IDX[name]] = Dv * vt * power
-    j_intr[:, 0, IDX["p1"]] = Du * s_u * 2.0 * ut * vt
-    j_intr[:, 1, IDX["p1"]] = Dv * (r2 + 2.0 * vt * vt)
-    j_intr[:, 0, IDX["p2"]] = Du * s_u * (r2 + 2.0 * ut * ut)
-    j_intr[:, 1, IDX["p2"]] = Dv * 2.0 * ut * vt
-
-    # d(ũ, ṽ)/d(x, y, z)
-    j_proj = np.zeros((n, 2, 3))
-    j_proj[:, 0, 0] = f / z
-    j_proj[:, 0, 2] = -ut / z
-    j_proj[:, 1, 1] = f / z
-    j_proj[:, 1, 2] = -vt / z
-    j_cam = scale[None, :, None] * np.einsum("nij,njk->nik", jd, j_proj)  # d(u,v)/d(xc)
-    dR = rvec_derivatives(rvec)  # (3, 3, 3)
-    dxc_dw = np.einsum("iab,nb->nai", dR, X)  # (N, 3, 3): d xc / d w_i
-    j_pose = np.empty((n, 2, 6))
-    j_pose[:, :, :3] = np.einsum("nij,njk->nik", j_cam, dxc_dw)
-    j_pose[:, :, 3:] = j_cam
-    return np.stack([u, v], axis=-1), j_intr, j_pose
+    uv, j_intr, j_pose, _ = batched_projection(
+        X, np.zeros(len(X), dtype=int), np.asarray(params, float), [(rvec, t)], sensor
+    )
+    return uv, j_intr, j_pose

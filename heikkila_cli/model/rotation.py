@@ -73,25 +73,6 @@ def rvec_from_matrix(m: np.ndarray) -> np.ndarray:
     return a * theta
 
 
-def rvec_derivatives(rvec: np.ndarray) -> np.ndarray:
-    """∂R/∂w_i for a rotation vector w. Returns (3, 3, 3): index i first.
-
-    Uses ∂R/∂w_i = (w_i [w]× + [w × (I − R) e_i]×) R / |w|² (Gallego & Yezzi, 2015),
-    and ∂R/∂w_i = [e_i]× at w = 0.
-    """
-    w = np.asarray(rvec, dtype=float).reshape(3)
-    theta2 = float(w @ w)
-    eye = np.eye(3)
-    if theta2 < 1e-16:
-        return np.stack([skew(eye[i]) for i in range(3)])
-    r = matrix_from_rvec(w)
-    wx = skew(w)
-    out = np.empty((3, 3, 3))
-    for i in range(3):
-        out[i] = (w[i] * wx + skew(np.cross(w, (eye - r)[:, i]))) @ r / theta2
-    return out
-
-
 def _skew_batch(w: np.ndarray) -> np.ndarray:
     """[w]× for each row of w (V, 3) → (V, 3, 3)."""
     out = np.zeros(w.shape[:-1] + (3, 3))
