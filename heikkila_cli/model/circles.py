@@ -5,7 +5,7 @@ through the camera as a blob whose measured centre (ellipse fit, centre of gravi
 the projection of C. Two models of the offset Δ = (measured centre) − (projection of C),
 in pixels, are implemented; eq 17's correction is then U' = U − Δ.
 
-``ellipse`` — the paper, faithfully (eqs 11–17, with ``seed/ERRATA.md``): the centre of
+``ellipse`` — the paper, faithfully (eqs 11–17, with ``docs/ERRATA.md``): the centre of
     the ellipse that the circle projects to in the *undistorted* metric image plane (eq 15)
     minus the projected circle centre (eq 16), converted to pixels by eq 17's
     (D_u·s_u, D_v) factors. It ignores lens distortion.
