@@ -55,19 +55,26 @@ def matrix_from_rvec(rvec: np.ndarray) -> np.ndarray:
 
 
 def rvec_from_matrix(m: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) of a rotation matrix, with angle in [0, π]."""
+    """Rotation vector (3,) of a rotation matrix, with angle in [0, π].
+
+    θ = atan2(|s|, (tr M − 1)/2) with s the axial vector of M's antisymmetric part
+    (s = sin θ·a), which stays accurate to rounding near 0 and near π, where arccos of the
+    trace loses half the digits. Up to π/2 the vector is s·θ/sin θ; beyond, the axis comes
+    from the symmetric part, (M + Mᵀ)/2 − cos θ·I = (1 − cos θ)·a·aᵀ, with the sign of s.
+    """
     m = np.asarray(m, dtype=float)
-    cos_t = np.clip((np.trace(m) - 1.0) / 2.0, -1.0, 1.0)
-    theta = float(np.arccos(cos_t))
+    cos_t = (np.trace(m) - 1.0) / 2.0
     axis_s = np.array([m[2, 1] - m[1, 2], m[0, 2] - m[2, 0], m[1, 0] - m[0, 1]]) / 2.0
+    sin_t = float(np.linalg.norm(axis_s))
+    theta = float(np.arctan2(sin_t, cos_t))
     if theta < 1e-6:
         return axis_s  # sin θ ≈ θ
-    if np.pi - theta > 1e-4:
-        return axis_s * (theta / np.sin(theta))
-    # near π: the axis is the dominant column of (M + I) / 2 = a aᵀ
-    b = (m + np.eye(3)) / 2.0
+    if theta <= np.pi / 2:
+        return axis_s * (theta / sin_t)
+    b = (m + m.T) / 2.0 - np.clip(cos_t, -1.0, 1.0) * np.eye(3)
     i = int(np.argmax(np.diag(b)))
     a = b[:, i] / np.sqrt(max(b[i, i], 1e-300))
+    a /= np.linalg.norm(a)
     if np.dot(a, axis_s) < 0:
         a = -a
     return a * theta
