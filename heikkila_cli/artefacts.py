@@ -13,8 +13,8 @@ import hashlib
 import json
 import math
 import os
+import stat
 import sys
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable
@@ -53,9 +53,17 @@ def sha256_bytes(data: bytes) -> str:
 
 
 def input_record(path: str | os.PathLike, digest: str | None = None) -> dict:
-    """``{path, sha256}`` for an input file (path as given, POSIX separators)."""
+    """``{path, sha256}`` for an input file (path as given, POSIX separators); the digest of
+    the bytes this process read from it when it did (``-``: standard input)."""
     p = str(path)
-    return {"path": Path(p).as_posix(), "sha256": digest if digest is not None else sha256_file(p)}
+    if digest is None:
+        digest = _DIGESTS.get(p)
+    if digest is None:
+        try:
+            digest = sha256_file(p)
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", p) from None
+    return {"path": Path(p).as_posix() if p != "-" else "-", "sha256": digest}
 
 
 def header(kind: str, inputs: Iterable[dict] = ()) -> dict:
@@ -108,18 +116,142 @@ def dumps(obj: Any, yaml_format: bool = False) -> str:
     return json.dumps(data, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
 
 
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` atomically; ``-`` writes to stdout.
+# ---------------------------------------------------------------------------- the write path
+#
+# Every file this tool writes goes through write_bytes(): '-' and the standard streams are
+# written as streams, special files (character devices, FIFOs) are written directly, a
+# symbolic link is followed and its target replaced, and a regular file is replaced
+# atomically (temporary file in the same directory, fsync, rename), keeping the mode of the
+# file it replaces; a new file gets 0666 minus the umask. Every command declares its inputs
+# and outputs to check_files() first: an output that is one of the inputs (same file, by
+# device and inode, or by resolved path when it does not exist yet) is refused.
 
-    The data go to a temporary file in the same directory, are flushed to disk, and the
-    temporary file is renamed over the target: readers see the old file or the new one,
-    never a partial one. On any failure the temporary file is removed.
-    """
-    if str(path) == "-":
-        sys.stdout.write(text)
-        sys.stdout.flush()
+_STREAMS = {"/dev/stdout": 1, "/dev/fd/1": 1, "/proc/self/fd/1": 1,
+            "/dev/stderr": 2, "/dev/fd/2": 2, "/proc/self/fd/2": 2}
+
+
+def display_path(path) -> str:
+    """A path as text for messages: undecodable bytes of a file name shown as \\xNN."""
+    s = os.fspath(path)
+    if isinstance(s, bytes):
+        return s.decode("utf-8", "backslashreplace")
+    return s.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+
+
+def check_path_name(path) -> str:
+    """The path as a str; a name that is not valid UTF-8 is refused (exit 2): it cannot be
+    recorded in an artefact."""
+    s = os.fspath(path)
+    try:
+        s.encode("utf-8")
+    except UnicodeEncodeError:
+        raise InputError("file name is not valid UTF-8 (rename the file)", display_path(s)) from None
+    return s
+
+
+def _umask() -> int:
+    try:
+        with open("/proc/self/status", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8)
+    except (OSError, ValueError, IndexError):
+        pass
+    old = os.umask(0o022)
+    os.umask(old)
+    return old
+
+
+def file_identity(path: str) -> tuple:
+    """What names a file: (device, inode) when it exists, else its resolved path."""
+    if path == "-":
+        try:
+            st = os.fstat(0)
+        except OSError:
+            return ("stdin",)
+        return ("inode", st.st_dev, st.st_ino) if stat.S_ISREG(st.st_mode) else ("stdin",)
+    try:
+        st = os.stat(path)
+        return ("inode", st.st_dev, st.st_ino)
+    except (OSError, ValueError):
+        return ("path", os.path.realpath(path))
+
+
+def check_output_path(path: str, what: str = "") -> None:
+    """Fail early (exit 2) when an output path cannot be written, before any work."""
+    p = check_path_name(path)
+    if p == "-" or p in _STREAMS:
         return
-    atomic_write_bytes(path, text.encode("utf-8"))
+    label = f"{what}: " if what else ""
+    real = os.path.realpath(p)
+    try:
+        st = os.stat(real)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise InputError(f"{label}cannot write: {exc.strerror or exc}", p) from None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise InputError(f"{label}is a directory, expected an output file name", p)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        if not os.access(real, os.W_OK):
+            raise InputError(f"{label}not writable", p)
+        return  # a device or FIFO: written directly
+    parent = os.path.dirname(real) or "."
+    if not os.path.isdir(parent):
+        raise InputError(f"{label}output directory does not exist", p)
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise InputError(f"{label}output directory is not writable", p)
+
+
+def check_files(inputs: Iterable = (), outputs: Iterable = ()) -> None:
+    """The one check every command makes before any work: each output can be written, no
+    output is one of the inputs (exit 2 naming both), no two outputs name one file, and
+    at most one input is stdin and at most one output stdout.
+
+    ``inputs``/``outputs``: paths, or (path, label) pairs where the label names the option.
+    Non-regular outputs (devices, FIFOs) cannot destroy an input and are not compared."""
+    def norm(items):
+        out = []
+        for it in items:
+            if it is None:
+                continue
+            path, label = (it if isinstance(it, tuple) else (it, ""))
+            if path is None:
+                continue
+            out.append((check_path_name(path), label))
+        return out
+
+    ins, outs = norm(inputs), norm(outputs)
+    if sum(1 for p, _ in ins if p == "-") > 1:
+        raise InputError("standard input ('-') can be read only once; give the other inputs as files")
+    if sum(1 for p, _ in outs if p == "-") > 1:
+        raise InputError("only one output can go to standard output ('-')")
+    for p, label in outs:
+        check_output_path(p, label)
+    in_ids: dict[tuple, str] = {}
+    for p, _ in ins:
+        ident = file_identity(p)
+        if ident != ("stdin",):
+            in_ids.setdefault(ident, p)
+    seen: dict[tuple, str] = {}
+    for p, label in outs:
+        if p == "-" or p in _STREAMS:
+            continue
+        try:
+            st = os.stat(p)
+            if not stat.S_ISREG(st.st_mode):
+                continue
+        except OSError:
+            pass
+        ident = file_identity(p)
+        if ident in in_ids:
+            src = in_ids[ident]
+            raise InputError(
+                f"{label + ' ' if label else ''}output {display_path(p)} is the input "
+                f"{display_path(src) if src != '-' else '- (standard input)'}; it would be overwritten", p)
+        if ident in seen:
+            raise InputError(f"two outputs name the same file ({display_path(seen[ident])} and {display_path(p)})", p)
+        seen[ident] = p
 
 
 # temporary files being written right now: removed by remove_temporaries() when a signal
@@ -145,59 +277,201 @@ def remove_temporaries() -> None:
     _TEMPORARIES.clear()
 
 
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    target = Path(path)
-    directory = target.parent if str(target.parent) else Path(".")
-    if target.is_dir():
-        raise InputError("is a directory, cannot write an artefact there", str(path))
-    if not directory.is_dir():
-        raise InputError("output directory does not exist", str(path))
-    try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=directory)
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror or exc}", str(path)) from None
+def temporary_name(target: str, keep_extension: bool = False) -> str:
+    """A fresh hidden name beside ``target`` (``.NAME.RANDOM.tmp``, or ``.BASE.RANDOM.tmp.EXT``
+    for writers that choose the format by the extension), registered for removal on a
+    signal *before* the file exists, so that no signal can leave it behind."""
+    directory, name = os.path.split(target)
+    token = os.urandom(6).hex()
+    if keep_extension:
+        base, ext = os.path.splitext(name)
+        tmp_name = f".{base}.{token}.tmp{ext}"
+    else:
+        tmp_name = f".{name}.{token}.tmp"
+    tmp = os.path.join(directory, tmp_name)
     register_temporary(tmp)
+    return tmp
+
+
+def _write_stream(fd: int, data: bytes) -> None:
+    stream = {1: sys.stdout, 2: sys.stderr}.get(fd)
+    if stream is not None:
+        stream.flush()
+        buf = getattr(stream, "buffer", None)
+        if buf is not None:
+            buf.write(data)
+            buf.flush()
+            return
+    view = memoryview(data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+
+
+def write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` by the rules above; ``-`` is stdout."""
+    p = check_path_name(path)
+    if p == "-" or p in _STREAMS:
+        _write_stream(_STREAMS.get(p, 1), data)
+        return
+    real = os.path.realpath(p)  # follow symbolic links (all of them): replace the target
     try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, target)
-    except BaseException:
+        st = os.stat(real)
+    except FileNotFoundError:
+        st = None
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror or exc}", p) from None
+    if st is not None and stat.S_ISDIR(st.st_mode):
+        raise InputError("is a directory, cannot write an artefact there", p)
+    if st is not None and not stat.S_ISREG(st.st_mode):
+        try:  # a character device or FIFO: write into it, never replace it
+            with open(real, "wb") as fh:
+                fh.write(data)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", p) from None
+        return
+    directory = os.path.dirname(real) or "."
+    if not os.path.isdir(directory):
+        raise InputError("output directory does not exist", p)
+    mode = stat.S_IMODE(st.st_mode) if st is not None else (0o666 & ~_umask())
+    tmp = temporary_name(real)
+    try:
         try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+            fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o600)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", p) from None
+        try:
+            with os.fdopen(fd, "wb") as fh:
+                fh.write(data)
+                fh.flush()
+                os.fchmod(fh.fileno(), mode)
+                if st is not None and (st.st_uid, st.st_gid) != (os.geteuid(), os.getegid()):
+                    try:  # keep the owner when we may (root)
+                        os.fchown(fh.fileno(), st.st_uid, st.st_gid)
+                    except OSError:
+                        pass
+                os.fsync(fh.fileno())
+            os.replace(tmp, real)
+        except OSError as exc:
+            _unlink_quietly(tmp)
+            raise InputError(f"cannot write: {exc.strerror or exc}", p) from None
+        except BaseException:
+            _unlink_quietly(tmp)
+            raise
     finally:
         unregister_temporary(tmp)
 
 
+def _unlink_quietly(path: str) -> None:
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
+
+
+def write_text(path: str | os.PathLike, text: str) -> None:
+    """Write UTF-8 text by :func:`write_bytes`; ``-`` writes to stdout."""
+    write_bytes(path, text.encode("utf-8"))
+
+
+# the names the commands have always used
+atomic_write_text = write_text
+atomic_write_bytes = write_bytes
+
+
 def write_artefact(path: str | os.PathLike, obj: dict) -> None:
     """Write an artefact as YAML (``.yaml``/``.yml``) or JSON (anything else, ``-``)."""
-    atomic_write_text(path, dumps(obj, yaml_format=is_yaml_path(path)))
+    write_text(path, dumps(obj, yaml_format=is_yaml_path(path)))
 
 
-def read_text(path: str | os.PathLike) -> str:
-    """Read a UTF-8 text file (``-`` is stdin) with one-line errors."""
-    p = str(path)
+# ---------------------------------------------------------------------------- the input path
+
+# sha256 of what was actually read, per path as given (so that '-' has one, and the record
+# matches the bytes used even if the file changes afterwards)
+_DIGESTS: dict[str, str] = {}
+_STDIN: bytes | None = None
+
+
+def read_bytes(path: str | os.PathLike, regular_only: bool = False) -> bytes:
+    """Read a file (``-`` is stdin, read once) with one-line errors. ``regular_only``
+    refuses FIFOs and devices (which may block forever)."""
+    global _STDIN
+    p = check_path_name(path)
     if p == "-":
-        data = sys.stdin.buffer.read()
+        if _STDIN is None:
+            _STDIN = sys.stdin.buffer.read()
+        data = _STDIN
     else:
-        if not os.path.exists(p):
-            raise InputError("no such file", p)
-        if os.path.isdir(p):
+        try:
+            st = os.stat(p)
+        except FileNotFoundError:
+            raise InputError("no such file", p) from None
+        except OSError as exc:
+            raise InputError(f"cannot read: {exc.strerror or exc}", p) from None
+        if stat.S_ISDIR(st.st_mode):
             raise InputError("is a directory, expected a file", p)
+        if regular_only and not stat.S_ISREG(st.st_mode):
+            raise InputError("not a regular file (a FIFO or device?)", p)
         try:
             with open(p, "rb") as fh:
                 data = fh.read()
         except OSError as exc:
             raise InputError(f"cannot read: {exc.strerror or exc}", p) from None
+    _DIGESTS[p] = sha256_bytes(data)
+    return data
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """Read a UTF-8 text file (``-`` is stdin) with one-line errors; a byte-order mark is
+    dropped."""
+    p = str(path)
+    data = read_bytes(p)
     try:
-        return data.decode("utf-8")
+        text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise InputError(f"not UTF-8 text (byte {exc.start})", p) from None
+    return text[1:] if text.startswith("\ufeff") else text
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """The safe loader, plus: a duplicate key is an error, and numbers in exponent form
+    without a dot or exponent sign (``1e-9``, ``2E5``) are numbers (YAML 1.2)."""
+
+    def construct_mapping(self, node, deep=False):
+        if isinstance(node, yaml.MappingNode):
+            self.flatten_mapping(node)
+            seen = set()
+            for key_node, _ in node.value:
+                key = self.construct_object(key_node, deep=True)
+                try:
+                    dup = key in seen
+                except TypeError:
+                    continue  # unhashable: the constructor reports it
+                if dup:
+                    raise yaml.constructor.ConstructorError(
+                        None, None, f"duplicate key {key!r}", key_node.start_mark)
+                seen.add(key)
+        return super().construct_mapping(node, deep)
+
+
+_StrictLoader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    __import__("re").compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
+    list("-+0123456789"),
+)
+
+
+def _no_duplicate_keys(pairs):
+    out = {}
+    for k, v in pairs:
+        if k in out:
+            raise ValueError(f"duplicate key {k!r}")
+        out[k] = v
+    return out
+
+
+def parse_yaml(text: str):
+    return yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
 
 
 def load_data(path: str | os.PathLike, text: str | None = None) -> Any:
@@ -209,20 +483,24 @@ def load_data(path: str | os.PathLike, text: str | None = None) -> Any:
         raise InputError("file is empty", p)
     try:
         if is_yaml_path(p):
-            return yaml.safe_load(text)
+            return parse_yaml(text)
         try:
-            return json.loads(text, parse_constant=_reject_constant)
+            return json.loads(text, parse_constant=_reject_constant, object_pairs_hook=_no_duplicate_keys)
         except json.JSONDecodeError:
             # not JSON: YAML is a superset in practice, try it (safe loader only)
-            return yaml.safe_load(text)
+            return parse_yaml(text)
     except yaml.constructor.ConstructorError as exc:
         line = f" at line {exc.problem_mark.line + 1}" if exc.problem_mark else ""
+        if "duplicate key" in str(exc.problem):
+            raise InputError(f"{exc.problem}{line}", p) from None
         raise InputError(f"YAML tag not allowed{line}: {exc.problem}", p) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark else ""
         problem = getattr(exc, "problem", None) or "malformed"
         raise InputError(f"not valid JSON or YAML{line}: {problem}", p) from None
+    except RecursionError:
+        raise InputError("nested too deeply to be an artefact or config", p) from None
     except ValueError as exc:
         raise InputError(str(exc), p) from None
 

@@ -17,7 +17,9 @@ class HeikkilaError(Exception):
         self.path = path
 
     def __str__(self) -> str:
-        return f"{self.path}: {self.message}" if self.path else self.message
+        text = f"{self.path}: {self.message}" if self.path else self.message
+        # a file name that is not UTF-8 (surrogate escapes) is shown as \xNN
+        return text.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
 
 
 class InputError(HeikkilaError):

@@ -78,10 +78,10 @@ def cli():
 
 
 def _on_signal(signum, frame):
-    """SIGINT/SIGTERM: remove the temporary files of artefacts being written, stop worker
-    processes, and exit at once. Existing artefacts are untouched (they are only ever
-    replaced by a rename). Exiting here, rather than raising, means no exception can be
-    swallowed by a finaliser and leave the process running."""
+    """SIGINT/SIGTERM: remove the temporary files of artefacts being written, let worker
+    processes remove theirs and stop, and exit at once. Existing artefacts are untouched
+    (they are only ever replaced by a rename). Exiting here, rather than raising, means no
+    exception can be swallowed by a finaliser and leave the process running."""
     import signal
 
     # nothing is imported here: the signal may come in the middle of an import
@@ -94,14 +94,39 @@ def _on_signal(signum, frame):
     try:
         if mp is not None:
             is_worker = mp.parent_process() is not None
-            for child in mp.active_children():
-                child.kill()
     except Exception:  # noqa: BLE001 - best effort while exiting
         pass
+    if not is_worker:
+        procs = sys.modules.get("heikkila_cli.processes")
+        if procs is not None:
+            procs.stop_children()
+        elif mp is not None:
+            try:
+                for child in mp.active_children():
+                    child.kill()
+            except Exception:  # noqa: BLE001
+                pass
+        if remove is not None:
+            remove()
     is_int = signum == signal.SIGINT
     if not is_worker:  # workers exit quietly
-        os.write(2, b"heikkila: interrupted\n" if is_int else b"heikkila: terminated\n")
+        try:
+            os.write(2, b"heikkila: interrupted\n" if is_int else b"heikkila: terminated\n")
+        except OSError:
+            pass
     os._exit(130 if is_int else 143)
+
+
+def _quiet_broken_pipe() -> None:
+    """A closed pipe on stdout or stderr (``… | head -1``): stop quietly, nothing more is
+    written, and Python's own flush at exit cannot complain."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, 1)
+        os.dup2(devnull, 2)
+    except OSError:
+        pass
+    os._exit(1)
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -111,9 +136,18 @@ def main(argv: list[str] | None = None) -> None:
     every existing artefact stays as it was.
     """
     import signal
+    import warnings
 
     from heikkila_cli.errors import HeikkilaError
 
+    # numpy's RuntimeWarnings never reach stderr (our own warnings are one line each), and a
+    # file name that is not UTF-8 cannot make printing fail
+    warnings.simplefilter("ignore", RuntimeWarning)
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.reconfigure(errors="backslashreplace")
+        except (AttributeError, ValueError):
+            pass
     try:
         signal.signal(signal.SIGTERM, _on_signal)
         signal.signal(signal.SIGINT, _on_signal)
@@ -121,24 +155,25 @@ def main(argv: list[str] | None = None) -> None:
         pass
     try:
         rv = cli.main(args=argv, prog_name="heikkila", standalone_mode=False)
+        sys.stdout.flush()
+    except BrokenPipeError:
+        _quiet_broken_pipe()
     except HeikkilaError as exc:
-        click.echo(f"heikkila: error: {exc}", err=True)
+        _echo_error(f"heikkila: error: {exc}")
         sys.exit(exc.exit_code)
     except click.exceptions.Abort:
         click.echo("heikkila: interrupted", err=True)
         sys.exit(130)
     except click.UsageError as exc:  # one line, like every other error
         where = exc.ctx.command_path if exc.ctx is not None else "heikkila"
-        click.echo(f"heikkila: error: {exc.format_message()} (see '{where} --help')", err=True)
+        _echo_error(f"heikkila: error: {exc.format_message()} (see '{where} --help')")
         sys.exit(2)
     except click.ClickException as exc:
-        click.echo(f"heikkila: error: {exc.format_message()}", err=True)
+        _echo_error(f"heikkila: error: {exc.format_message()}")
         sys.exit(exc.exit_code)
     except KeyboardInterrupt:
         click.echo("heikkila: interrupted", err=True)
         sys.exit(130)
-    except BrokenPipeError:
-        sys.exit(1)
     except Exception as exc:  # a bug: one line, and the traceback only when asked for
         if os.environ.get("HEIKKILA_DEBUG"):
             raise
@@ -148,3 +183,11 @@ def main(argv: list[str] | None = None) -> None:
         )
         sys.exit(1)
     sys.exit(rv if isinstance(rv, int) else 0)
+
+
+def _echo_error(line: str) -> None:
+    """One line on stderr; a closed stderr ends the process quietly."""
+    try:
+        click.echo(" ".join(line.split("\n")), err=True)
+    except BrokenPipeError:
+        _quiet_broken_pipe()

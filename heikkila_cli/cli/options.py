@@ -31,26 +31,137 @@ def default_jobs(jobs: int | None) -> int:
     return jobs if jobs else max(1, os.cpu_count() or 1)
 
 
+class FiniteFloat(click.ParamType):
+    """A finite float in a range (click's FloatRange lets inf and nan through)."""
+
+    name = "float"
+
+    def __init__(self, min=None, max=None, min_open=False, max_open=False):
+        self.min, self.max, self.min_open, self.max_open = min, max, min_open, max_open
+
+    def convert(self, value, param, ctx):
+        import math
+
+        if isinstance(value, float):
+            x = value
+        else:
+            try:
+                x = float(value)
+            except (TypeError, ValueError):
+                self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(x):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        lo_bad = self.min is not None and (x <= self.min if self.min_open else x < self.min)
+        hi_bad = self.max is not None and (x >= self.max if self.max_open else x > self.max)
+        if lo_bad or hi_bad:
+            lo = "" if self.min is None else f"{self.min:g}{' <' if self.min_open else ' <='} "
+            hi = "" if self.max is None else f" {'<' if self.max_open else '<='} {self.max:g}"
+            self.fail(f"{value!r} is not in the range {lo}x{hi}", param, ctx)
+        return x
+
+    def __repr__(self) -> str:
+        return f"FiniteFloat({self.min}, {self.max})"
+
+
+def _plain(obj) -> str:
+    """Rich markup or renderable → plain text."""
+    try:
+        from rich.text import Text
+
+        if isinstance(obj, Text):
+            return obj.plain
+        if isinstance(obj, str):
+            try:
+                return Text.from_markup(obj).plain
+            except Exception:  # noqa: BLE001 - not markup after all
+                return obj
+    except ImportError:
+        pass
+    return str(obj)
+
+
+class PlainConsole:
+    """What the commands print on stderr when it is not a terminal (CI logs, pipes): plain
+    lines, tables as aligned columns without boxes, no wrapping, no colour, no trailing
+    spaces."""
+
+    is_terminal = False
+
+    def __init__(self, file=None):
+        self.file = file
+
+    def _lines(self, obj) -> list[str]:
+        cols = getattr(obj, "columns", None)
+        if cols is not None and hasattr(obj, "row_count"):  # a rich Table
+            out = []
+            if getattr(obj, "title", None):
+                out.append(_plain(obj.title))
+            grid = [[_plain(c.header) for c in cols]]
+            for r in range(obj.row_count):
+                grid.append([_plain(c._cells[r]) if r < len(c._cells) else "" for c in cols])
+            widths = [max(len(row[i]) for row in grid) for i in range(len(cols))]
+            for row in grid:
+                out.append("  ".join(cell.ljust(w) for cell, w in zip(row, widths)))
+            if getattr(obj, "caption", None):
+                out.append(_plain(obj.caption))
+            return out
+        return _plain(obj).split("\n")
+
+    def print(self, *objects, **_):
+        stream = self.file or sys.stderr
+        text = "".join(line.rstrip() + "\n" for obj in objects for line in self._lines(obj))
+        stream.write(text)
+        stream.flush()
+
+
 def stderr_console(quiet: bool):
-    """A rich console on stderr, or None when quiet."""
+    """A rich console on stderr when it is a terminal, plain lines otherwise; None when
+    quiet (warnings are printed by the commands themselves, -q or not)."""
     if quiet:
         return None
+    if not sys.stderr.isatty():
+        return PlainConsole()
     from rich.console import Console
 
-    console = Console(stderr=True, highlight=False)
-    if not console.is_terminal:
-        console = Console(stderr=True, highlight=False, width=110)
-    return console
+    return Console(stderr=True, highlight=False)
+
+
+def stdout_console():
+    """Like :func:`stderr_console`, on stdout (tables that are the command's result)."""
+    if not sys.stdout.isatty():
+        return PlainConsole(sys.stdout)
+    from rich.console import Console
+
+    return Console(highlight=False)
+
+
+PROGRESS_EVERY_S = 5.0
 
 
 @contextmanager
 def progress_bar(description: str, total: int, quiet: bool):
-    """A rich progress bar on stderr; silent when quiet or stderr is not a terminal.
+    """A rich progress bar on a terminal; elsewhere a plain line every few seconds; silent
+    when quiet.
 
     Yields a function ``advance(n=1)``.
     """
-    if quiet or not sys.stderr.isatty() or total <= 1:
+    if quiet or total <= 1:
         yield lambda n=1: None
+        return
+    if not sys.stderr.isatty():
+        import time
+
+        state = {"done": 0, "last": time.monotonic()}
+
+        def advance(n=1):
+            state["done"] += n
+            now = time.monotonic()
+            if now - state["last"] >= PROGRESS_EVERY_S and state["done"] < total:
+                state["last"] = now
+                sys.stderr.write(f"{description}: {state['done']} of {total}\n")
+                sys.stderr.flush()
+
+        yield advance
         return
     from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
     from rich.console import Console
@@ -69,14 +180,13 @@ def progress_bar(description: str, total: int, quiet: bool):
 
 def check_output_path(path: str) -> None:
     """Fail early (exit 2) when an output path cannot be written, before any work."""
-    from heikkila_cli.errors import InputError
+    from heikkila_cli.artefacts import check_output_path as check
 
-    if path == "-":
-        return
-    if os.path.isdir(path):
-        raise InputError("is a directory, expected an output file name", path)
-    parent = os.path.dirname(path) or "."
-    if not os.path.isdir(parent):
-        raise InputError("output directory does not exist", path)
-    if not os.access(parent, os.W_OK):
-        raise InputError("output directory is not writable", path)
+    check(path)
+
+
+def check_files(inputs=(), outputs=()) -> None:
+    """See :func:`heikkila_cli.artefacts.check_files` (the one check of every command)."""
+    from heikkila_cli.artefacts import check_files as check
+
+    check(inputs, outputs)
