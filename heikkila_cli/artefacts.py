@@ -247,11 +247,26 @@ def check_files(inputs: Iterable = (), outputs: Iterable = ()) -> None:
         if ident in in_ids:
             src = in_ids[ident]
             raise InputError(
-                f"{label + ' ' if label else ''}output {display_path(p)} is the input "
-                f"{display_path(src) if src != '-' else '- (standard input)'}; it would be overwritten", p)
+                f"{label + ' ' if label else ''}output would overwrite the input "
+                f"{display_path(src) if src != '-' else '- (standard input)'} (the same file)", p)
         if ident in seen:
             raise InputError(f"two outputs name the same file ({display_path(seen[ident])} and {display_path(p)})", p)
         seen[ident] = p
+
+
+def check_regular_inputs(paths: Iterable[str]) -> None:
+    """Refuse (exit 2) an input that exists but is not a regular file: reading a FIFO or a
+    device can block forever. Missing files are left to the caller."""
+    for p in paths:
+        check_path_name(p)
+        try:
+            st = os.stat(p)
+        except OSError:
+            continue
+        if stat.S_ISDIR(st.st_mode):
+            raise InputError("is a directory, expected a file", p)
+        if not stat.S_ISREG(st.st_mode):
+            raise InputError("not a regular file (a FIFO or device?)", p)
 
 
 # temporary files being written right now: removed by remove_temporaries() when a signal
@@ -358,6 +373,30 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
         except BaseException:
             _unlink_quietly(tmp)
             raise
+    finally:
+        unregister_temporary(tmp)
+
+
+def commit_temporary(tmp: str, target: str) -> None:
+    """Put a finished temporary file (written by another library, e.g. cv2.imwrite, at
+    :func:`temporary_name`) in place of ``target`` by the rules of :func:`write_bytes`."""
+    try:
+        real = os.path.realpath(target)
+        try:
+            st = os.stat(real)
+        except FileNotFoundError:
+            st = None
+        if st is not None and not stat.S_ISREG(st.st_mode):
+            with open(tmp, "rb") as fh:
+                data = fh.read()
+            write_bytes(real, data)
+            _unlink_quietly(tmp)
+            return
+        os.chmod(tmp, stat.S_IMODE(st.st_mode) if st is not None else (0o666 & ~_umask()))
+        os.replace(tmp, real)
+    except OSError as exc:
+        _unlink_quietly(tmp)
+        raise InputError(f"cannot write: {exc.strerror or exc}", target) from None
     finally:
         unregister_temporary(tmp)
 
@@ -600,8 +639,15 @@ def sensor_from_config(cfg: dict, path: str, where: str = "") -> Sensor:
     if np.any(size != np.round(size)) or np.any(size > 1e6):
         c.fail(f"{pre}image_size", "expected two whole numbers of pixels")
     chip = c.vector(c.get(cfg, "sensor_size_mm", where), f"{pre}sensor_size_mm", 2, positive=True)
+    pitch = chip / size
+    if np.any(pitch < PIXEL_PITCH_MM[0]) or np.any(pitch > PIXEL_PITCH_MM[1]):
+        c.fail(f"{pre}sensor_size_mm", f"{chip[0]:g} × {chip[1]:g} mm for {int(size[0])} × {int(size[1])} px is a pixel "
+               f"pitch of {pitch[0] * 1000:.3g} × {pitch[1] * 1000:.3g} µm, outside {PIXEL_PITCH_MM[0] * 1000:g} … "
+               f"{PIXEL_PITCH_MM[1] * 1000:g} µm (the sensor size is in mm)")
     focal = cfg.get("nominal_focal_mm")
     focal = None if focal is None else c.number(focal, f"{pre}nominal_focal_mm", positive=True)
+    if focal is not None and not (FOCAL_MM[0] <= focal <= FOCAL_MM[1]):
+        c.fail(f"{pre}nominal_focal_mm", f"{focal:g} mm is outside {FOCAL_MM[0]:g} … {FOCAL_MM[1]:g} mm")
     name = cfg.get("name", "")
     if not isinstance(name, str):
         c.fail(f"{pre}name", "expected a string")
@@ -620,12 +666,59 @@ def sensor_to_config(sensor: Sensor) -> dict:
     return d
 
 
+CAMERA_CONFIG_KEYS = ("name", "image_size", "sensor_size_mm", "nominal_focal_mm", "description",
+                      "Du_px_per_mm", "Dv_px_per_mm")
+PIXEL_PITCH_MM = (1e-4, 1.0)  # 0.1 µm … 1 mm (1 mm: "sensor size unknown", D = 1 px/mm)
+FOCAL_MM = (1e-3, 1e5)
+
+
 def load_camera_config(path: str) -> Sensor:
-    """Read a camera config YAML (``configs/cameras/*.yaml``)."""
+    """Read a camera config YAML (``configs/cameras/*.yaml``); unknown keys are errors."""
     data = load_data(path)
     if isinstance(data, dict) and data.get("kind") == "heikkila/camera":
         return sensor_from_config(data.get("camera"), path, "camera")
+    if isinstance(data, dict):
+        unknown = [k for k in data if k not in CAMERA_CONFIG_KEYS]
+        if unknown:
+            raise InputError(f"unknown key {unknown[0]!r} (allowed: {', '.join(CAMERA_CONFIG_KEYS)})", path)
     return sensor_from_config(data, path)
+
+
+def check_intrinsics(vec, sensor: Sensor, path: str | None, names: Iterable[str] | None = None,
+                     where: str = "intrinsics") -> None:
+    """Physically sane intrinsics (exit 2 naming the parameter): f within 1 µm … 100 m,
+    s_u within 0.1 … 10, the principal point within one image size of the image, and the
+    distortion terms moving a point at the sensor's corner by less than 10 times its
+    radius (|k1|·R², |k2|·R⁴, |k3|·R⁶ < 10, |p|·R < 10; R = half the sensor diagonal)."""
+    from heikkila_cli.model.camera import IDX
+
+    v = np.asarray(vec, float)
+    check = set(PARAM_NAMES) if names is None else set(names)
+    R = 0.5 * float(np.hypot(*sensor.sensor_size_mm))
+    w, h = sensor.image_size
+    limits = {
+        "f": (FOCAL_MM[0], FOCAL_MM[1]),
+        "s_u": (0.1, 10.0),
+        "u0": (-float(w), 2.0 * w),
+        "v0": (-float(h), 2.0 * h),
+        "k1": (-10.0 / R**2, 10.0 / R**2),
+        "k2": (-10.0 / R**4, 10.0 / R**4),
+        "k3": (-10.0 / R**6, 10.0 / R**6),
+        "p1": (-10.0 / R, 10.0 / R),
+        "p2": (-10.0 / R, 10.0 / R),
+    }
+    for n in PARAM_NAMES:
+        if n not in check:
+            continue
+        x = float(v[IDX[n]])
+        lo, hi = limits[n]
+        if not (math.isfinite(x) and lo <= x <= hi):
+            key = "f_mm" if n == "f" else n
+            label = f"{where}.{key}" if where else key
+            msg = f"{label}: {x:g} is outside the physically sane range {lo:.3g} … {hi:.3g}"
+            if n.startswith(("k", "p")):
+                msg += f" for a sensor {sensor.sensor_size_mm[0]:g} × {sensor.sensor_size_mm[1]:g} mm"
+            raise InputError(msg, path)
 
 
 # ---------------------------------------------------------------------------- observations
@@ -874,6 +967,7 @@ def camera_from_dict(data: dict, path: str) -> CameraArtefact:
         rvec = c.vector(c.get(e, "rvec", where), f"{where}.rvec", 3)
         t = c.vector(c.get(e, "position", where), f"{where}.position", 3)
         poses[name] = (rvec, t)
+    check_intrinsics(params, sensor, path)
     std = data.get("std") or {}
     steps = data.get("steps") or []
     return CameraArtefact(sensor, params, poses, std, list(steps), data)

@@ -56,9 +56,22 @@ CHOICES = {
     ("undistort", "method"): ("inverse", "exact", "hybrid"),
     ("import_points", "origin"): (0, 1),
 }
+# inclusive ranges of numeric options (the same as the command-line flags they become)
+RANGES = {
+    ("detect", "jobs"): (1, 1024),
+    ("import_points", "dot_radius_mm"): (1e-6, 1e4),
+    ("calibrate", "radial_terms"): (1, 3),
+    ("calibrate", "reject_outliers"): (2.0, 1e6),
+    ("calibrate", "max_iter"): (1, 10000),
+    ("correct_bias", "iterations"): (1, 20),
+    ("correct_bias", "radius_mm"): (1e-6, 1e4),
+    ("fit_inverse", "grid"): (3, 1000),
+    ("fit_inverse", "margin"): (0.0, 1.0),
+    ("fit_inverse", "seed"): (0, 2**63 - 1),
+}
 CAMERA_KEYS = {"name", "camera", "target", "images", "image_list", "point_tables", "truth", *STEP_KEYS}
 TOP_KEYS = {"output_dir", "defaults", "cameras", "verify", "description", *CAMERA_KEYS}
-VERIFY_KEYS = {"parameter_sigma": 0.05, "residual_px": 0.001, "point_px": 0.001}
+VERIFY_KEYS = {"parameter_sigma": 0.05, "residual_px": 0.001, "point_px": 0.001, "relative": 1e-6}
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
@@ -111,9 +124,40 @@ def _check_step_options(path: str, where: str, step: str, opts) -> dict:
         choice = CHOICES.get((step, key))
         if choice and value not in choice:
             _fail(path, f"{where}.{key}", f"expected one of {', '.join(map(str, choice))}, got {value!r}")
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and value != value:
-            _fail(path, f"{where}.{key}", "not a number")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if value != value or value in (float("inf"), float("-inf")):
+                _fail(path, f"{where}.{key}", "not a finite number")
+            lim = RANGES.get((step, key))
+            if lim is not None and not (lim[0] <= value <= lim[1]):
+                _fail(path, f"{where}.{key}", f"{value!r} is out of range ({lim[0]:g} … {lim[1]:g})")
+        if (step, key) == ("calibrate", "fix"):
+            _check_fix(path, f"{where}.{key}", value)
+        if (step, key) == ("undistort", "points") and not all(isinstance(p, str) for p in value):
+            _fail(path, f"{where}.{key}", "expected a list of paths")
     return dict(opts)
+
+
+def _check_fix(path: str, key: str, value) -> None:
+    """``fix``: parameter names (or NAME=VALUE) that calibrate --fix accepts."""
+    import math
+
+    from heikkila_cli.cli.calibrate import _ALIASES
+
+    items = [value] if isinstance(value, str) else value
+    for item in items:
+        if not isinstance(item, str):
+            _fail(path, key, f"expected parameter names, got {item!r}")
+        for part in item.split(","):
+            name, _, val = part.strip().partition("=")
+            if name.strip() and name.strip() not in _ALIASES:
+                _fail(path, key, f"unknown parameter {name.strip()!r} (one of s_u, f_mm, u0, v0, k1, k2, k3, p1, p2)")
+            if val:
+                try:
+                    x = float(val)
+                except ValueError:
+                    _fail(path, key, f"{name}: not a number: {val!r}")
+                if not math.isfinite(x):
+                    _fail(path, key, f"{name}: not a finite number")
 
 
 def _string_list(path: str, key: str, value) -> list[str]:
@@ -205,7 +249,9 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             lf = _resolve(base, _string_list(path, f"{pre}image_list", entry["image_list"])[0])
             if not os.path.isfile(lf):
                 _fail(path, f"{pre}image_list", f"no such file {lf}")
-            lines = [l.strip() for l in open(lf, encoding="utf-8") if l.strip() and not l.startswith("#")]
+            from heikkila_cli.artefacts import read_text
+
+            lines = [l.strip() for l in read_text(lf).splitlines() if l.strip() and not l.startswith("#")]
             images = [_resolve(os.path.dirname(lf), l) for l in lines]
             if not images:
                 _fail(path, f"{pre}image_list", "lists no image")
@@ -349,13 +395,38 @@ STATE_FILE = ".heikkila-state.json"
 
 
 def _load_state(out_dir: str) -> dict:
+    """The step cache of a camera's directory; anything malformed in it is dropped (those
+    steps are recomputed), never an error."""
     p = os.path.join(out_dir, STATE_FILE)
     try:
         with open(p, encoding="utf-8") as fh:
             data = json.load(fh)
-        return data if isinstance(data, dict) else {}
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return {}
+    if not isinstance(data, dict):
+        return {}
+    good = {}
+    for step, entry in data.items():
+        if (isinstance(entry, dict) and isinstance(entry.get("key"), str) and isinstance(entry.get("outputs"), dict)
+                and all(isinstance(k, str) and isinstance(v, str) for k, v in entry["outputs"].items())):
+            good[step] = entry
+    return good
+
+
+def job_files(job: CameraJob) -> tuple[list[tuple[str, str]], list[str]]:
+    """(inputs as (path, what), outputs) of every step of a camera, the state file included:
+    what :func:`heikkila_cli.artefacts.check_files` needs before a run starts."""
+    ins: list[tuple[str, str]] = [(job.camera, f"camera {job.name}: camera")]
+    if job.target:
+        ins.append((job.target, f"camera {job.name}: target"))
+    ins += [(p, f"camera {job.name}: image") for p in job.images]
+    ins += [(p, f"camera {job.name}: point table") for p in job.point_tables]
+    if job.truth:
+        ins.append((job.truth, f"camera {job.name}: truth"))
+    if job.options["detect"].get("seeds"):
+        ins.append((job.options["detect"]["seeds"], f"camera {job.name}: seeds"))
+    outs = [p for s in plan(job) for p in s.outputs] + [os.path.join(job.out_dir, STATE_FILE)]
+    return ins, outs
 
 
 def _save_state(out_dir: str, state: dict) -> None:
@@ -389,7 +460,8 @@ def run_camera(job: CameraJob, invoke: Callable[[list[str]], None], force: bool 
     os.makedirs(job.out_dir, exist_ok=True)
     state = _load_state(job.out_dir)
     outcome = CameraOutcome(job.name, job.out_dir)
-    for step in plan(job):
+    steps = plan(job)
+    for i, step in enumerate(steps):
         key = step_key(step)
         prev = state.get(step.name)
         if (
@@ -407,7 +479,15 @@ def run_camera(job: CameraJob, invoke: Callable[[list[str]], None], force: bool 
             outcome.steps.append(StepOutcome(step.name, "failed", time.perf_counter() - t0, str(exc)))
             outcome.error = f"{step.name}: {exc}"
             outcome.exit_code = exc.exit_code
-            state.pop(step.name, None)
+            # what this step and the later ones wrote before belongs to other inputs: remove
+            # it, so that nothing presents an earlier result as this run's
+            for later in steps[i:]:
+                state.pop(later.name, None)
+                for p in later.outputs:
+                    try:
+                        os.unlink(p)
+                    except FileNotFoundError:
+                        pass
             _save_state(job.out_dir, state)
             return outcome
         state[step.name] = {"key": key, "outputs": {os.path.basename(p): sha256_file(p) for p in step.outputs}}

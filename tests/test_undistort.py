@@ -287,7 +287,10 @@ def test_images_bad_inputs(work):
     before = snapshot(d)
     assert_clean_failure(run_cli("undistort", cam, "--images", good, small, "--out-dir", out_dir), 2, "small.png")
     assert_clean_failure(run_cli("undistort", cam, "--images", good, notimg, "--out-dir", out_dir), 2, "not.png")
-    assert_clean_failure(run_cli("undistort", cam, "--images", good, "--out-dir", d / "nodir"), 2, "nodir")
+    # --out-dir is created like --debug-dir and report -o; a file in its way is refused
+    (d / "afile").write_text("x")
+    assert_clean_failure(run_cli("undistort", cam, "--images", good, "--out-dir", d / "afile"), 2, "afile")
+    (d / "afile").unlink()
     assert_clean_failure(run_cli("undistort", cam, "--images", good), 2, "--out-dir")
     assert_clean_failure(run_cli("undistort", cam, "--images", good, "--out-dir", d), 2, "overwrite")
     assert_clean_failure(run_cli("undistort", cam, "--images", good, "--out-dir", out_dir, "--alpha", "0.5",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from heikkila_cli.cli.options import check_output_path, output_option, quiet_option, stderr_console
+from heikkila_cli.cli.options import FiniteFloat, check_files, output_option, quiet_option, stderr_console
 
 _ALIASES = {"f_mm": "f", "f": "f", "s_u": "s_u", "su": "s_u", "u0": "u0", "v0": "v0", "k1": "k1", "k2": "k2", "k3": "k3", "p1": "p1", "p2": "p2"}
 
@@ -52,7 +52,7 @@ Examples:
 @click.option(
     "--reject-outliers",
     "reject_k",
-    type=click.FloatRange(min=2.0),
+    type=FiniteFloat(min=2.0, max=1e6),
     default=None,
     is_flag=False,
     flag_value=4.0,
@@ -77,7 +77,7 @@ def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     from heikkila_cli.model.dlt import DegenerateError
     from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers, fixed_set, robust_sigma
 
-    check_output_path(output)
+    check_files([observations], [(output, "-o")])
     fixes = parse_fix(fix)
     obs = load_observations(observations)
     views = [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in obs.good_views]
@@ -85,6 +85,16 @@ def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
         raise InputError("no view with observations (all views failed detection or are empty)", observations)
     fixed = fixed_set(radial_terms, fixes.keys())
     values = {k: v for k, v in fixes.items() if v is not None}
+    if values:
+        import numpy as np
+
+        from heikkila_cli.artefacts import check_intrinsics
+        from heikkila_cli.model.camera import IDX, PARAM_NAMES
+
+        vec = np.zeros(len(PARAM_NAMES))
+        for k, v in values.items():
+            vec[IDX[k]] = v
+        check_intrinsics(vec, obs.sensor, None, values.keys(), where="--fix")
     rejected = []
     try:
         if reject_k is None:
@@ -100,6 +110,13 @@ def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     res = cal.result
     if not res.converged:
         raise ComputationError(f"Levenberg–Marquardt did not converge in {res.iterations} iterations; try --max-iter", observations)
+    from heikkila_cli.artefacts import check_intrinsics
+
+    try:
+        check_intrinsics(res.params, obs.sensor, None)
+    except InputError as exc:
+        raise ComputationError(f"the estimate is not a physical camera ({exc.message}); the data do not "
+                               "determine it (too few views or tilts?)", observations) from None
     art = build_camera_artefact(
         obs.sensor,
         views,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from heikkila_cli.cli.options import check_output_path, output_option, quiet_option, stderr_console
+from heikkila_cli.cli.options import FiniteFloat, check_files, output_option, quiet_option, stderr_console
 
 
 @click.command(
@@ -56,7 +56,7 @@ Examples:
 )
 @click.option(
     "--radius",
-    type=click.FloatRange(min=0.0, min_open=True),
+    type=FiniteFloat(min=0.0, max=1e4, min_open=True),
     default=None,
     metavar="MM",
     help="Dot radius in mm (default: the observations' target.dot_radius_mm).",
@@ -95,11 +95,7 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     from heikkila_cli.model.camera import PARAM_NAMES
     from heikkila_cli.model.estimate import ViewData
 
-    check_output_path(output)
-    if corrected_out is not None:
-        check_output_path(corrected_out)
-        if corrected_out == output:
-            raise InputError("--corrected-observations and -o name the same file", output)
+    check_files([observations, camera], [(output, "-o"), (corrected_out, "--corrected-observations")])
     if mode == "joint" and iterations != 1:
         raise click.UsageError("--iterations applies to --mode recursive only (joint mode is one estimation)")
 

@@ -42,13 +42,19 @@ def expand_inputs(args, stdin=None) -> list[str]:
 
 
 def view_names(paths: list[str]) -> list[str]:
-    """Unique view names: the file name without extension, numbered when repeated."""
-    names, seen = [], {}
-    for p in paths:
-        stem = os.path.splitext(os.path.basename(p))[0] or "view"
-        n = seen.get(stem, 0)
-        seen[stem] = n + 1
-        names.append(stem if n == 0 else f"{stem}_{n + 1}")
+    """Unique view names: the file name without extension, numbered (_2, _3 …) when repeated,
+    skipping numbers that another file's own name already takes. Deterministic: depends only
+    on the list of paths."""
+    stems = [os.path.splitext(os.path.basename(p))[0] or "view" for p in paths]
+    taken = set(stems)
+    names, used = [], set()
+    for stem in stems:
+        name, n = stem, 1
+        while name in used or (n > 1 and name in taken):
+            n += 1
+            name = f"{stem}_{n}"
+        used.add(name)
+        names.append(name)
     return names
 
 
@@ -300,6 +306,8 @@ def command(target_path, camera_path, images, output, jobs, debug_dir, seeds_pat
     target = target_from_dict(artefacts.load_data(target_path), target_path)
     sensor = artefacts.load_camera_config(camera_path)
     paths = expand_inputs(images)
+    artefacts.check_regular_inputs(paths)
+    artefacts.check_files([target_path, camera_path, seeds_path, *paths], [(output, "-o")])
     names = view_names(paths)
     from heikkila_cli.targets import is_3d
 
@@ -337,9 +345,9 @@ def command(target_path, camera_path, images, output, jobs, debug_dir, seeds_pat
                 results.append(process_image(p, target, size, debug_dir, nm, sd, sensor))
                 advance()
         else:
-            from concurrent.futures import ProcessPoolExecutor
+            from heikkila_cli.processes import process_pool
 
-            with ProcessPoolExecutor(max_workers=n_jobs) as pool:
+            with process_pool(n_jobs) as pool:
                 futs = [pool.submit(process_image, p, target, size, debug_dir, nm, sd, sensor)
                         for p, nm, sd in zip(paths, names, per_image)]
                 for f in futs:

@@ -85,9 +85,9 @@ def command(camera, fmt, output, quiet):
       python -c "import cv2; fs = cv2.FileStorage('camera_opencv.yaml', 0); print(fs.getNode('camera_matrix').mat())"
     """
     from heikkila_cli.artefacts import atomic_write_text, load_camera
-    from heikkila_cli.cli.options import check_output_path
+    from heikkila_cli.cli.options import check_files
 
-    check_output_path(output)
+    check_files([camera], [(output, "-o")])
     cam = load_camera(camera)
     K, d = opencv_parameters(cam.params, cam.sensor)
     note = f"exported by heikkila from {camera}"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from heikkila_cli.cli.options import output_option, quiet_option
+from heikkila_cli.cli.options import FiniteFloat, output_option, quiet_option
 
 KIND = "heikkila/inverse-model"
 
@@ -60,6 +60,23 @@ def load_inverse(path: str):
     return InverseModel(np.asarray(a, float), params, sensor), data
 
 
+def load_extent(data: dict, path: str):
+    """The corrected-pixel rectangle the tie points covered (grid.extent_px), or None for an
+    artefact that does not record it."""
+    from heikkila_cli.artefacts import Checker
+
+    grid = data.get("grid")
+    if not isinstance(grid, dict) or grid.get("extent_px") is None:
+        return None
+    c = Checker(str(path))
+    ext = c.get(grid, "extent_px", "grid", dict)
+    vals = tuple(c.number(c.get(ext, k, "grid.extent_px"), f"grid.extent_px.{k}")
+                 for k in ("u_min", "u_max", "v_min", "v_max"))
+    if not (vals[0] < vals[1] and vals[2] < vals[3]):
+        c.fail("grid.extent_px", "empty rectangle")
+    return vals
+
+
 def check_same_camera(model, cam, inverse_path: str) -> None:
     """The inverse model must belong to the camera given (same intrinsics and sensor)."""
     import numpy as np
@@ -79,7 +96,7 @@ def check_same_camera(model, cam, inverse_path: str) -> None:
 @output_option
 @click.option("--grid", "grid", type=click.IntRange(min=3, max=1000), default=40, show_default=True,
               help="Tie points along each axis (grid × grid).")
-@click.option("--margin", type=click.FloatRange(min=0.0, max=1.0), default=0.1, show_default=True,
+@click.option("--margin", type=FiniteFloat(min=0.0, max=1.0), default=0.1, show_default=True,
               help="Extension of the image area on each side, as a fraction of its width/height.")
 @click.option("--cover", type=click.Choice(["image", "measured"]), default="image", show_default=True,
               help="'image': grid over the corrected image area + margin (the paper); 'measured': widened "
@@ -107,12 +124,23 @@ def command(camera, output, grid, margin, cover, refine, seed, n_random, quiet):
       heikkila undistort camera.json --inverse inverse.json --points pts.csv -o out.csv
     """
     from heikkila_cli.artefacts import input_record, load_camera, write_artefact
-    from heikkila_cli.cli.options import check_output_path, stderr_console
+    from heikkila_cli.cli.options import check_files, stderr_console
     from heikkila_cli.errors import ComputationError
-    from heikkila_cli.model.inverse import evaluate, fit_inverse
+    from heikkila_cli.model.inverse import evaluate, fit_inverse, fold_inside_image
 
-    check_output_path(output)
+    check_files([camera], [(output, "-o")])
     cam = load_camera(camera)
+    fold = fold_inside_image(cam.params, cam.sensor)
+    if fold is not None:
+        from heikkila_cli.model.inverse import pixel_scale
+
+        su, _ = pixel_scale(cam.params, cam.sensor)
+        raise ComputationError(
+            f"the camera's radial distortion folds over inside the image (r = {fold[0]:.3g} mm, "
+            f"{fold[0] * su:.0f} px from the principal point; the image reaches {fold[1] * su:.0f} px): "
+            "no inverse model can represent it there. Check the calibration (k1, k2 of opposite "
+            "signs fitted beyond the data? try calibrate --radial-terms 1, or views that reach the "
+            "image corners); undistort --method exact works inside the fold", camera)
     try:
         fit = fit_inverse(cam.params, cam.sensor, grid, margin, refine=refine, cover=cover)
     except (ValueError, ArithmeticError) as exc:

@@ -133,11 +133,11 @@ def command(opencv_file, camera_config, output, quiet):
       heikkila fit-inverse camera.json -o inverse.json
     """
     from heikkila_cli.artefacts import camera_to_dict, input_record, load_camera_config, write_artefact
-    from heikkila_cli.cli.options import check_output_path
+    from heikkila_cli.cli.options import check_files
     from heikkila_cli.errors import InputError
     from heikkila_cli.model.camera import Sensor
 
-    check_output_path(output)
+    check_files([opencv_file, camera_config], [(output, "-o")])
     K, d, size = read_opencv_file(opencv_file)
     inputs = [input_record(opencv_file)]
     units = None

@@ -6,7 +6,7 @@ import os
 
 import click
 
-from heikkila_cli.cli.options import check_output_path, output_option, quiet_option
+from heikkila_cli.cli.options import FiniteFloat, check_files, output_option, quiet_option
 
 
 @click.command(
@@ -29,7 +29,7 @@ Examples:
     help="Pixel origin of the tables: 0 = centre of the top-left pixel is (0, 0) (OpenCV, ours); "
     "1 = it is (1, 1) (Matlab). 1 subtracts one from u and v.",
 )
-@click.option("--dot-radius", type=click.FloatRange(min=0, min_open=True), default=None, metavar="MM", help="Radius of the circular control points (for step 3).")
+@click.option("--dot-radius", type=FiniteFloat(min=0, max=1e4, min_open=True), default=None, metavar="MM", help="Radius of the circular control points (for step 3).")
 @click.option("--name", "names", multiple=True, metavar="NAME", help="View name per table (default: the file name without extension).")
 @quiet_option
 def command(camera_path, tables, output, origin, dot_radius, names, quiet):
@@ -46,7 +46,7 @@ def command(camera_path, tables, output, origin, dot_radius, names, quiet):
     from heikkila_cli.errors import InputError
     from heikkila_cli.pointtables import parse_point_table
 
-    check_output_path(output)
+    check_files([camera_path, *tables], [(output, "-o")])
     sensor = load_camera_config(camera_path)
     if names and len(names) != len(tables):
         raise InputError(f"{len(names)} --name options for {len(tables)} tables")

@@ -49,9 +49,11 @@ def command(config, force, output_dir, jobs, quiet):
 
     A step whose inputs (by content), options and tool version are unchanged since it wrote
     its outputs is not run again. With several cameras each goes to its own sub-directory,
-    they run in parallel (--jobs), and one failing camera does not stop the others: the
-    exit status is the number of cameras that failed (0 when all succeeded). A config that
-    does not validate stops everything with exit status 2 and a message naming the key.
+    they run in parallel (--jobs), and one failing camera does not stop the others; a failed
+    step's artefacts and those after it are removed, and summary.json says the camera
+    failed. Exit status: 0 every camera succeeded, 1 one or more failed (each named once on
+    stderr), 2 a config that does not validate or an input the run would overwrite (before
+    any work, naming the key or both files).
     """
     from heikkila_cli.artefacts import dumps, atomic_write_text, header
     from heikkila_cli.cli.options import default_jobs
@@ -63,17 +65,18 @@ def command(config, force, output_dir, jobs, quiet):
         if not os.path.isfile(config):
             raise InputError("no config given and configs/demo.yaml not found here (run from the repository root)")
     cfg = load_pipeline_config(config, output_dir)
+    check_run_files(cfg)
     n_workers = min(default_jobs(jobs), len(cfg.cameras))
     results = []
     if n_workers <= 1:
         for job in cfg.cameras:
             results.append(_run_one(job, force))
     else:
-        from concurrent.futures import ProcessPoolExecutor
+        from heikkila_cli.processes import process_pool
 
         for job in cfg.cameras:  # parallel cameras: keep each camera's detection serial
             job.options["detect"].setdefault("jobs", 1)
-        with ProcessPoolExecutor(max_workers=n_workers) as pool:
+        with process_pool(n_workers) as pool:
             results = list(pool.map(_run_one, cfg.cameras, [force] * len(cfg.cameras)))
     failed = [o for o, _ in results if o.error]
     summary = header("heikkila/summary")
@@ -93,4 +96,46 @@ def command(config, force, output_dir, jobs, quiet):
     if failed:
         for o in failed:
             click.echo(f"heikkila: camera {o.name} failed: {o.error}", err=True)
-        raise SystemExit(min(len(failed), 125))
+        raise SystemExit(1)
+
+
+def check_run_files(cfg) -> None:
+    """Before any work: the output directory can be made, and no artefact of any camera
+    (nor summary.json) would overwrite one of the run's inputs (exit 2 naming both)."""
+    from heikkila_cli.errors import InputError
+    from heikkila_cli.pipeline import job_files
+
+    d = cfg.output_dir
+    probe = d
+    while probe and not os.path.exists(probe):
+        probe = os.path.dirname(probe)
+    probe = probe or "."
+    if not os.path.isdir(probe):
+        raise InputError("output directory: exists and is not a directory", probe if probe != d else d)
+    if not os.access(probe, os.W_OK | os.X_OK):
+        raise InputError("output directory is not writable", probe)
+    inputs = [(cfg.path, "config")]
+    outputs = [(os.path.join(d, "summary.json"), "summary")]
+    for job in cfg.cameras:
+        ins, outs = job_files(job)
+        inputs += ins
+        outputs += [(p, f"camera {job.name}:") for p in outs]
+    _check_overwrites(inputs, outputs)
+
+
+def _check_overwrites(inputs, outputs) -> None:
+    """Outputs against inputs by file identity (device and inode; resolved path for files
+    that do not exist yet)."""
+    from heikkila_cli.artefacts import check_path_name, file_identity
+    from heikkila_cli.errors import InputError
+
+    for p, _ in inputs:
+        check_path_name(p)
+    by_id = {}
+    for p, what in inputs:
+        by_id.setdefault(file_identity(p), (p, what))
+    for p, what in outputs:
+        hit = by_id.get(file_identity(p))
+        if hit is not None:
+            raise InputError(f"the run would overwrite its input {hit[0]} ({hit[1]}) with an artefact; "
+                             "move the input or choose another output_dir", p)

@@ -6,7 +6,7 @@ import os
 
 import click
 
-from heikkila_cli.cli.options import default_jobs, jobs_option, progress_bar, quiet_option
+from heikkila_cli.cli.options import FiniteFloat, default_jobs, jobs_option, progress_bar, quiet_option
 
 _INTR_KEYS = ("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
 
@@ -106,15 +106,15 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
 @click.option("--intrinsics", "intr_path", metavar="FILE.yaml",
               help="Intrinsics: a mapping with s_u, f_mm, u0, v0, k1, k2, k3, p1, p2 (missing keys "
                    "take the defaults), or a heikkila/camera artefact.")
-@click.option("--s-u", "s_u", type=float, help="Aspect ratio s_u (default 1).")
-@click.option("--f-mm", "f_mm", type=float, help="Focal length in mm (default: nominal_focal_mm).")
-@click.option("--u0", type=float, help="Principal point u0 in pixels (default: image centre).")
-@click.option("--v0", type=float, help="Principal point v0 in pixels (default: image centre).")
-@click.option("--k1", type=float, help="Radial distortion k1 (mm⁻², default 0).")
-@click.option("--k2", type=float, help="Radial distortion k2 (mm⁻⁴, default 0).")
-@click.option("--k3", type=float, help="Radial distortion k3 (mm⁻⁶, default 0).")
-@click.option("--p1", type=float, help="Tangential distortion p1 (mm⁻¹, default 0).")
-@click.option("--p2", type=float, help="Tangential distortion p2 (mm⁻¹, default 0).")
+@click.option("--s-u", "s_u", type=FiniteFloat(), help="Aspect ratio s_u (default 1).")
+@click.option("--f-mm", "f_mm", type=FiniteFloat(), help="Focal length in mm (default: nominal_focal_mm).")
+@click.option("--u0", type=FiniteFloat(), help="Principal point u0 in pixels (default: image centre).")
+@click.option("--v0", type=FiniteFloat(), help="Principal point v0 in pixels (default: image centre).")
+@click.option("--k1", type=FiniteFloat(), help="Radial distortion k1 (mm⁻², default 0).")
+@click.option("--k2", type=FiniteFloat(), help="Radial distortion k2 (mm⁻⁴, default 0).")
+@click.option("--k3", type=FiniteFloat(), help="Radial distortion k3 (mm⁻⁶, default 0).")
+@click.option("--p1", type=FiniteFloat(), help="Tangential distortion p1 (mm⁻¹, default 0).")
+@click.option("--p2", type=FiniteFloat(), help="Tangential distortion p2 (mm⁻¹, default 0).")
 @click.option("--poses", "poses_path", metavar="FILE",
               help="Use these poses instead of generated ones: a list of {rvec, t} or a camera artefact.")
 @click.option("--views", type=click.IntRange(1, 10000), default=12, show_default=True,
@@ -155,11 +155,12 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="Sub-cells per pixel side for pixels cut by a dot edge.")
 @click.option("-o", "--output", "outdir", required=True, metavar="OUTDIR",
               help="Directory for view_NNN.png, view_NNN.truth.json and truth.json (created).")
+@click.option("--force", is_flag=True, help="Overwrite the view_NNN.png and truth files of an earlier run in OUTDIR.")
 @jobs_option
 @quiet_option
 def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
             views, seed, tilt_min, tilt_max, max_incidence, roll_max, fill, blur, blur_model, noise, illumination, background,
-            foreground, bit_depth, supersample, outdir, jobs, quiet):
+            foreground, bit_depth, supersample, outdir, force, jobs, quiet):
     """Render images of a circle-grid or 3-D target with known ground truth.
 
     Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
@@ -241,6 +242,17 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
         poses = given_poses
     angles = rng.uniform(0.0, 360.0, len(poses))
 
+    # ---- nothing of an earlier run is overwritten without --force, no input ever
+    n_out = len(poses)
+    out_files = [os.path.join(outdir, f"view_{k:03d}{ext}") for k in range(n_out) for ext in (".png", ".truth.json")]
+    out_files.append(os.path.join(outdir, "truth.json"))
+    if os.path.isdir(outdir):  # (a new directory holds nothing to overwrite)
+        artefacts.check_files([camera_path, target_path, intr_path, poses_path], out_files)
+    if not force:
+        existing = next((f for f in out_files if os.path.lexists(f)), None)
+        if existing is not None:
+            raise InputError("exists (an earlier synth run?); give --force to overwrite it", existing)
+
     # ---- render (in memory, in parallel when asked), then write in view order
     os.makedirs(outdir, exist_ok=True)
     jobs = min(default_jobs(jobs), len(poses))
@@ -255,9 +267,9 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     summary_views = []
     with progress_bar("synth", len(poses), quiet) as advance:
         if jobs > 1:
-            from concurrent.futures import ProcessPoolExecutor
+            from heikkila_cli.processes import process_pool
 
-            with ProcessPoolExecutor(max_workers=jobs, initializer=_worker_init) as pool:
+            with process_pool(jobs, initializer=_worker_init) as pool:
                 results = pool.map(_render_task, tasks)
                 for name, data, view in results:
                     summary_views.append(_write_view(outdir, name, data, view, inputs))

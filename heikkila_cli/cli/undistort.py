@@ -12,7 +12,7 @@ import os
 
 import click
 
-from heikkila_cli.cli.options import jobs_option, quiet_option
+from heikkila_cli.cli.options import FiniteFloat, jobs_option, quiet_option
 
 INTERPOLATION = {"linear": "INTER_LINEAR", "cubic": "INTER_CUBIC", "lanczos": "INTER_LANCZOS4"}
 
@@ -97,7 +97,7 @@ def _fmt(x: float) -> str:
 @click.option("--method", type=click.Choice(["inverse", "exact", "hybrid"]), default=None,
               help="Points: eqs 21–22 (default with --inverse), Newton on the forward model "
                    "(default without), or both (inverse start, then Newton).")
-@click.option("--tol", "tol_px", type=click.FloatRange(min=1e-14, max=1.0), default=1e-10, show_default=True,
+@click.option("--tol", "tol_px", type=FiniteFloat(min=1e-14, max=1.0), default=1e-10, show_default=True,
               help="Newton: bound on each point's error, pixels.")
 @click.option("--points", "points_path", metavar="FILE",
               help="Points mode: CSV/TSV with a header naming u and v, or an observations artefact.")
@@ -108,7 +108,7 @@ def _fmt(x: float) -> str:
 @click.option("--keep", type=click.Choice(["same", "all", "valid"]), default="same", show_default=True,
               help="Images: 'same' = the camera's own pinhole pixels; 'all' = new camera matrix keeping every "
                    "measured pixel; 'valid' = keeping only valid pixels.")
-@click.option("--alpha", type=click.FloatRange(0.0, 1.0), default=None,
+@click.option("--alpha", type=FiniteFloat(0.0, 1.0), default=None,
               help="Images: like OpenCV's alpha, 0 = --keep valid … 1 = --keep all.")
 @click.option("--summary", metavar="FILE", help="Images mode: write a summary artefact (new camera matrix, files).")
 @jobs_option
@@ -160,20 +160,20 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
     import numpy as np
 
     from heikkila_cli.artefacts import atomic_write_text, input_record, load_camera, load_observations
-    from heikkila_cli.cli.options import check_output_path, stderr_console
+    from heikkila_cli.cli.options import check_files, stderr_console
     from heikkila_cli.errors import InputError
-    from heikkila_cli.model.inverse import fit_inverse, undistort_pixels
+    from heikkila_cli.model.inverse import fit_inverse, fitted_region_mask, undistort_pixels
 
-    check_output_path(output)
-    if output != "-" and os.path.exists(output) and os.path.samefile(output, points_path):
-        raise InputError("output would overwrite the input", output)
+    check_files([camera, inverse_path, points_path], [(output, "-o")])
     cam = load_camera(camera)
     model = None
+    extent = None
     inputs = [input_record(camera)]
     if inverse_path:
-        from heikkila_cli.cli.fit_inverse import check_same_camera, load_inverse
+        from heikkila_cli.cli.fit_inverse import check_same_camera, load_inverse, load_extent
 
-        model, _ = load_inverse(inverse_path)
+        model, inv_raw = load_inverse(inverse_path)
+        extent = load_extent(inv_raw, inverse_path)
         check_same_camera(model, cam, inverse_path)
         inputs.append(input_record(inverse_path))
     if method is None:
@@ -190,13 +190,24 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
         u, v = table[5], table[6]
     fitted_here = False
     if method in ("inverse", "hybrid") and model is None:
-        model = fit_inverse(cam.params, cam.sensor).model  # default grid, deterministic
+        fit = fit_inverse(cam.params, cam.sensor)  # default grid, deterministic
+        model, extent = fit.model, fit.grid.extent_px
         fitted_here = True
     from heikkila_cli.cli.options import default_jobs
 
     uc, vc, ok, _ = undistort_pixels(u, v, cam.params, cam.sensor, method, model, tol_px=tol_px,
                                      workers=min(default_jobs(jobs), 8))
-    n_bad = int((~ok).sum())
+    n_outside = 0
+    if method == "inverse" and extent is not None and len(u):
+        # eqs 21-22 extrapolate outside the tie points' region: no answer there, not a wrong one
+        inside = fitted_region_mask(u, v, uc, vc, cam.params, cam.sensor, extent)
+        outside = ok & ~inside
+        n_outside = int(outside.sum())
+        uc, vc = uc.copy(), vc.copy()
+        uc[outside] = np.nan
+        vc[outside] = np.nan
+        ok = ok & inside
+    n_bad = int((~ok).sum()) - n_outside
     if is_obs:
         from heikkila_cli.artefacts import observations_to_dict, write_artefact
 
@@ -221,6 +232,7 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
             "tolerance_px": tol_px if method != "inverse" else None,
             "inverse_model": "fitted on the fly (default grid)" if fitted_here else (inverse_path or None),
             "not_converged": n_bad,
+            "outside_fitted_region": n_outside,
         }
         obs.inputs = list(obs.inputs) + inputs + [input_record(points_path)]
         write_artefact(output, observations_to_dict(obs))
@@ -235,6 +247,9 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
     if n_bad:
         click.echo(f"heikkila: warning: {n_bad} point(s) did not converge (beyond the model's fold?)"
                    f" and are {'dropped' if is_obs else 'nan'}", err=True)
+    if n_outside:
+        click.echo(f"heikkila: warning: {n_outside} point(s) lie outside the region the inverse model was fitted on"
+                   f" and are {'dropped' if is_obs else 'nan'} (--method hybrid or exact corrects them)", err=True)
 
 
 # ---------------------------------------------------------------------------- images
@@ -243,17 +258,15 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
 def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, jobs, quiet):
     import cv2
 
-    from heikkila_cli.artefacts import header, input_record, load_camera, register_temporary, unregister_temporary, write_artefact
-    from heikkila_cli.cli.options import check_output_path, default_jobs, progress_bar
+    from heikkila_cli.artefacts import commit_temporary, header, input_record, load_camera, temporary_name, unregister_temporary, write_artefact
+    from heikkila_cli.cli.options import check_files, default_jobs, progress_bar
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model.camera import IDX
     from heikkila_cli.model.remap import new_camera, remap_tables, same_camera
 
+    if os.path.exists(out_dir) and not os.path.isdir(out_dir):
+        raise InputError("exists and is not a directory", out_dir)
     cam = load_camera(camera)
-    if not os.path.isdir(out_dir):
-        raise InputError("output directory does not exist", out_dir)
-    if summary:
-        check_output_path(summary)
     outputs = []
     seen = set()
     for path in image_files:
@@ -263,12 +276,16 @@ def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, j
         if dst in seen:
             raise InputError("two images have the same file name; outputs would collide", path)
         seen.add(dst)
-        if os.path.exists(dst) and os.path.samefile(dst, path):
-            raise InputError("output would overwrite the input (choose another --out-dir)", path)
         ext = os.path.splitext(path)[1].lower()
         if not ext or not cv2.haveImageWriter("x" + ext):
             raise InputError(f"cannot write images of type {ext or '(none)'!r}", path)
         outputs.append(dst)
+    if not os.path.isdir(out_dir):
+        try:  # like --debug-dir and report -o
+            os.makedirs(out_dir, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"cannot create: {exc.strerror or exc}", out_dir) from None
+    check_files([camera, *image_files], [*outputs, (summary, "--summary")])
     if alpha is None and keep != "same":
         alpha = 1.0 if keep == "all" else 0.0
     try:
@@ -289,9 +306,7 @@ def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, j
         if img.shape[1] != w or img.shape[0] != h:
             return InputError(f"image is {img.shape[1]}×{img.shape[0]}, the camera's is {w}×{h}", src)
         res = cv2.remap(img, map_x, map_y, flag, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        base, ext = os.path.splitext(os.path.basename(dst))
-        tmp = os.path.join(out_dir, f".{base}.heikkila-tmp{ext}")
-        register_temporary(tmp)
+        tmp = temporary_name(os.path.realpath(dst), keep_extension=True)
         if not cv2.imwrite(tmp, res):
             return InputError("cannot write the corrected image", dst)
         tmp_paths.append(tmp)
@@ -310,8 +325,7 @@ def _images(camera, image_files, out_dir, interpolation, keep, alpha, summary, j
         if errors:
             raise errors[0]
         for tmp, dst in zip(results, outputs):
-            os.replace(tmp, dst)
-            unregister_temporary(tmp)
+            commit_temporary(tmp, dst)
         tmp_paths.clear()
     finally:
         for t in tmp_paths:

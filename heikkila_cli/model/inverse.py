@@ -804,3 +804,51 @@ def distort_pixels(u, v, params, sensor: Sensor):
     ut, vt = pixels_to_metric(u, v, params, sensor)
     ud, vd = distort(ut, vt, params)
     return metric_to_corrected_pixels(ud, vd, params, sensor)
+
+
+# ---------------------------------------------------------------------------- where the inverse model holds
+
+
+def fitted_region_mask(u, v, uc, vc, params, sensor: Sensor, extent_px, per_side: int = 64) -> np.ndarray:
+    """True for the points that lie inside the region the inverse model was fitted on.
+
+    The tie points cover ``extent_px`` (u_min, u_max, v_min, v_max) in corrected pixels, and
+    their distorted images the region bounded by that rectangle's outline distorted with the
+    camera model. A measured point (u, v) is inside when it lies in that distorted outline
+    and its inverse-model answer (uc, vc) in the rectangle; elsewhere eqs 21–22 extrapolate
+    and their answer can be far off while looking plausible.
+    """
+    from matplotlib.path import Path as _Path
+
+    u = np.asarray(u, float).ravel()
+    v = np.asarray(v, float).ravel()
+    uc = np.asarray(uc, float).ravel()
+    vc = np.asarray(vc, float).ravel()
+    u0, u1, v0, v1 = (float(x) for x in extent_px)
+    inside = np.isfinite(uc) & np.isfinite(vc) & (uc >= u0) & (uc <= u1) & (vc >= v0) & (vc <= v1)
+    bu, bv = rectangle_outline((u0, u1, v0, v1), per_side)
+    du, dv = distort_pixels(bu, bv, params, sensor)
+    outline = _Path(np.column_stack([du, dv]), closed=False)
+    pts = np.column_stack([u, v])
+    finite = np.isfinite(pts).all(axis=1)
+    in_outline = np.zeros(u.size, dtype=bool)
+    if finite.any():
+        in_outline[finite] = outline.contains_points(pts[finite])
+    return inside & in_outline
+
+
+def fold_inside_image(params, sensor: Sensor) -> tuple[float, float] | None:
+    """Where the forward model folds over inside the corrected image area: ``(fold radius,
+    largest radius of the image area)`` in mm when the radial mapping stops increasing
+    before the image corners, else None. No inverse model (and no undistortion) is unique
+    beyond the fold."""
+    params = np.asarray(params, float)
+    r_fold = radial_fold_radius(params)
+    if not np.isfinite(r_fold):
+        return None
+    u_lo, u_hi, v_lo, v_hi = image_area_px(sensor)
+    cu = np.array([u_lo, u_hi, u_hi, u_lo])
+    cv = np.array([v_lo, v_lo, v_hi, v_hi])
+    ut, vt = pixels_to_metric(cu, cv, params, sensor)
+    r_max = float(np.max(np.hypot(ut, vt)))
+    return (float(r_fold), r_max) if r_fold < r_max else None
