@@ -567,75 +567,132 @@ def _num(x) -> float | None:
     return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else None
 
 
-def compare_cameras(name: str, label: str, old: dict, new: dict, tol: dict) -> list[Difference]:
-    """Intrinsics within ``parameter_sigma`` of their stored σ (fixed ones equal), RMS within
-    ``residual_px``."""
-    out = []
-    oi, ni, os_ = old.get("intrinsics") or {}, new.get("intrinsics") or {}, old.get("std") or {}
-    for key in sorted(set(oi) | set(ni), key=lambda k: list(oi).index(k) if k in oi else 99):
-        a, b = _num(oi.get(key)), _num(ni.get(key))
-        if a is None or b is None:
-            out.append(Difference(name, label, key, oi.get(key), ni.get(key), "missing", False))
-            continue
-        s = _num(os_.get(key))
-        if s is None or s == 0:
-            ok = abs(a - b) <= 1e-12 * max(1.0, abs(a))
-            out.append(Difference(name, label, key, a, b, "fixed" if ok else f"changed by {b - a:.3g}", ok))
-        else:
-            d = abs(b - a) / s
-            out.append(Difference(name, label, key, a, b, f"{d:.3g} σ", d <= tol["parameter_sigma"]))
-    ra = _num((old.get("residuals") or {}).get("rms_px"))
-    rb = _num((new.get("residuals") or {}).get("rms_px"))
-    if ra is not None or rb is not None:
-        ok = ra is not None and rb is not None and abs(ra - rb) <= tol["residual_px"]
-        out.append(Difference(name, label, "rms_px", ra, rb, "missing" if ra is None or rb is None else f"{abs(rb - ra):.3g} px", ok))
-    return out
-
-
-def compare_observations(name: str, old: dict, new: dict, tol: dict) -> list[Difference]:
-    """Same views (status), same point ids, image points within ``point_px``."""
-    out = []
-    ov = {v.get("name"): v for v in old.get("views") or []}
-    nv = {v.get("name"): v for v in new.get("views") or []}
-    for vname in sorted(set(ov) | set(nv)):
-        a, b = ov.get(vname), nv.get(vname)
-        if a is None or b is None:
-            out.append(Difference(name, "observations", f"view {vname}", a is not None, b is not None, "view missing", False))
-            continue
-        if a.get("status") != b.get("status"):
-            out.append(Difference(name, "observations", f"view {vname}", a.get("status"), b.get("status"), "status changed", False))
-            continue
-        pa = {p["id"]: p["image"] for p in a.get("points") or []}
-        pb = {p["id"]: p["image"] for p in b.get("points") or []}
-        if set(pa) != set(pb):
-            out.append(Difference(name, "observations", f"view {vname} ids", len(pa), len(pb), "point ids differ", False))
-            continue
-        worst = max((max(abs(pa[i][0] - pb[i][0]), abs(pa[i][1] - pb[i][1])) for i in pa), default=0.0)
-        if worst > tol["point_px"]:
-            out.append(Difference(name, "observations", f"view {vname}", "", "", f"points moved by up to {worst:.3g} px", False))
-    if not out:
-        out.append(Difference(name, "observations", "all points", len(ov), len(nv), "identical within tolerance", True))
-    return out
-
-
-def compare_inverse(name: str, old: dict, new: dict, tol: dict) -> list[Difference]:
-    out = []
-    for group in ("tie_points", "random_points", "random_distorted_points"):
-        a = _num(((old.get("residuals") or {}).get(group) or {}).get("max_px"))
-        b = _num(((new.get("residuals") or {}).get(group) or {}).get("max_px"))
-        if a is None and b is None:
-            continue
-        ok = a is not None and b is not None and abs(a - b) <= tol["residual_px"]
-        out.append(Difference(name, "inverse", f"{group} max_px", a, b, "missing" if not ok and (a is None or b is None) else f"{abs((b or 0) - (a or 0)):.3g} px", ok))
-    return out
-
-
 ARTEFACTS = (
     ("observations.json", "observations"),
     ("camera_lm.json", "camera"),
     ("camera.json", "camera"),
+    ("observations_corrected.json", "observations"),
     ("inverse.json", "inverse"),
 )
+ARTEFACT_NAMES = {f for f, _ in ARTEFACTS}
+
+
+def _label(path: tuple) -> str:
+    out = ""
+    for k in path:
+        out += f"[{k}]" if isinstance(k, int) else (f".{k}" if out else str(k))
+    return out
+
+
+def _lookup(doc, path: tuple):
+    for k in path:
+        if isinstance(k, int):
+            if not isinstance(doc, list) or k >= len(doc):
+                return None
+        elif not isinstance(doc, dict):
+            return None
+        doc = doc[k] if isinstance(k, int) else doc.get(k)
+    return doc
+
+
+class _Rules:
+    """How each number of an artefact is compared (everything that is not a number must be
+    equal): parameters within ``parameter_sigma`` of the σ the *recomputed* artefact gives
+    them (a fixed one, without σ, to 1e-12), pixel quantities (``*_px``, residuals) within
+    ``residual_px``, detected image points within ``point_px``, every other number within
+    ``relative`` of its size."""
+
+    def __init__(self, kind: str, new: dict, tol: dict):
+        self.kind, self.new, self.tol = kind, new, tol
+
+    def sigma(self, path: tuple) -> float | None:
+        if len(path) == 2 and path[0] in ("intrinsics",) and self.kind == "camera":
+            s = _num(_lookup(self.new, ("std", path[1])))
+        elif len(path) == 4 and path[0] == "extrinsics" and path[2] in ("rvec", "position"):
+            s = _num(_lookup(self.new, ("extrinsics", path[1], "std", path[2], path[3])))
+        else:
+            return None
+        return s if s is not None and s > 0 else 0.0
+
+    def compare(self, path: tuple, a: float, b: float) -> tuple[bool, str]:
+        d = abs(b - a)
+        s = self.sigma(path)
+        if s is not None:
+            if s > 0:
+                return d <= self.tol["parameter_sigma"] * s, f"{d / s:.3g} σ"
+            return d <= 1e-12 * max(1.0, abs(a)), "fixed" if d == 0 else f"changed by {b - a:.3g}"
+        if self.kind == "observations" and len(path) >= 5 and path[0] == "views" and path[2] == "points" \
+                and path[4] == "image":
+            return d <= self.tol["point_px"], f"{d:.3g} px"
+        leaf = next((k for k in reversed(path) if isinstance(k, str)), "")
+        if leaf.endswith("_px") or (path and path[0] == "residuals"):
+            return d <= self.tol["residual_px"], f"{d:.3g} px"
+        return d <= self.tol["relative"] * max(abs(a), abs(b)) + 1e-12, f"{d:.3g}"
+
+
+def _intermediate(rec) -> bool:
+    """An input record naming one of the run's own artefacts (its path differs between the
+    stored and the scratch directory and its content is compared by itself)."""
+    return isinstance(rec, dict) and isinstance(rec.get("path"), str) and \
+        os.path.basename(rec["path"]) in ARTEFACT_NAMES
+
+
+def compare_trees(a, b, rules: _Rules, path: tuple = ()):
+    """Yield (path, stored, recomputed, ok, measure) for every leaf of two artefacts."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in list(a) + [k for k in b if k not in a]:
+            if k not in a:
+                yield path + (k,), "absent", b[k], False, "not stored"
+            elif k not in b:
+                yield path + (k,), a[k], "absent", False, "not recomputed"
+            else:
+                yield from compare_trees(a[k], b[k], rules, path + (k,))
+        return
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            yield path, f"{len(a)} items", f"{len(b)} items", False, "lengths differ"
+            return
+        for i, (x, y) in enumerate(zip(a, b)):
+            if path == ("inputs",) and _intermediate(x) and _intermediate(y):
+                ok = os.path.basename(x["path"]) == os.path.basename(y["path"])
+                yield path + (i,), x["path"], y["path"], ok, "own artefact" if ok else "different input"
+                continue
+            yield from compare_trees(x, y, rules, path + (i,))
+        return
+    x, y = _num(a), _num(b)
+    if x is not None and y is not None and not (isinstance(a, int) and isinstance(b, int)):
+        ok, measure = rules.compare(path, x, y)
+        yield path, x, y, ok, measure
+        return
+    ok = type(a) is type(b) and a == b
+    yield path, a, b, ok, "equal" if ok else "differs"
+
+
+def _headline(kind: str, path: tuple) -> str | None:
+    """The items verify always shows (the rest only when they drift)."""
+    if kind == "camera" and len(path) == 2 and path[0] == "intrinsics":
+        return path[1]
+    if kind == "camera" and path == ("residuals", "rms_px"):
+        return "rms_px"
+    if kind == "inverse" and len(path) == 3 and path[0] == "residuals" and path[2] == "max_px":
+        return f"{path[1]} max_px"
+    return None
+
+
+def compare_artefacts(name: str, label: str, kind: str, old, new, tol: dict) -> list[Difference]:
+    """Every field of two artefacts: the headline items and every drift, one row each, and
+    a row counting the rest."""
+    out: list[Difference] = []
+    n = n_ok = 0
+    rules = _Rules(kind, new if isinstance(new, dict) else {}, tol)
+    for path, a, b, ok, measure in compare_trees(old, new, rules):
+        n += 1
+        n_ok += ok
+        head = _headline(kind, path)
+        if head is not None or not ok:
+            out.append(Difference(name, label, head or _label(path) or "(whole file)", a, b, measure, ok))
+    out.append(Difference(name, label, "all fields", n, n_ok, f"{n_ok} of {n} within tolerance", n_ok == n))
+    return out
 
 
 def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict) -> list[Difference]:
@@ -650,11 +707,5 @@ def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict) -> list[Di
         if not os.path.isfile(b_p):
             out.append(Difference(name, fname, "file", "present", "absent", "not recomputed", False))
             continue
-        a, b = load_data(a_p), load_data(b_p)
-        if kind == "observations":
-            out += compare_observations(name, a, b, tol)
-        elif kind == "camera":
-            out += compare_cameras(name, fname, a, b, tol)
-        else:
-            out += compare_inverse(name, a, b, tol)
+        out += compare_artefacts(name, fname, kind, load_data(a_p), load_data(b_p), tol)
     return out

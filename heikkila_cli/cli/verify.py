@@ -49,13 +49,12 @@ def command(config, against, quiet):
             if outcome.error:
                 raise ComputationError(f"camera {job.name}: recomputation failed: {outcome.error}")
             diffs += compare_dirs(job.name, stored, job.out_dir, cfg.verify)
-    bad = [d for d in diffs if not d.ok]
-    from rich.console import Console
+    bad = [d for d in diffs if not d.ok and d.item != "all fields"]
     from rich.table import Table
 
-    console = Console(highlight=False)
-    if not console.is_terminal:
-        console = Console(highlight=False, width=140)
+    from heikkila_cli.cli.options import stdout_console
+
+    console = stdout_console()
     t = Table(title=f"verify {config} against {against}", title_justify="left")
     for col in ("camera", "artefact", "item", "stored", "recomputed", "difference", ""):
         t.add_column(col)
@@ -66,7 +65,18 @@ def command(config, against, quiet):
         t.add_row(d.camera, d.artefact, d.item, fmt(d.stored), fmt(d.new), d.measure, "ok" if d.ok else "DRIFT")
     console.print(t)
     if bad:
-        names = ", ".join(sorted({f"{d.artefact}:{d.item}" for d in bad})[:8])
-        click.echo(f"heikkila: {len(bad)} differences beyond tolerance ({names})", err=True)
+        # the parameters first: they are what a user looks for
+        order = sorted(bad, key=lambda d: (not d.item.startswith("intrinsics") and d.item not in _PARAMS, d.item == "all fields"))
+        names = []
+        for d in order:
+            nm = f"{d.artefact}:{d.item}"
+            if nm not in names:
+                names.append(nm)
+        more = f", … {len(names) - 8} more" if len(names) > 8 else ""
+        click.echo(f"heikkila: {len(bad)} differences beyond tolerance ({', '.join(names[:8])}{more})", err=True)
         raise SystemExit(1)
-    console.print(f"reproduces: {len(diffs)} items within tolerance")
+    n = sum(d.stored for d in diffs if d.item == "all fields")
+    console.print(f"reproduces: {n} values in {sum(1 for d in diffs if d.item == 'all fields')} artefacts within tolerance")
+
+
+_PARAMS = {"f_mm", "s_u", "u0", "v0", "k1", "k2", "k3", "p1", "p2"}
