@@ -819,6 +819,7 @@ def observations_to_dict(obs: Observations) -> dict:
 
 
 _POINT_KEYS = {"id", "object", "image", "normal"}
+MAX_ID = 2**53
 
 
 def observations_from_dict(data: dict, path: str) -> Observations:
@@ -856,6 +857,8 @@ def observations_from_dict(data: dict, path: str) -> Observations:
             if not isinstance(p, dict):
                 c.fail(pw, "expected a mapping")
             pid = c.get(p, "id", pw, int)
+            if not -MAX_ID <= pid <= MAX_ID:
+                c.fail(f"{pw}.id", f"out of range (|id| ≤ 2^53), got {pid}")
             if pid in seen:
                 c.fail(f"{pw}.id", f"duplicate point id {pid}")
             seen.add(pid)

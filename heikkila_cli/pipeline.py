@@ -238,6 +238,9 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
         cam = _resolve(base, cam)
         if not os.path.isfile(cam):
             _fail(path, f"{pre}camera", f"no such file {cam}")
+        from heikkila_cli.artefacts import load_camera_config
+
+        load_camera_config(cam)  # up front: a bad camera config stops the run before any work
         sources = [k for k in ("images", "image_list", "point_tables") if k in entry]
         if len(sources) != 1:
             _fail(path, f"{pre}images", "give exactly one of images, image_list, point_tables")
@@ -267,6 +270,9 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             target = _resolve(base, target)
             if not os.path.isfile(target):
                 _fail(path, f"{pre}target", f"no such file {target}")
+            from heikkila_cli.targets import target_from_dict
+
+            target_from_dict(load_data(target), target)
         truth = entry.get("truth")
         if truth is not None:
             if not isinstance(truth, str):

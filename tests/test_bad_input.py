@@ -2,11 +2,14 @@
 
 Every case asserts the exit code, a single-line message on stderr that names the file (or
 option) and the problem, no traceback, and that no file in the working directory was
-created or modified.
+created or modified: every file byte-identical and with the same mode (checksums and stat
+before and after), symbolic links still links.
 """
 
+import hashlib
 import json
 import os
+import stat
 
 import pytest
 from cli_util import REPO, assert_clean_failure, run_cli, snapshot
@@ -16,6 +19,9 @@ CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
 TARGET = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
 
 
+PNG = os.path.join(REPO, "sample_data", "planar", "view_000.png")
+
+
 @pytest.fixture(scope="module")
 def good(tmp_path_factory):
     """Valid artefacts of every kind, made once."""
@@ -23,8 +29,52 @@ def good(tmp_path_factory):
     assert run_cli("import-points", "--camera", SONY, "--dot-radius", 3, CUBE, "-o", d / "obs.json", "-q").returncode == 0
     assert run_cli("calibrate", d / "obs.json", "-o", d / "cam.json", "-q").returncode == 0
     assert run_cli("fit-inverse", d / "cam.json", "-o", d / "inv.json", "-q").returncode == 0
+    assert run_cli("export", d / "cam.json", "--format", "opencv", "-o", d / "cv.yaml").returncode == 0
     (d / "pts.csv").write_text("u,v\n100,200\n300.5,400.25\n")
     return d
+
+
+class Link:
+    """A symbolic link to ``target`` (relative to the case's directory)."""
+
+    def __init__(self, target):
+        self.target = target
+
+
+class HardLink(Link):
+    pass
+
+
+class Fifo:
+    pass
+
+
+class Mode:
+    """A file with this content and mode."""
+
+    def __init__(self, content, mode):
+        self.content, self.mode = content, mode
+
+
+def _text(path):
+    return open(path, encoding="utf-8").read()
+
+
+def _camera_yaml(**changes):
+    d = {"name": "c", "image_size": [768, 576], "sensor_size_mm": [6.2031, 4.6515], "nominal_focal_mm": 8.5}
+    d.update(changes)
+    return "".join(f"{k}: {json.dumps(v)}\n" for k, v in d.items())
+
+
+def _run_cfg(**entries):
+    """A pipeline config (YAML text) for the cube point table, relative to the case's dir."""
+    d = {"output_dir": "out", "camera": SONY, "point_tables": [CUBE], "import_points": {"dot_radius_mm": 3.0}}
+    d.update(entries)
+    return json.dumps({k: v for k, v in d.items() if v is not None})
+
+
+NON_UTF8 = os.fsdecode(b"t\xff.txt")
+NON_UTF8_PNG = os.fsdecode(b"v\xff.png")
 
 
 def _mutate(src, fn):
@@ -119,31 +169,205 @@ CASES = [
     ("run-config-missing", {}, ["run", "nope.yaml"], 2, ["nope.yaml", "no such file"]),
     ("verify-against-missing", {"p.yaml": f"output_dir: out\ncamera: {SONY}\npoint_tables: {CUBE}\n"}, ["verify", "p.yaml", "--against", "nodir"], 2, ["nodir"]),
     ("unknown-command", {}, ["calibrat", "x"], 2, ["No such command"]),
+    # --- an output that names an input (any spelling of it) is refused: issue 11, defect 1
+    ("calibrate-o-is-input", {"o.json": lambda g: _text(g / "obs.json")}, ["calibrate", "o.json", "-o", "o.json"], 2, ["o.json", "overwrite the input"]),
+    ("calibrate-o-is-input-dot-slash", {"o.json": lambda g: _text(g / "obs.json")}, ["calibrate", "o.json", "-o", "./o.json"], 2, ["overwrite the input"]),
+    ("calibrate-o-is-input-symlink", {"o.json": lambda g: _text(g / "obs.json"), "l.json": Link("o.json")}, ["calibrate", "o.json", "-o", "l.json"], 2, ["l.json", "overwrite the input", "o.json"]),
+    ("calibrate-o-is-input-hardlink", {"o.json": lambda g: _text(g / "obs.json"), "h.json": HardLink("o.json")}, ["calibrate", "o.json", "-o", "h.json"], 2, ["h.json", "overwrite the input"]),
+    ("calibrate-o-is-input-via-dir-symlink", {"d/o.json": lambda g: _text(g / "obs.json"), "e": Link("d")}, ["calibrate", "d/o.json", "-o", "e/o.json"], 2, ["overwrite the input"]),
+    ("calibrate-stdin-is-output", {"o.json": lambda g: _text(g / "obs.json")}, ["calibrate", "-", "-o", "o.json"], 2, ["o.json", "standard input"], "o.json"),
+    ("calibrate-o-is-readonly-input", {"o.json": Mode(lambda g: _text(g / "obs.json"), 0o444)}, ["calibrate", "o.json", "-o", "o.json"], 2, ["o.json", "overwrite the input"]),
+    ("fit-inverse-o-is-input", {"c.json": lambda g: _text(g / "cam.json")}, ["fit-inverse", "c.json", "-o", "c.json"], 2, ["c.json", "overwrite the input"]),
+    ("export-o-is-input", {"c.json": lambda g: _text(g / "cam.json")}, ["export", "c.json", "--format", "opencv", "-o", "c.json"], 2, ["c.json", "overwrite the input"]),
+    ("import-o-is-input", {"k.yaml": lambda g: _text(g / "cv.yaml")}, ["import", "k.yaml", "-o", "k.yaml"], 2, ["k.yaml", "overwrite the input"]),
+    ("import-o-is-camera-config", {"k.yaml": lambda g: _text(g / "cv.yaml"), "c.yaml": _camera_yaml()}, ["import", "k.yaml", "--camera", "c.yaml", "-o", "c.yaml"], 2, ["c.yaml", "overwrite the input"]),
+    ("import-points-o-is-table", {"t.txt": lambda g: _text(CUBE)}, ["import-points", "--camera", SONY, "t.txt", "-o", "t.txt"], 2, ["t.txt", "overwrite the input"]),
+    ("import-points-o-is-camera", {"c.yaml": _camera_yaml()}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "c.yaml"], 2, ["c.yaml", "overwrite the input"]),
+    ("detect-o-is-image", {"a.png": lambda g: open(PNG, "rb").read()}, ["detect", "--target", TARGET, "--camera", SONY, "a.png", "-o", "a.png"], 2, ["a.png", "overwrite the input"]),
+    ("detect-o-is-target", {"t.yaml": lambda g: _text(TARGET)}, ["detect", "--target", "t.yaml", "--camera", SONY, PNG, "-o", "t.yaml"], 2, ["t.yaml", "overwrite the input"]),
+    ("undistort-summary-is-image", {"a.png": lambda g: open(PNG, "rb").read(), "out/x": ""}, ["undistort", "{good}/cam.json", "--images", "a.png", "--out-dir", "out", "--summary", "a.png"], 2, ["a.png", "overwrite the input"]),
+    ("undistort-points-o-is-camera", {"c.json": lambda g: _text(g / "cam.json")}, ["undistort", "c.json", "--points", "{good}/pts.csv", "-o", "c.json"], 2, ["c.json", "overwrite the input"]),
+    ("undistort-points-o-is-points-symlink", {"p.csv": "u,v\n1,2\n", "q.csv": Link("p.csv")}, ["undistort", "{good}/cam.json", "--points", "p.csv", "-o", "q.csv"], 2, ["q.csv", "overwrite the input"]),
+    ("bias-corrected-is-obs", {"o.json": lambda g: _text(g / "obs.json")}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json", "--corrected-observations", "o.json"], 2, ["o.json", "overwrite the input"]),
+    ("bias-o-is-camera", {"c.json": lambda g: _text(g / "cam.json")}, ["correct-bias", "{good}/obs.json", "c.json", "-o", "c.json"], 2, ["c.json", "overwrite the input"]),
+    ("bias-two-outputs-same-file", {}, ["correct-bias", "{good}/obs.json", "{good}/cam.json", "-o", "c.json", "--corrected-observations", "./c.json"], 2, ["c.json", "same file"]),
+    ("bias-two-stdout", {}, ["correct-bias", "{good}/obs.json", "{good}/cam.json", "-o", "-", "--corrected-observations", "-"], 2, ["standard output"]),
+    ("bias-two-stdin", {}, ["correct-bias", "-", "-", "-o", "c.json"], 2, ["standard input"]),
+    ("synth-would-overwrite-views", {"sd/view_000.png": "precious"}, ["synth", "--camera", SONY, "--target", TARGET, "--views", "1", "-o", "sd"], 2, ["view_000.png", "--force"]),
+    ("synth-force-still-keeps-inputs", {"sd/view_000.truth.json": lambda g: _text(g / "cam.json")}, ["synth", "--camera", SONY, "--target", TARGET, "--intrinsics", "sd/view_000.truth.json", "--views", "1", "--force", "-o", "sd"], 2, ["view_000.truth.json", "overwrite the input"]),
+    ("run-camera-config-in-output-dir", {"out/camera.json": _camera_yaml(), "p.yaml": _run_cfg(camera="out/camera.json")}, ["run", "p.yaml"], 2, ["camera.json", "overwrite its input"]),
+    ("run-point-table-in-output-dir", {"out/inverse.json": lambda g: _text(CUBE), "p.yaml": _run_cfg(point_tables=["out/inverse.json"])}, ["run", "p.yaml"], 2, ["inverse.json", "overwrite its input"]),
+    ("run-config-is-an-output", {"out/summary.json": _run_cfg(output_dir=".")}, ["run", "out/summary.json"], 2, ["summary.json", "overwrite its input"]),
+    ("run-output-dir-is-a-file", {"p.yaml": _run_cfg(), "afile": "x"}, ["run", "p.yaml", "--output-dir", "afile"], 2, ["afile", "not a directory"]),
+    ("run-output-dir-unwritable", {"p.yaml": _run_cfg()}, ["run", "p.yaml", "--output-dir", "/proc/heikkila-out"], 2, ["/proc/heikkila-out", "cannot create"]),
+    # --- special files: issue 11, defect 7
+    ("detect-fifo", {"f.png": Fifo()}, ["detect", "--target", TARGET, "--camera", SONY, "f.png", "-o", "o.json"], 2, ["f.png", "not a regular file"]),
+    ("detect-fifo-in-list", {"f.png": Fifo()}, ["detect", "--target", TARGET, "--camera", SONY, PNG, "f.png", "-o", "o.json"], 2, ["f.png", "not a regular file"]),
+    # --- values out of range at the boundary: defect 10
+    ("fix-negative-f", {}, ["calibrate", "{good}/obs.json", "--fix", "f=-8.5", "-o", "c.json"], 2, ["--fix", "f_mm", "-8.5"]),
+    ("fix-huge-k1", {}, ["calibrate", "{good}/obs.json", "--fix", "k1=1e6", "-o", "c.json"], 2, ["--fix", "k1"]),
+    ("fix-nan", {}, ["calibrate", "{good}/obs.json", "--fix", "f_mm=nan", "-o", "c.json"], 2, ["--fix", "finite"]),
+    ("fix-u0-far-away", {}, ["calibrate", "{good}/obs.json", "--fix", "u0=1e9", "-o", "c.json"], 2, ["--fix", "u0"]),
+    ("fix-s_u-zero", {}, ["calibrate", "{good}/obs.json", "--fix", "s_u=0", "-o", "c.json"], 2, ["--fix", "s_u"]),
+    ("fix-not-a-number", {}, ["calibrate", "{good}/obs.json", "--fix", "k1=big", "-o", "c.json"], 2, ["--fix", "not a number"]),
+    ("reject-outliers-nan", {}, ["calibrate", "{good}/obs.json", "--reject-outliers", "nan", "-o", "c.json"], 2, ["--reject-outliers"]),
+    ("max-iter-0", {}, ["calibrate", "{good}/obs.json", "--max-iter", "0", "-o", "c.json"], 2, ["--max-iter"]),
+    ("sensor-1e-300", {"c.yaml": _camera_yaml(sensor_size_mm=[1e-300, 1e-300])}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "sensor_size_mm", "pixel"]),
+    ("sensor-in-micrometres", {"c.yaml": _camera_yaml(sensor_size_mm=[6203.1, 4651.5])}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "sensor_size_mm"]),
+    ("nominal-focal-negative", {"c.yaml": _camera_yaml(nominal_focal_mm=-8)}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "nominal_focal_mm"]),
+    ("nominal-focal-huge", {"c.yaml": _camera_yaml(nominal_focal_mm=1e9)}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "nominal_focal_mm"]),
+    ("image-size-2-70", {"c.yaml": _camera_yaml(image_size=[2**70, 576])}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "image_size"]),
+    ("image-size-fraction", {"c.yaml": _camera_yaml(image_size=[768.5, 576])}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "image_size"]),
+    ("camera-unknown-key", {"c.yaml": _camera_yaml(sensor_sise_mm=[6, 4])}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "sensor_sise_mm"]),
+    ("camera-duplicate-key", {"c.yaml": _camera_yaml() + "image_size: [640, 480]\n"}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "duplicate key 'image_size'"]),
+    ("camera-nested-deep", {"c.yaml": "a: " + "[" * 100000 + "]" * 100000 + "\n"}, ["import-points", "--camera", "c.yaml", CUBE, "-o", "o.json"], 2, ["c.yaml", "nested too deeply"]),
+    ("dot-radius-inf", {}, ["import-points", "--camera", SONY, "--dot-radius", "inf", CUBE, "-o", "o.json"], 2, ["--dot-radius", "finite"]),
+    ("dot-radius-nan", {}, ["import-points", "--camera", SONY, "--dot-radius", "nan", CUBE, "-o", "o.json"], 2, ["--dot-radius"]),
+    ("dot-radius-negative", {}, ["import-points", "--camera", SONY, "--dot-radius", "-3", CUBE, "-o", "o.json"], 2, ["--dot-radius"]),
+    ("bias-radius-inf", {}, ["correct-bias", "{good}/obs.json", "{good}/cam.json", "--radius", "inf", "-o", "c.json"], 2, ["--radius"]),
+    ("inverse-margin-nan", {}, ["fit-inverse", "{good}/cam.json", "--margin", "nan", "-o", "i.json"], 2, ["--margin"]),
+    ("undistort-tol-inf", {}, ["undistort", "{good}/cam.json", "--points", "{good}/pts.csv", "--tol", "inf", "-o", "o.csv"], 2, ["--tol"]),
+    ("synth-k1-inf", {}, ["synth", "--camera", SONY, "--target", TARGET, "--k1", "inf", "-o", "sd"], 2, ["--k1"]),
+    ("synth-f-nan", {}, ["synth", "--camera", SONY, "--target", TARGET, "--f-mm", "nan", "-o", "sd"], 2, ["--f-mm"]),
+    ("synth-views-0", {}, ["synth", "--camera", SONY, "--target", TARGET, "--views", "0", "-o", "sd"], 2, ["--views"]),
+    ("jobs-0", {}, ["detect", "--target", TARGET, "--camera", SONY, PNG, "--jobs", "0", "-o", "o.json"], 2, ["--jobs"]),
+    ("camera-artefact-huge-k1", {"c.json": lambda g: _mutate(g / "cam.json", _set(["intrinsics", "k1"], 1e6))}, ["fit-inverse", "c.json", "-o", "i.json"], 2, ["c.json", "intrinsics.k1"]),
+    ("camera-artefact-tiny-sensor", {"c.json": lambda g: _mutate(g / "cam.json", _set(["camera", "sensor_size_mm"], [1e-300, 1e-300]))}, ["export", "c.json", "--format", "ros", "-o", "r.yaml"], 2, ["c.json", "camera.sensor_size_mm"]),
+    ("camera-artefact-s_u-zero", {"c.json": lambda g: _mutate(g / "cam.json", _set(["intrinsics", "s_u"], 0.0))}, ["fit-inverse", "c.json", "-o", "i.json"], 2, ["c.json", "s_u"]),
+    ("camera-artefact-duplicate-key", {"c.json": lambda g: _text(g / "cam.json").replace('"kind": "heikkila/camera",', '"kind": "heikkila/camera", "kind": "heikkila/camera",', 1)}, ["fit-inverse", "c.json", "-o", "i.json"], 2, ["c.json", "duplicate key 'kind'"]),
+    ("obs-nested-deep", {"o.json": "[" * 100000 + "]" * 100000}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "nested too deeply"]),
+    ("obs-id-2-70", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 0, "id"], 2**70))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "points[0].id", "out of range"]),
+    ("obs-id-negative-huge", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 0, "id"], -2**70))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "out of range"]),
+    ("obs-id-float", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 0, "id"], 1.5))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "id: expected an integer"]),
+    ("obs-dup-view", {"o.json": lambda g: _mutate(g / "obs.json", lambda d: d["views"].append(dict(d["views"][0])))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "duplicate view name"]),
+    ("obs-status-bogus", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "status"], "maybe"))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "status"]),
+    ("obs-zero-normal", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 0, "normal"], [0, 0, 0]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "zero vector"]),
+    ("obs-stdin-empty", {}, ["calibrate", "-", "-o", "c.json"], 2, ["-", "empty"], ""),
+    ("inverse-a-short", {"i.json": lambda g: _mutate(g / "inv.json", _set(["a"], [1.0, 2.0]))}, ["undistort", "{good}/cam.json", "--inverse", "i.json", "--points", "{good}/pts.csv", "-o", "o.csv"], 2, ["i.json", "a: expected 8 numbers"]),
+    ("inverse-other-camera", {"c.json": lambda g: _mutate(g / "cam.json", _set(["intrinsics", "u0"], 390.0))}, ["undistort", "c.json", "--inverse", "{good}/inv.json", "--points", "{good}/pts.csv", "-o", "o.csv"], 2, ["inv.json", "different camera"]),
+    ("inverse-extent-empty", {"i.json": lambda g: _mutate(g / "inv.json", _set(["grid", "extent_px", "u_max"], -100.0))}, ["undistort", "{good}/cam.json", "--inverse", "i.json", "--points", "{good}/pts.csv", "-o", "o.csv"], 2, ["i.json", "grid.extent_px"]),
+    ("fit-inverse-fold-inside-image", {"c.json": lambda g: _mutate(g / "cam.json", lambda d: d["intrinsics"].update(k1=-0.03, k2=0.0))}, ["fit-inverse", "c.json", "-o", "i.json"], 1, ["c.json", "folds over inside the image", "--method exact"]),
+    # --- non-UTF-8 file names: given directly, in a directory, in an image list
+    ("non-utf8-table-name", {NON_UTF8: lambda g: _text(CUBE)}, ["import-points", "--camera", SONY, NON_UTF8, "-o", "o.json"], 2, ["t\\xff.txt", "not valid UTF-8"]),
+    ("non-utf8-output-name", {}, ["calibrate", "{good}/obs.json", "-o", os.fsdecode(b"c\xff.json")], 2, ["c\\xff.json", "not valid UTF-8"]),
+    ("non-utf8-image-in-dir", {"imgs/" + NON_UTF8_PNG: lambda g: open(PNG, "rb").read()}, ["detect", "--target", TARGET, "--camera", SONY, "imgs", "-o", "o.json"], 2, ["v\\xff.png", "not valid UTF-8"]),
+    ("non-utf8-image-list", {"imgs/" + NON_UTF8_PNG: lambda g: open(PNG, "rb").read(), "list.txt": b"imgs/v\xff.png\n", "p.yaml": _run_cfg(point_tables=None, image_list="list.txt", target=TARGET)}, ["run", "p.yaml"], 2, ["list.txt", "not UTF-8"]),
+    ("non-utf8-image-glob-in-run", {"imgs/" + NON_UTF8_PNG: lambda g: open(PNG, "rb").read(), "p.yaml": _run_cfg(point_tables=None, images=["imgs/*.png"], target=TARGET)}, ["run", "p.yaml"], 2, ["v\\xff.png", "not valid UTF-8"]),
+    # --- run configs: every value validated up front, naming key and file (defect 13)
+    ("run-dot-radius-negative", {"p.yaml": _run_cfg(import_points={"dot_radius_mm": -3})}, ["run", "p.yaml"], 2, ["p.yaml", "import_points.dot_radius_mm", "out of range"]),
+    ("run-grid-1", {"p.yaml": _run_cfg(fit_inverse={"grid": 1})}, ["run", "p.yaml"], 2, ["p.yaml", "fit_inverse.grid"]),
+    ("run-margin-2", {"p.yaml": _run_cfg(fit_inverse={"margin": 2})}, ["run", "p.yaml"], 2, ["p.yaml", "fit_inverse.margin"]),
+    ("run-iterations-negative", {"p.yaml": _run_cfg(correct_bias={"iterations": -3})}, ["run", "p.yaml"], 2, ["p.yaml", "correct_bias.iterations"]),
+    ("run-jobs-negative", {"p.yaml": _run_cfg(point_tables=None, images=[PNG], target=TARGET, detect={"jobs": -1})}, ["run", "p.yaml"], 2, ["p.yaml", "detect.jobs"]),
+    ("run-fix-unknown", {"p.yaml": _run_cfg(calibrate={"fix": ["k9"]})}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.fix", "k9"]),
+    ("run-fix-not-names", {"p.yaml": _run_cfg(calibrate={"fix": [3]})}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.fix"]),
+    ("run-radial-terms-4", {"p.yaml": _run_cfg(calibrate={"radial_terms": 4})}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.radial_terms"]),
+    ("run-max-iter-0", {"p.yaml": _run_cfg(calibrate={"max_iter": 0})}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.max_iter"]),
+    ("run-reject-1", {"p.yaml": _run_cfg(calibrate={"reject_outliers": 1})}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.reject_outliers"]),
+    ("run-radius-inf", {"p.yaml": "output_dir: out\ncamera: " + SONY + "\npoint_tables: [" + CUBE + "]\ncorrect_bias: {radius_mm: .inf}\n"}, ["run", "p.yaml"], 2, ["p.yaml", "correct_bias.radius_mm", "finite"]),
+    ("run-seed-negative", {"p.yaml": _run_cfg(fit_inverse={"seed": -1})}, ["run", "p.yaml"], 2, ["p.yaml", "fit_inverse.seed"]),
+    ("run-duplicate-key", {"p.yaml": "output_dir: out\noutput_dir: out2\ncamera: " + SONY + "\npoint_tables: [" + CUBE + "]\n"}, ["run", "p.yaml"], 2, ["p.yaml", "duplicate key 'output_dir'"]),
+    ("run-camera-config-unknown-key", {"c.yaml": _camera_yaml(sensor_sise_mm=[6, 4]), "p.yaml": _run_cfg(camera="c.yaml")}, ["run", "p.yaml"], 2, ["c.yaml", "sensor_sise_mm"]),
+    ("run-unknown-step-option", {"p.yaml": _run_cfg(calibrate={"radial": 2})}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.radial", "unknown option"]),
+    ("run-nested-deep", {"p.json": "[" * 100000 + "]" * 100000}, ["run", "p.json"], 2, ["p.json", "nested too deeply"]),
+    ("run-jobs-flag-0", {"p.yaml": _run_cfg()}, ["run", "p.yaml", "--jobs", "0"], 2, ["--jobs"]),
+    # --- verify against malformed or missing stored artefacts
+    ("verify-stored-truncated", {"p.yaml": _run_cfg(output_dir="st"), "st/camera_lm.json": lambda g: _text(g / "cam.json")[:300]}, ["verify", "p.yaml", "--against", "st"], 2, ["camera_lm.json", "not valid JSON or YAML"]),
+    ("verify-stored-binary", {"p.yaml": _run_cfg(output_dir="st"), "st/camera_lm.json": b"\xff\xfe\x00"}, ["verify", "p.yaml", "--against", "st"], 2, ["camera_lm.json", "not UTF-8"]),
+    ("verify-against-a-file", {"p.yaml": _run_cfg(output_dir="st"), "st": "x"}, ["verify", "p.yaml", "--against", "st"], 2, ["st", "no such directory"]),
+    ("verify-config-bad", {"p.yaml": _run_cfg(fit_inverse={"grid": 1})}, ["verify", "p.yaml", "--against", "."], 2, ["p.yaml", "fit_inverse.grid"]),
+    # --- import / export conventions (issue 11, item 17)
+    ("import-equidistant", {"k.yaml": "image_width: 768\nimage_height: 576\ncamera_name: c\ncamera_matrix: {rows: 3, cols: 3, data: [800, 0, 384, 0, 800, 288, 0, 0, 1]}\ndistortion_model: equidistant\ndistortion_coefficients: {rows: 1, cols: 4, data: [0.1, 0, 0, 0]}\n"}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "distortion_model", "equidistant", "plumb_bob"]),
+    ("import-rational", {"k.yaml": "image_width: 768\nimage_height: 576\ncamera_matrix: {rows: 3, cols: 3, data: [800, 0, 384, 0, 800, 288, 0, 0, 1]}\ndistortion_model: rational_polynomial\ndistortion_coefficients: {rows: 1, cols: 8, data: [0.1, 0, 0, 0, 0, 0, 0, 0]}\n"}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "rational_polynomial"]),
+    ("import-size-mismatch", {"k.yaml": lambda g: _text(g / "cv.yaml"), "c.yaml": _camera_yaml(image_size=[640, 480])}, ["import", "k.yaml", "--camera", "c.yaml", "-o", "c.json"], 2, ["k.yaml", "differs"]),
+    ("export-ros-o-dir", {"od/x": ""}, ["export", "{good}/cam.json", "--format", "ros", "-o", "od"], 2, ["od", "is a directory"]),
+    ("import-points-names-count", {}, ["import-points", "--camera", SONY, CUBE, "--name", "a", "--name", "b", "-o", "o.json"], 2, ["--name"]),
+    ("import-points-stdin-empty", {}, ["import-points", "--camera", SONY, "-", "-o", "o.json"], 2, ["-", "no data rows"], ""),
+    ("undistort-csv-bom-no-uv", {"p.csv": "\ufeffx,y\n1,2\n"}, ["undistort", "{good}/cam.json", "--points", "p.csv", "-o", "o.csv"], 2, ["p.csv", "u"]),
+    ("report-missing-dir", {}, ["report", "nodir", "-o", "rep"], 2, ["nodir"]),
 ]
 
 
-@pytest.mark.parametrize("name,files,args,code,fragments", CASES, ids=[c[0] for c in CASES])
-def test_bad_input(tmp_path, good, name, files, args, code, fragments):
+def _make(tmp_path, good, files):
     for fname, content in files.items():
         p = tmp_path / fname
         p.parent.mkdir(parents=True, exist_ok=True)
+        if isinstance(content, HardLink):
+            os.link(tmp_path / content.target, p)
+            continue
+        if isinstance(content, Link):
+            os.symlink(content.target, p)
+            continue
+        if isinstance(content, Fifo):
+            os.mkfifo(p)
+            continue
+        mode = None
+        if isinstance(content, Mode):
+            content, mode = content.content, content.mode
         if callable(content):
             content = content(good)
         if isinstance(content, bytes):
             p.write_bytes(content)
         else:
-            p.write_text(content)
-    before = snapshot(tmp_path)
-    good_before = snapshot(good)
+            p.write_text(content, encoding="utf-8")
+        if mode is not None:
+            os.chmod(p, mode)
+
+
+def stat_snapshot(directory):
+    """{relative path: (kind, mode, sha256 or link target)} of everything under a directory:
+    contents, modes and links must all survive a refused command."""
+    out = {}
+    for root, dirs, files in os.walk(directory):
+        for f in files + dirs:
+            p = os.path.join(root, f)
+            st = os.lstat(p)
+            rel = os.path.relpath(p, directory)
+            if stat.S_ISLNK(st.st_mode):
+                out[rel] = ("link", os.readlink(p))
+            elif stat.S_ISREG(st.st_mode):
+                with open(p, "rb") as fh:
+                    out[rel] = ("file", stat.S_IMODE(st.st_mode), hashlib.sha256(fh.read()).hexdigest(), st.st_ino)
+            elif stat.S_ISDIR(st.st_mode):
+                out[rel] = ("dir", stat.S_IMODE(st.st_mode))
+            else:
+                out[rel] = ("special", stat.S_IFMT(st.st_mode), stat.S_IMODE(st.st_mode))
+    return out
+
+
+def _case(c):
+    name, files, args, code, fragments = c[:5]
+    stdin = c[5] if len(c) > 5 else None
+    return name, files, args, code, fragments, stdin
+
+
+@pytest.mark.parametrize("name,files,args,code,fragments,stdin", [_case(c) for c in CASES], ids=[c[0] for c in CASES])
+def test_bad_input(tmp_path, good, name, files, args, code, fragments, stdin):
+    _make(tmp_path, good, files)
+    before = stat_snapshot(tmp_path)
+    good_before = stat_snapshot(good)
     args = [str(a).replace("{good}", str(good)) for a in args]
-    p = run_cli(*args, cwd=tmp_path)
+    if stdin is not None and stdin and (tmp_path / stdin).is_file():
+        # stdin redirected from a file of the case (like `< o.json`)
+        import subprocess
+        import sys
+
+        env = dict(os.environ, PYTHONPATH=REPO)
+        env.pop("HEIKKILA_DEBUG", None)
+        with open(tmp_path / stdin, "rb") as fh:
+            p = subprocess.run([sys.executable, "-m", "heikkila_cli", *args], stdin=fh, capture_output=True,
+                               cwd=tmp_path, env=env, timeout=120)
+        p = subprocess.CompletedProcess(p.args, p.returncode, p.stdout.decode("utf-8", "replace"),
+                                        p.stderr.decode("utf-8", "replace"))
+    else:
+        p = run_cli(*args, cwd=tmp_path, input=stdin if stdin is not None else "")
     assert_clean_failure(p, code, *fragments)
-    assert snapshot(tmp_path) == before, "files were created or modified"
-    assert snapshot(good) == good_before
+    assert stat_snapshot(tmp_path) == before, "files were created, modified or changed mode"
+    assert stat_snapshot(good) == good_before
 
 
 def test_corpus_size():
-    assert len(CASES) >= 40
+    assert len(CASES) >= 120
 
 
 def _png_bytes():

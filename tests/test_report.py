@@ -360,7 +360,7 @@ def test_without_matplotlib_exit_2_names_the_extra(run_dir, tmp_path):
     env = {"PYTHONPATH": os.pathsep.join([str(block), REPO])}
     out = tmp_path / "r"
     p = run_cli("report", run_dir, "-o", out, env=env)
-    assert_clean_failure(p, 2, "matplotlib", "heikkila-cli[plots]")
+    assert_clean_failure(p, 2, "matplotlib", "pip install \".[plots]\"")
     assert not out.exists()
     # the block works: the same interpreter setup cannot import matplotlib
     import subprocess
@@ -373,4 +373,4 @@ def test_without_matplotlib_exit_2_names_the_extra(run_dir, tmp_path):
 
 def test_help_has_examples():
     p = run_cli("report", "--help")
-    assert p.returncode == 0 and "heikkila report runs/cube -o" in p.stdout and "heikkila-cli[plots]" in p.stdout
+    assert p.returncode == 0 and "heikkila report runs/cube -o" in p.stdout and "pip install \".[plots]\"" in p.stdout

@@ -55,6 +55,12 @@ def read_opencv_file(path: str):
                 return np.asarray(m, float)
         raise InputError(f"missing {what} (one of: {', '.join(keys)})", path)
 
+    model = fs.getNode("distortion_model")
+    if not model.empty() and not model.isNone():
+        name = model.string() if model.isString() else str(model.real())
+        if name.strip() not in ("plumb_bob", ""):
+            raise InputError(f"distortion_model {name!r} is not supported: only plumb_bob (k1, k2, p1, p2, k3), "
+                             "the model heikkila calibrates, can be imported exactly", path)
     K = matrix(_K_KEYS, "camera matrix")
     d = matrix(_D_KEYS, "distortion coefficients").ravel()
     size = None

@@ -9,7 +9,7 @@ import click
 
 from heikkila_cli.cli.options import quiet_option, stderr_console
 
-PLOTS_HINT = "pip install 'heikkila-cli[plots]'"
+PLOTS_HINT = 'pip install ".[plots]" in the repository (see README)'
 ARTEFACT_FILES = ("observations.json", "camera_lm.json", "camera.json")
 
 
@@ -78,7 +78,7 @@ def command(run_dir, out_dir, quiet):
     For a batch run (DIR holds summary.json and one sub-directory per camera) each camera
     gets its own sub-directory of OUTDIR, and OUTDIR/report.md links them.
 
-    Needs matplotlib: pip install 'heikkila-cli[plots]'. Exit status: 0 success,
+    Needs matplotlib: pip install ".[plots]" (in the repository). Exit status: 0 success,
     2 bad input (DIR missing or holding no artefacts, a malformed artefact, no matplotlib).
     """
     from heikkila_cli.artefacts import atomic_write_bytes, atomic_write_text

@@ -66,6 +66,10 @@ def command(config, force, output_dir, jobs, quiet):
             raise InputError("no config given and configs/demo.yaml not found here (run from the repository root)")
     cfg = load_pipeline_config(config, output_dir)
     check_run_files(cfg)
+    try:
+        os.makedirs(cfg.output_dir, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"output directory: cannot create: {exc.strerror or exc}", cfg.output_dir) from None
     n_workers = min(default_jobs(jobs), len(cfg.cameras))
     results = []
     if n_workers <= 1:

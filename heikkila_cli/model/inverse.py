@@ -809,32 +809,27 @@ def distort_pixels(u, v, params, sensor: Sensor):
 # ---------------------------------------------------------------------------- where the inverse model holds
 
 
-def fitted_region_mask(u, v, uc, vc, params, sensor: Sensor, extent_px, per_side: int = 64) -> np.ndarray:
-    """True for the points that lie inside the region the inverse model was fitted on.
+def fitted_region_mask(u, v, uc, vc, params, sensor: Sensor, extent_px, tol_px: float = 1.0) -> np.ndarray:
+    """True for the measured points (u, v) that lie inside the region the inverse model was
+    fitted on, given its answers (uc, vc).
 
-    The tie points cover ``extent_px`` (u_min, u_max, v_min, v_max) in corrected pixels, and
-    their distorted images the region bounded by that rectangle's outline distorted with the
-    camera model. A measured point (u, v) is inside when it lies in that distorted outline
-    and its inverse-model answer (uc, vc) in the rectangle; elsewhere eqs 21–22 extrapolate
-    and their answer can be far off while looking plausible.
+    The tie points cover the rectangle ``extent_px`` (u_min, u_max, v_min, v_max) in
+    corrected pixels and the fitted region is its image under the camera model. A point is
+    in that region exactly when some corrected point of the rectangle distorts onto it: the
+    test is that the answer lies in the rectangle and distorts back onto the measured point
+    within ``tol_px``. Elsewhere eqs 21–22 extrapolate and their answer can be far off while
+    looking plausible.
     """
-    from matplotlib.path import Path as _Path
-
-    u = np.asarray(u, float).ravel()
-    v = np.asarray(v, float).ravel()
-    uc = np.asarray(uc, float).ravel()
-    vc = np.asarray(vc, float).ravel()
+    u = np.asarray(u, float)
+    v = np.asarray(v, float)
+    uc = np.asarray(uc, float)
+    vc = np.asarray(vc, float)
     u0, u1, v0, v1 = (float(x) for x in extent_px)
-    inside = np.isfinite(uc) & np.isfinite(vc) & (uc >= u0) & (uc <= u1) & (vc >= v0) & (vc <= v1)
-    bu, bv = rectangle_outline((u0, u1, v0, v1), per_side)
-    du, dv = distort_pixels(bu, bv, params, sensor)
-    outline = _Path(np.column_stack([du, dv]), closed=False)
-    pts = np.column_stack([u, v])
-    finite = np.isfinite(pts).all(axis=1)
-    in_outline = np.zeros(u.size, dtype=bool)
-    if finite.any():
-        in_outline[finite] = outline.contains_points(pts[finite])
-    return inside & in_outline
+    with np.errstate(invalid="ignore", over="ignore"):
+        inside = np.isfinite(uc) & np.isfinite(vc) & (uc >= u0) & (uc <= u1) & (vc >= v0) & (vc <= v1)
+        du, dv = distort_pixels(np.where(inside, uc, u0), np.where(inside, vc, v0), params, sensor)
+        back = np.hypot(du - u, dv - v) <= tol_px
+    return inside & back
 
 
 def fold_inside_image(params, sensor: Sensor) -> tuple[float, float] | None:
