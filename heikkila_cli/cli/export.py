@@ -34,19 +34,21 @@ def opencv_parameters(params, sensor):
     return K, d
 
 
-def opencv_yaml(K, d, sensor, note: str) -> str:
+def opencv_yaml(K, d, sensor, note: str, fmt: str = ".yaml") -> str:
+    """cv2.FileStorage text; ``fmt`` ``.yaml``, ``.json`` or ``.xml`` chooses its syntax."""
     import cv2
 
-    fs = cv2.FileStorage(".yaml", cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
+    fs = cv2.FileStorage(fmt, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
     fs.write("image_width", int(sensor.width))
     fs.write("image_height", int(sensor.height))
     fs.write("camera_matrix", K)
     fs.write("distortion_coefficients", d.reshape(1, 5))
-    fs.writeComment(note)
+    if fmt != ".json":  # FileStorage JSON has no comments
+        fs.writeComment(note)
     return fs.releaseAndGetString()
 
 
-def ros_yaml(K, d, sensor, name: str, note: str) -> str:
+def ros_yaml(K, d, sensor, name: str, note: str, as_json: bool = False) -> str:
     import yaml
 
     from heikkila_cli.artefacts import canonical
@@ -62,6 +64,10 @@ def ros_yaml(K, d, sensor, name: str, note: str) -> str:
         "rectification_matrix": {"rows": 3, "cols": 3, "data": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]},
         "projection_matrix": {"rows": 3, "cols": 4, "data": P},
     }
+    if as_json:  # JSON is YAML too: ROS reads it
+        import json
+
+        return json.dumps(canonical(data), indent=1) + "\n"
     text = yaml.safe_dump(canonical(data), sort_keys=False, default_flow_style=None, width=100)
     return f"# {note}\n" + text
 
@@ -69,7 +75,7 @@ def ros_yaml(K, d, sensor, name: str, note: str) -> str:
 @click.command("export")
 @click.argument("camera", metavar="CAMERA")
 @click.option("--format", "fmt", type=click.Choice(["opencv", "ros"]), required=True,
-              help="opencv: cv2.FileStorage YAML; ros: camera_info YAML (plumb_bob).")
+              help="opencv: cv2.FileStorage (YAML; JSON for -o *.json, XML for *.xml); ros: camera_info YAML (JSON for *.json), plumb_bob.")
 @output_option
 @quiet_option
 def command(camera, fmt, output, quiet):
@@ -85,14 +91,21 @@ def command(camera, fmt, output, quiet):
       python -c "import cv2; fs = cv2.FileStorage('camera_opencv.yaml', 0); print(fs.getNode('camera_matrix').mat())"
     """
     from heikkila_cli.artefacts import atomic_write_text, load_camera
+    import os
+
     from heikkila_cli.cli.options import check_files
+    from heikkila_cli.errors import InputError
 
     check_files([camera], [(output, "-o")])
     cam = load_camera(camera)
     K, d = opencv_parameters(cam.params, cam.sensor)
     note = f"exported by heikkila from {camera}"
+    ext = os.path.splitext(output)[1].lower() if output != "-" else ".yaml"
+    syntax = {".json": ".json", ".xml": ".xml"}.get(ext, ".yaml")
+    if fmt == "ros" and syntax == ".xml":
+        raise InputError("a ROS camera_info file is YAML (or JSON); use .yaml or .json", output)
     if fmt == "opencv":
-        text = opencv_yaml(K, d, cam.sensor, note)
+        text = opencv_yaml(K, d, cam.sensor, note, syntax)
     else:
-        text = ros_yaml(K, d, cam.sensor, cam.sensor.name, note)
+        text = ros_yaml(K, d, cam.sensor, cam.sensor.name, note, as_json=syntax == ".json")
     atomic_write_text(output, text)

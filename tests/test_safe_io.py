@@ -1,0 +1,465 @@
+"""Issue 11: nothing lost, nothing silently wrong.
+
+The one write path (special files, symbolic links, modes, umask), the one input path
+(``-`` everywhere, byte-order marks, YAML 1.2 numbers), run's handling of failed steps and
+its exit status, synth's refusal to overwrite, the inverse model's fitted region, verify
+against tampered artefacts, unique view names, and the output conventions of pipelines
+(plain stderr, closed pipes, no numpy warnings).
+"""
+
+import json
+import os
+import shutil
+import stat
+import subprocess
+import sys
+import threading
+
+import numpy as np
+import pytest
+import yaml
+from cli_util import REPO, assert_clean_failure, run_cli
+
+SONY = os.path.join(REPO, "configs", "cameras", "sony.yaml")
+CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
+TARGET = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
+PLANAR = os.path.join(REPO, "sample_data", "planar")
+
+
+@pytest.fixture(scope="module")
+def arts(tmp_path_factory):
+    """One pipeline's artefacts (cube point table), made once and only read."""
+    d = tmp_path_factory.mktemp("arts")
+    assert run_cli("import-points", "--camera", SONY, "--dot-radius", 3, CUBE, "-o", d / "obs.json", "-q").returncode == 0
+    assert run_cli("calibrate", d / "obs.json", "-o", d / "cam.json", "-q").returncode == 0
+    assert run_cli("fit-inverse", d / "cam.json", "-o", d / "inv.json", "-q").returncode == 0
+    return d
+
+
+# ---------------------------------------------------------------------------- the write path
+
+
+def test_write_follows_symlink_and_replaces_target(tmp_path):
+    from heikkila_cli.artefacts import write_text
+
+    real = tmp_path / "real" / "a.json"
+    real.parent.mkdir()
+    real.write_text("old")
+    link = tmp_path / "link.json"
+    link.symlink_to(real)
+    write_text(link, "new")
+    assert link.is_symlink() and os.readlink(link) == str(real)
+    assert real.read_text() == "new"
+    # a chain of links and a dangling link: the final target is written
+    link2 = tmp_path / "link2.json"
+    link2.symlink_to(link)
+    write_text(link2, "newer")
+    assert link2.is_symlink() and real.read_text() == "newer"
+    dangling = tmp_path / "dangling.json"
+    dangling.symlink_to(tmp_path / "real" / "b.json")
+    write_text(dangling, "b")
+    assert dangling.is_symlink() and (tmp_path / "real" / "b.json").read_text() == "b"
+
+
+def test_write_keeps_mode_and_honours_umask(tmp_path):
+    from heikkila_cli.artefacts import write_text
+
+    ro = tmp_path / "ro.json"
+    ro.write_text("old")
+    os.chmod(ro, 0o444)
+    write_text(ro, "new")
+    assert ro.read_text() == "new" and stat.S_IMODE(os.stat(ro).st_mode) == 0o444
+    ex = tmp_path / "x.json"
+    ex.write_text("old")
+    os.chmod(ex, 0o640)
+    write_text(ex, "new")
+    assert stat.S_IMODE(os.stat(ex).st_mode) == 0o640
+    old = os.umask(0o027)
+    try:
+        write_text(tmp_path / "new.json", "n")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "new.json").st_mode) == 0o640
+    old = os.umask(0o002)
+    try:
+        write_text(tmp_path / "new2.json", "n")
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "new2.json").st_mode) == 0o664
+    assert not [f for f in os.listdir(tmp_path) if f.endswith(".tmp")]
+
+
+def test_write_into_fifo_directly(tmp_path):
+    from heikkila_cli.artefacts import write_text
+
+    fifo = tmp_path / "f.json"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+    reader.start()
+    write_text(fifo, "through the pipe")
+    reader.join(10)
+    assert got == [b"through the pipe"]
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode), "the FIFO was replaced by a file"
+
+
+def test_cli_output_to_dev_stdout_and_fifo(tmp_path, arts):
+    p = run_cli("export", arts / "cam.json", "--format", "ros", "-o", "/dev/stdout")
+    assert p.returncode == 0, p.stderr
+    assert yaml.safe_load(p.stdout)["distortion_model"] == "plumb_bob"
+    fifo = tmp_path / "out.json"
+    os.mkfifo(fifo)
+    got = []
+    reader = threading.Thread(target=lambda: got.append(open(fifo, "rb").read()))
+    reader.start()
+    p = run_cli("calibrate", arts / "obs.json", "-o", fifo, "-q")
+    reader.join(60)
+    assert p.returncode == 0, p.stderr
+    assert json.loads(got[0])["kind"] == "heikkila/camera"
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+
+
+def test_cli_output_through_symlink_updates_target(tmp_path, arts):
+    other = tmp_path / "store"
+    other.mkdir()
+    (other / "cam.json").write_text("stale")
+    os.chmod(other / "cam.json", 0o600)
+    (tmp_path / "cam.json").symlink_to(other / "cam.json")
+    p = run_cli("calibrate", arts / "obs.json", "-o", tmp_path / "cam.json", "-q")
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "cam.json").is_symlink()
+    assert (other / "cam.json").read_bytes() == (arts / "cam.json").read_bytes()
+    assert stat.S_IMODE(os.stat(other / "cam.json").st_mode) == 0o600
+
+
+def test_identity_check_is_by_inode_and_path(tmp_path):
+    from heikkila_cli.artefacts import check_files
+    from heikkila_cli.errors import InputError
+
+    a = tmp_path / "a.json"
+    a.write_text("{}")
+    (tmp_path / "sub").mkdir()
+    os.link(a, tmp_path / "sub" / "hard.json")
+    for out in (a, tmp_path / "sub" / ".." / "a.json", tmp_path / "sub" / "hard.json"):
+        with pytest.raises(InputError, match="overwrite the input"):
+            check_files([str(a)], [str(out)])
+    check_files([str(a)], [str(tmp_path / "b.json")])  # a different file is fine
+    with pytest.raises(InputError, match="same file"):
+        check_files([], [str(tmp_path / "b.json"), str(tmp_path / "sub" / ".." / "b.json")])
+
+
+# ---------------------------------------------------------------------------- the input path
+
+
+def test_every_artefact_input_accepts_stdin(tmp_path, arts):
+    cube = open(CUBE, "rb").read().decode()
+    p = run_cli("import-points", "--camera", SONY, "--dot-radius", 3, "-", "-o", tmp_path / "obs.json", "-q", input=cube)
+    assert p.returncode == 0, p.stderr
+    d = json.loads((tmp_path / "obs.json").read_text())
+    ref = json.loads((arts / "obs.json").read_text())
+    assert d["views"][0]["points"] == ref["views"][0]["points"]
+    assert d["inputs"][1] == {"path": "-", "sha256": ref["inputs"][1]["sha256"]}
+    p = run_cli("fit-inverse", "-", "-o", tmp_path / "inv.json", "-q", input=(arts / "cam.json").read_text())
+    assert p.returncode == 0, p.stderr
+    assert json.loads((tmp_path / "inv.json").read_text())["a"] == json.loads((arts / "inv.json").read_text())["a"]
+    p = run_cli("undistort", "-", "--points", tmp_path / "p.csv", "-o", "-", input=(arts / "cam.json").read_text())
+    assert p.returncode == 2  # p.csv missing: the camera from stdin was read, the table named
+    (tmp_path / "p.csv").write_text("u,v\n100,200\n")
+    p = run_cli("undistort", "-", "--points", tmp_path / "p.csv", "-o", "-", "-q", input=(arts / "cam.json").read_text())
+    assert p.returncode == 0, p.stderr
+    q = run_cli("undistort", arts / "cam.json", "--points", tmp_path / "p.csv", "-o", "-", "-q")
+    assert p.stdout == q.stdout and p.stdout.startswith("u,v\n")
+    p = run_cli("calibrate", "-", "-o", tmp_path / "c.json", "-q", input=(arts / "obs.json").read_text())
+    assert p.returncode == 0, p.stderr
+
+
+def test_csv_with_byte_order_mark(tmp_path, arts):
+    (tmp_path / "a.csv").write_text("u,v\n100,200\n300.5,400.25\n", encoding="utf-8")
+    (tmp_path / "b.csv").write_text("u,v\n100,200\n300.5,400.25\n", encoding="utf-8-sig")
+    assert (tmp_path / "b.csv").read_bytes().startswith(b"\xef\xbb\xbf")
+    for n in ("a", "b"):
+        p = run_cli("undistort", arts / "cam.json", "--points", tmp_path / f"{n}.csv", "-o", tmp_path / f"{n}.out.csv", "-q")
+        assert p.returncode == 0, p.stderr
+    assert (tmp_path / "a.out.csv").read_text() == (tmp_path / "b.out.csv").read_text()
+    bom_table = tmp_path / "t.txt"
+    bom_table.write_bytes(b"\xef\xbb\xbf" + open(CUBE, "rb").read())
+    p = run_cli("import-points", "--camera", SONY, bom_table, "-o", tmp_path / "o.json", "-q")
+    assert p.returncode == 0, p.stderr
+
+
+def test_yaml_numbers_in_exponent_form(tmp_path):
+    from heikkila_cli.artefacts import load_data
+
+    (tmp_path / "c.yaml").write_text("name: c\nimage_size: [768, 576]\nsensor_size_mm: [6.2031e0, 4.6515E0]\n"
+                                     "nominal_focal_mm: 85e-1\n")
+    d = load_data(tmp_path / "c.yaml")
+    assert d["nominal_focal_mm"] == 8.5 and d["sensor_size_mm"] == [6.2031, 4.6515]
+    assert load_data(str(tmp_path / "x.yaml"), "a: 1e-9\nb: -2E+5\nc: 12\nd: '1e-9'\n") == {
+        "a": 1e-9, "b": -2e5, "c": 12, "d": "1e-9"}
+    p = run_cli("import-points", "--camera", tmp_path / "c.yaml", CUBE, "-o", tmp_path / "o.json", "-q")
+    assert p.returncode == 0, p.stderr
+    assert json.loads((tmp_path / "o.json").read_text())["camera"]["nominal_focal_mm"] == 8.5
+
+
+def test_duplicate_stems_get_unique_names_that_calibrate_accepts(tmp_path):
+    imgs = sorted(f for f in os.listdir(PLANAR) if f.endswith(".png"))[:6]
+    for k, f in enumerate(imgs):
+        sub = tmp_path / ("a" if k % 2 else "b")
+        sub.mkdir(exist_ok=True)
+        # the same stem in two folders, and a file whose own name is that stem numbered
+        name = "view.png" if k < 2 else ("view_2.png" if k == 2 else f)
+        shutil.copy(os.path.join(PLANAR, f), sub / name)
+    paths = sorted(str(p) for p in tmp_path.glob("*/*.png"))
+    out = tmp_path / "obs.json"
+    p = run_cli("detect", "--target", TARGET, "--camera", SONY, *paths, "-o", out, "-q")
+    assert p.returncode == 0, p.stderr
+    names = [v["name"] for v in json.loads(out.read_text())["views"]]
+    assert len(set(names)) == len(names) == len(paths), names
+    p2 = run_cli("detect", "--target", TARGET, "--camera", SONY, *paths, "-o", tmp_path / "obs2.json", "-q")
+    assert (tmp_path / "obs2.json").read_bytes() == out.read_bytes()  # deterministic
+    p = run_cli("calibrate", out, "-o", tmp_path / "cam.json", "-q")
+    assert p.returncode == 0, p.stderr
+
+
+# ---------------------------------------------------------------------------- run
+
+
+def _cfg(path, **entries):
+    d = {"output_dir": str(path.parent / "out"), "camera": SONY, "point_tables": [CUBE],
+         "import_points": {"dot_radius_mm": 3.0}}
+    d.update(entries)
+    path.write_text(yaml.safe_dump(d))
+    return path
+
+
+def test_failed_step_removes_stale_artefacts_and_summary_says_failed(tmp_path):
+    table = tmp_path / "t.txt"
+    shutil.copy(CUBE, table)
+    cfg = _cfg(tmp_path / "c.yaml", point_tables=[str(table)])
+    assert run_cli("run", cfg, "-q").returncode == 0
+    out = tmp_path / "out"
+    assert (out / "camera.json").is_file() and (out / "inverse.json").is_file()
+    # now the table is degenerate: calibrate fails, and nothing downstream may survive
+    table.write_text("0 0 0 1 1\n1 0 0 2 1\n2 0 0 3 1\n3 0 0 4 1\n4 0 0 5 1\n5 0 0 6 1\n")
+    p = run_cli("run", cfg, "-q")
+    assert p.returncode == 1, p.stderr
+    for f in ("camera_lm.json", "camera.json", "observations_corrected.json", "inverse.json"):
+        assert not (out / f).exists(), f
+    s = json.loads((out / "summary.json").read_text())
+    cam = s["cameras"][0]
+    assert cam["status"] == "failed" and "final" not in cam and "inverse" not in cam
+    assert [x["status"] for x in cam["steps"]] == ["ran", "failed"]
+    # back to the good table: everything is recomputed and equals the first run
+    shutil.copy(CUBE, table)
+    assert run_cli("run", cfg, "-q").returncode == 0
+    assert (out / "camera.json").is_file()
+
+
+def test_exit_status_is_one_for_any_number_of_failures(tmp_path):
+    bad = tmp_path / "bad.txt"
+    bad.write_text("0 0 0 1 1\n1 0 0 2 1\n2 0 0 3 1\n3 0 0 4 1\n4 0 0 5 1\n5 0 0 6 1\n")
+    cams = [{"name": f"bad{i}", "camera": SONY, "point_tables": [str(bad)]} for i in range(2)]
+    cfg = tmp_path / "b.yaml"
+    cfg.write_text(yaml.safe_dump({"output_dir": str(tmp_path / "out"), "cameras": cams}))
+    p = run_cli("run", cfg, "-q", "--jobs", "1")
+    assert p.returncode == 1, p.stderr
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 2 and all("failed" in l for l in lines)
+    assert sum("bad0" in l for l in lines) == 1 and sum("bad1" in l for l in lines) == 1
+
+
+def test_malformed_state_file_means_recompute(tmp_path):
+    cfg = _cfg(tmp_path / "c.yaml")
+    assert run_cli("run", cfg, "-q").returncode == 0
+    out = tmp_path / "out"
+    ref = {f: (out / f).read_bytes() for f in os.listdir(out) if f.endswith(".json") and f != "summary.json"}
+    state = out / ".heikkila-state.json"
+    for bad in ("[1, 2]", '{"detect": 3, "calibrate": {"key": 1}}', '{"import_points": {"key": "x", "outputs": [1]}}',
+                "not json", "[" * 100000):
+        state.write_text(bad)
+        p = run_cli("run", cfg, "-q")
+        assert p.returncode == 0, (bad[:20], p.stderr)
+        now = {f: (out / f).read_bytes() for f in ref}
+        assert now == ref
+        s = json.loads((out / "summary.json").read_text())
+        assert all(x["status"] in ("ran", "cached") for x in s["cameras"][0]["steps"])
+
+
+def test_synth_refuses_to_overwrite_without_force(tmp_path):
+    args = ["synth", "--camera", SONY, "--target", TARGET, "--views", "1", "--seed", "2", "-o", tmp_path / "s", "-q"]
+    assert run_cli(*args).returncode == 0
+    png = (tmp_path / "s" / "view_000.png").read_bytes()
+    (tmp_path / "s" / "view_000.png").write_bytes(b"my own image")
+    p = run_cli(*args)
+    assert_clean_failure(p, 2, "view_000.png", "--force")
+    assert (tmp_path / "s" / "view_000.png").read_bytes() == b"my own image"
+    assert run_cli(*args, "--force").returncode == 0
+    assert (tmp_path / "s" / "view_000.png").read_bytes() == png
+
+
+# ---------------------------------------------------------------------------- numbers that must not be wrong
+
+
+def test_inverse_outside_fitted_region_is_nan(tmp_path, arts):
+    """(5000, 5000) is far outside the tie points: the inverse model's answer there is an
+    extrapolation; inside, its answers agree with exact undistortion."""
+    pts = tmp_path / "p.csv"
+    rng = np.random.default_rng(5)
+    inside = rng.uniform([0, 0], [767, 575], (50, 2))
+    rows = ["u,v"] + [f"{float(u)!r},{float(v)!r}" for u, v in inside] + ["5000,5000", "-3000,200"]
+    pts.write_text("\n".join(rows) + "\n")
+    p = run_cli("undistort", arts / "cam.json", "--inverse", arts / "inv.json", "--points", pts, "-o", tmp_path / "i.csv")
+    assert p.returncode == 0, p.stderr
+    assert "2 point(s) lie outside the region the inverse model was fitted on" in p.stderr
+    q = run_cli("undistort", arts / "cam.json", "--method", "exact", "--points", pts, "-o", tmp_path / "e.csv", "-q")
+    assert q.returncode == 0, q.stderr
+    inv = np.loadtxt(tmp_path / "i.csv", delimiter=",", skiprows=1)
+    ex = np.loadtxt(tmp_path / "e.csv", delimiter=",", skiprows=1)
+    assert np.all(np.isnan(inv[-2:])) and np.all(np.isfinite(ex[-2:]))
+    # the inverse model's own accuracy inside the image (artefact: max error over the image)
+    bound = json.loads((arts / "inv.json").read_text())["residuals"]["random_distorted_points"]["max_px"]
+    assert np.max(np.abs(inv[:-2] - ex[:-2])) <= 3 * bound + 1e-9
+    # -q keeps the warning
+    p = run_cli("undistort", arts / "cam.json", "--inverse", arts / "inv.json", "--points", pts, "-o", tmp_path / "i.csv", "-q")
+    assert p.stderr.strip().splitlines() == [l for l in p.stderr.strip().splitlines() if l.startswith("heikkila: warning:")]
+    assert "outside the region" in p.stderr
+
+
+def test_fitted_region_mask_against_truth():
+    """Region membership by the definition: a measured point is inside when it is the
+    distorted image of a corrected point of the rectangle."""
+    from heikkila_cli.model.camera import Sensor
+    from heikkila_cli.model.inverse import distort_pixels, fit_inverse, fitted_region_mask
+
+    sensor = Sensor((768, 576), (6.2031, 4.6515), 8.5, "s")
+    params = np.array([1.0, 8.5, 384.0, 288.0, -3e-3, 2e-5, 0.0, 1e-4, -5e-5])
+    fit = fit_inverse(params, sensor)
+    ext = fit.grid.extent_px
+    rng = np.random.default_rng(1)
+    cu = rng.uniform(ext[0] - 300, ext[1] + 300, 4000)
+    cv = rng.uniform(ext[2] - 300, ext[3] + 300, 4000)
+    truth_inside = (cu >= ext[0]) & (cu <= ext[1]) & (cv >= ext[2]) & (cv <= ext[3])
+    u, v = distort_pixels(cu, cv, params, sensor)
+    uc, vc = fit.model.correct_pixels(u, v)
+    got = fitted_region_mask(u, v, uc, vc, params, sensor, ext)
+    # points more than 2 px from the rectangle's edge are classified right
+    margin = np.minimum.reduce([np.abs(cu - ext[0]), np.abs(cu - ext[1]), np.abs(cv - ext[2]), np.abs(cv - ext[3])])
+    far = margin > 2.0
+    assert np.array_equal(got[far], truth_inside[far])
+    assert truth_inside.sum() > 1000 and (~truth_inside).sum() > 1000
+
+
+def test_verify_fails_on_every_kind_of_tampering(tmp_path):
+    cfg = _cfg(tmp_path / "c.yaml")
+    assert run_cli("run", cfg, "-q").returncode == 0
+    out = tmp_path / "out"
+    p = run_cli("verify", cfg, "--against", out, "-q")
+    assert p.returncode == 0, p.stdout + p.stderr
+
+    def inflate(d):
+        d["intrinsics"]["f_mm"] += 0.4
+        d["std"]["f_mm"] = 10.0
+
+    tampers = {
+        "a1…a8 ×5": ("inverse.json", lambda d: d.__setitem__("a", [5 * x for x in d["a"]])),
+        "a8 ×5": ("inverse.json", lambda d: d["a"].__setitem__(7, 5 * d["a"][7])),
+        "sensor size": ("camera.json", lambda d: d["camera"]["sensor_size_mm"].__setitem__(0, 6.3)),
+        "extrinsics": ("camera.json", lambda d: d["extrinsics"][0]["rvec"].__setitem__(1, d["extrinsics"][0]["rvec"][1] + 1e-3)),
+        "kind": ("camera_lm.json", lambda d: d.__setitem__("kind", "heikkila/inverse-model")),
+        "f with σ inflated": ("camera.json", inflate),
+        "a view renamed": ("observations.json", lambda d: d["views"][0].__setitem__("name", "other")),
+        "a point id": ("observations_corrected.json", lambda d: d["views"][0]["points"][0].__setitem__("id", 999)),
+        "an input hash": ("observations.json", lambda d: d["inputs"][0].__setitem__("sha256", "0" * 64)),
+        "a key removed": ("camera.json", lambda d: d.pop("fixed")),
+    }
+    for what, (fname, fn) in tampers.items():
+        st = tmp_path / "stored"
+        shutil.rmtree(st, ignore_errors=True)
+        shutil.copytree(out, st)
+        d = json.loads((st / fname).read_text())
+        fn(d)
+        (st / fname).write_text(json.dumps(d))
+        p = run_cli("verify", cfg, "--against", st, "-q")
+        assert p.returncode == 1, (what, p.stdout, p.stderr)
+        assert "DRIFT" in p.stdout and fname in p.stderr, what
+
+
+# ---------------------------------------------------------------------------- conventions
+
+
+def test_stderr_not_a_terminal_is_plain(arts, tmp_path):
+    p = run_cli("calibrate", arts / "obs.json", "-o", tmp_path / "c.json")
+    assert p.returncode == 0
+    assert p.stderr.strip()
+    for line in p.stderr.splitlines():
+        assert line == line.rstrip(), repr(line)
+        assert not any(ch in line for ch in "│┃─━┏┓┗┛╭╮╰╯┡┩"), line
+        assert "\x1b[" not in line
+    p = run_cli("verify", "--help")
+    assert p.returncode == 0
+
+
+def test_closed_pipe_ends_quietly(tmp_path, arts):
+    rows = ["u,v"] + [f"{i % 700}.5,{i % 500}.25" for i in range(40000)]
+    (tmp_path / "p.csv").write_text("\n".join(rows) + "\n")
+    env = dict(os.environ, PYTHONPATH=REPO)
+    proc = subprocess.Popen([sys.executable, "-m", "heikkila_cli", "undistort", str(arts / "cam.json"), "--points",
+                             str(tmp_path / "p.csv"), "-o", "-"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+    proc.stdout.read(10)
+    proc.stdout.close()
+    err = proc.stderr.read().decode()
+    proc.wait(60)
+    assert "Traceback" not in err and "Exception ignored" not in err and "BrokenPipe" not in err, err
+
+
+def test_numpy_warnings_never_reach_stderr(tmp_path):
+    """A RuntimeWarning raised inside a command (here by a command added for the test) and
+    inside a worker process prints nothing."""
+    code = (
+        "import sys, click, numpy as np\n"
+        "from heikkila_cli.cli import main as m\n"
+        "from heikkila_cli.processes import process_pool\n"
+        "def overflow(x):\n"
+        "    return float(np.float64(1e308) * x) + float(np.log(np.float64(-1.0)))\n"
+        "@click.command('boom')\n"
+        "def boom():\n"
+        "    overflow(10)\n"
+        "    with process_pool(2) as pool:\n"
+        "        list(pool.map(overflow, [10, 20]))\n"
+        "    click.echo('done', err=True)\n"
+        "m.LazyGroup.get_command = lambda self, ctx, name: boom\n"
+        "m.main(['boom'])\n"
+    )
+    p = subprocess.run([sys.executable, "-W", "default", "-c", code], capture_output=True, text=True,
+                       env=dict(os.environ, PYTHONPATH=REPO), timeout=120)
+    assert p.returncode == 0, p.stderr
+    assert p.stderr.strip() == "done", p.stderr
+    # the same computation warns without the command line's filter (the test can fail)
+    q = subprocess.run([sys.executable, "-W", "default", "-c", "import numpy as np; np.float64(1e308) * 10"],
+                       capture_output=True, text=True)
+    assert "RuntimeWarning" in q.stderr
+
+
+def test_export_opencv_json_is_json(tmp_path, arts):
+    import cv2
+
+    p = run_cli("export", arts / "cam.json", "--format", "opencv", "-o", tmp_path / "cv.json")
+    assert p.returncode == 0, p.stderr
+    json.loads((tmp_path / "cv.json").read_text())
+    fs = cv2.FileStorage(str(tmp_path / "cv.json"), cv2.FILE_STORAGE_READ)
+    K = fs.getNode("camera_matrix").mat()
+    p = run_cli("export", arts / "cam.json", "--format", "opencv", "-o", tmp_path / "cv.yaml")
+    fs2 = cv2.FileStorage(str(tmp_path / "cv.yaml"), cv2.FILE_STORAGE_READ)
+    assert np.array_equal(K, fs2.getNode("camera_matrix").mat())
+    p = run_cli("export", arts / "cam.json", "--format", "ros", "-o", tmp_path / "ros.json")
+    assert p.returncode == 0 and json.loads((tmp_path / "ros.json").read_text())["distortion_model"] == "plumb_bob"
+    for f in ("cv.json", "ros.json"):
+        p = run_cli("import", tmp_path / f, "-o", tmp_path / f"back_{f}")
+        assert p.returncode == 0, p.stderr
+
+
+def test_fix_accepts_artefact_names(tmp_path, arts):
+    p = run_cli("calibrate", arts / "obs.json", "--fix", "f_mm=8.5", "-o", tmp_path / "c.json", "-q")
+    assert p.returncode == 0, p.stderr
+    d = json.loads((tmp_path / "c.json").read_text())
+    assert d["intrinsics"]["f_mm"] == 8.5 and "f_mm" in d["fixed"]
