@@ -1,13 +1,16 @@
 """Interrupted runs: SIGINT/SIGTERM at random (seeded) moments leave every existing
-artefact intact and no partial or temporary file behind."""
+artefact intact and no partial or temporary file behind; SIGKILL of a run's parent leaves
+no worker; any sequence of runs, edits and interruptions ends where one clean run does."""
 
 import os
+import shutil
 import signal
 import subprocess
 import sys
 import time
 
 import numpy as np
+import pytest
 import yaml
 from cli_util import REPO, snapshot
 
@@ -81,3 +84,174 @@ def test_interrupted_detect_keeps_artefact(tmp_path):
     assert p.returncode == 0, p.stderr
     full = time.perf_counter() - t0
     _kill_at_random_moments(args, tmp_path, out.parent, n=6, seed=11, full_time=full)
+
+
+# ---------------------------------------------------------------------------- several cameras in parallel
+
+STATE = ".heikkila-state.json"  # the step cache: bookkeeping, rewritten after every step
+
+
+def _cameras_config(tmp_path, n=4, table=CUBE):
+    cfg = tmp_path / "batch.yaml"
+    cfg.write_text(yaml.safe_dump({
+        "output_dir": str(tmp_path / "out"),
+        "defaults": {"import_points": {"dot_radius_mm": 3.0}},
+        "cameras": [{"name": f"cam{i}", "camera": CAMERA, "point_tables": [str(table)]} for i in range(n)],
+    }))
+    return cfg
+
+
+def _artefacts(directory):
+    return {f: b for f, b in snapshot(directory).items() if os.path.basename(f) != STATE}
+
+
+def _children(pid):
+    """Pids of the live (not zombie) children of ``pid``, from /proc."""
+    out = []
+    for d in os.listdir("/proc"):
+        if not d.isdigit():
+            continue
+        try:
+            with open(f"/proc/{d}/stat") as fh:
+                fields = fh.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) == pid and fields[0] != "Z":
+            out.append(int(d))
+    return out
+
+
+def _alive(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+def _clean_run(cfg, cwd):
+    t0 = time.perf_counter()
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "--jobs", "2", "-q"],
+                       env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True, cwd=cwd)
+    assert p.returncode == 0, p.stderr
+    return time.perf_counter() - t0
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_sigkill_of_run_parent_leaves_no_worker(tmp_path):
+    """SIGKILL cannot be caught: the workers must notice by themselves (parent-death signal,
+    or the watchdog on the parent pid), remove their temporary files and exit, and must not
+    keep the caller's stdout/stderr open."""
+    cfg = _cameras_config(tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "--jobs", "2", "--force", "-q"],
+                            cwd=tmp_path, env=dict(os.environ, PYTHONPATH=REPO),
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    workers = []
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline and len(workers) < 2:
+        workers = _children(proc.pid)
+        time.sleep(0.02)
+    assert len(workers) >= 2, "the run did not start its workers"
+    time.sleep(0.3)  # let them get into their work
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait(10)
+    time.sleep(2.0)
+    assert not [w for w in workers if _alive(w)], "workers outlived their parent"
+    out, err = proc.communicate(timeout=10)  # nobody holds the pipes any more
+    _no_temporary_files(tmp_path / "out")
+
+
+def test_interrupted_parallel_run_leaves_complete_artefacts_or_none(tmp_path):
+    """SIGINT/SIGTERM at 6 seeded moments of a 4-camera --jobs 2 run: no temporary file, no
+    live worker, and every artefact byte-identical to an uninterrupted run's or absent; a
+    run afterwards completes them."""
+    cfg = _cameras_config(tmp_path)
+    full = _clean_run(cfg, tmp_path)
+    ref = _artefacts(tmp_path / "out")
+    assert len(ref) == 4 * 5 + 1
+    rng = np.random.default_rng(2024)
+    for k in range(6):
+        shutil.rmtree(tmp_path / "out")
+        sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
+        proc = _start(["run", cfg, "--jobs", "2", "-q"], tmp_path)
+        time.sleep(rng.uniform(0.3, full))
+        workers = _children(proc.pid) if sys.platform.startswith("linux") else []
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+        assert "Traceback" not in err, err
+        assert proc.returncode in (0, 130, 143), (proc.returncode, err)
+        time.sleep(0.2)
+        assert not [w for w in workers if _alive(w)], "a worker outlived the interrupted run"
+        _no_temporary_files(tmp_path / "out")
+        now = _artefacts(tmp_path / "out") if (tmp_path / "out").exists() else {}
+        wrong = [f for f in now if now[f] != ref.get(f)]
+        assert not wrong, (k, wrong)
+    _clean_run(cfg, tmp_path)
+    now = _artefacts(tmp_path / "out")
+    assert sorted(now) == sorted(ref) and not [f for f in ref if now[f] != ref[f]]
+
+
+# ---------------------------------------------------------------------------- property: runs, edits, interruptions
+
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+
+@pytest.fixture(scope="module")
+def workspace(tmp_path_factory):
+    """One camera's pipeline, two versions of its point table, and the artefacts one clean
+    run gives for each."""
+    d = tmp_path_factory.mktemp("prop")
+    a = open(CUBE).read()
+    lines = a.splitlines()
+    i = next(k for k, l in enumerate(lines) if l and l[0].isdigit())
+    f = lines[i].split()
+    f[3] = repr(float(f[3]) + 0.3)
+    lines[i] = " ".join(f)
+    versions = [a, "\n".join(lines) + "\n"]
+    table = d / "t.txt"
+    cfg = d / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"output_dir": str(d / "out"), "camera": CAMERA, "point_tables": [str(table)],
+                                   "import_points": {"dot_radius_mm": 3.0}}))
+    refs, times = [], []
+    for text in versions:
+        table.write_text(text)
+        shutil.rmtree(d / "out", ignore_errors=True)
+        times.append(_clean_run(cfg, d))
+        refs.append(_artefacts(d / "out"))
+    assert refs[0] != refs[1]
+    return {"dir": d, "table": table, "cfg": cfg, "versions": versions, "refs": refs, "full": max(times)}
+
+
+@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(actions=st.lists(st.sampled_from(["run", "edit", "interrupt"]), min_size=1, max_size=4),
+       seed=st.integers(0, 2**16))
+def test_runs_edits_and_interruptions_end_like_one_clean_run(workspace, actions, seed):
+    d, table, cfg = workspace["dir"], workspace["table"], workspace["cfg"]
+    rng = np.random.default_rng(seed)
+    shutil.rmtree(d / "out", ignore_errors=True)
+    version = 0
+    table.write_text(workspace["versions"][version])
+    for act in actions:
+        if act == "edit":
+            version = 1 - version
+            table.write_text(workspace["versions"][version])
+        elif act == "run":
+            p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
+                               env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+            assert p.returncode == 0, p.stderr
+        else:
+            proc = _start(["run", cfg, "-q"], d)
+            time.sleep(rng.uniform(0.05, workspace["full"]))
+            proc.send_signal((signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))])
+            _, err = proc.communicate(timeout=60)
+            assert "Traceback" not in err, err
+        _no_temporary_files(d)
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
+                       env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    # summary.json reports that run (which steps ran, which were cached): not compared
+    now = {f: b for f, b in _artefacts(d / "out").items() if f != "summary.json"}
+    ref = {f: b for f, b in workspace["refs"][version].items() if f != "summary.json"}
+    assert sorted(now) == sorted(ref)
+    assert not [f for f in ref if now[f] != ref[f]], (actions, [f for f in ref if now[f] != ref[f]])
