@@ -239,13 +239,14 @@ def test_runs_edits_and_interruptions_end_like_one_clean_run(workspace, actions,
         elif act == "run":
             p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
                                env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
-            assert p.returncode == 0, p.stderr
+            assert p.returncode == 0, (actions, p.stderr)
         else:
             proc = _start(["run", cfg, "-q"], d)
             time.sleep(rng.uniform(0.05, workspace["full"]))
             proc.send_signal((signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))])
             _, err = proc.communicate(timeout=60)
-            assert "Traceback" not in err, err
+            assert "Traceback" not in err, (actions, err)
+            assert proc.returncode in (0, 130, 143), (actions, proc.returncode, err)
         _no_temporary_files(d)
     p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
                        env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)

@@ -22,7 +22,7 @@ def parse_fix(items) -> dict[str, float | None]:
             name, _, value = part.partition("=")
             key = _ALIASES.get(name.strip())
             if key is None:
-                raise InputError(f"--fix: unknown parameter {name.strip()!r} (one of s_u, f, u0, v0, k1, k2, k3, p1, p2)")
+                raise InputError(f"--fix: unknown parameter {name.strip()!r} (one of s_u, f_mm, u0, v0, k1, k2, k3, p1, p2; f for f_mm)")
             if value:
                 try:
                     v = float(value)

@@ -114,11 +114,27 @@ class PlainConsole:
         stream.flush()
 
 
+class WarningsOnlyConsole(PlainConsole):
+    """What ``-q`` leaves of a summary: its warning lines, one line each."""
+
+    def print(self, *objects, **_):
+        stream = self.file or sys.stderr
+        for obj in objects:
+            if hasattr(obj, "row_count"):
+                continue
+            for line in self._lines(obj):
+                line = line.strip()
+                if line.startswith("warning:"):
+                    stream.write(f"heikkila: {line}\n")
+        stream.flush()
+
+
 def stderr_console(quiet: bool):
-    """A rich console on stderr when it is a terminal, plain lines otherwise; None when
-    quiet (warnings are printed by the commands themselves, -q or not)."""
+    """A rich console on stderr when it is a terminal, plain lines otherwise; with
+    ``quiet`` one that prints only warnings (``-q`` silences progress and summaries, never
+    a warning)."""
     if quiet:
-        return None
+        return WarningsOnlyConsole()
     if not sys.stderr.isatty():
         return PlainConsole()
     from rich.console import Console

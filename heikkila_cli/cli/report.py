@@ -101,6 +101,16 @@ def command(run_dir, out_dir, quiet):
         index.append((name, sub, run, rep))
     if len(runs) > 1 or (runs and runs[0][2]):
         outputs.append(("report.md", render_index(run_dir, index).encode("utf-8")))
+    from heikkila_cli.artefacts import check_path_name, file_identity
+
+    # no figure or report.md may replace one of the artefacts it was drawn from
+    sources = {file_identity(os.path.join(d, f)): os.path.join(d, f)
+               for _, d, _ in jobs for f in (*ARTEFACT_FILES, "summary.json") if os.path.isfile(os.path.join(d, f))}
+    for rel, _ in outputs:
+        path = check_path_name(os.path.join(out_dir, rel))
+        src = sources.get(file_identity(path))
+        if src is not None:
+            raise InputError(f"output would overwrite the input {src} (the same file)", path)
     for rel, data in outputs:
         path = os.path.join(out_dir, rel)
         try:
