@@ -33,6 +33,7 @@ import glob
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -419,6 +420,26 @@ def _load_state(out_dir: str) -> dict:
     return good
 
 
+_TMP_TOKEN = re.compile(r"^\.(?P<name>.+)\.[0-9a-f]{12}\.tmp$")
+
+
+def sweep_stale_temporaries(directory: str, names: list[str]) -> None:
+    """Remove the temporary files of our own artefacts (``.NAME.RANDOM.tmp``) that a process
+    killed by SIGKILL, which no handler can catch, left in ``directory``."""
+    wanted = set(names)
+    try:
+        entries = os.listdir(directory)
+    except OSError:
+        return
+    for f in entries:
+        m = _TMP_TOKEN.match(f)
+        if m and m.group("name") in wanted:
+            try:
+                os.unlink(os.path.join(directory, f))
+            except OSError:
+                pass
+
+
 def job_files(job: CameraJob) -> tuple[list[tuple[str, str]], list[str]]:
     """(inputs as (path, what), outputs) of every step of a camera, the state file included:
     what :func:`heikkila_cli.artefacts.check_files` needs before a run starts."""
@@ -464,6 +485,7 @@ def run_camera(job: CameraJob, invoke: Callable[[list[str]], None], force: bool 
     from heikkila_cli.errors import HeikkilaError
 
     os.makedirs(job.out_dir, exist_ok=True)
+    sweep_stale_temporaries(job.out_dir, [os.path.basename(p) for s in plan(job) for p in s.outputs] + [STATE_FILE])
     state = _load_state(job.out_dir)
     outcome = CameraOutcome(job.name, job.out_dir)
     steps = plan(job)
@@ -627,9 +649,8 @@ class _Rules:
             if s > 0:
                 return d <= self.tol["parameter_sigma"] * s, f"{d / s:.3g} σ"
             return d <= 1e-12 * max(1.0, abs(a)), "fixed" if d == 0 else f"changed by {b - a:.3g}"
-        if self.kind == "observations" and len(path) >= 5 and path[0] == "views" and path[2] == "points" \
-                and path[4] == "image":
-            return d <= self.tol["point_px"], f"{d:.3g} px"
+        if self.kind == "observations" and path and path[0] == "views" and "image" in path:
+            return d <= self.tol["point_px"], f"{d:.3g} px"  # a detected (or corrected) image point
         leaf = next((k for k in reversed(path) if isinstance(k, str)), "")
         if leaf.endswith("_px") or (path and path[0] == "residuals"):
             return d <= self.tol["residual_px"], f"{d:.3g} px"

@@ -285,6 +285,21 @@ def test_malformed_state_file_means_recompute(tmp_path):
         assert all(x["status"] in ("ran", "cached") for x in s["cameras"][0]["steps"])
 
 
+def test_run_removes_temporaries_a_sigkill_left(tmp_path):
+    """SIGKILL cannot be handled: the next run removes the temporary files of its own
+    artefacts, and nothing else."""
+    cfg = _cfg(tmp_path / "c.yaml")
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = [out / ".camera.json.0123456789ab.tmp", out / ".summary.json.ba9876543210.tmp"]
+    mine = [out / ".notes.tmp", out / ".camera.json.mine.tmp", out / "x.0123456789ab.tmp"]
+    for f in stale + mine:
+        f.write_text("x")
+    assert run_cli("run", cfg, "-q").returncode == 0
+    assert not any(f.exists() for f in stale)
+    assert all(f.read_text() == "x" for f in mine)
+
+
 def test_synth_refuses_to_overwrite_without_force(tmp_path):
     args = ["synth", "--camera", SONY, "--target", TARGET, "--views", "1", "--seed", "2", "-o", tmp_path / "s", "-q"]
     assert run_cli(*args).returncode == 0

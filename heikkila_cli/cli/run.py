@@ -70,6 +70,9 @@ def command(config, force, output_dir, jobs, quiet):
         os.makedirs(cfg.output_dir, exist_ok=True)
     except OSError as exc:
         raise InputError(f"output directory: cannot create: {exc.strerror or exc}", cfg.output_dir) from None
+    from heikkila_cli.pipeline import sweep_stale_temporaries
+
+    sweep_stale_temporaries(cfg.output_dir, ["summary.json"])
     n_workers = min(default_jobs(jobs), len(cfg.cameras))
     results = []
     if n_workers <= 1:
