@@ -33,6 +33,7 @@ import glob
 import hashlib
 import json
 import os
+import re
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -56,9 +57,22 @@ CHOICES = {
     ("undistort", "method"): ("inverse", "exact", "hybrid"),
     ("import_points", "origin"): (0, 1),
 }
+# inclusive ranges of numeric options (the same as the command-line flags they become)
+RANGES = {
+    ("detect", "jobs"): (1, 1024),
+    ("import_points", "dot_radius_mm"): (1e-6, 1e4),
+    ("calibrate", "radial_terms"): (1, 3),
+    ("calibrate", "reject_outliers"): (2.0, 1e6),
+    ("calibrate", "max_iter"): (1, 10000),
+    ("correct_bias", "iterations"): (1, 20),
+    ("correct_bias", "radius_mm"): (1e-6, 1e4),
+    ("fit_inverse", "grid"): (3, 1000),
+    ("fit_inverse", "margin"): (0.0, 1.0),
+    ("fit_inverse", "seed"): (0, 2**63 - 1),
+}
 CAMERA_KEYS = {"name", "camera", "target", "images", "image_list", "point_tables", "truth", *STEP_KEYS}
 TOP_KEYS = {"output_dir", "defaults", "cameras", "verify", "description", *CAMERA_KEYS}
-VERIFY_KEYS = {"parameter_sigma": 0.05, "residual_px": 0.001, "point_px": 0.001}
+VERIFY_KEYS = {"parameter_sigma": 0.05, "residual_px": 0.001, "point_px": 0.001, "relative": 1e-6}
 IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
@@ -111,9 +125,40 @@ def _check_step_options(path: str, where: str, step: str, opts) -> dict:
         choice = CHOICES.get((step, key))
         if choice and value not in choice:
             _fail(path, f"{where}.{key}", f"expected one of {', '.join(map(str, choice))}, got {value!r}")
-        if isinstance(value, (int, float)) and not isinstance(value, bool) and value != value:
-            _fail(path, f"{where}.{key}", "not a number")
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            if value != value or value in (float("inf"), float("-inf")):
+                _fail(path, f"{where}.{key}", "not a finite number")
+            lim = RANGES.get((step, key))
+            if lim is not None and not (lim[0] <= value <= lim[1]):
+                _fail(path, f"{where}.{key}", f"{value!r} is out of range ({lim[0]:g} … {lim[1]:g})")
+        if (step, key) == ("calibrate", "fix"):
+            _check_fix(path, f"{where}.{key}", value)
+        if (step, key) == ("undistort", "points") and not all(isinstance(p, str) for p in value):
+            _fail(path, f"{where}.{key}", "expected a list of paths")
     return dict(opts)
+
+
+def _check_fix(path: str, key: str, value) -> None:
+    """``fix``: parameter names (or NAME=VALUE) that calibrate --fix accepts."""
+    import math
+
+    from heikkila_cli.cli.calibrate import _ALIASES
+
+    items = [value] if isinstance(value, str) else value
+    for item in items:
+        if not isinstance(item, str):
+            _fail(path, key, f"expected parameter names, got {item!r}")
+        for part in item.split(","):
+            name, _, val = part.strip().partition("=")
+            if name.strip() and name.strip() not in _ALIASES:
+                _fail(path, key, f"unknown parameter {name.strip()!r} (one of s_u, f_mm, u0, v0, k1, k2, k3, p1, p2)")
+            if val:
+                try:
+                    x = float(val)
+                except ValueError:
+                    _fail(path, key, f"{name}: not a number: {val!r}")
+                if not math.isfinite(x):
+                    _fail(path, key, f"{name}: not a finite number")
 
 
 def _string_list(path: str, key: str, value) -> list[str]:
@@ -194,6 +239,9 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
         cam = _resolve(base, cam)
         if not os.path.isfile(cam):
             _fail(path, f"{pre}camera", f"no such file {cam}")
+        from heikkila_cli.artefacts import load_camera_config
+
+        load_camera_config(cam)  # up front: a bad camera config stops the run before any work
         sources = [k for k in ("images", "image_list", "point_tables") if k in entry]
         if len(sources) != 1:
             _fail(path, f"{pre}images", "give exactly one of images, image_list, point_tables")
@@ -205,7 +253,9 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             lf = _resolve(base, _string_list(path, f"{pre}image_list", entry["image_list"])[0])
             if not os.path.isfile(lf):
                 _fail(path, f"{pre}image_list", f"no such file {lf}")
-            lines = [l.strip() for l in open(lf, encoding="utf-8") if l.strip() and not l.startswith("#")]
+            from heikkila_cli.artefacts import read_text
+
+            lines = [l.strip() for l in read_text(lf).splitlines() if l.strip() and not l.startswith("#")]
             images = [_resolve(os.path.dirname(lf), l) for l in lines]
             if not images:
                 _fail(path, f"{pre}image_list", "lists no image")
@@ -221,6 +271,9 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             target = _resolve(base, target)
             if not os.path.isfile(target):
                 _fail(path, f"{pre}target", f"no such file {target}")
+            from heikkila_cli.targets import target_from_dict
+
+            target_from_dict(load_data(target), target)
         truth = entry.get("truth")
         if truth is not None:
             if not isinstance(truth, str):
@@ -349,13 +402,58 @@ STATE_FILE = ".heikkila-state.json"
 
 
 def _load_state(out_dir: str) -> dict:
+    """The step cache of a camera's directory; anything malformed in it is dropped (those
+    steps are recomputed), never an error."""
     p = os.path.join(out_dir, STATE_FILE)
     try:
         with open(p, encoding="utf-8") as fh:
             data = json.load(fh)
-        return data if isinstance(data, dict) else {}
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):
         return {}
+    if not isinstance(data, dict):
+        return {}
+    good = {}
+    for step, entry in data.items():
+        if (isinstance(entry, dict) and isinstance(entry.get("key"), str) and isinstance(entry.get("outputs"), dict)
+                and all(isinstance(k, str) and isinstance(v, str) for k, v in entry["outputs"].items())):
+            good[step] = entry
+    return good
+
+
+_TMP_TOKEN = re.compile(r"^\.(?P<name>.+)\.[0-9a-f]{12}\.tmp$")
+
+
+def sweep_stale_temporaries(directory: str, names: list[str]) -> None:
+    """Remove the temporary files of our own artefacts (``.NAME.RANDOM.tmp``) that a process
+    killed by SIGKILL, which no handler can catch, left in ``directory``."""
+    wanted = set(names)
+    try:
+        entries = os.listdir(directory)
+    except OSError:
+        return
+    for f in entries:
+        m = _TMP_TOKEN.match(f)
+        if m and m.group("name") in wanted:
+            try:
+                os.unlink(os.path.join(directory, f))
+            except OSError:
+                pass
+
+
+def job_files(job: CameraJob) -> tuple[list[tuple[str, str]], list[str]]:
+    """(inputs as (path, what), outputs) of every step of a camera, the state file included:
+    what :func:`heikkila_cli.artefacts.check_files` needs before a run starts."""
+    ins: list[tuple[str, str]] = [(job.camera, f"camera {job.name}: camera")]
+    if job.target:
+        ins.append((job.target, f"camera {job.name}: target"))
+    ins += [(p, f"camera {job.name}: image") for p in job.images]
+    ins += [(p, f"camera {job.name}: point table") for p in job.point_tables]
+    if job.truth:
+        ins.append((job.truth, f"camera {job.name}: truth"))
+    if job.options["detect"].get("seeds"):
+        ins.append((job.options["detect"]["seeds"], f"camera {job.name}: seeds"))
+    outs = [p for s in plan(job) for p in s.outputs] + [os.path.join(job.out_dir, STATE_FILE)]
+    return ins, outs
 
 
 def _save_state(out_dir: str, state: dict) -> None:
@@ -387,9 +485,11 @@ def run_camera(job: CameraJob, invoke: Callable[[list[str]], None], force: bool 
     from heikkila_cli.errors import HeikkilaError
 
     os.makedirs(job.out_dir, exist_ok=True)
+    sweep_stale_temporaries(job.out_dir, [os.path.basename(p) for s in plan(job) for p in s.outputs] + [STATE_FILE])
     state = _load_state(job.out_dir)
     outcome = CameraOutcome(job.name, job.out_dir)
-    for step in plan(job):
+    steps = plan(job)
+    for i, step in enumerate(steps):
         key = step_key(step)
         prev = state.get(step.name)
         if (
@@ -407,7 +507,15 @@ def run_camera(job: CameraJob, invoke: Callable[[list[str]], None], force: bool 
             outcome.steps.append(StepOutcome(step.name, "failed", time.perf_counter() - t0, str(exc)))
             outcome.error = f"{step.name}: {exc}"
             outcome.exit_code = exc.exit_code
-            state.pop(step.name, None)
+            # what this step and the later ones wrote before belongs to other inputs: remove
+            # it, so that nothing presents an earlier result as this run's
+            for later in steps[i:]:
+                state.pop(later.name, None)
+                for p in later.outputs:
+                    try:
+                        os.unlink(p)
+                    except FileNotFoundError:
+                        pass
             _save_state(job.out_dir, state)
             return outcome
         state[step.name] = {"key": key, "outputs": {os.path.basename(p): sha256_file(p) for p in step.outputs}}
@@ -487,75 +595,131 @@ def _num(x) -> float | None:
     return float(x) if isinstance(x, (int, float)) and not isinstance(x, bool) else None
 
 
-def compare_cameras(name: str, label: str, old: dict, new: dict, tol: dict) -> list[Difference]:
-    """Intrinsics within ``parameter_sigma`` of their stored σ (fixed ones equal), RMS within
-    ``residual_px``."""
-    out = []
-    oi, ni, os_ = old.get("intrinsics") or {}, new.get("intrinsics") or {}, old.get("std") or {}
-    for key in sorted(set(oi) | set(ni), key=lambda k: list(oi).index(k) if k in oi else 99):
-        a, b = _num(oi.get(key)), _num(ni.get(key))
-        if a is None or b is None:
-            out.append(Difference(name, label, key, oi.get(key), ni.get(key), "missing", False))
-            continue
-        s = _num(os_.get(key))
-        if s is None or s == 0:
-            ok = abs(a - b) <= 1e-12 * max(1.0, abs(a))
-            out.append(Difference(name, label, key, a, b, "fixed" if ok else f"changed by {b - a:.3g}", ok))
-        else:
-            d = abs(b - a) / s
-            out.append(Difference(name, label, key, a, b, f"{d:.3g} σ", d <= tol["parameter_sigma"]))
-    ra = _num((old.get("residuals") or {}).get("rms_px"))
-    rb = _num((new.get("residuals") or {}).get("rms_px"))
-    if ra is not None or rb is not None:
-        ok = ra is not None and rb is not None and abs(ra - rb) <= tol["residual_px"]
-        out.append(Difference(name, label, "rms_px", ra, rb, "missing" if ra is None or rb is None else f"{abs(rb - ra):.3g} px", ok))
-    return out
-
-
-def compare_observations(name: str, old: dict, new: dict, tol: dict) -> list[Difference]:
-    """Same views (status), same point ids, image points within ``point_px``."""
-    out = []
-    ov = {v.get("name"): v for v in old.get("views") or []}
-    nv = {v.get("name"): v for v in new.get("views") or []}
-    for vname in sorted(set(ov) | set(nv)):
-        a, b = ov.get(vname), nv.get(vname)
-        if a is None or b is None:
-            out.append(Difference(name, "observations", f"view {vname}", a is not None, b is not None, "view missing", False))
-            continue
-        if a.get("status") != b.get("status"):
-            out.append(Difference(name, "observations", f"view {vname}", a.get("status"), b.get("status"), "status changed", False))
-            continue
-        pa = {p["id"]: p["image"] for p in a.get("points") or []}
-        pb = {p["id"]: p["image"] for p in b.get("points") or []}
-        if set(pa) != set(pb):
-            out.append(Difference(name, "observations", f"view {vname} ids", len(pa), len(pb), "point ids differ", False))
-            continue
-        worst = max((max(abs(pa[i][0] - pb[i][0]), abs(pa[i][1] - pb[i][1])) for i in pa), default=0.0)
-        if worst > tol["point_px"]:
-            out.append(Difference(name, "observations", f"view {vname}", "", "", f"points moved by up to {worst:.3g} px", False))
-    if not out:
-        out.append(Difference(name, "observations", "all points", len(ov), len(nv), "identical within tolerance", True))
-    return out
-
-
-def compare_inverse(name: str, old: dict, new: dict, tol: dict) -> list[Difference]:
-    out = []
-    for group in ("tie_points", "random_points", "random_distorted_points"):
-        a = _num(((old.get("residuals") or {}).get(group) or {}).get("max_px"))
-        b = _num(((new.get("residuals") or {}).get(group) or {}).get("max_px"))
-        if a is None and b is None:
-            continue
-        ok = a is not None and b is not None and abs(a - b) <= tol["residual_px"]
-        out.append(Difference(name, "inverse", f"{group} max_px", a, b, "missing" if not ok and (a is None or b is None) else f"{abs((b or 0) - (a or 0)):.3g} px", ok))
-    return out
-
-
 ARTEFACTS = (
     ("observations.json", "observations"),
     ("camera_lm.json", "camera"),
     ("camera.json", "camera"),
+    ("observations_corrected.json", "observations"),
     ("inverse.json", "inverse"),
 )
+ARTEFACT_NAMES = {f for f, _ in ARTEFACTS}
+
+
+def _label(path: tuple) -> str:
+    out = ""
+    for k in path:
+        out += f"[{k}]" if isinstance(k, int) else (f".{k}" if out else str(k))
+    return out
+
+
+def _lookup(doc, path: tuple):
+    for k in path:
+        if isinstance(k, int):
+            if not isinstance(doc, list) or k >= len(doc):
+                return None
+        elif not isinstance(doc, dict):
+            return None
+        doc = doc[k] if isinstance(k, int) else doc.get(k)
+    return doc
+
+
+class _Rules:
+    """How each number of an artefact is compared (everything that is not a number must be
+    equal): parameters within ``parameter_sigma`` of the σ the *recomputed* artefact gives
+    them (a fixed one, without σ, to 1e-12), pixel quantities (``*_px``, residuals) within
+    ``residual_px``, detected image points within ``point_px``, every other number within
+    ``relative`` of its size."""
+
+    def __init__(self, kind: str, new: dict, tol: dict):
+        self.kind, self.new, self.tol = kind, new, tol
+
+    def sigma(self, path: tuple) -> float | None:
+        if len(path) == 2 and path[0] in ("intrinsics",) and self.kind == "camera":
+            s = _num(_lookup(self.new, ("std", path[1])))
+        elif len(path) == 4 and path[0] == "extrinsics" and path[2] in ("rvec", "position"):
+            s = _num(_lookup(self.new, ("extrinsics", path[1], "std", path[2], path[3])))
+        else:
+            return None
+        return s if s is not None and s > 0 else 0.0
+
+    def compare(self, path: tuple, a: float, b: float) -> tuple[bool, str]:
+        d = abs(b - a)
+        s = self.sigma(path)
+        if s is not None:
+            if s > 0:
+                return d <= self.tol["parameter_sigma"] * s, f"{d / s:.3g} σ"
+            return d <= 1e-12 * max(1.0, abs(a)), "fixed" if d == 0 else f"changed by {b - a:.3g}"
+        if self.kind == "observations" and path and path[0] == "views" and "image" in path:
+            return d <= self.tol["point_px"], f"{d:.3g} px"  # a detected (or corrected) image point
+        leaf = next((k for k in reversed(path) if isinstance(k, str)), "")
+        if leaf.endswith("_px") or (path and path[0] == "residuals"):
+            return d <= self.tol["residual_px"], f"{d:.3g} px"
+        return d <= self.tol["relative"] * max(abs(a), abs(b)) + 1e-12, f"{d:.3g}"
+
+
+def _intermediate(rec) -> bool:
+    """An input record naming one of the run's own artefacts (its path differs between the
+    stored and the scratch directory and its content is compared by itself)."""
+    return isinstance(rec, dict) and isinstance(rec.get("path"), str) and \
+        os.path.basename(rec["path"]) in ARTEFACT_NAMES
+
+
+def compare_trees(a, b, rules: _Rules, path: tuple = ()):
+    """Yield (path, stored, recomputed, ok, measure) for every leaf of two artefacts."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        for k in list(a) + [k for k in b if k not in a]:
+            if k not in a:
+                yield path + (k,), "absent", b[k], False, "not stored"
+            elif k not in b:
+                yield path + (k,), a[k], "absent", False, "not recomputed"
+            else:
+                yield from compare_trees(a[k], b[k], rules, path + (k,))
+        return
+    if isinstance(a, list) and isinstance(b, list):
+        if len(a) != len(b):
+            yield path, f"{len(a)} items", f"{len(b)} items", False, "lengths differ"
+            return
+        for i, (x, y) in enumerate(zip(a, b)):
+            if path == ("inputs",) and _intermediate(x) and _intermediate(y):
+                ok = os.path.basename(x["path"]) == os.path.basename(y["path"])
+                yield path + (i,), x["path"], y["path"], ok, "own artefact" if ok else "different input"
+                continue
+            yield from compare_trees(x, y, rules, path + (i,))
+        return
+    x, y = _num(a), _num(b)
+    if x is not None and y is not None and not (isinstance(a, int) and isinstance(b, int)):
+        ok, measure = rules.compare(path, x, y)
+        yield path, x, y, ok, measure
+        return
+    ok = type(a) is type(b) and a == b
+    yield path, a, b, ok, "equal" if ok else "differs"
+
+
+def _headline(kind: str, path: tuple) -> str | None:
+    """The items verify always shows (the rest only when they drift)."""
+    if kind == "camera" and len(path) == 2 and path[0] == "intrinsics":
+        return path[1]
+    if kind == "camera" and path == ("residuals", "rms_px"):
+        return "rms_px"
+    if kind == "inverse" and len(path) == 3 and path[0] == "residuals" and path[2] == "max_px":
+        return f"{path[1]} max_px"
+    return None
+
+
+def compare_artefacts(name: str, label: str, kind: str, old, new, tol: dict) -> list[Difference]:
+    """Every field of two artefacts: the headline items and every drift, one row each, and
+    a row counting the rest."""
+    out: list[Difference] = []
+    n = n_ok = 0
+    rules = _Rules(kind, new if isinstance(new, dict) else {}, tol)
+    for path, a, b, ok, measure in compare_trees(old, new, rules):
+        n += 1
+        n_ok += ok
+        head = _headline(kind, path)
+        if head is not None or not ok:
+            out.append(Difference(name, label, head or _label(path) or "(whole file)", a, b, measure, ok))
+    out.append(Difference(name, label, "all fields", n, n_ok, f"{n_ok} of {n} within tolerance", n_ok == n))
+    return out
 
 
 def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict) -> list[Difference]:
@@ -570,11 +734,5 @@ def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict) -> list[Di
         if not os.path.isfile(b_p):
             out.append(Difference(name, fname, "file", "present", "absent", "not recomputed", False))
             continue
-        a, b = load_data(a_p), load_data(b_p)
-        if kind == "observations":
-            out += compare_observations(name, a, b, tol)
-        elif kind == "camera":
-            out += compare_cameras(name, fname, a, b, tol)
-        else:
-            out += compare_inverse(name, a, b, tol)
+        out += compare_artefacts(name, fname, kind, load_data(a_p), load_data(b_p), tol)
     return out

@@ -55,6 +55,12 @@ def read_opencv_file(path: str):
                 return np.asarray(m, float)
         raise InputError(f"missing {what} (one of: {', '.join(keys)})", path)
 
+    model = fs.getNode("distortion_model")
+    if not model.empty() and not model.isNone():
+        name = model.string() if model.isString() else str(model.real())
+        if name.strip() not in ("plumb_bob", ""):
+            raise InputError(f"distortion_model {name!r} is not supported: only plumb_bob (k1, k2, p1, p2, k3), "
+                             "the model heikkila calibrates, can be imported exactly", path)
     K = matrix(_K_KEYS, "camera matrix")
     d = matrix(_D_KEYS, "distortion coefficients").ravel()
     size = None
@@ -133,11 +139,11 @@ def command(opencv_file, camera_config, output, quiet):
       heikkila fit-inverse camera.json -o inverse.json
     """
     from heikkila_cli.artefacts import camera_to_dict, input_record, load_camera_config, write_artefact
-    from heikkila_cli.cli.options import check_output_path
+    from heikkila_cli.cli.options import check_files
     from heikkila_cli.errors import InputError
     from heikkila_cli.model.camera import Sensor
 
-    check_output_path(output)
+    check_files([opencv_file, camera_config], [(output, "-o")])
     K, d, size = read_opencv_file(opencv_file)
     inputs = [input_record(opencv_file)]
     units = None

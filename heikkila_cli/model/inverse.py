@@ -804,3 +804,46 @@ def distort_pixels(u, v, params, sensor: Sensor):
     ut, vt = pixels_to_metric(u, v, params, sensor)
     ud, vd = distort(ut, vt, params)
     return metric_to_corrected_pixels(ud, vd, params, sensor)
+
+
+# ---------------------------------------------------------------------------- where the inverse model holds
+
+
+def fitted_region_mask(u, v, uc, vc, params, sensor: Sensor, extent_px, tol_px: float = 1.0) -> np.ndarray:
+    """True for the measured points (u, v) that lie inside the region the inverse model was
+    fitted on, given its answers (uc, vc).
+
+    The tie points cover the rectangle ``extent_px`` (u_min, u_max, v_min, v_max) in
+    corrected pixels and the fitted region is its image under the camera model. A point is
+    in that region exactly when some corrected point of the rectangle distorts onto it: the
+    test is that the answer lies in the rectangle and distorts back onto the measured point
+    within ``tol_px``. Elsewhere eqs 21–22 extrapolate and their answer can be far off while
+    looking plausible.
+    """
+    u = np.asarray(u, float)
+    v = np.asarray(v, float)
+    uc = np.asarray(uc, float)
+    vc = np.asarray(vc, float)
+    u0, u1, v0, v1 = (float(x) for x in extent_px)
+    with np.errstate(invalid="ignore", over="ignore"):
+        inside = np.isfinite(uc) & np.isfinite(vc) & (uc >= u0) & (uc <= u1) & (vc >= v0) & (vc <= v1)
+        du, dv = distort_pixels(np.where(inside, uc, u0), np.where(inside, vc, v0), params, sensor)
+        back = np.hypot(du - u, dv - v) <= tol_px
+    return inside & back
+
+
+def fold_inside_image(params, sensor: Sensor) -> tuple[float, float] | None:
+    """Where the forward model folds over inside the corrected image area: ``(fold radius,
+    largest radius of the image area)`` in mm when the radial mapping stops increasing
+    before the image corners, else None. No inverse model (and no undistortion) is unique
+    beyond the fold."""
+    params = np.asarray(params, float)
+    r_fold = radial_fold_radius(params)
+    if not np.isfinite(r_fold):
+        return None
+    u_lo, u_hi, v_lo, v_hi = image_area_px(sensor)
+    cu = np.array([u_lo, u_hi, u_hi, u_lo])
+    cv = np.array([v_lo, v_lo, v_hi, v_hi])
+    ut, vt = pixels_to_metric(cu, cv, params, sensor)
+    r_max = float(np.max(np.hypot(ut, vt)))
+    return (float(r_fold), r_max) if r_fold < r_max else None
