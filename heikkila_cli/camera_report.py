@@ -11,7 +11,7 @@ import numpy as np
 
 from heikkila_cli.artefacts import camera_to_dict
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
-from heikkila_cli.model.estimate import LMResult, ViewData, undetermined
+from heikkila_cli.model.estimate import LMResult, ViewData, ill_determined, undetermined
 
 
 def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarray], worst: int = 10) -> dict:
@@ -47,11 +47,15 @@ def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarra
     }
 
 
-def solver_report(result: LMResult) -> dict:
-    return {
-        "method": "levenberg-marquardt (block Schur complement)",
+def solver_report(result: LMResult, sensor: Sensor | None = None) -> dict:
+    """The solver section: iterations, stopping rule, starts tried, conditioning and what the
+    data hardly determine; with ``sensor``, ``ill_determined`` (see :func:`ill_determined`)."""
+    out = {
+        "method": "levenberg-marquardt (block Schur complement, Nielsen damping)",
         "iterations": result.iterations,
+        "evaluations": result.evaluations,
         "converged": result.converged,
+        "stop": result.stop_reason,
         "message": result.message,
         "sigma0_px": result.sigma0_px,
         "dof": result.dof,
@@ -66,6 +70,12 @@ def solver_report(result: LMResult) -> dict:
             for a, b, r in result.correlations
         ],
     }
+    if sensor is not None:
+        out["ill_determined"] = ill_determined(result, sensor)
+    if result.starts:
+        out["start"] = result.start
+        out["starts"] = result.starts
+    return out
 
 
 def build_camera_artefact(
@@ -90,6 +100,6 @@ def build_camera_artefact(
         inputs=inputs,
         model=model or {},
         residuals=residual_statistics(views, result.residuals),
-        solver=solver_report(result),
+        solver=solver_report(result, sensor),
         **sections,
     )

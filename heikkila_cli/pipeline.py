@@ -46,7 +46,7 @@ STEP_OPTIONS: dict[str, dict[str, tuple]] = {
     "detect": {"jobs": (int,), "seeds": (str,)},
     "import_points": {"origin": (int,), "dot_radius_mm": (int, float)},
     "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,)},
-    "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,)},
+    "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,), "max_iter": (int,)},
     "fit_inverse": {"grid": (int,), "margin": (int, float), "refine": (bool,), "seed": (int,), "skip": (bool,)},
     "undistort": {"points": (list,), "method": (str,)},
 }
@@ -308,7 +308,7 @@ def plan(job: CameraJob) -> list[Step]:
         cam_b = os.path.join(d, "camera.json")
         obs_c = os.path.join(d, "observations_corrected.json")
         args = ["correct-bias", obs, cam_lm, "-o", cam_b, "--corrected-observations", obs_c, "-q"]
-        for key, flag in (("model", "--model"), ("mode", "--mode"), ("iterations", "--iterations")):
+        for key, flag in (("model", "--model"), ("mode", "--mode"), ("iterations", "--iterations"), ("max_iter", "--max-iter")):
             if key in cb:
                 args += [flag, str(cb[key])]
         if "radius_mm" in cb:

@@ -60,7 +60,8 @@ Examples:
     help="Drop points whose residual exceeds K·σ (σ from the median absolute deviation; K = 4 "
     "when given without a value), re-estimate, and repeat until none does. Dropped points are listed.",
 )
-@click.option("--max-iter", type=click.IntRange(1, 10000), default=200, show_default=True, help="Levenberg–Marquardt iteration limit.")
+@click.option("--max-iter", type=click.IntRange(1, 100000), default=None, metavar="N",
+              help="Levenberg–Marquardt iteration limit per start [default: 1000].")
 @quiet_option
 def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     """Estimate the camera from observations: step 1 (DLT for 3-D targets, homographies for
@@ -77,7 +78,11 @@ def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     from heikkila_cli.model.dlt import DegenerateError
     from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers, fixed_set, robust_sigma
 
+    from heikkila_cli.model.estimate import MAX_ITER
+
     check_output_path(output)
+    if max_iter is None:
+        max_iter = MAX_ITER
     fixes = parse_fix(fix)
     obs = load_observations(observations)
     views = [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in obs.good_views]

@@ -61,8 +61,10 @@ Examples:
     metavar="MM",
     help="Dot radius in mm (default: the observations' target.dot_radius_mm).",
 )
+@click.option("--max-iter", type=click.IntRange(1, 100000), default=None, metavar="N",
+              help="Levenberg–Marquardt iteration limit of the re-estimation [default: 1000].")
 @quiet_option
-def command(observations, camera, output, corrected_out, model, mode, iterations, radius, quiet):
+def command(observations, camera, output, corrected_out, model, mode, iterations, radius, max_iter, quiet):
     """Step 3 (§2.3): remove the bias of circular control points and re-estimate.
 
     The centre a detector measures for a circular dot is not the projection of the dot's
@@ -93,7 +95,7 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model import circles
     from heikkila_cli.model.camera import PARAM_NAMES
-    from heikkila_cli.model.estimate import ViewData
+    from heikkila_cli.model.estimate import MAX_ITER, ViewData
 
     check_output_path(output)
     if corrected_out is not None:
@@ -146,13 +148,14 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     poses0 = [cam.poses[v.name] for v in used]
     try:
         bc = circles.correct_bias(
-            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed
+            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed,
+            max_iter=MAX_ITER if max_iter is None else max_iter,
         )
     except ValueError as exc:
         raise ComputationError(f"bias correction failed: {exc}", camera) from None
     res = bc.result
     if not res.converged:
-        raise ComputationError(f"the re-estimation did not converge ({res.message})", camera)
+        raise ComputationError(f"the re-estimation did not converge ({res.message}); try --max-iter", camera)
 
     inputs = [input_record(p) for p in (observations, camera) if p != "-"]
     steps = list(cam.steps) if cam.steps else ["dlt", "lm"]

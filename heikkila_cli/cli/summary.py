@@ -36,7 +36,11 @@ def print_camera_summary(console, camera: dict, title: str = "calibration") -> N
         console.print(f"worst points (px): {worst}")
     sol = camera.get("solver") or {}
     if sol:
-        console.print(f"solver: {sol.get('message')} after {sol.get('iterations')} iterations")
+        line = f"solver: {sol.get('message')} after {sol.get('iterations')} iterations"
+        starts = [x for x in sol.get("starts") or [] if "cost_px2" in x]
+        if len(starts) > 1:
+            line += f"; best of {len(starts)} starts: {sol.get('start')}"
+        console.print(line, soft_wrap=True)
         for u in sol.get("undetermined") or []:
             console.print(
                 f"[yellow]warning:[/] the data hardly determine {', '.join(u['parameters'])}: {u['why']}; {u['advice']}",

@@ -184,6 +184,44 @@ def planar_focal_lengths(homographies: list[np.ndarray], u0: float, v0: float) -
     return float(1.0 / np.sqrt(sol[0])), float(1.0 / np.sqrt(sol[1]))
 
 
+def zhang_intrinsics(homographies: list[np.ndarray]) -> tuple[float, float, float, float]:
+    """fx, fy, u0, v0 (pixels) from ≥ 2 homographies, Zhang's closed form with zero skew.
+
+    With ω = K⁻ᵀK⁻¹ = [[a, 0, d], [0, b, e], [d, e, c]] (zero skew), h1ᵀωh2 = 0 and
+    h1ᵀωh1 = h2ᵀωh2 are linear in (a, b, c, d, e); ω is the null vector of the stacked rows.
+    Then u0 = −d/a, v0 = −e/b, λ = c − d²/a − e²/b, fx = √(λ/a), fy = √(λ/b). Independent of
+    :func:`planar_focal_lengths`, which fixes the principal point at the image centre.
+    """
+    rows = []
+
+    def v(h, k):
+        return np.array([h[0] * k[0], h[1] * k[1], h[2] * k[2], h[0] * k[2] + h[2] * k[0], h[1] * k[2] + h[2] * k[1]])
+
+    # condition: scale pixels so that entries are of order 1
+    s = max(max(abs(H[0, 2]), abs(H[1, 2])) for H in homographies) or 1.0
+    N = np.diag([1.0 / s, 1.0 / s, 1.0])
+    for H in homographies:
+        G = N @ H
+        h1, h2 = G[:, 0], G[:, 1]
+        rows.append(v(h1, h2))
+        rows.append(v(h1, h1) - v(h2, h2))
+    M = np.asarray(rows)
+    if len(M) < 4:
+        raise DegenerateError("Zhang's closed form needs at least two views")
+    _, sv, vt = np.linalg.svd(M)
+    a, b, c, d, e = vt[-1]
+    if a < 0:
+        a, b, c, d, e = -a, -b, -c, -d, -e
+    if not (a > 0 and b > 0):
+        raise DegenerateError("the views' homographies do not determine the intrinsics (closed form)")
+    u0, v0 = -d / a, -e / b
+    lam = c - d * d / a - e * e / b
+    if not lam > 0:
+        raise DegenerateError("the views' homographies do not determine the intrinsics (closed form)")
+    fx, fy = np.sqrt(lam / a), np.sqrt(lam / b)
+    return float(fx * s), float(fy * s), float(u0 * s), float(v0 * s)
+
+
 def pose_from_homography(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """R (3, 3), t (3,) of a plane z = 0 from its homography and the camera matrix K."""
     G = np.linalg.solve(K, H)
@@ -226,10 +264,15 @@ def initialise(
     views_image: list[np.ndarray],
     sensor: Sensor,
     fixed_values: dict[str, float] | None = None,
+    method: str = "homographies",
 ) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]], dict]:
     """Step 1 for a set of views: intrinsics (distortion 0) and one pose per view.
 
-    Views with 3-D point sets use the DLT; coplanar ones homographies. ``fixed_values``
+    Views with 3-D point sets use the DLT; coplanar ones homographies: with ``method``
+    "homographies" the principal point at the image centre and f from the rotations'
+    orthogonality (:func:`planar_focal_lengths`; Zhang's closed form when that fails, then
+    the nominal focal length), with "zhang" Zhang's closed form with zero skew
+    (:func:`zhang_intrinsics`), an independent second start. ``fixed_values``
     (e.g. ``{"s_u": 1.0}``) override the linear estimates. Returns (params, [(rvec, t)],
     report) and raises :class:`DegenerateError` with the reason when the data cannot
     support an estimate.
@@ -265,18 +308,32 @@ def initialise(
         u0 = fixed_values.get("u0", (sensor.width - 1) / 2.0)
         v0 = fixed_values.get("v0", (sensor.height - 1) / 2.0)
         Hs = [homographies.setdefault(i, _plane_homography(views_object[i], views_image[i], shapes[i])) for i in planar]
-        try:
-            fx, fy = planar_focal_lengths(Hs, u0, v0)
-            report["method"] = "homographies"
-        except DegenerateError:
-            if sensor.nominal_focal_mm is None and "f" not in fixed_values:
-                raise DegenerateError(
-                    "the views are too close to parallel to determine the focal length, and the "
-                    "camera config gives no nominal_focal_mm"
-                ) from None
-            f_nom = fixed_values.get("f", sensor.nominal_focal_mm)
-            fx, fy = f_nom * sensor.Du, f_nom * sensor.Dv
-            report["method"] = "homographies+nominal-focal"
+        if method == "zhang":
+            fx, fy, zu, zv = zhang_intrinsics(Hs)
+            u0 = fixed_values.get("u0", zu)
+            v0 = fixed_values.get("v0", zv)
+            report["method"] = "zhang"
+        elif method != "homographies":
+            raise ValueError(f"unknown initialisation method {method!r}")
+        else:
+            try:
+                fx, fy = planar_focal_lengths(Hs, u0, v0)
+                report["method"] = "homographies"
+            except DegenerateError:
+                try:
+                    fx, fy, zu, zv = zhang_intrinsics(Hs)
+                    u0 = fixed_values.get("u0", zu)
+                    v0 = fixed_values.get("v0", zv)
+                    report["method"] = "zhang"
+                except DegenerateError:
+                    if sensor.nominal_focal_mm is None and "f" not in fixed_values:
+                        raise DegenerateError(
+                            "the views are too close to parallel to determine the focal length, and the "
+                            "camera config gives no nominal_focal_mm"
+                        ) from None
+                    f_nom = fixed_values.get("f", sensor.nominal_focal_mm)
+                    fx, fy = f_nom * sensor.Du, f_nom * sensor.Dv
+                    report["method"] = "homographies+nominal-focal"
         params[IDX["f"]] = fy / sensor.Dv
         params[IDX["s_u"]] = (fx / fy) * (sensor.Dv / sensor.Du)
         params[IDX["u0"]], params[IDX["v0"]] = u0, v0

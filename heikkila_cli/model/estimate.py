@@ -62,6 +62,11 @@ class LMResult:
     # largest 1-σ uncertainty of the distortion field over the whole image, px
     distortion_sigma_px: float = float("nan")
     dof: int = 0
+    evaluations: int = 0  # cost evaluations, rejected trial steps included
+    stop_reason: str = ""  # gradient | cost | step | rounding | max_iter | stalled
+    # set by calibrate(): every start tried and the one whose minimum was kept
+    starts: list[dict] = field(default_factory=list)
+    start: str = ""
 
 
 def _offsets(views, params, poses, offset_fn, free_idx, want_jac):
@@ -119,13 +124,21 @@ def _normal_equations(e, j_i, j_e, starts):
     return A, B, C, g_i, g_e
 
 
-def _solve(A, B, C, g_i, g_e, lam):
-    """Damped step (Marquardt: λ·diag) via the Schur complement on the intrinsics."""
+def _solve(A, B, C, g_i, g_e, lam, d_i=None, d_e=None):
+    """Damped step via the Schur complement on the intrinsics.
+
+    Solves (JᵀJ + λ·D)·δ = −Jᵀe with D = diag(d_i, d_e) (Marquardt's scaling: the running
+    maximum of diag(JᵀJ), as MINPACK does, when given; diag(JᵀJ) itself otherwise).
+    """
     m = A.shape[0]
-    Ad = A + lam * np.diag(np.diag(A))
+    if d_i is None:
+        d_i = np.diag(A)
+    if d_e is None:
+        d_e = np.diagonal(C, axis1=1, axis2=2)
+    Ad = A + lam * np.diag(d_i)
     idx = np.arange(6)
     Cd = C.copy()
-    Cd[:, idx, idx] *= 1.0 + lam
+    Cd[:, idx, idx] += lam * d_e
     Cinv = np.linalg.inv(Cd)
     CinvBt = np.einsum("vij,vkj->vik", Cinv, B)  # C⁻¹ Bᵀ  (V, 6, m)
     Cinv_g = np.einsum("vij,vj->vi", Cinv, g_e)
@@ -137,7 +150,125 @@ def _solve(A, B, C, g_i, g_e, lam):
     else:
         di = np.zeros(0)
     de = -Cinv_g - np.einsum("vij,j->vi", CinvBt, di)
+    if not (np.all(np.isfinite(di)) and np.all(np.isfinite(de))):
+        raise np.linalg.LinAlgError("non-finite step")
     return di, de
+
+
+MAX_ITER = 1000  # default iteration budget (accepted steps); typical problems need 5–100
+FTOL = 1e-12  # relative decrease of the cost, actual and predicted
+XTOL = 1e-10  # relative size of the scaled step
+GTOL = 1e-12  # cosine between the residual vector and any Jacobian column
+ROUNDING = 1e-14  # a predicted relative decrease below this is rounding
+
+
+@dataclass
+class LMStop:
+    params: np.ndarray
+    poses: list
+    e: np.ndarray
+    j_i: np.ndarray
+    j_e: np.ndarray
+    cost: float
+    iterations: int  # accepted steps (Jacobian evaluations after the first)
+    evaluations: int  # cost evaluations, rejected trial steps included
+    converged: bool
+    message: str
+    reason: str  # "gradient", "cost", "step", "rounding", "max_iter", "stalled"
+
+
+def lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, max_iter=MAX_ITER,
+                ftol=FTOL, xtol=XTOL, gtol=GTOL) -> LMStop:
+    """Levenberg–Marquardt iterations with Nielsen's damping update and MINPACK's scaling.
+
+    ``evaluate(params, poses, want_jac) -> (e (M, 2), J_i, J_e, z)``. The damping matrix is
+    the running maximum of diag(JᵀJ) (invariant to the parameters' units); λ is updated from
+    the gain ratio ρ = actual / predicted decrease (Nielsen 1999: λ·max(1/3, 1 − (2ρ − 1)³)
+    after a success, λ·ν with ν doubling after each failure), which neither stalls with a
+    huge λ on ill-conditioned problems nor oscillates.
+
+    Stops (converged) when
+      * the gradient is orthogonal to the residual: max_j |J_jᵀe| / (‖J_j‖·‖e‖) ≤ gtol;
+      * an accepted step decreased the cost by ≤ ftol relative, and predicted no more;
+      * the scaled step is ≤ xtol·(‖scaled x‖ + xtol) (as MINPACK; OpenCV stops on the
+        relative step too);
+      * no step can lower the cost by more than rounding (predicted decrease ≤ 1e-14·cost);
+    and otherwise (not converged) after ``max_iter`` accepted steps or when the damping
+    overflows while the gradient is still far from zero.
+    """
+    A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+    D_i = np.maximum(np.diag(A).copy(), 1e-300)
+    D_e = np.maximum(np.diagonal(C, axis1=1, axis2=2).copy(), 1e-300)
+    lam, nu = 1e-3, 2.0
+    it = evals = 0
+    converged, reason = False, "max_iter"
+
+    def grad_cosine():
+        h = np.concatenate([np.diag(A), np.diagonal(C, axis1=1, axis2=2).ravel()])
+        g = np.concatenate([g_i, g_e.ravel()])
+        return float(np.max(np.abs(g) / np.sqrt(np.maximum(h, 1e-300) * max(cost, 1e-300)))) if len(g) else 0.0
+
+    while it < max_iter:
+        if cost == 0.0 or grad_cosine() <= gtol:
+            converged, reason = True, "gradient"
+            break
+        try:
+            di, de = _solve(A, B, C, g_i, g_e, lam, D_i, D_e)
+        except np.linalg.LinAlgError:
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e30:
+                reason = "stalled"
+                break
+            continue
+        g = np.concatenate([g_i, g_e.ravel()])
+        step = np.concatenate([di, de.ravel()])
+        dd = np.concatenate([D_i, D_e.ravel()])
+        pred = float(lam * np.sum(dd * step * step) - g @ step)  # ‖e‖² − ‖e + Jδ‖²
+        if not pred > ROUNDING * cost:
+            # even the linear model promises no decrease above rounding: this is the minimum
+            converged, reason = True, "rounding"
+            break
+        p_new = params.copy()
+        p_new[free_idx] += di
+        ps_new = [(r + de[k, :3], t + de[k, 3:]) for k, (r, t) in enumerate(poses)]
+        e_new, _, _, z_new = evaluate(p_new, ps_new, False)
+        evals += 1
+        ok = bool(np.all(z_new > 0) and np.all(np.isfinite(e_new)))
+        cost_new = float(np.sum(e_new * e_new)) if ok else np.inf
+        rho = (cost - cost_new) / pred
+        if ok and rho > 0:
+            actual = (cost - cost_new) / max(cost, 1e-300)
+            scaled = np.sqrt(np.sum(dd * step * step))
+            x_ref = np.concatenate([params[free_idx], np.concatenate([np.concatenate(p) for p in poses])])
+            x_scaled = np.sqrt(np.sum(dd * x_ref * x_ref))
+            params, poses, cost = p_new, ps_new, cost_new
+            e, j_i, j_e, _ = evaluate(params, poses, True)
+            A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+            D_i = np.maximum(D_i, np.diag(A))
+            D_e = np.maximum(D_e, np.diagonal(C, axis1=1, axis2=2))
+            it += 1
+            lam *= max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3)
+            nu = 2.0
+            if actual <= ftol and pred / max(cost + actual * cost, 1e-300) <= ftol and rho <= 2.0:
+                converged, reason = True, "cost"
+                break
+            if scaled <= xtol * (x_scaled + xtol):
+                converged, reason = True, "step"
+                break
+        else:
+            lam, nu = lam * nu, nu * 2.0
+            if lam > 1e30:
+                reason = "stalled"
+                break
+    messages = {
+        "gradient": "converged: the gradient is orthogonal to the residuals",
+        "cost": "converged: relative decrease of the cost below tolerance",
+        "step": "converged: relative step below tolerance",
+        "rounding": "converged: no step lowers the cost by more than rounding",
+        "max_iter": f"maximum number of iterations ({max_iter}) reached",
+        "stalled": "stalled: no step lowers the cost although the gradient is not zero",
+    }
+    return LMStop(params, poses, e, j_i, j_e, cost, it, evals, converged, messages[reason], reason)
 
 
 def refine(
@@ -147,9 +278,10 @@ def refine(
     poses0: Sequence[tuple[np.ndarray, np.ndarray]],
     fixed: set[str] | frozenset[str] = frozenset(),
     offset_fn: OffsetFn | None = None,
-    max_iter: int = 200,
-    ftol: float = 1e-13,
-    xtol: float = 1e-12,
+    max_iter: int = MAX_ITER,
+    ftol: float = FTOL,
+    xtol: float = XTOL,
+    gtol: float = GTOL,
 ) -> LMResult:
     """Levenberg–Marquardt on eq 10 over the free intrinsics and every view's pose.
 
@@ -162,6 +294,7 @@ def refine(
     fixed : names of intrinsics held constant
     offset_fn : optional ``f(view_index, params, rvec, t) -> (N, 2)`` pixel offsets added to
         the projection (step 3's joint mode); differentiated numerically
+    max_iter, ftol, xtol, gtol : iteration budget and stopping rules, see :func:`lm_minimise`
     """
     unknown = set(fixed) - set(PARAM_NAMES)
     if unknown:
@@ -195,48 +328,9 @@ def refine(
     if np.any(z <= 0):
         raise ValueError("initial estimate puts target points behind the camera")
     cost = float(np.sum(e * e))
-    lam = 1e-3
-    converged = False
-    message = "maximum number of iterations reached"
-    it = 0
-    for it in range(1, max_iter + 1):
-        A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
-        improved = False
-        for _ in range(30):
-            try:
-                di, de = _solve(A, B, C, g_i, g_e, lam)
-            except np.linalg.LinAlgError:
-                lam *= 10.0
-                continue
-            p_new = params.copy()
-            p_new[free_idx] += di
-            ps_new = [(r + de[k, :3], t + de[k, 3:]) for k, (r, t) in enumerate(poses)]
-            e_new, _, _, z_new = evaluate(p_new, ps_new, False)
-            if np.all(z_new > 0) and np.all(np.isfinite(e_new)):
-                cost_new = float(np.sum(e_new * e_new))
-                if cost_new <= cost:
-                    improved = True
-                    break
-                if cost_new - cost <= 1e-13 * cost:
-                    break  # the cost changes only by rounding: this is the minimum
-            lam *= 10.0
-        if not improved:
-            converged = True
-            message = "no further decrease of the cost (converged to rounding)"
-            break
-        step = np.concatenate([di, de.ravel()])
-        ref = np.concatenate([params[free_idx], np.concatenate([np.concatenate(p) for p in poses])])
-        rel_step = np.linalg.norm(step) / (np.linalg.norm(ref) + 1e-12)
-        decrease = (cost - cost_new) / max(cost, 1e-300)
-        params, poses = p_new, ps_new
-        cost = cost_new
-        e, j_i, j_e, z = evaluate(params, poses, True)
-        lam = max(lam / 10.0, 1e-12)
-        if decrease < ftol or rel_step < xtol or cost == 0.0:
-            converged = True
-            message = "converged: relative decrease of the cost below tolerance" if decrease < ftol else (
-                "converged: relative step below tolerance")
-            break
+    stop = lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, max_iter, ftol, xtol, gtol)
+    params, poses, e, j_i, j_e, cost = stop.params, stop.poses, stop.e, stop.j_i, stop.j_e, stop.cost
+    it, converged, message = stop.iterations, stop.converged, stop.message
 
     # covariance from the undamped normal equations
     A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
@@ -305,6 +399,8 @@ def refine(
         iterations=it,
         converged=converged,
         message=message,
+        evaluations=stop.evaluations,
+        stop_reason=stop.reason,
         free=[PARAM_NAMES[i] for i in free_idx],
         correlations=correlations,
         condition=condition,
@@ -334,6 +430,8 @@ def distortion_field_sigma(params: np.ndarray, cov: np.ndarray, sensor: Sensor, 
 
 DISTORTION_SIGMA_WARN = 1.0  # px: the distortion field is extrapolated beyond the data
 CONDITION_WARN = 1e3  # condition number of the normalised intrinsic normal matrix
+CONDITION_ILL = 1e4  # above this the status is ill-determined
+PRINCIPAL_SIGMA_FRACTION = 0.05  # σ(u0), σ(v0) above this fraction of the image size: ill-determined
 FOCAL_DISTANCE_WARN = 0.9999  # |corr(f, a view's distance)| above this: f and distance inseparable
 
 
@@ -382,12 +480,86 @@ def fixed_set(radial_terms: int = 2, fix: Sequence[str] = ()) -> set[str]:
 
 @dataclass
 class Calibration:
-    """Steps 1 and 2 together: the linear start and the converged estimate."""
+    """Steps 1 and 2 together: the linear start and the converged estimate.
+
+    ``starts`` lists every start tried (method, cost, iterations, converged, or the error);
+    ``chosen`` is the method of the start whose minimum was kept (the lowest cost).
+    """
 
     initial_params: np.ndarray
     initial_poses: list[tuple[np.ndarray, np.ndarray]]
     init_report: dict
     result: LMResult
+    starts: list[dict] = field(default_factory=list)
+    chosen: str = ""
+
+
+# Starts for LM, in the order tried: (name, step-1 method, parameters held fixed in a first
+# stage, before the full problem). On ill-conditioned planar problems (long lenses, views
+# nearly face on) the cost has several minima and which one LM reaches depends on the path:
+# a pinhole fit first (distortion released afterwards), a fit with the principal point at
+# the image centre first, and Zhang's closed form (principal point free) reach minima the
+# direct path misses. ``benchmarks/real.py`` measures it.
+STARTS: tuple[tuple[str, str, frozenset[str]], ...] = (
+    ("homographies", "homographies", frozenset()),
+    ("homographies, pinhole first", "homographies", frozenset({"k1", "k2", "k3", "p1", "p2"})),
+    ("homographies, centre first", "homographies", frozenset({"u0", "v0", "p1", "p2"})),
+    ("zhang", "zhang", frozenset()),
+)
+POOR_FIT = 3.0  # RMS above this × √2·(robust σ): the minimum may be a wrong one
+
+
+def ill_determined(result: LMResult, sensor: Sensor) -> list[dict]:
+    """Why an estimate is ill-determined (empty when it is not), each with fitting advice.
+
+    * the principal point outside the image, or its σ above :data:`PRINCIPAL_SIGMA_FRACTION`
+      of the image size;
+    * the normalised intrinsic normal matrix's condition number above :data:`CONDITION_ILL`.
+    (Cross-validation adds its own test, see ``model.crossval``.)
+    """
+    out = []
+    u0, v0 = result.params[IDX["u0"]], result.params[IDX["v0"]]
+    su, sv = result.std[IDX["u0"]], result.std[IDX["v0"]]
+    w, h = sensor.width, sensor.height
+    advice_pp = "fix the principal point and aspect (--fix u0,v0,s_u), or add views tilted by 20–60° whose points reach the image corners"
+    if "u0" in result.free or "v0" in result.free:
+        if not (-0.5 <= u0 <= w - 0.5 and -0.5 <= v0 <= h - 0.5):
+            out.append({"test": "principal-point-outside", "why": f"the principal point ({u0:.1f}, {v0:.1f}) px lies outside the {w} × {h} image",
+                        "advice": advice_pp})
+        big = [(n, sd, size) for n, sd, size in (("u0", su, w), ("v0", sv, h)) if np.isfinite(sd) and sd > PRINCIPAL_SIGMA_FRACTION * size]
+        if big:
+            out.append({"test": "principal-point-sigma",
+                        "why": "σ of the principal point " + ", ".join(f"{n} {sd:.3g} px ({100 * sd / size:.1f} % of {size} px)" for n, sd, size in big)
+                        + f" exceeds {100 * PRINCIPAL_SIGMA_FRACTION:g} % of the image size",
+                        "advice": advice_pp})
+    if not result.condition <= CONDITION_ILL:
+        out.append({"test": "condition", "why": f"condition number {result.condition:.3g} of the intrinsics' normal matrix exceeds {CONDITION_ILL:g}",
+                    "advice": "add views tilted by 20–60° and views whose points reach the image corners, or fix the least determined parameters (see the warnings)"})
+    return out
+
+
+def second_start_wanted(result: LMResult, sensor: Sensor | None = None) -> str | None:
+    """Why a minimum deserves further, independent starts (None: it does not): not converged,
+    ill-conditioned or ill-determined, a parameter the data hardly determine, or a poor fit."""
+    if not result.converged:
+        return "the first start did not converge"
+    if not result.condition <= CONDITION_WARN:
+        return f"ill-conditioned (condition number {result.condition:.3g})"
+    if sensor is not None:
+        ill = ill_determined(result, sensor)
+        if ill:
+            return "ill-determined: " + ill[0]["why"]
+    und = undetermined(result)
+    if und:
+        return f"the data hardly determine {', '.join(und[0]['parameters'])}"
+    sigma = robust_sigma(result.residuals)
+    if sigma > 0 and result.rms_px > POOR_FIT * np.sqrt(2.0) * sigma:
+        return f"poor fit (RMS {result.rms_px:.3g} px, robust σ {sigma:.3g} px)"
+    return None
+
+
+def _cost(result: LMResult) -> float:
+    return float(sum(np.sum(r * r) for r in result.residuals))
 
 
 def calibrate(
@@ -395,25 +567,87 @@ def calibrate(
     sensor: Sensor,
     fixed: set[str] | frozenset[str] = frozenset(),
     fixed_values: dict[str, float] | None = None,
-    max_iter: int = 200,
+    max_iter: int = MAX_ITER,
+    second_start: str = "auto",
 ) -> Calibration:
     """Step 1 (DLT / homographies) then step 2 (LM). Distortion starts at zero.
 
     ``fixed_values`` gives values for fixed parameters (others keep their step-1 value, or 0
-    for distortion terms). Raises :class:`heikkila_cli.model.dlt.DegenerateError` when the
-    data cannot support a calibration.
+    for distortion terms). For coplanar targets, when the first minimum is not converged,
+    ill-conditioned or a poor fit (``second_start="auto"``; or "always", "never"), LM also
+    runs from the other :data:`STARTS` (a pinhole fit first, the principal point at the
+    centre first, Zhang's closed form) and the lowest cost is kept; ``starts`` and ``chosen``
+    report it. Raises :class:`heikkila_cli.model.dlt.DegenerateError` when the data cannot
+    support a calibration.
     """
-    from heikkila_cli.model.dlt import initialise
+    from heikkila_cli.model.dlt import DegenerateError, initialise
 
+    if second_start not in ("auto", "always", "never"):
+        raise ValueError("second_start must be auto, always or never")
+    fixed = set(fixed)
     fixed_values = dict(fixed_values or {})
-    params0, poses0, report = initialise(
-        [v.object for v in views], [v.image for v in views], sensor,
-        {k: v for k, v in fixed_values.items() if k in ("s_u", "f", "u0", "v0")},
-    )
-    for name, value in fixed_values.items():
-        params0[IDX[name]] = value
-    result = refine(views, sensor, params0, poses0, fixed=fixed, max_iter=max_iter)
-    return Calibration(params0, poses0, report, result)
+    linear_fixed = {k: v for k, v in fixed_values.items() if k in ("s_u", "f", "u0", "v0")}
+    tried: list[dict] = []
+    best: Calibration | None = None
+    first_error: Exception | None = None
+    inits: dict[str, tuple] = {}
+    for n, (name, method, stage) in enumerate(STARTS):
+        if n == 1:
+            if second_start == "never" or (best is not None and best.init_report.get("method") == "dlt"):
+                break
+            why = "the first start failed" if best is None else second_start_wanted(best.result, sensor)
+            if second_start == "auto" and why is None:
+                break
+            tried[-1]["next_because"] = why or "always"
+        stage = set(stage) - fixed
+        if stage and stage >= set(PARAM_NAMES) - fixed:
+            continue  # the stage would leave nothing free (or change nothing)
+        if not stage and n > 0 and method in inits and not isinstance(inits[method], Exception):
+            continue
+        try:
+            if method not in inits:
+                try:
+                    inits[method] = initialise(
+                        [v.object for v in views], [v.image for v in views], sensor, linear_fixed, method=method
+                    )
+                except DegenerateError as exc:
+                    inits[method] = exc
+            if isinstance(inits[method], Exception):
+                raise inits[method]
+            params0, poses0, report = inits[method]
+            if n > 0 and report.get("method") != method and any(t.get("init") == report.get("method") and not stage for t in tried):
+                continue
+            params0 = params0.copy()
+            for key, value in fixed_values.items():
+                params0[IDX[key]] = value
+            p_start, ps_start = params0, poses0
+            if stage:
+                pre = refine(views, sensor, params0, poses0, fixed=fixed | stage, max_iter=max_iter)
+                p_start, ps_start = pre.params, pre.poses
+            result = refine(views, sensor, p_start, ps_start, fixed=fixed, max_iter=max_iter)
+        except (DegenerateError, ValueError) as exc:
+            if first_error is None:
+                first_error = exc
+            tried.append({"start": name, "error": str(exc)})
+            continue
+        cost = _cost(result)
+        tried.append({"start": name, "init": report.get("method"), "cost_px2": cost, "rms_px": result.rms_px,
+                      "iterations": result.iterations, "converged": result.converged})
+        if best is None or _better(result, cost, best.result):
+            best = Calibration(params0, poses0, report, result, chosen=name)
+    if best is None:
+        raise first_error  # type: ignore[misc]
+    best.starts = tried
+    best.result.starts = tried
+    best.result.start = best.chosen
+    return best
+
+
+def _better(result: LMResult, cost: float, incumbent: LMResult) -> bool:
+    """Converged beats not converged; then the lower cost."""
+    if result.converged != incumbent.converged:
+        return result.converged
+    return cost < _cost(incumbent)
 
 
 @dataclass
@@ -437,7 +671,7 @@ def calibrate_rejecting_outliers(
     fixed_values: dict[str, float] | None = None,
     k: float = 4.0,
     max_rounds: int = 10,
-    max_iter: int = 200,
+    max_iter: int = MAX_ITER,
 ) -> tuple[Calibration, list[ViewData], list[Rejection]]:
     """Calibrate, then reject points whose residual norm exceeds k·σ̂ and re-estimate, until
     the set of accepted points no longer changes.
