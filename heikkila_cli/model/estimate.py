@@ -343,6 +343,8 @@ def refine(
     pose_corr: dict[str, tuple[float, str]] = {}
     weakest: dict[str, float] = {}
     condition = float("nan")
+    np_err = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # σ of 0 or ∞ on singular problems
+    np_err.__enter__()
     try:
         Cinv = np.linalg.inv(C)
         CinvBt = np.einsum("vij,vkj->vik", Cinv, B)
@@ -384,6 +386,8 @@ def refine(
     except np.linalg.LinAlgError:
         pose_std = [np.full(6, np.nan) for _ in views]
         condition = float("inf")
+    finally:
+        np_err.__exit__(None, None, None)
     res = -e.reshape(-1, 2)
     residuals = [res[s : s + c] for s, c in zip(starts, counts)]
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
@@ -506,6 +510,7 @@ STARTS: tuple[tuple[str, str, frozenset[str]], ...] = (
     ("homographies, centre first", "homographies", frozenset({"u0", "v0", "p1", "p2"})),
     ("zhang", "zhang", frozenset()),
 )
+SAME_MINIMUM = 1e-10  # relative cost difference below which two starts reached the same minimum
 POOR_FIT = 3.0  # RMS above this × √2·(robust σ): the minimum may be a wrong one
 
 
@@ -647,7 +652,7 @@ def _better(result: LMResult, cost: float, incumbent: LMResult) -> bool:
     """Converged beats not converged; then the lower cost."""
     if result.converged != incumbent.converged:
         return result.converged
-    return cost < _cost(incumbent)
+    return cost < _cost(incumbent) * (1.0 - SAME_MINIMUM)
 
 
 @dataclass
