@@ -35,6 +35,7 @@ KINDS = (
     "heikkila/ground-truth",
     "heikkila/points",
     "heikkila/summary",
+    "heikkila/cross-validation",
 )
 
 # ---------------------------------------------------------------------------- generic

@@ -20,6 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "detect": ("detect", "Images of a circle-grid target → observations (dot centres)."),
     "calibrate": ("calibrate", "Steps 1–2: DLT initialisation and Levenberg–Marquardt."),
     "correct-bias": ("correct_bias", "Step 3: remove the perspective bias of circular dots."),
+    "cross-validate": ("cross_validate", "Calibrate disjoint halves of the views: what σ is worth."),
     "fit-inverse": ("fit_inverse", "Step 4: fit the implicit inverse model a1…a8."),
     "undistort": ("undistort", "Correct image points or whole images."),
     "export": ("export", "Camera artefact → OpenCV or ROS calibration file."),
