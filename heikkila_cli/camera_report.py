@@ -88,7 +88,16 @@ def build_camera_artefact(
     model: dict | None = None,
     **sections,
 ) -> dict:
+    from heikkila_cli.artefacts import sensor_to_config
+    from heikkila_cli.quality import pixel_units, units
+
     fixed = [n for n in PARAM_NAMES if n not in result.free]
+    cfg = sensor_to_config(sensor)
+    unit_section = {"intrinsics": units(cfg), "note": (
+        "chip size unknown: sensor_size_mm equals the image size, so D_u = D_v = 1 and f (key f_mm) is in px, "
+        "k1, k2, k3 in px⁻², px⁻⁴, px⁻⁶, p1, p2 in px⁻¹" if pixel_units(cfg) else
+        "f in mm on the chip (D_u, D_v from sensor_size_mm), k1, k2, k3 in mm⁻², mm⁻⁴, mm⁻⁶, p1, p2 in mm⁻¹")}
+    sections.setdefault("units", unit_section)
     return camera_to_dict(
         sensor,
         result.params,

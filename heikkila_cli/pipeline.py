@@ -40,13 +40,14 @@ from heikkila_cli import __version__
 from heikkila_cli.artefacts import atomic_write_text, load_data, sha256_file
 from heikkila_cli.errors import InputError
 
-STEP_KEYS = ("detect", "import_points", "calibrate", "correct_bias", "fit_inverse", "undistort")
+STEP_KEYS = ("detect", "import_points", "calibrate", "cross_validate", "correct_bias", "fit_inverse", "undistort")
 STEP_OPTIONS: dict[str, dict[str, tuple]] = {
     # option: (types, validator description)
     "detect": {"jobs": (int,), "seeds": (str,)},
     "import_points": {"origin": (int,), "dot_radius_mm": (int, float)},
     "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,)},
     "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,), "max_iter": (int,)},
+    "cross_validate": {"splits": (int,), "seed": (int,)},
     "fit_inverse": {"grid": (int,), "margin": (int, float), "refine": (bool,), "seed": (int,), "skip": (bool,)},
     "undistort": {"points": (list,), "method": (str,)},
 }
@@ -72,6 +73,7 @@ class CameraJob:
     truth: str | None
     options: dict[str, dict]
     out_dir: str
+    cross_validate: bool = False  # the config has a cross_validate key (camera or defaults)
 
 
 @dataclass
@@ -236,7 +238,8 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             if not os.path.isfile(seeds):
                 _fail(path, f"{pre}detect.seeds", f"no such file {seeds}")
             options["detect"]["seeds"] = seeds
-        jobs.append(CameraJob(name, cam, target, images, tables, truth, options, ""))
+        cv_on = "cross_validate" in entry or "cross_validate" in defaults
+        jobs.append(CameraJob(name, cam, target, images, tables, truth, options, "", cv_on))
     out_root = _resolve(os.getcwd(), output_dir) if output_dir is not None else _resolve(base, out_dir)
     for j in jobs:
         j.out_dir = out_root if len(jobs) == 1 and prefix is None else os.path.join(out_root, j.name)
@@ -302,6 +305,19 @@ def plan(job: CameraJob) -> list[Step]:
     if "max_iter" in cal:
         args += ["--max-iter", str(cal["max_iter"])]
     steps.append(Step("calibrate", args, [obs], [cam_lm], cal))
+    if job.cross_validate:
+        cvo = o["cross_validate"]
+        cv = os.path.join(d, "cross_validation.json")
+        args = ["cross-validate", obs, "-o", cv, "-q"]
+        for key, flag in (("splits", "--splits"), ("seed", "--seed")):
+            if key in cvo:
+                args += [flag, str(cvo[key])]
+        for f in [fix] if isinstance(fix, str) else fix:
+            args += ["--fix", str(f)]
+        for key, flag in (("radial_terms", "--radial-terms"), ("max_iter", "--max-iter")):
+            if key in cal:
+                args += [flag, str(cal[key])]
+        steps.append(Step("cross_validate", args, [obs], [cv], cvo))
     camera = cam_lm
     cb = o["correct_bias"]
     if not cb.get("skip"):
@@ -434,6 +450,7 @@ def camera_summary(job: CameraJob) -> dict[str, Any]:
             }
     if "final" not in out and "two_step" in out:
         out["final"] = out["two_step"]
+    _add_quality(job, out)
     inv = os.path.join(job.out_dir, "inverse.json")
     if os.path.isfile(inv):
         d = _load(inv)
@@ -455,6 +472,28 @@ def camera_summary(job: CameraJob) -> dict[str, Any]:
                 "v0_px": fin["v0"] - truth["v0"],
             }
     return out
+
+
+def _add_quality(job: CameraJob, out: dict) -> None:
+    """Cross-validation figures and the ill-determined reasons (see ``quality``)."""
+    from heikkila_cli import quality
+
+    cv = None
+    p = os.path.join(job.out_dir, "cross_validation.json")
+    if job.cross_validate and os.path.isfile(p):
+        cv = load_data(p)
+        out["cross_validation"] = {
+            "inflation": cv.get("inflation"),
+            "z_rms": cv.get("z_rms"),
+            "projection_rms_px": (cv.get("projection") or {}).get("rms_px_median"),
+            "projection_max_px": (cv.get("projection") or {}).get("max_px"),
+            "splits": len(cv.get("splits") or []),
+        }
+    fname = "camera.json" if os.path.isfile(os.path.join(job.out_dir, "camera.json")) else "camera_lm.json"
+    cam = load_data(os.path.join(job.out_dir, fname)) if os.path.isfile(os.path.join(job.out_dir, fname)) else None
+    out["ill_determined"] = quality.ill_reasons(cam if isinstance(cam, dict) else None, cv if isinstance(cv, dict) else None)
+    if cam is not None:
+        out["units"] = quality.units(cam.get("camera"))
 
 
 def _truth_intrinsics(path: str) -> dict | None:

@@ -239,3 +239,22 @@ def coverage(views, sensor, cov) -> bytes:
                  f"{100 * cov.fraction:.0f} % of {n_u}×{n_v} cells hit (empty cells grey)\n"
                  f"convex hull {100 * cov.hull_fraction:.0f} % of the image", fontsize=9)
     return _png(fig)
+
+
+@_styled
+def projection_difference(grid_u, grid_v, magnitude, sensor, title: str) -> bytes:
+    """Heat map of the projection difference between two halves' models (cross-validation):
+    ``magnitude`` (rows, cols) px at pixel columns ``grid_u`` and rows ``grid_v``."""
+    gu, gv, mag = np.asarray(grid_u, float), np.asarray(grid_v, float), np.asarray(magnitude, float)
+    fig = _figure(8.0, 8.0 * sensor.height / sensor.width + 0.6)
+    ax = fig.subplots()
+    du = (gu[1] - gu[0]) / 2.0 if len(gu) > 1 else 0.5
+    dv = (gv[1] - gv[0]) / 2.0 if len(gv) > 1 else 0.5
+    im = ax.imshow(mag, origin="upper", cmap="magma", interpolation="nearest",
+                   extent=(gu[0] - du, gu[-1] + du, gv[-1] + dv, gv[0] - dv))
+    cb = fig.colorbar(im, ax=ax, shrink=0.85)
+    cb.set_label("|projection difference| (px)", fontsize=8)
+    cb.ax.tick_params(labelsize=7)
+    _image_axes(ax, sensor)
+    ax.set_title(title, fontsize=9)
+    return _png(fig)

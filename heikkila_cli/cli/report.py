@@ -24,6 +24,7 @@ class Run:
     camera: object = None
     inverse: object = None  # (InverseModel, raw mapping)
     summary: dict | None = None
+    cross_validation: dict | None = None  # cross_validation.json (heikkila cross-validate)
 
     @property
     def final(self):
@@ -174,6 +175,11 @@ def load_run(d: str) -> Run:
     if present("summary.json"):
         s = load_data(run.file("summary.json"))
         run.summary = s if isinstance(s, dict) else None
+    if present("cross_validation.json"):
+        from heikkila_cli.artefacts import read_artefact, read_text
+
+        p = run.file("cross_validation.json")
+        run.cross_validation = read_artefact(p, "heikkila/cross-validation", read_text(p))
     return run
 
 
@@ -324,6 +330,21 @@ def build_report(run: Run, plots) -> Report:
         if bias is not None:
             rep.numbers["bias"] = bias
 
+    # cross-validation: projection difference between the halves' models
+    cv = run.cross_validation
+    if cv and cv.get("splits"):
+        worst = max(cv["splits"], key=lambda x: x.get("projection_rms_px") or 0.0)
+        proj = cv.get("projection") or {}
+        if proj.get("grid_u") and worst.get("projection_grid_px"):
+            rep.figures.append(("cross_validation.png",
+                                f"Projection difference between the models of two disjoint halves of the views "
+                                f"(split {worst['name']}, the largest of {len(cv['splits'])}): rays of half A's model "
+                                "through a grid of pixels projected with half B's, after the best-fit rotation.",
+                                plots.projection_difference(
+                                    proj["grid_u"], proj["grid_v"], worst["projection_grid_px"], sensor,
+                                    f"cross-validation, split {worst['name']}: RMS {worst['projection_rms_px']:.3g} px, "
+                                    f"max {worst['projection_max_px']:.3g} px")))
+
     # coverage
     if run.obs is None or not run.obs.good_views:
         rep.skip("coverage", "no observations.json with points")
@@ -418,9 +439,14 @@ def render_markdown(run: Run, rep: Report, title: str) -> str:
     sensor = rep.numbers.get("sensor")
     facts = [f"run directory `{run.path}`"]
     if sensor is not None:
-        facts.append(f"camera {sensor.name or '(unnamed)'}: {sensor.width}×{sensor.height} px, chip "
-                     f"{sensor.sensor_size_mm[0]:g}×{sensor.sensor_size_mm[1]:g} mm")
+        if list(sensor.sensor_size_mm) == [float(sensor.width), float(sensor.height)]:
+            facts.append(f"camera {sensor.name or '(unnamed)'}: {sensor.width}×{sensor.height} px, chip size unknown "
+                         "(D_u = D_v = 1: f in px, k1, k2 in px⁻², px⁻⁴, p1, p2 in px⁻¹)")
+        else:
+            facts.append(f"camera {sensor.name or '(unnamed)'}: {sensor.width}×{sensor.height} px, chip "
+                         f"{sensor.sensor_size_mm[0]:g}×{sensor.sensor_size_mm[1]:g} mm")
     L += ["; ".join(facts) + ".", ""]
+    L += _status_lines(run)
     views = rep.numbers.get("views")
     if views:
         line = f"**Views found:** {views['found']} of {views['total']} ({views['points']} control points)"
@@ -443,6 +469,9 @@ def render_markdown(run: Run, rep: Report, title: str) -> str:
         head = "| parameter | " + " | ".join(f"{n} ± σ" for n, _ in cams) + (" | truth |" if truth else " |") + " unit |"
         L += ["## Parameters", "", head, "|---" * (len(cams) + 2 + (1 if truth else 0)) + "|"]
         fixed_all = [set(c.raw.get("fixed") or []) for _, c in cams]
+        from heikkila_cli.quality import units
+
+        unit = units(cams[-1][1].raw.get("camera"))
         for key in _UNITS:
             vals = [c.raw.get("intrinsics", {}).get(key) for _, c in cams]
             if key == "k3" and all(not v for v in vals):
@@ -453,7 +482,7 @@ def render_markdown(run: Run, rep: Report, title: str) -> str:
             row = f"| {key} | " + " | ".join(cells)
             if truth:
                 row += f" | {fmt_plain(truth.get(key))}"
-            L.append(row + f" | {_UNITS[key]} |")
+            L.append(row + f" | {unit[key]} |")
         L.append("")
         rows = []
         for n, c in cams:
@@ -510,14 +539,55 @@ def render_markdown(run: Run, rep: Report, title: str) -> str:
     return "\n".join(L).rstrip() + "\n"
 
 
+def _status_lines(run: Run) -> list[str]:
+    """**Status:** ok / ill-determined (with why and advice) / failed, and the cross-validation
+    figures, from summary.json, the camera artefact and cross_validation.json."""
+    from heikkila_cli import quality
+
+    entry = _truth_for(run) or {}
+    fin = run.final
+    reasons = entry.get("ill_determined")
+    if reasons is None:
+        reasons = quality.ill_reasons(fin.raw if fin is not None else None, run.cross_validation)
+    status = entry.get("status") or quality.status(fin is None, reasons)
+    L = [f"**Status:** {status}" + (f" — {entry['error']}" if entry.get("error") else "") + ".", ""]
+    for r in reasons:
+        L.append(f"- ill-determined: {r.get('why')}")
+    for a in quality.advice(reasons):
+        L.append(f"- advice: {a}")
+    if reasons:
+        L.append("")
+    cv = run.cross_validation
+    if cv:
+        z = cv.get("z_rms") or {}
+        proj = cv.get("projection") or {}
+        L += [f"**Cross-validation** ({len(cv.get('splits') or [])} splits into disjoint halves of the views): "
+              f"σ-inflation factor {_g(cv.get('inflation'))} (RMS of the z-scores of the half-to-half differences; "
+              f"≈ 1 when the reported σ are honest); projection difference between the halves' models "
+              f"{_g(proj.get('rms_px_median'))} px RMS (median over splits), max {_g(proj.get('max_px'))} px.", "",
+              "| parameter | " + " | ".join(z) + " |", "|---" * (len(z) + 1) + "|",
+              "| RMS z | " + " | ".join(_g(v) for v in z.values()) + " |", ""]
+    return L
+
+
 def render_index(run_dir: str, index) -> str:
     """report.md of a batch run: one line per camera, linking its sub-report."""
-    L = [f"# heikkila report: {run_dir}", "", "| camera | views | f mm ± σ | RMS px | report |", "|---|---|---|---|---|"]
+    from heikkila_cli import quality
+
+    L = [f"# heikkila report: {run_dir}", "", "| camera | status | views | f ± σ | RMS px | report |",
+         "|---|---|---|---|---|---|"]
     for name, sub, run, rep in index:
         fin = run.final
         f = "—" if fin is None else fmt_pm(fin.raw["intrinsics"].get("f_mm"), (fin.raw.get("std") or {}).get("f_mm"))
         rms = "—" if fin is None else _g((fin.raw.get("residuals") or {}).get("rms_px"), ".4f")
         v = rep.numbers.get("views")
         views = "—" if not v else f"{v['found']}/{v['total']}"
-        L.append(f"| {name} | {views} | {f} | {rms} | [{sub}/report.md]({sub}/report.md) |")
+        entry = _truth_for(run) or {}
+        reasons = entry.get("ill_determined")
+        if reasons is None:
+            reasons = quality.ill_reasons(fin.raw if fin is not None else None, run.cross_validation)
+        status = entry.get("status") or quality.status(fin is None, reasons)
+        if fin is not None and f != "—":
+            f += " " + quality.units(fin.raw.get("camera"))["f_mm"]
+        L.append(f"| {name} | {status} | {views} | {f} | {rms} | [{sub}/report.md]({sub}/report.md) |")
     return "\n".join(L) + "\n"

@@ -41,9 +41,10 @@ Examples:
 @click.argument("config", required=False, metavar="[CONFIG.yaml]")
 @click.option("--force", is_flag=True, help="Recompute every step even if its inputs are unchanged.")
 @click.option("--output-dir", "output_dir", default=None, metavar="DIR", help="Write here instead of the config's output_dir.")
+@click.option("--strict", is_flag=True, help="Exit 1 when a camera is ill-determined (see its advice), not only when one failed.")
 @jobs_option
 @quiet_option
-def command(config, force, output_dir, jobs, quiet):
+def command(config, force, output_dir, jobs, quiet, strict):
     """Run detect (or import-points) → calibrate → correct-bias → fit-inverse for every
     camera of a pipeline config, writing all artefacts, summary.json and a summary table.
 
@@ -52,7 +53,14 @@ def command(config, force, output_dir, jobs, quiet):
     they run in parallel (--jobs), and one failing camera does not stop the others: the
     exit status is the number of cameras that failed (0 when all succeeded). A config that
     does not validate stops everything with exit status 2 and a message naming the key.
+
+    A camera whose estimate the data hardly determine (principal point outside the image
+    or its σ above 5 % of the image size, an ill-conditioned problem, or — with a
+    `cross_validate:` key in the config — halves that differ by more than 3× their σ) has
+    the status `ill-determined` with advice, in the table, summary.json and the report;
+    with --strict that makes the exit status 1.
     """
+    from heikkila_cli import quality
     from heikkila_cli.artefacts import dumps, atomic_write_text, header
     from heikkila_cli.cli.options import default_jobs
     from heikkila_cli.errors import InputError
@@ -79,10 +87,12 @@ def command(config, force, output_dir, jobs, quiet):
     summary = header("heikkila/summary")
     summary["config"] = config
     summary["cameras"] = [
-        dict(s, status="failed" if o.error else "ok", error=o.error, steps=[{"step": x.name, "status": x.status} for x in o.steps])
+        dict(s, status=quality.status(bool(o.error), s.get("ill_determined") or []), error=o.error,
+             steps=[{"step": x.name, "status": x.status} for x in o.steps])
         for o, s in results
     ]
     summary["failed"] = len(failed)
+    summary["ill_determined"] = sum(1 for c in summary["cameras"] if c["status"] == quality.ILL)
     os.makedirs(cfg.output_dir, exist_ok=True)
     atomic_write_text(os.path.join(cfg.output_dir, "summary.json"), dumps(summary))
     console = stderr_console(quiet)
@@ -94,3 +104,8 @@ def command(config, force, output_dir, jobs, quiet):
         for o in failed:
             click.echo(f"heikkila: camera {o.name} failed: {o.error}", err=True)
         raise SystemExit(min(len(failed), 125))
+    if strict and summary["ill_determined"]:
+        for c in summary["cameras"]:
+            if c["status"] == quality.ILL:
+                click.echo(f"heikkila: camera {c['name']} is ill-determined (--strict): {c['ill_determined'][0]['why']}", err=True)
+        raise SystemExit(1)

@@ -3,15 +3,15 @@
 from __future__ import annotations
 
 
-_UNITS = {"s_u": "", "f_mm": "mm", "u0": "px", "v0": "px", "k1": "mm⁻²", "k2": "mm⁻⁴", "k3": "mm⁻⁶", "p1": "mm⁻¹", "p2": "mm⁻¹"}
-
-
 def print_camera_summary(console, camera: dict, title: str = "calibration") -> None:
     """Parameters ± σ, RMS, per-view RMS and the worst points of a camera artefact."""
     if console is None:
         return
     from rich.table import Table
 
+    from heikkila_cli.quality import units
+
+    unit = units(camera.get("camera"))
     intr, std = camera["intrinsics"], camera.get("std") or {}
     fixed = set(camera.get("fixed") or [])
     t = Table(title=f"{title}: {', '.join(camera.get('steps', []))}", title_justify="left")
@@ -21,7 +21,7 @@ def print_camera_summary(console, camera: dict, title: str = "calibration") -> N
     t.add_column("unit")
     for key, value in intr.items():
         s = std.get(key)
-        t.add_row(key, f"{value:.10g}", "fixed" if key in fixed else ("—" if s is None else f"{s:.3g}"), _UNITS.get(key, ""))
+        t.add_row(key, f"{value:.10g}", "fixed" if key in fixed else ("—" if s is None else f"{s:.3g}"), unit.get(key, ""))
     console.print(t)
     res = camera.get("residuals") or {}
     if res:
@@ -74,8 +74,13 @@ def print_run_summary(console, summary: dict) -> None:
     were reused, the inverse-model residual and, when the config names a truth, the errors."""
     from rich.table import Table
 
+    from heikkila_cli import quality
+
     t = Table(title="heikkila run", title_justify="left")
-    for col in ("camera", "status", "views", "f (mm)", "u0 (px)", "v0 (px)", "RMS (px)"):
+    cams = summary["cameras"]
+    f_unit = "px" if cams and all((c.get("units") or {}).get("f_mm") == "px" for c in cams) else (
+        "mm" if all((c.get("units") or {}).get("f_mm", "mm") == "mm" for c in cams) else "mm | px")
+    for col in ("camera", "status", "views", f"f ({f_unit})", "u0 (px)", "v0 (px)", "RMS (px)"):
         t.add_column(col, justify="left" if col in ("camera", "status") else "right")
     notes = []
     for c in summary["cameras"]:
@@ -105,10 +110,21 @@ def print_run_summary(console, summary: dict) -> None:
             notes.append(
                 f"{c['name']}: against the truth: f {100 * e['f_rel']:+.4f} %, u0 {e['u0_px']:+.3f} px, v0 {e['v0_px']:+.3f} px"
             )
+        cvs = c.get("cross_validation")
+        if cvs and cvs.get("inflation") is not None:
+            notes.append(f"{c['name']}: cross-validation over {cvs.get('splits')} splits: σ-inflation factor "
+                         f"{cvs['inflation']:.3g}; halves' models differ by {cvs.get('projection_rms_px') or float('nan'):.3g} px RMS "
+                         f"(max {cvs.get('projection_max_px') or float('nan'):.3g} px) over the image")
+        reasons = c.get("ill_determined") or []
+        if c.get("status") == quality.ILL:
+            for r in reasons:
+                notes.append(f"[yellow]{c['name']}: ill-determined: {r['why']}[/]")
+            for a in quality.advice(reasons):
+                notes.append(f"[yellow]{c['name']}: advice: {a}[/]")
         if c.get("error"):
             notes.append(f"[red]{c['name']}: {c['error']}[/]")
     console.print(t)
     for n in notes:
-        console.print(n)
+        console.print(n, soft_wrap=True)
     if summary.get("failed"):
         console.print(f"[red]{summary['failed']} of {len(summary['cameras'])} cameras failed[/]")
