@@ -78,6 +78,23 @@ def solver_report(result: LMResult, sensor: Sensor | None = None) -> dict:
     return out
 
 
+def board_warp_section(result: LMResult) -> dict:
+    """The estimated bow of the target (``model.warp``)."""
+    n = len(PARAM_NAMES)
+    cov = result.cov_with_warp
+    corr_f = None
+    if cov is not None and cov[1, 1] > 0 and cov[n, n] > 0:
+        corr_f = [float(cov[1, n + k] / np.sqrt(cov[1, 1] * cov[n + k, n + k])) for k in range(2)]
+    return {
+        "model": "Z = b_x·(1 − x_n²) + b_y·(1 − y_n²) over the board extent, x_n, y_n ∈ [−1, 1]; b > 0: the centre "
+                 "lies at +Z (into the board) relative to the edges",
+        "b_mm": result.warp,
+        "std_mm": result.warp_std,
+        "extent_mm": result.warp_extent,
+        "correlation_with_f": corr_f,
+    }
+
+
 def build_camera_artefact(
     sensor: Sensor,
     views: Sequence[ViewData],
@@ -98,6 +115,8 @@ def build_camera_artefact(
         "k1, k2, k3 in px⁻², px⁻⁴, px⁻⁶, p1, p2 in px⁻¹" if pixel_units(cfg) else
         "f in mm on the chip (D_u, D_v from sensor_size_mm), k1, k2, k3 in mm⁻², mm⁻⁴, mm⁻⁶, p1, p2 in mm⁻¹")}
     sections.setdefault("units", unit_section)
+    if result.warp is not None:
+        sections.setdefault("board_warp", board_warp_section(result))
     return camera_to_dict(
         sensor,
         result.params,

@@ -62,8 +62,11 @@ Examples:
 )
 @click.option("--max-iter", type=click.IntRange(1, 100000), default=None, metavar="N",
               help="Levenberg–Marquardt iteration limit per start [default: 1000].")
+@click.option("--board-warp", is_flag=True,
+              help="Also estimate the target's bow along its two axes (mm, with σ): a parabolic deformation "
+              "Z = b_x(1 − x_n²) + b_y(1 − y_n²) of a planar target. Recorded in the artefact; correct-bias keeps it.")
 @quiet_option
-def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
+def command(observations, output, fix, radial_terms, reject_k, max_iter, board_warp, quiet):
     """Estimate the camera from observations: step 1 (DLT for 3-D targets, homographies for
     coplanar ones) gives the start, step 2 (Levenberg–Marquardt on eq 10 over all intrinsics
     and every view's pose) the estimate, with one-σ uncertainties from the covariance.
@@ -77,6 +80,12 @@ def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model.dlt import DegenerateError
     from heikkila_cli.model.estimate import ViewData, calibrate, calibrate_rejecting_outliers, fixed_set, robust_sigma
+    from heikkila_cli.model.warp import extent_of
+
+    def board_extent(vs):
+        import numpy as np
+
+        return extent_of(np.concatenate([v.object for v in vs]))
 
     from heikkila_cli.model.estimate import MAX_ITER
 
@@ -93,10 +102,13 @@ def command(observations, output, fix, radial_terms, reject_k, max_iter, quiet):
     rejected = []
     try:
         if reject_k is None:
-            cal = calibrate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter)
+            extent = board_extent(views) if board_warp else None
+            cal = calibrate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter,
+                            board_warp=board_warp, warp_extent=extent)
         else:
             cal, views, rejected = calibrate_rejecting_outliers(
-                views, obs.sensor, fixed=fixed, fixed_values=values, k=reject_k, max_iter=max_iter
+                views, obs.sensor, fixed=fixed, fixed_values=values, k=reject_k, max_iter=max_iter,
+                board_warp=board_warp,
             )
     except DegenerateError as exc:
         raise InputError(str(exc), observations) from None

@@ -146,10 +146,13 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
 
     views = [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in used]
     poses0 = [cam.poses[v.name] for v in used]
+    warp_in = _board_warp(cam.raw, camera)
+    if warp_in is not None and mode != "recursive":
+        raise InputError("the camera estimates a board warp: use --mode recursive", camera)
     try:
         bc = circles.correct_bias(
             views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed,
-            max_iter=MAX_ITER if max_iter is None else max_iter,
+            max_iter=MAX_ITER if max_iter is None else max_iter, board_warp=warp_in,
         )
     except ValueError as exc:
         raise ComputationError(f"bias correction failed: {exc}", camera) from None
@@ -199,6 +202,25 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
             f"RMS {np.sqrt(np.mean(np.sum(all_off**2, axis=1))):.4f} px; f changed by {(f1 / f0 - 1) * 100:+.5f} %"
         )
         print_camera_summary(console, artefact, title="correct-bias")
+
+
+def _board_warp(raw: dict, path: str):
+    """(b, extent) from a camera artefact's board_warp section, or None."""
+    import numpy as np
+
+    from heikkila_cli.errors import InputError
+
+    bw = raw.get("board_warp")
+    if bw is None:
+        return None
+    try:
+        b = np.asarray(bw["b_mm"], float).reshape(2)
+        ext = np.asarray(bw["extent_mm"], float).reshape(4)
+    except (KeyError, TypeError, ValueError):
+        raise InputError("board_warp: expected b_mm [2] and extent_mm [4]", path) from None
+    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(ext))):
+        raise InputError("board_warp: not finite", path)
+    return b, ext
 
 
 def _bias_section(bc, used, rad, iterations, params_in) -> dict:

@@ -23,6 +23,13 @@ def print_camera_summary(console, camera: dict, title: str = "calibration") -> N
         s = std.get(key)
         t.add_row(key, f"{value:.10g}", "fixed" if key in fixed else ("—" if s is None else f"{s:.3g}"), unit.get(key, ""))
     console.print(t)
+    bw = camera.get("board_warp")
+    if bw and bw.get("b_mm") is not None:
+        sd = bw.get("std_mm")
+        sd = [None, None] if sd is None else [None if x is None or x != x else float(x) for x in sd]
+        console.print("board warp (bow of the target's centre over its edges): "
+                      + ", ".join(f"{ax} {b:+.4g} ± {s:.2g} mm" if s is not None else f"{ax} {b:+.4g} mm"
+                                  for ax, b, s in zip(("x", "y"), bw["b_mm"], sd)))
     res = camera.get("residuals") or {}
     if res:
         console.print(

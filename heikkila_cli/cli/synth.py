@@ -153,13 +153,16 @@ def _intrinsics_vector(sensor, camera_path, intr_path, overrides):
               help="PNG bit depth; 16-bit scales the grey levels by 257.")
 @click.option("--supersample", type=click.IntRange(2, 64), default=8, show_default=True,
               help="Sub-cells per pixel side for pixels cut by a dot edge.")
+@click.option("--board-warp", "board_warp", default=None, metavar="BX,BY",
+              help="Bow the planar target (mm): Z = BX·(1 − x_n²) + BY·(1 − y_n²) over the board (see "
+              "calibrate --board-warp); each dot moves onto the surface and takes its normal.")
 @click.option("-o", "--output", "outdir", required=True, metavar="OUTDIR",
               help="Directory for view_NNN.png, view_NNN.truth.json and truth.json (created).")
 @jobs_option
 @quiet_option
 def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, p1, p2, poses_path,
             views, seed, tilt_min, tilt_max, max_incidence, roll_max, fill, blur, blur_model, noise, illumination, background,
-            foreground, bit_depth, supersample, outdir, jobs, quiet):
+            foreground, bit_depth, supersample, board_warp, outdir, jobs, quiet):
     """Render images of a circle-grid or 3-D target with known ground truth.
 
     Poses are generated (tilts spread over --tilt-min…--tilt-max, the whole grid inside the
@@ -204,6 +207,7 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     if tilt_min > tilt_max:
         raise InputError(f"--tilt-min {tilt_min} is larger than --tilt-max {tilt_max}")
     given_poses = _load_poses(poses_path) if poses_path else None
+    warp = _parse_board_warp(board_warp, target, spatial)
     if os.path.exists(outdir) and not os.path.isdir(outdir):
         raise InputError("exists and is not a directory", outdir)
     parent = os.path.dirname(os.path.abspath(outdir))
@@ -216,7 +220,7 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
     if poses_path:
         inputs.append(artefacts.input_record(poses_path))
 
-    dots = synth.dots_from_target(target)
+    dots = _warped_dots(synth.dots_from_target(target), warp)
     rng = np.random.default_rng([seed, 0])
     n_views = views if given_poses is None else len(given_poses)
     # per-view fill and blur: evenly spread over the range, in an order drawn from the seed
@@ -250,7 +254,7 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
                                    illumination_angle_deg=float(angles[k]), bit_depth=int(bit_depth),
                                    polarity=target.polarity, background=background,
                                    foreground=foreground, supersample=supersample, blur_model=blur_model)
-        tasks.append((k, np.asarray(rvec, float), np.asarray(t, float), params, sensor, target, opts, seed))
+        tasks.append((k, np.asarray(rvec, float), np.asarray(t, float), params, sensor, target, opts, seed, warp))
 
     summary_views = []
     with progress_bar("synth", len(poses), quiet) as advance:
@@ -279,11 +283,44 @@ def command(camera_path, target_path, intr_path, s_u, f_mm, u0, v0, k1, k2, k3, 
                             **({"max_incidence_deg": max_incidence} if spatial else {}),
                             "roll_max_deg": roll_max, "fill": [fill_lo, fill_hi],
                             "poses": "given" if given_poses is not None else "generated"}
+    if warp is not None:
+        summary["board_warp"] = {"b_mm": warp[0], "extent_mm": warp[1]}
     summary["views"] = summary_views
     artefacts.write_artefact(os.path.join(outdir, "truth.json"), summary)
     if not quiet:
         n_in = sum(v["stats"]["dots_in_frame"] for v in summary_views)
         click.echo(f"synth: wrote {len(summary_views)} views ({n_in} dots in frame) to {outdir}", err=True)
+
+
+def _parse_board_warp(text, target, spatial):
+    """--board-warp BX,BY → (b (2,), extent (4,)) or None."""
+    import numpy as np
+
+    from heikkila_cli.model import warp
+
+    if text is None:
+        return None
+    parts = text.split(",")
+    try:
+        b = np.array([float(x) for x in parts])
+    except ValueError:
+        raise click.BadParameter(f"expected BX,BY in mm, got {text!r}", param_hint="--board-warp") from None
+    if b.shape != (2,) or not np.all(np.isfinite(b)):
+        raise click.BadParameter(f"expected two finite numbers BX,BY, got {text!r}", param_hint="--board-warp")
+    if spatial:
+        raise click.BadParameter("applies to planar targets only", param_hint="--board-warp")
+    return b, warp.extent_of(target.object_points())
+
+
+def _warped_dots(dots, warp):
+    if warp is None:
+        return dots
+    from heikkila_cli import synth
+    from heikkila_cli.model import warp as w
+
+    b, extent = warp
+    return synth.Dots(w.warped_points(dots.centres, b, extent), w.warped_normals(dots.centres, dots.normals, b, extent),
+                      dots.radii, dots.ids, dots.one_sided)
 
 
 def _worker_init():
@@ -299,8 +336,8 @@ def _render_task(task):
     from heikkila_cli import synth
     from heikkila_cli.errors import ComputationError
 
-    k, rvec, t, params, sensor, target, opts, seed = task
-    dots = synth.dots_from_target(target)
+    k, rvec, t, params, sensor, target, opts, seed, warp = task
+    dots = _warped_dots(synth.dots_from_target(target), warp)
     name = f"view_{k:03d}"
     try:
         res = synth.render_view(dots, rvec, t, params, sensor, opts, seed=[seed, 1, k])

@@ -382,6 +382,30 @@ def _with_image(view, image):
     return replace(view, image=np.asarray(image, float))
 
 
+def _correct_bias_warped(views, sensor, params0, poses0, radii, model, iterations, fixed, max_iter, board_warp):
+    """Recursive step 3 on a bowed target: Δ at the dots of the bowed surface."""
+    from heikkila_cli.model import warp
+    from heikkila_cli.model.estimate import refine
+
+    b = np.asarray(board_warp[0], float)
+    extent = np.asarray(board_warp[1], float)
+    params = np.asarray(params0, dtype=float).copy()
+    poses = [(np.asarray(r, float).copy(), np.asarray(t, float).copy()) for r, t in poses0]
+    cycles: list[BiasIteration] = []
+    for _ in range(iterations):
+        offs = []
+        for v, rad, (rvec, t) in zip(views, radii, poses):
+            X = warp.warped_points(v.object, b, extent)
+            N = warp.warped_normals(v.object, v.normal, b, extent)
+            offs.append(bias(model, X, N, rad, matrix_from_rvec(rvec), t, params, sensor))
+        corrected = [_with_image(v, v.image - o) for v, o in zip(views, offs)]
+        result = refine(corrected, sensor, params, poses, fixed=fixed, max_iter=max_iter, board_warp=True,
+                        warp0=b, warp_extent=extent)
+        cycles.append(BiasIteration(offs, result))
+        params, poses, b = result.params, result.poses, result.warp
+    return BiasCorrection(model, "recursive", cycles[-1].offsets, corrected, cycles[-1].result, cycles)
+
+
 def correct_bias(
     views,
     sensor: Sensor,
@@ -394,6 +418,7 @@ def correct_bias(
     iterations: int = 1,
     fixed=frozenset(),
     max_iter: int = 200,
+    board_warp=None,
 ) -> BiasCorrection:
     """Step 3: remove the bias of circular dots and re-estimate (step 2) from the current
     parameters.
@@ -407,6 +432,10 @@ def correct_bias(
     time evaluating Δ with the previous cycle's estimate.
     ``mode="joint"``: one estimation whose observation model is projection + Δ(params, pose)
     (the paper's "optimal in a least squares sense" option).
+
+    ``board_warp``: (b (2,), extent (4,)) of a bowed planar target (``model.warp``): Δ is
+    evaluated for each dot on the bowed surface (its centre moved, its normal the surface's),
+    and the re-estimation keeps estimating the bow (recursive mode only).
     """
     from heikkila_cli.model.estimate import refine
 
@@ -420,6 +449,11 @@ def correct_bias(
         if v.normal is None:
             raise ValueError(f"view {v.name!r} has no point normals")
     radii = list(radius) if isinstance(radius, (list, tuple)) else [radius] * len(views)
+    if board_warp is not None:
+        if mode != "recursive":
+            raise ValueError("a bowed target (board warp) needs the recursive mode")
+        return _correct_bias_warped(views, sensor, params0, poses0, radii, model, iterations, fixed, max_iter,
+                                    board_warp)
     params = np.asarray(params0, dtype=float).copy()
     poses = [(np.asarray(r, float).copy(), np.asarray(t, float).copy()) for r, t in poses0]
 

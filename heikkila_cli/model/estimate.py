@@ -20,6 +20,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, batched_projection
+from heikkila_cli.model.rotation import matrices_from_rvecs
 
 OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -67,6 +68,12 @@ class LMResult:
     # set by calibrate(): every start tried and the one whose minimum was kept
     starts: list[dict] = field(default_factory=list)
     start: str = ""
+    # with board_warp: the bow b_x, b_y (mm), its σ, the board extent (x_min, x_max, y_min,
+    # y_max) and the covariance of (intrinsics, b_x, b_y), else None
+    warp: np.ndarray | None = None
+    warp_std: np.ndarray | None = None
+    warp_extent: np.ndarray | None = None
+    cov_with_warp: np.ndarray | None = None
 
 
 def _offsets(views, params, poses, offset_fn, free_idx, want_jac):
@@ -271,6 +278,20 @@ def lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, ma
     return LMStop(params, poses, e, j_i, j_e, cost, it, evals, converged, messages[reason], reason)
 
 
+def warped_projection(X, W_basis, view_of, p_ext, poses, sensor: Sensor, free_idx, want_jac=True):
+    """:func:`batched_projection` of a bowed planar target: the points X (M, 3) move to
+    Z = W_basis·b with b = ``p_ext[9:]`` (``model.warp.basis``), and J_i gains the columns
+    ∂(u, v)/∂b = ∂(u, v)/∂x_cam · R·e_z · W_basis, where ∂(u, v)/∂x_cam = ∂(u, v)/∂t."""
+    Xw = np.asarray(X, float).copy()
+    Xw[:, 2] += W_basis @ p_ext[N_INTRINSICS:]
+    pred, j_i, j_e, z = batched_projection(Xw, view_of, p_ext[:N_INTRINSICS], poses, sensor, free_idx, want_jac)
+    if want_jac:
+        r3 = matrices_from_rvecs(np.stack([np.asarray(q[0], float) for q in poses]))[:, :, 2][view_of]  # R·e_z
+        dz = np.einsum("mki,mi->mk", j_e[:, :, 3:6], r3)  # ∂(u, v)/∂Z of the object point
+        j_i = np.concatenate([j_i, dz[:, :, None] * W_basis[:, None, :]], axis=2)
+    return pred, j_i, j_e, z
+
+
 def refine(
     views: Sequence[ViewData],
     sensor: Sensor,
@@ -282,6 +303,9 @@ def refine(
     ftol: float = FTOL,
     xtol: float = XTOL,
     gtol: float = GTOL,
+    board_warp: bool = False,
+    warp0=None,
+    warp_extent=None,
 ) -> LMResult:
     """Levenberg–Marquardt on eq 10 over the free intrinsics and every view's pose.
 
@@ -295,27 +319,48 @@ def refine(
     offset_fn : optional ``f(view_index, params, rvec, t) -> (N, 2)`` pixel offsets added to
         the projection (step 3's joint mode); differentiated numerically
     max_iter, ftol, xtol, gtol : iteration budget and stopping rules, see :func:`lm_minimise`
+    board_warp : also estimate the target's bow b_x, b_y (mm, ``model.warp``; planar targets),
+        from ``warp0`` (default 0) over the board extent ``warp_extent`` (default: the span
+        of the views' points). The Jacobian goes through the object point: ∂(u, v)/∂b =
+        ∂(u, v)/∂x_cam · R·e_z · ∂Z/∂b, with ∂(u, v)/∂x_cam = ∂(u, v)/∂t.
     """
+    from heikkila_cli.model import warp as _warp
+
     unknown = set(fixed) - set(PARAM_NAMES)
     if unknown:
         raise ValueError(f"unknown parameter(s) {sorted(unknown)}")
     free_idx = [i for i, n in enumerate(PARAM_NAMES) if n not in fixed]
-    params = np.asarray(params0, dtype=float).copy()
+    n_warp = 2 if board_warp else 0
+    names_all = PARAM_NAMES + _warp.WARP_NAMES[:n_warp]
+    n_all = len(names_all)
+    free_lm = free_idx + list(range(N_INTRINSICS, n_all))
+    params = np.concatenate([np.asarray(params0, dtype=float),
+                             np.zeros(n_warp) if warp0 is None or not n_warp else np.asarray(warp0, float)])
     poses = [(np.asarray(r, float).copy(), np.asarray(t, float).copy()) for r, t in poses0]
     obs = np.concatenate([v.image for v in views])
     counts = np.array([v.n for v in views])
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
     n_pts = int(counts.sum())
-    n_par = len(free_idx) + 6 * len(views)
+    n_par = len(free_lm) + 6 * len(views)
     dof = 2 * n_pts - n_par
     if dof <= 0:
         raise ValueError(f"{2 * n_pts} observations cannot determine {n_par} parameters")
 
     X_all = np.concatenate([v.object for v in views])
     view_of = np.repeat(np.arange(len(views)), counts)
+    extent = None
+    if n_warp:
+        _warp.check_planar(X_all)
+        if offset_fn is not None:
+            raise ValueError("board warp is not available with offsets in the model (step 3's joint mode)")
+        extent = np.asarray(warp_extent, float) if warp_extent is not None else _warp.extent_of(X_all)
+        W_basis = _warp.basis(X_all, extent)
 
     def evaluate(p, ps, want_jac):
-        pred, j_i, j_e, z = batched_projection(X_all, view_of, p, ps, sensor, free_idx, want_jac)
+        if not n_warp:
+            pred, j_i, j_e, z = batched_projection(X_all, view_of, p, ps, sensor, free_idx, want_jac)
+        else:
+            pred, j_i, j_e, z = warped_projection(X_all, W_basis, view_of, p, ps, sensor, free_idx, want_jac)
         if offset_fn is not None:
             o, oi, oe = _offsets(views, p, ps, offset_fn, free_idx, want_jac)
             pred = pred + o
@@ -328,16 +373,16 @@ def refine(
     if np.any(z <= 0):
         raise ValueError("initial estimate puts target points behind the camera")
     cost = float(np.sum(e * e))
-    stop = lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, max_iter, ftol, xtol, gtol)
+    stop = lm_minimise(evaluate, params, poses, free_lm, starts, e, j_i, j_e, cost, max_iter, ftol, xtol, gtol)
     params, poses, e, j_i, j_e, cost = stop.params, stop.poses, stop.e, stop.j_i, stop.j_e, stop.cost
     it, converged, message = stop.iterations, stop.converged, stop.message
 
     # covariance from the undamped normal equations
     A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
     sigma2 = cost / dof
-    m = len(free_idx)
-    std = np.full(N_INTRINSICS, np.nan)
-    cov = np.zeros((N_INTRINSICS, N_INTRINSICS))
+    m = len(free_lm)
+    std = np.full(n_all, np.nan)
+    cov = np.zeros((n_all, n_all))
     pose_std: list[np.ndarray] = []
     correlations: list[tuple[str, str, float]] = []
     pose_corr: dict[str, tuple[float, str]] = {}
@@ -354,21 +399,21 @@ def refine(
             Sn = S / np.outer(d, d)
             condition = float(np.linalg.cond(Sn))
             w_eig, v_eig = np.linalg.eigh(Sn)
-            weakest = {PARAM_NAMES[free_idx[a]]: float(v_eig[a, 0]) for a in range(m)}
+            weakest = {names_all[free_lm[a]]: float(v_eig[a, 0]) for a in range(m)}
             Sinv = np.linalg.inv(Sn) / np.outer(d, d)
             cov_free = sigma2 * Sinv
-            cov[np.ix_(free_idx, free_idx)] = cov_free
-            std[free_idx] = np.sqrt(np.maximum(np.diag(cov_free), 0.0))
+            cov[np.ix_(free_lm, free_lm)] = cov_free
+            std[free_lm] = np.sqrt(np.maximum(np.diag(cov_free), 0.0))
             sd = np.sqrt(np.maximum(np.diag(cov_free), 1e-300))
             corr = cov_free / np.outer(sd, sd)
             for a in range(m):
                 for b in range(a + 1, m):
                     if abs(corr[a, b]) > 0.99:
-                        correlations.append((PARAM_NAMES[free_idx[a]], PARAM_NAMES[free_idx[b]], float(corr[a, b])))
+                        correlations.append((names_all[free_lm[a]], names_all[free_lm[b]], float(corr[a, b])))
         else:
             Sinv = np.zeros((0, 0))
         pose_names = ("rvec_x", "rvec_y", "rvec_z", "t_x", "t_y", "t_z")
-        best = {PARAM_NAMES[i]: (0.0, "") for i in free_idx}
+        best = {names_all[i]: (0.0, "") for i in free_lm}
         for k in range(len(views)):
             Ck = Cinv[k] + (CinvBt[k] @ Sinv @ CinvBt[k].T if m else 0.0)
             sd_k = np.sqrt(np.maximum(np.diag(Ck), 1e-300))
@@ -380,8 +425,8 @@ def refine(
                 r = np.abs(cross / np.outer(sd_i, sd_k))
                 for a in range(m):
                     j = int(np.argmax(r[a]))
-                    if r[a, j] > best[PARAM_NAMES[free_idx[a]]][0]:
-                        best[PARAM_NAMES[free_idx[a]]] = (float(r[a, j]), f"{views[k].name}.{pose_names[j]}")
+                    if r[a, j] > best[names_all[free_lm[a]]][0]:
+                        best[names_all[free_lm[a]]] = (float(r[a, j]), f"{views[k].name}.{pose_names[j]}")
         pose_corr = best
     except np.linalg.LinAlgError:
         pose_std = [np.full(6, np.nan) for _ in views]
@@ -391,7 +436,15 @@ def refine(
     res = -e.reshape(-1, 2)
     residuals = [res[s : s + c] for s, c in zip(starts, counts)]
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
+    warp_est = warp_sd = warp_cov = None
+    if n_warp:
+        warp_est, warp_sd, warp_cov = params[N_INTRINSICS:].copy(), std[N_INTRINSICS:].copy(), cov.copy()
+    params, std, cov = params[:N_INTRINSICS], std[:N_INTRINSICS], cov[:N_INTRINSICS, :N_INTRINSICS]
     return LMResult(
+        warp=warp_est,
+        warp_std=warp_sd,
+        warp_extent=extent,
+        cov_with_warp=warp_cov,
         params=params,
         poses=poses,
         std=std,
@@ -574,6 +627,8 @@ def calibrate(
     fixed_values: dict[str, float] | None = None,
     max_iter: int = MAX_ITER,
     second_start: str = "auto",
+    board_warp: bool = False,
+    warp_extent=None,
 ) -> Calibration:
     """Step 1 (DLT / homographies) then step 2 (LM). Distortion starts at zero.
 
@@ -582,8 +637,8 @@ def calibrate(
     ill-conditioned or a poor fit (``second_start="auto"``; or "always", "never"), LM also
     runs from the other :data:`STARTS` (a pinhole fit first, the principal point at the
     centre first, Zhang's closed form) and the lowest cost is kept; ``starts`` and ``chosen``
-    report it. Raises :class:`heikkila_cli.model.dlt.DegenerateError` when the data cannot
-    support a calibration.
+    report it. ``board_warp``: also estimate the target's bow (see :func:`refine`). Raises
+    :class:`heikkila_cli.model.dlt.DegenerateError` when the data cannot support a calibration.
     """
     from heikkila_cli.model.dlt import DegenerateError, initialise
 
@@ -629,7 +684,8 @@ def calibrate(
             if stage:
                 pre = refine(views, sensor, params0, poses0, fixed=fixed | stage, max_iter=max_iter)
                 p_start, ps_start = pre.params, pre.poses
-            result = refine(views, sensor, p_start, ps_start, fixed=fixed, max_iter=max_iter)
+            result = refine(views, sensor, p_start, ps_start, fixed=fixed, max_iter=max_iter,
+                            board_warp=board_warp, warp_extent=warp_extent)
         except (DegenerateError, ValueError) as exc:
             if first_error is None:
                 first_error = exc
@@ -677,6 +733,7 @@ def calibrate_rejecting_outliers(
     k: float = 4.0,
     max_rounds: int = 10,
     max_iter: int = MAX_ITER,
+    board_warp: bool = False,
 ) -> tuple[Calibration, list[ViewData], list[Rejection]]:
     """Calibrate, then reject points whose residual norm exceeds k·σ̂ and re-estimate, until
     the set of accepted points no longer changes.
@@ -689,8 +746,11 @@ def calibrate_rejecting_outliers(
     """
     from heikkila_cli.model.camera import project
 
+    from heikkila_cli.model import warp as _warp
+
     keep = [np.ones(v.n, dtype=bool) for v in views]
-    cal = calibrate(views, sensor, fixed, fixed_values, max_iter=max_iter)
+    extent = _warp.extent_of(np.concatenate([v.object for v in views])) if board_warp else None
+    cal = calibrate(views, sensor, fixed, fixed_values, max_iter=max_iter, board_warp=board_warp, warp_extent=extent)
     current = list(views)
     rejected: list[Rejection] = []
     for rnd in range(1, max_rounds + 1):
@@ -700,7 +760,8 @@ def calibrate_rejecting_outliers(
         new_keep = []
         norms_all = []
         for v, (rvec, t) in zip(views, cal.result.poses):
-            r = v.image - project(v.object, rvec, t, cal.result.params, sensor)
+            X = v.object if cal.result.warp is None else _warp.warped_points(v.object, cal.result.warp, extent)
+            r = v.image - project(X, rvec, t, cal.result.params, sensor)
             norms = np.linalg.norm(r, axis=1)
             norms_all.append(norms)
             new_keep.append(norms <= k * sigma)
@@ -716,5 +777,6 @@ def calibrate_rejecting_outliers(
             for v, m, n in zip(views, keep, norms_all)
             for i in np.flatnonzero(~m)
         ]
-        cal = calibrate(current, sensor, fixed, fixed_values, max_iter=max_iter)
+        cal = calibrate(current, sensor, fixed, fixed_values, max_iter=max_iter, board_warp=board_warp,
+                        warp_extent=extent)
     return cal, current, rejected
