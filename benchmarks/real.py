@@ -177,6 +177,20 @@ def summarise(label, rows):
     return not fails and worse == 0
 
 
+def whole_set_figures(label, views, sensor):
+    from heikkila_cli.model.crossval import cross_validate
+    from heikkila_cli.model.warp import extent_of
+
+    ext = extent_of(np.concatenate([v.object for v in views]))
+    flat = calibrate(views, sensor, fixed={"k3"}).result
+    bowed = calibrate(views, sensor, fixed={"k3"}, board_warp=True, warp_extent=ext).result
+    cv_flat = cross_validate(views, sensor, fixed={"k3"}, k=5, seed=0)
+    cv_warp = cross_validate(views, sensor, fixed={"k3"}, k=5, seed=0, board_warp=True)
+    b, sd = bowed.warp, bowed.warp_std
+    print(f"{label:36s} {len(views):5d} {flat.rms_px:9.4f} {bowed.rms_px:9.4f} {100 * (bowed.rms_px / flat.rms_px - 1):+6.1f}% "
+          f"{b[0]:+7.3f} ± {sd[0]:.3f} {b[1]:+7.3f} ± {sd[1]:.3f} {cv_flat.inflation:10.2f} {cv_warp.inflation:10.2f}")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--subsets", type=int, default=40)
@@ -195,6 +209,13 @@ def main() -> int:
           f"than {REL:g} relative (step 2 and step 3); max excess = max (ours − OpenCV)/OpenCV, step 2, step 3; "
           "it = LM iterations of the kept start; multi/won = subsets that ran further starts / where one of them won; "
           "times: step 2 total, ours vs OpenCV, ratio ours/OpenCV")
+    print()
+    print("Board warp and cross-validation on the whole sets (calibrate with and without --board-warp; "
+          "cross-validate, 5 random splits + even/odd):")
+    print(f"{'set':36s} {'views':>5s} {'RMS flat':>9s} {'RMS warp':>9s} {'change':>7s} {'bow x mm':>14s} {'bow y mm':>14s} "
+          f"{'infl. flat':>10s} {'infl. warp':>10s}")
+    for label, views, sensor, _ in sets:
+        whole_set_figures(label, views, sensor)
     print("all checks passed" if ok else "CHECKS FAILED")
     return 0 if ok else 1
 

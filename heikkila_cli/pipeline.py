@@ -18,7 +18,8 @@ Config (paths are relative to the config file)::
         images: ["../sample_data/planar/*.png"]   # or image_list: FILE, or point_tables: [...]
         truth: ../sample_data/planar/truth.json   # optional: compare with ground truth
         detect: {seeds: seeds.yaml}           # optional: rough id → pixel seeds (3-D targets)
-        calibrate: {fix: [], radial_terms: 2, reject_outliers: null}
+        calibrate: {fix: [], radial_terms: 2, reject_outliers: null, board_warp: false}
+        cross_validate: {splits: 5, seed: 0}      # optional: halves of the views compared
         correct_bias: {model: centroid, mode: recursive, iterations: 1}
         fit_inverse: {grid: 40, margin: 0.1, refine: false}
         undistort: {points: [...]}                # optional
@@ -45,7 +46,7 @@ STEP_OPTIONS: dict[str, dict[str, tuple]] = {
     # option: (types, validator description)
     "detect": {"jobs": (int,), "seeds": (str,)},
     "import_points": {"origin": (int,), "dot_radius_mm": (int, float)},
-    "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,)},
+    "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,), "board_warp": (bool,)},
     "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,), "max_iter": (int,)},
     "cross_validate": {"splits": (int,), "seed": (int,)},
     "fit_inverse": {"grid": (int,), "margin": (int, float), "refine": (bool,), "seed": (int,), "skip": (bool,)},
@@ -304,6 +305,8 @@ def plan(job: CameraJob) -> list[Step]:
         args += ["--reject-outliers", repr(float(cal["reject_outliers"]))]
     if "max_iter" in cal:
         args += ["--max-iter", str(cal["max_iter"])]
+    if cal.get("board_warp"):
+        args.append("--board-warp")
     steps.append(Step("calibrate", args, [obs], [cam_lm], cal))
     if job.cross_validate:
         cvo = o["cross_validate"]
@@ -317,6 +320,8 @@ def plan(job: CameraJob) -> list[Step]:
         for key, flag in (("radial_terms", "--radial-terms"), ("max_iter", "--max-iter")):
             if key in cal:
                 args += [flag, str(cal[key])]
+        if cal.get("board_warp"):
+            args.append("--board-warp")
         steps.append(Step("cross_validate", args, [obs], [cv], cvo))
     camera = cam_lm
     cb = o["correct_bias"]

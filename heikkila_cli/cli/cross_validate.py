@@ -25,8 +25,9 @@ Examples:
 @click.option("--radial-terms", type=click.IntRange(1, 3), default=2, show_default=True, help="As for calibrate.")
 @click.option("--max-iter", type=click.IntRange(1, 100000), default=None, metavar="N",
               help="Levenberg–Marquardt iteration limit per start [default: 1000].")
+@click.option("--board-warp", is_flag=True, help="As for calibrate: also estimate the target's bow.")
 @quiet_option
-def command(observations, output, k, seed, fix, radial_terms, max_iter, quiet):
+def command(observations, output, k, seed, fix, radial_terms, max_iter, board_warp, quiet):
     """What a calibration is worth: calibrate disjoint halves of the views of OBSERVATIONS
     (the even/odd split and K seeded random splits), with the model calibrate would use,
     and compare the halves.
@@ -55,7 +56,8 @@ def command(observations, output, k, seed, fix, radial_terms, max_iter, quiet):
         raise InputError(f"cross-validation needs at least 4 views with points, found {len(views)}", observations)
     fixed = fixed_set(radial_terms, fixes.keys())
     values = {n: v for n, v in fixes.items() if v is not None}
-    cv = cross_validate(views, obs.sensor, fixed, values, k=k, seed=seed, max_iter=MAX_ITER if max_iter is None else max_iter)
+    cv = cross_validate(views, obs.sensor, fixed, values, k=k, seed=seed,
+                        max_iter=MAX_ITER if max_iter is None else max_iter, board_warp=board_warp)
     if not cv.splits:
         reason = cv.failed[0][1] if cv.failed else "no split"
         raise ComputationError(f"no split could be calibrated ({reason})", observations)
@@ -77,6 +79,7 @@ def cross_validation_to_dict(cv, seed: int, k: int) -> dict:
     return {
         "splits_requested": {"random": k, "seed": seed},
         "free_parameters": [_key(n) for n in cv.free],
+        "board_warp": cv.board_warp,
         "inflation": cv.inflation,
         "inflation_threshold": INFLATION_ILL,
         "z_rms": {_key(n): v for n, v in cv.z_rms.items()},

@@ -67,6 +67,7 @@ class CrossValidation:
     grid_u: np.ndarray  # (cols,) pixel columns of the projection grid
     grid_v: np.ndarray  # (rows,)
     failed: list[tuple[str, str]] = field(default_factory=list)  # (split, reason)
+    board_warp: bool = False
 
 
 def make_splits(n_views: int, k: int = 5, seed: int = 0) -> list[tuple[str, list[int], list[int]]]:
@@ -141,8 +142,14 @@ def cross_validate(
     k: int = 5,
     seed: int = 0,
     max_iter: int = MAX_ITER,
+    board_warp: bool = False,
 ) -> CrossValidation:
-    """Calibrate disjoint halves of ``views`` (see :func:`make_splits`) and compare them."""
+    """Calibrate disjoint halves of ``views`` (see :func:`make_splits`) and compare them.
+    With ``board_warp`` both halves also estimate the target's bow (over the extent of all
+    views' points) and the bow's z-scores join the intrinsics'."""
+    from heikkila_cli.model.warp import WARP_NAMES, extent_of
+
+    extent = extent_of(np.concatenate([v.object for v in views])) if board_warp else None
     free = [n for n in PARAM_NAMES if n not in set(fixed)]
     results: list[SplitResult] = []
     failed: list[tuple[str, str]] = []
@@ -150,8 +157,10 @@ def cross_validate(
     for name, ia, ib in make_splits(len(views), k, seed):
         va, vb = [views[i] for i in ia], [views[i] for i in ib]
         try:
-            ra = calibrate(va, sensor, fixed, fixed_values, max_iter=max_iter).result
-            rb = calibrate(vb, sensor, fixed, fixed_values, max_iter=max_iter).result
+            ra = calibrate(va, sensor, fixed, fixed_values, max_iter=max_iter, board_warp=board_warp,
+                           warp_extent=extent).result
+            rb = calibrate(vb, sensor, fixed, fixed_values, max_iter=max_iter, board_warp=board_warp,
+                           warp_extent=extent).result
         except ValueError as exc:
             failed.append((name, str(exc)))
             continue
@@ -165,6 +174,12 @@ def cross_validate(
             s = float(np.hypot(ra.std[i], rb.std[i]))
             diff[n] = d
             z[n] = d / s if s > 0 and np.isfinite(s) else float("nan")
+        if board_warp:
+            for j, n in enumerate(WARP_NAMES):
+                d = float(ra.warp[j] - rb.warp[j])
+                s = float(np.hypot(ra.warp_std[j], rb.warp_std[j]))
+                diff[n] = d
+                z[n] = d / s if s > 0 and np.isfinite(s) else float("nan")
         gu, gv, mag = projection_difference(ra.params, rb.params, sensor, fit_rotation=True)
         results.append(SplitResult(
             name, [va_.name for va_ in va], [vb_.name for vb_ in vb], ra.params, rb.params, ra.std, rb.std, z, diff,
@@ -172,6 +187,8 @@ def cross_validate(
         ))
     z_rms = {}
     allz = []
+    if board_warp:
+        free = free + list(WARP_NAMES)
     for n in free:
         zs = np.array([r.z[n] for r in results if np.isfinite(r.z[n])])
         z_rms[n] = float(np.sqrt(np.mean(zs**2))) if len(zs) else float("nan")
@@ -179,7 +196,7 @@ def cross_validate(
     inflation = float(np.sqrt(np.mean(np.square(allz)))) if allz else float("nan")
     proj_rms = float(np.median([r.projection_rms_px for r in results])) if results else float("nan")
     proj_max = float(max(r.projection_max_px for r in results)) if results else float("nan")
-    return CrossValidation(results, free, z_rms, inflation, proj_rms, proj_max, gu, gv, failed)
+    return CrossValidation(results, free, z_rms, inflation, proj_rms, proj_max, gu, gv, failed, board_warp)
 
 
 def ill_determined(cv: CrossValidation) -> list[dict]:
