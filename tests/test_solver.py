@@ -124,3 +124,36 @@ def test_second_start_finds_the_lower_minimum_on_a_synthetic_long_lens_scene():
     assert cal.chosen != "homographies"
     single = calibrate(views, LONG_SENSOR, fixed={"k3"}, second_start="never").result
     assert _cost(single) > ref * (1 + 1e-4)  # the scene does have the trap this test is about
+
+
+def test_correct_bias_max_iter_option_and_pipeline_key(tmp_path):
+    import yaml
+    from cli_util import run_cli
+    from test_crossval import _write_observations
+
+    from heikkila_cli.pipeline import load_pipeline_config, plan
+
+    views, _ = planar_views(TABLE1, n_views=5, noise=0.02, seed=3)
+    obs = tmp_path / "obs.json"
+    _write_observations(obs, views)
+    cam = tmp_path / "cam.json"
+    assert run_cli("calibrate", obs, "-o", cam, "-q").returncode == 0
+    few = run_cli("correct-bias", obs, cam, "-o", tmp_path / "b1.json", "--max-iter", "1")
+    assert few.returncode == 1 and "try --max-iter" in few.stderr and not (tmp_path / "b1.json").exists()
+    ok = run_cli("correct-bias", obs, cam, "-o", tmp_path / "b2.json", "--max-iter", "50", "-q")
+    assert ok.returncode == 0, ok.stderr
+    import json
+
+    solver = json.loads((tmp_path / "b2.json").read_text())["solver"]
+    assert solver["converged"] and 1 < solver["iterations"] <= 50
+    camera = tmp_path / "camera.yaml"
+    camera.write_text(yaml.safe_dump({"name": "sony", "image_size": [768, 576], "sensor_size_mm": [6.2031, 4.6515]}))
+    table = tmp_path / "t.txt"
+    table.write_text("0 0 0 1 1\n")
+    cfg = tmp_path / "cfg.yaml"
+    cfg.write_text(yaml.safe_dump({"output_dir": str(tmp_path / "o"), "camera": str(camera), "point_tables": [str(table)],
+                                   "correct_bias": {"max_iter": 50}, "calibrate": {"board_warp": True}}))
+    steps = {s.name: s.args for s in plan(load_pipeline_config(str(cfg)).cameras[0])}
+    cb = steps["correct_bias"]
+    assert cb[cb.index("--max-iter") + 1] == "50"
+    assert "--board-warp" in steps["calibrate"] and "cross_validate" not in steps
