@@ -651,6 +651,7 @@ def calibrate(
     best: Calibration | None = None
     first_error: Exception | None = None
     inits: dict[str, tuple] = {}
+    direct_done: set[str] = set()  # step-1 methods already refined without a stage
     for n, (name, method, stage) in enumerate(STARTS):
         if n == 1:
             if second_start == "never" or (best is not None and best.init_report.get("method") == "dlt"):
@@ -662,8 +663,6 @@ def calibrate(
         stage = set(stage) - fixed
         if stage and stage >= set(PARAM_NAMES) - fixed:
             continue  # the stage would leave nothing free (or change nothing)
-        if not stage and n > 0 and method in inits and not isinstance(inits[method], Exception):
-            continue
         try:
             if method not in inits:
                 try:
@@ -675,8 +674,12 @@ def calibrate(
             if isinstance(inits[method], Exception):
                 raise inits[method]
             params0, poses0, report = inits[method]
-            if n > 0 and report.get("method") != method and any(t.get("init") == report.get("method") and not stage for t in tried):
-                continue
+            if report.get("method") != method:  # step 1 fell back (e.g. to Zhang's closed form)
+                name = name.replace(method, str(report.get("method")))
+            if not stage:
+                if report.get("method") in direct_done:
+                    continue  # e.g. step 1 fell back to Zhang's closed form in the first start
+                direct_done.add(report.get("method"))
             params0 = params0.copy()
             for key, value in fixed_values.items():
                 params0[IDX[key]] = value
