@@ -13,7 +13,7 @@ from synthetic import SONY, TABLE1, planar_views
 
 from heikkila_cli.model.camera import IDX
 from heikkila_cli.model.dlt import _plane_homography, point_set_shape, zhang_intrinsics
-from heikkila_cli.model.estimate import STARTS, calibrate, refine
+from heikkila_cli.model.estimate import calibrate, refine
 
 FREE = [i for i in range(9) if i != IDX["k3"]]
 
@@ -103,7 +103,7 @@ def test_real_hard_subsets_reach_opencvs_cost_and_report_the_winning_start():
         cal = calibrate(vs, sensor, fixed={"k3"})
         assert cal.result.converged, (sub, cal.result.message)
         assert _cost(cal.result) <= cv_cost * (1 + 1e-9), sub
-        assert len(cal.starts) > 1 and cal.chosen in [s[0] for s in STARTS]
+        assert len(cal.starts) > 1 and cal.chosen in [s["start"] for s in cal.starts if "cost_px2" in s]
         costs = [s["cost_px2"] for s in cal.starts if "cost_px2" in s]
         assert _cost(cal.result) == min(costs)
         try:
