@@ -83,6 +83,12 @@ def cross_validation_to_dict(cv, seed: int, k: int) -> dict:
         "inflation": cv.inflation,
         "inflation_threshold": INFLATION_ILL,
         "z_rms": {_key(n): v for n, v in cv.z_rms.items()},
+        "whole_set": {
+            "estimate": {_key(n): v for n, v in cv.params_all.items()},
+            "std_reported": {_key(n): v for n, v in cv.std_reported.items()},
+            "std_empirical": {_key(n): v for n, v in cv.std_empirical.items()},
+            "note": "std_empirical = std_reported × max(1, RMS z) of the parameter",
+        },
         "projection": {
             "rms_px_median": cv.projection_rms_px,
             "max_px": cv.projection_max_px,
@@ -117,9 +123,14 @@ def print_cross_validation(console, art: dict) -> None:
     t.add_column("parameter")
     t.add_column("RMS z", justify="right")
     t.add_column("max |z|", justify="right")
-    for n in art["free_parameters"]:
+    t.add_column("σ reported", justify="right")
+    t.add_column("σ empirical", justify="right")
+    whole = art.get("whole_set") or {}
+    for n in list(art["z_rms"]):
         zs = [abs(s["z"][n]) for s in art["splits"] if s["z"].get(n) is not None]
-        t.add_row(n, f"{art['z_rms'][n]:.3g}" if art["z_rms"].get(n) is not None else "—", f"{max(zs):.3g}" if zs else "—")
+        sr, se = (whole.get("std_reported") or {}).get(n), (whole.get("std_empirical") or {}).get(n)
+        t.add_row(n, f"{art['z_rms'][n]:.3g}" if art["z_rms"].get(n) is not None else "—", f"{max(zs):.3g}" if zs else "—",
+                  "—" if sr is None else f"{sr:.3g}", "—" if se is None else f"{se:.3g}")
     console.print(t)
     console.print(
         f"σ-inflation factor {art['inflation']:.3g} (≈ 1 when the reported σ are honest); projection difference "

@@ -8,11 +8,12 @@ reports, so per intrinsic parameter
 
     z = (p_A − p_B) / √(σ_A² + σ_B²)
 
-is standard normal. Systematic errors (a target that is not flat, a distortion model too
+is standard normal (the estimates of disjoint views are independent). Systematic errors (a target that is not flat, a distortion model too
 poor, detection bias) make |z| much larger: the RMS of the z-scores over the free
 intrinsics and the splits is the empirical σ-inflation factor, the number by which the
 reported σ must be multiplied to explain the half-to-half differences (≈ 1 when the σ are
-honest).
+honest). Per parameter, the whole set's σ times that parameter's z-score RMS (when above 1)
+is an empirical σ of the whole set's estimate.
 
 The projection difference between the halves' models: rays through a grid of pixels of
 model A (over the whole image, to the corners) projected with model B, after the rotation
@@ -68,6 +69,11 @@ class CrossValidation:
     grid_v: np.ndarray  # (rows,)
     failed: list[tuple[str, str]] = field(default_factory=list)  # (split, reason)
     board_warp: bool = False
+    # the whole set's estimate, its reported σ, and σ scaled by the parameter's z-score RMS
+    # (what the half-to-half spread says the σ should be)
+    params_all: dict[str, float] = field(default_factory=dict)
+    std_reported: dict[str, float] = field(default_factory=dict)
+    std_empirical: dict[str, float] = field(default_factory=dict)
 
 
 def make_splits(n_views: int, k: int = 5, seed: int = 0) -> list[tuple[str, list[int], list[int]]]:
@@ -196,7 +202,21 @@ def cross_validate(
     inflation = float(np.sqrt(np.mean(np.square(allz)))) if allz else float("nan")
     proj_rms = float(np.median([r.projection_rms_px for r in results])) if results else float("nan")
     proj_max = float(max(r.projection_max_px for r in results)) if results else float("nan")
-    return CrossValidation(results, free, z_rms, inflation, proj_rms, proj_max, gu, gv, failed, board_warp)
+    cv = CrossValidation(results, free, z_rms, inflation, proj_rms, proj_max, gu, gv, failed, board_warp)
+    try:
+        whole = calibrate(views, sensor, fixed, fixed_values, max_iter=max_iter, board_warp=board_warp,
+                          warp_extent=extent).result
+    except ValueError:
+        return cv
+    for n in free:
+        if n in WARP_NAMES:
+            j = WARP_NAMES.index(n)
+            val, sd = float(whole.warp[j]), float(whole.warp_std[j])
+        else:
+            val, sd = float(whole.params[IDX[n]]), float(whole.std[IDX[n]])
+        cv.params_all[n], cv.std_reported[n] = val, sd
+        cv.std_empirical[n] = sd * max(1.0, z_rms[n]) if np.isfinite(z_rms[n]) else float("nan")
+    return cv
 
 
 def ill_determined(cv: CrossValidation) -> list[dict]:
@@ -209,6 +229,6 @@ def ill_determined(cv: CrossValidation) -> list[dict]:
         "why": f"the halves of the views differ by {cv.inflation:.3g}× their reported σ (RMS z-score; worst "
                f"{'f_mm' if worst == 'f' else worst} {cv.z_rms[worst]:.3g}), above {INFLATION_ILL:g}: systematic errors "
                "dominate (a target that is not flat, the distortion model, detection)",
-        "advice": "treat σ as too small by that factor; try --board-warp, add tilted views that reach the image "
-                  "corners, or fix the principal point and aspect (--fix u0,v0,s_u)",
+        "advice": "treat σ as too small by that factor; " + ("" if cv.board_warp else "try --board-warp, ")
+                  + "add tilted views that reach the image corners, or fix the principal point and aspect (--fix u0,v0,s_u)",
     }]
