@@ -8,8 +8,14 @@ takes sparse Jacobians only with an iterative inner solver; this exact block sol
 reason for a hand-written loop. ``tests/test_estimate.py`` checks that both reach the same
 optimum.)
 
+The damping follows Nielsen (gain ratio, MINPACK's running-maximum scaling), with stopping
+rules on the gradient, the relative cost decrease, the scaled step and rounding
+(:func:`lm_minimise`). On ill-conditioned planar problems :func:`calibrate` also starts from
+independent initialisations and keeps the lowest cost (:data:`STARTS`).
+
 The covariance of the estimates is σ̂²·(JᵀJ)⁻¹ with σ̂² = Σ residual² / (2N − P), where P
-counts the free parameters.
+counts the free parameters. It is honest for i.i.d. image noise and a correct model; on real
+data ``model.crossval`` measures how far it is from the truth.
 """
 
 from __future__ import annotations
