@@ -35,6 +35,7 @@ KINDS = (
     "heikkila/ground-truth",
     "heikkila/points",
     "heikkila/summary",
+    "heikkila/cross-validation",
 )
 
 # ---------------------------------------------------------------------------- generic
@@ -687,7 +688,9 @@ def load_camera_config(path: str) -> Sensor:
 def check_intrinsics(vec, sensor: Sensor, path: str | None, names: Iterable[str] | None = None,
                      where: str = "intrinsics") -> None:
     """Physically sane intrinsics (exit 2 naming the parameter): f within 1 µm … 100 m,
-    s_u within 0.1 … 10, the principal point within one image size of the image, and the
+    s_u within 0.1 … 10, the principal point within ten image sizes of the image (an estimate
+    outside the image but nearer is what an ill-posed problem gives: calibrate writes it and
+    flags it ill-determined, so every later step must read it), and the
     distortion terms moving a point at the sensor's corner by less than 10 times its
     radius (|k1|·R², |k2|·R⁴, |k3|·R⁶ < 10, |p|·R < 10; R = half the sensor diagonal)."""
     from heikkila_cli.model.camera import IDX
@@ -699,8 +702,8 @@ def check_intrinsics(vec, sensor: Sensor, path: str | None, names: Iterable[str]
     limits = {
         "f": (FOCAL_MM[0], FOCAL_MM[1]),
         "s_u": (0.1, 10.0),
-        "u0": (-float(w), 2.0 * w),
-        "v0": (-float(h), 2.0 * h),
+        "u0": (-10.0 * w, 11.0 * w),
+        "v0": (-10.0 * h, 11.0 * h),
         "k1": (-10.0 / R**2, 10.0 / R**2),
         "k2": (-10.0 / R**4, 10.0 / R**4),
         "k3": (-10.0 / R**6, 10.0 / R**6),

@@ -11,7 +11,7 @@ import numpy as np
 
 from heikkila_cli.artefacts import camera_to_dict
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
-from heikkila_cli.model.estimate import LMResult, ViewData, undetermined
+from heikkila_cli.model.estimate import LMResult, ViewData, ill_determined, undetermined
 
 
 def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarray], worst: int = 10) -> dict:
@@ -47,11 +47,15 @@ def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarra
     }
 
 
-def solver_report(result: LMResult) -> dict:
-    return {
-        "method": "levenberg-marquardt (block Schur complement)",
+def solver_report(result: LMResult, sensor: Sensor | None = None) -> dict:
+    """The solver section: iterations, stopping rule, starts tried, conditioning and what the
+    data hardly determine; with ``sensor``, ``ill_determined`` (see :func:`ill_determined`)."""
+    out = {
+        "method": "levenberg-marquardt (block Schur complement, Nielsen damping)",
         "iterations": result.iterations,
+        "evaluations": result.evaluations,
         "converged": result.converged,
+        "stop": result.stop_reason,
         "message": result.message,
         "sigma0_px": result.sigma0_px,
         "dof": result.dof,
@@ -66,6 +70,29 @@ def solver_report(result: LMResult) -> dict:
             for a, b, r in result.correlations
         ],
     }
+    if sensor is not None:
+        out["ill_determined"] = ill_determined(result, sensor)
+    if result.starts:
+        out["start"] = result.start
+        out["starts"] = result.starts
+    return out
+
+
+def board_warp_section(result: LMResult) -> dict:
+    """The estimated bow of the target (``model.warp``)."""
+    n = len(PARAM_NAMES)
+    cov = result.cov_with_warp
+    corr_f = None
+    if cov is not None and cov[1, 1] > 0 and cov[n, n] > 0:
+        corr_f = [float(cov[1, n + k] / np.sqrt(cov[1, 1] * cov[n + k, n + k])) for k in range(2)]
+    return {
+        "model": "Z = b_x·(1 − x_n²) + b_y·(1 − y_n²) over the board extent, x_n, y_n ∈ [−1, 1]; b > 0: the centre "
+                 "lies at +Z (into the board) relative to the edges",
+        "b_mm": result.warp,
+        "std_mm": result.warp_std,
+        "extent_mm": result.warp_extent,
+        "correlation_with_f": corr_f,
+    }
 
 
 def build_camera_artefact(
@@ -78,7 +105,18 @@ def build_camera_artefact(
     model: dict | None = None,
     **sections,
 ) -> dict:
+    from heikkila_cli.artefacts import sensor_to_config
+    from heikkila_cli.quality import pixel_units, units
+
     fixed = [n for n in PARAM_NAMES if n not in result.free]
+    cfg = sensor_to_config(sensor)
+    unit_section = {"intrinsics": units(cfg), "note": (
+        "chip size unknown: sensor_size_mm equals the image size, so D_u = D_v = 1 and f (key f_mm) is in px, "
+        "k1, k2, k3 in px⁻², px⁻⁴, px⁻⁶, p1, p2 in px⁻¹" if pixel_units(cfg) else
+        "f in mm on the chip (D_u, D_v from sensor_size_mm), k1, k2, k3 in mm⁻², mm⁻⁴, mm⁻⁶, p1, p2 in mm⁻¹")}
+    sections.setdefault("units", unit_section)
+    if result.warp is not None:
+        sections.setdefault("board_warp", board_warp_section(result))
     return camera_to_dict(
         sensor,
         result.params,
@@ -90,6 +128,6 @@ def build_camera_artefact(
         inputs=inputs,
         model=model or {},
         residuals=residual_statistics(views, result.residuals),
-        solver=solver_report(result),
+        solver=solver_report(result, sensor),
         **sections,
     )

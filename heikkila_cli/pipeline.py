@@ -18,7 +18,8 @@ Config (paths are relative to the config file)::
         images: ["../sample_data/planar/*.png"]   # or image_list: FILE, or point_tables: [...]
         truth: ../sample_data/planar/truth.json   # optional: compare with ground truth
         detect: {seeds: seeds.yaml}           # optional: rough id → pixel seeds (3-D targets)
-        calibrate: {fix: [], radial_terms: 2, reject_outliers: null}
+        calibrate: {fix: [], radial_terms: 2, reject_outliers: null, board_warp: false}
+        cross_validate: {splits: 5, seed: 0}      # optional: halves of the views compared
         correct_bias: {model: centroid, mode: recursive, iterations: 1}
         fit_inverse: {grid: 40, margin: 0.1, refine: false}
         undistort: {points: [...]}                # optional
@@ -41,13 +42,14 @@ from heikkila_cli import __version__
 from heikkila_cli.artefacts import atomic_write_text, load_data, sha256_file
 from heikkila_cli.errors import InputError
 
-STEP_KEYS = ("detect", "import_points", "calibrate", "correct_bias", "fit_inverse", "undistort")
+STEP_KEYS = ("detect", "import_points", "calibrate", "cross_validate", "correct_bias", "fit_inverse", "undistort")
 STEP_OPTIONS: dict[str, dict[str, tuple]] = {
     # option: (types, validator description)
     "detect": {"jobs": (int,), "seeds": (str,)},
     "import_points": {"origin": (int,), "dot_radius_mm": (int, float)},
-    "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,)},
-    "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,)},
+    "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,), "board_warp": (bool,)},
+    "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,), "max_iter": (int,)},
+    "cross_validate": {"splits": (int,), "seed": (int,)},
     "fit_inverse": {"grid": (int,), "margin": (int, float), "refine": (bool,), "seed": (int,), "skip": (bool,)},
     "undistort": {"points": (list,), "method": (str,)},
 }
@@ -63,8 +65,11 @@ RANGES = {
     ("import_points", "dot_radius_mm"): (1e-6, 1e4),
     ("calibrate", "radial_terms"): (1, 3),
     ("calibrate", "reject_outliers"): (2.0, 1e6),
-    ("calibrate", "max_iter"): (1, 10000),
+    ("calibrate", "max_iter"): (1, 100000),
     ("correct_bias", "iterations"): (1, 20),
+    ("correct_bias", "max_iter"): (1, 100000),
+    ("cross_validate", "splits"): (0, 1000),
+    ("cross_validate", "seed"): (0, 2**63 - 1),
     ("correct_bias", "radius_mm"): (1e-6, 1e4),
     ("fit_inverse", "grid"): (3, 1000),
     ("fit_inverse", "margin"): (0.0, 1.0),
@@ -86,6 +91,7 @@ class CameraJob:
     truth: str | None
     options: dict[str, dict]
     out_dir: str
+    cross_validate: bool = False  # the config has a cross_validate key (camera or defaults)
 
 
 @dataclass
@@ -289,7 +295,8 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
             if not os.path.isfile(seeds):
                 _fail(path, f"{pre}detect.seeds", f"no such file {seeds}")
             options["detect"]["seeds"] = seeds
-        jobs.append(CameraJob(name, cam, target, images, tables, truth, options, ""))
+        cv_on = "cross_validate" in entry or "cross_validate" in defaults
+        jobs.append(CameraJob(name, cam, target, images, tables, truth, options, "", cv_on))
     out_root = _resolve(os.getcwd(), output_dir) if output_dir is not None else _resolve(base, out_dir)
     for j in jobs:
         j.out_dir = out_root if len(jobs) == 1 and prefix is None else os.path.join(out_root, j.name)
@@ -354,14 +361,31 @@ def plan(job: CameraJob) -> list[Step]:
         args += ["--reject-outliers", repr(float(cal["reject_outliers"]))]
     if "max_iter" in cal:
         args += ["--max-iter", str(cal["max_iter"])]
+    if cal.get("board_warp"):
+        args.append("--board-warp")
     steps.append(Step("calibrate", args, [obs], [cam_lm], cal))
+    if job.cross_validate:
+        cvo = o["cross_validate"]
+        cv = os.path.join(d, "cross_validation.json")
+        args = ["cross-validate", obs, "-o", cv, "-q"]
+        for key, flag in (("splits", "--splits"), ("seed", "--seed")):
+            if key in cvo:
+                args += [flag, str(cvo[key])]
+        for f in [fix] if isinstance(fix, str) else fix:
+            args += ["--fix", str(f)]
+        for key, flag in (("radial_terms", "--radial-terms"), ("max_iter", "--max-iter")):
+            if key in cal:
+                args += [flag, str(cal[key])]
+        if cal.get("board_warp"):
+            args.append("--board-warp")
+        steps.append(Step("cross_validate", args, [obs], [cv], cvo))
     camera = cam_lm
     cb = o["correct_bias"]
     if not cb.get("skip"):
         cam_b = os.path.join(d, "camera.json")
         obs_c = os.path.join(d, "observations_corrected.json")
         args = ["correct-bias", obs, cam_lm, "-o", cam_b, "--corrected-observations", obs_c, "-q"]
-        for key, flag in (("model", "--model"), ("mode", "--mode"), ("iterations", "--iterations")):
+        for key, flag in (("model", "--model"), ("mode", "--mode"), ("iterations", "--iterations"), ("max_iter", "--max-iter")):
             if key in cb:
                 args += [flag, str(cb[key])]
         if "radius_mm" in cb:
@@ -542,6 +566,7 @@ def camera_summary(job: CameraJob) -> dict[str, Any]:
             }
     if "final" not in out and "two_step" in out:
         out["final"] = out["two_step"]
+    _add_quality(job, out)
     inv = os.path.join(job.out_dir, "inverse.json")
     if os.path.isfile(inv):
         d = _load(inv)
@@ -563,6 +588,28 @@ def camera_summary(job: CameraJob) -> dict[str, Any]:
                 "v0_px": fin["v0"] - truth["v0"],
             }
     return out
+
+
+def _add_quality(job: CameraJob, out: dict) -> None:
+    """Cross-validation figures and the ill-determined reasons (see ``quality``)."""
+    from heikkila_cli import quality
+
+    cv = None
+    p = os.path.join(job.out_dir, "cross_validation.json")
+    if job.cross_validate and os.path.isfile(p):
+        cv = load_data(p)
+        out["cross_validation"] = {
+            "inflation": cv.get("inflation"),
+            "z_rms": cv.get("z_rms"),
+            "projection_rms_px": (cv.get("projection") or {}).get("rms_px_median"),
+            "projection_max_px": (cv.get("projection") or {}).get("max_px"),
+            "splits": len(cv.get("splits") or []),
+        }
+    fname = "camera.json" if os.path.isfile(os.path.join(job.out_dir, "camera.json")) else "camera_lm.json"
+    cam = load_data(os.path.join(job.out_dir, fname)) if os.path.isfile(os.path.join(job.out_dir, fname)) else None
+    out["ill_determined"] = quality.ill_reasons(cam if isinstance(cam, dict) else None, cv if isinstance(cv, dict) else None)
+    if cam is not None:
+        out["units"] = quality.units(cam.get("camera"))
 
 
 def _truth_intrinsics(path: str) -> dict | None:

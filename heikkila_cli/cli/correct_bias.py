@@ -61,8 +61,10 @@ Examples:
     metavar="MM",
     help="Dot radius in mm (default: the observations' target.dot_radius_mm).",
 )
+@click.option("--max-iter", type=click.IntRange(1, 100000), default=None, metavar="N",
+              help="Levenberg–Marquardt iteration limit of the re-estimation [default: 1000].")
 @quiet_option
-def command(observations, camera, output, corrected_out, model, mode, iterations, radius, quiet):
+def command(observations, camera, output, corrected_out, model, mode, iterations, radius, max_iter, quiet):
     """Step 3 (§2.3): remove the bias of circular control points and re-estimate.
 
     The centre a detector measures for a circular dot is not the projection of the dot's
@@ -93,7 +95,7 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model import circles
     from heikkila_cli.model.camera import PARAM_NAMES
-    from heikkila_cli.model.estimate import ViewData
+    from heikkila_cli.model.estimate import MAX_ITER, ViewData
 
     check_files([observations, camera], [(output, "-o"), (corrected_out, "--corrected-observations")])
     if mode == "joint" and iterations != 1:
@@ -140,15 +142,19 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
 
     views = [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in used]
     poses0 = [cam.poses[v.name] for v in used]
+    warp_in = _board_warp(cam.raw, camera)
+    if warp_in is not None and mode != "recursive":
+        raise InputError("the camera estimates a board warp: use --mode recursive", camera)
     try:
         bc = circles.correct_bias(
-            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed
+            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed,
+            max_iter=MAX_ITER if max_iter is None else max_iter, board_warp=warp_in,
         )
     except ValueError as exc:
         raise ComputationError(f"bias correction failed: {exc}", camera) from None
     res = bc.result
     if not res.converged:
-        raise ComputationError(f"the re-estimation did not converge ({res.message})", camera)
+        raise ComputationError(f"the re-estimation did not converge ({res.message}); try --max-iter", camera)
 
     inputs = [input_record(p) for p in (observations, camera) if p != "-"]
     steps = list(cam.steps) if cam.steps else ["dlt", "lm"]
@@ -192,6 +198,25 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
             f"RMS {np.sqrt(np.mean(np.sum(all_off**2, axis=1))):.4f} px; f changed by {(f1 / f0 - 1) * 100:+.5f} %"
         )
         print_camera_summary(console, artefact, title="correct-bias")
+
+
+def _board_warp(raw: dict, path: str):
+    """(b, extent) from a camera artefact's board_warp section, or None."""
+    import numpy as np
+
+    from heikkila_cli.errors import InputError
+
+    bw = raw.get("board_warp")
+    if bw is None:
+        return None
+    try:
+        b = np.asarray(bw["b_mm"], float).reshape(2)
+        ext = np.asarray(bw["extent_mm"], float).reshape(4)
+    except (KeyError, TypeError, ValueError):
+        raise InputError("board_warp: expected b_mm [2] and extent_mm [4]", path) from None
+    if not (np.all(np.isfinite(b)) and np.all(np.isfinite(ext))):
+        raise InputError("board_warp: not finite", path)
+    return b, ext
 
 
 def _bias_section(bc, used, rad, iterations, params_in) -> dict:
