@@ -179,7 +179,7 @@ def test_interrupted_parallel_run_leaves_complete_artefacts_or_none(tmp_path):
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
         assert "Traceback" not in err, err
-        assert proc.returncode in (0, 130, 143), (proc.returncode, err)
+        assert proc.returncode in (0, 130, 143, -signal.SIGINT, -signal.SIGTERM), (proc.returncode, err)  # negative: before our handlers
         time.sleep(0.2)
         assert not [w for w in workers if _alive(w)], "a worker outlived the interrupted run"
         _no_temporary_files(tmp_path / "out")
@@ -187,7 +187,10 @@ def test_interrupted_parallel_run_leaves_complete_artefacts_or_none(tmp_path):
         wrong = [f for f in now if now[f] != ref.get(f)]
         assert not wrong, (k, wrong)
     _clean_run(cfg, tmp_path)
-    now = _artefacts(tmp_path / "out")
+    # summary.json reports that run (steps the interrupted runs completed are "cached"): not
+    # compared; every artefact is
+    now = {f: b for f, b in _artefacts(tmp_path / "out").items() if f != "summary.json"}
+    ref = {f: b for f, b in ref.items() if f != "summary.json"}
     assert sorted(now) == sorted(ref) and not [f for f in ref if now[f] != ref[f]]
 
 
@@ -246,7 +249,9 @@ def test_runs_edits_and_interruptions_end_like_one_clean_run(workspace, actions,
             proc.send_signal((signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))])
             _, err = proc.communicate(timeout=60)
             assert "Traceback" not in err, (actions, err)
-            assert proc.returncode in (0, 130, 143), (actions, proc.returncode, err)
+            # -2/-15: the signal came before the interpreter had started our handlers (nothing
+            # written yet); what matters is checked below: no temporary file, valid artefacts
+            assert proc.returncode in (0, 130, 143, -signal.SIGINT, -signal.SIGTERM), (actions, proc.returncode, err)
         _no_temporary_files(d)
     p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
                        env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
