@@ -23,11 +23,10 @@ correction error in pixels.
 Units of the coefficients: a1, a8 mm⁻²; a2, a5 mm⁻⁴; a3, a4 mm⁻¹; a6, a7 mm⁻³.
 
 Exact undistortion is Newton's method on the forward model, per point, to a tolerance in
-pixels, with a convergence check per point: a point that does not converge (or converges
-to a point outside the region where the distortion is one-to-one) is returned as NaN and
-counted, never silently wrong.  The hybrid method starts Newton from the inverse model.
-Everything is vectorised and processed in cache-sized chunks, so millions of points are
-cheap.
+pixels, with a convergence certificate per point: a point that does not converge (or
+converges to a point outside the region where the distortion is one-to-one) is returned as
+NaN and counted, never silently wrong.  The hybrid method starts Newton from the inverse
+model.  The per-point loops are compiled (:mod:`heikkila_cli.model.kernels`).
 """
 
 from __future__ import annotations
@@ -36,6 +35,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from heikkila_cli.model import kernels
 from heikkila_cli.model.camera import IDX, Sensor, distort, pixels_to_metric
 
 N_COEFFS = 8
@@ -44,7 +44,7 @@ COEFF_UNITS = {
     "a1": "mm^-2", "a2": "mm^-4", "a3": "mm^-1", "a4": "mm^-1",
     "a5": "mm^-4", "a6": "mm^-3", "a7": "mm^-3", "a8": "mm^-2",
 }
-CHUNK = 1 << 13  # points per block: temporaries (64 KB) stay in cache and below malloc's mmap threshold
+CHUNK = 1 << 13  # points per block handed to a thread
 METHODS = ("inverse", "exact", "hybrid")
 
 
@@ -112,54 +112,11 @@ class InverseModel:
 
 def apply_inverse(a, ud, vd):
     """Eqs 21–22 with coefficients ``a`` (8,): distorted (ũ', ṽ') → corrected (ũ, ṽ), mm."""
-    a1, a2, a3, a4, a5, a6, a7, a8 = (float(x) for x in np.asarray(a, float).reshape(N_COEFFS))
-    ud = np.asarray(ud, dtype=float)
-    vd = np.asarray(vd, dtype=float)
-    shape = np.broadcast_shapes(ud.shape, vd.shape)
-    ud = np.broadcast_to(ud, shape).ravel()
-    vd = np.broadcast_to(vd, shape).ravel()
-    ut = np.empty(ud.shape)
-    vt = np.empty(ud.shape)
-    c2a3, c2a4 = 2.0 * a3, 2.0 * a4
-    for s in range(0, ud.size, CHUNK):
-        x, y = ud[s:s + CHUNK], vd[s:s + CHUNK]
-        xy = x * y
-        x2 = x * x
-        y2 = y * y
-        r2 = x2 + y2
-        # 1/G of eq 22
-        g = a5 * r2
-        g += a8
-        t = a6 * x
-        g += t
-        np.multiply(a7, y, out=t)
-        g += t
-        g *= r2
-        g += 1.0
-        np.divide(1.0, g, out=g)
-        # eq 21, numerators
-        rad = a2 * r2
-        rad += a1
-        rad *= r2
-        rad += 1.0
-        x2 *= 2.0
-        x2 += r2
-        y2 *= 2.0
-        y2 += r2
-        nu = x * rad
-        np.multiply(a4, x2, out=t)
-        nu += t
-        np.multiply(c2a3, xy, out=t)
-        nu += t
-        nu *= g
-        nv = y * rad
-        np.multiply(a3, y2, out=t)
-        nv += t
-        np.multiply(c2a4, xy, out=t)
-        nv += t
-        nv *= g
-        ut[s:s + CHUNK] = nu
-        vt[s:s + CHUNK] = nv
+    a = np.ascontiguousarray(a, dtype=float).reshape(N_COEFFS)
+    shape = np.broadcast_shapes(np.shape(ud), np.shape(vd))
+    ud, vd = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), shape)).ravel() for x in (ud, vd))
+    ut, vt = np.empty(ud.size), np.empty(ud.size)
+    kernels.inverse_model(a, ud, vd, ut, vt)
     return ut.reshape(shape), vt.reshape(shape)
 
 
@@ -452,270 +409,17 @@ class Undistorted:
         return int(np.count_nonzero(~self.converged))
 
 
-def _max_abs_poly(c: tuple[float, ...], s_max: float) -> float:
-    """max |c0 + c1·s + c2·s²| over 0 ≤ s ≤ s_max (exact: endpoints and the vertex)."""
-    c0, c1, c2 = (tuple(c) + (0.0, 0.0))[:3]
-
-    def val(x):
-        return abs(c0 + x * (c1 + x * c2))
-
-    best = max(val(0.0), val(s_max))
-    if c2 != 0.0:
-        x = -c1 / (2.0 * c2)
-        if 0.0 < x < s_max:
-            best = max(best, val(x))
-    return best
-
-
 def second_derivative_bound(coeffs, r: float) -> float:
     """M(r): a bound on |d²F/dε²| of eqs 4–5 along any unit direction, for |x| ≤ r (mm⁻¹).
 
     With F(x) = x·h(|x|²) + t(x), h(s) = 1 + k1 s + k2 s² + k3 s³ and t the quadratic
     tangential part, the second derivative of the radial part along a unit d is
     h'·(4d(x·d) + 2x) + 4h''·x(x·d)², of length ≤ 6|h'|·r + 4|h''|·r³; the tangential
-    part's is constant, of length ≤ 8(|p1| + |p2|).  |h'| and |h''| are maximised
-    exactly over 0 ≤ s ≤ r².
+    part's is constant, of length ≤ 8(|p1| + |p2|).  Over 0 ≤ s ≤ r², |h'| ≤ |k1| +
+    2|k2|s + 3|k3|s² and |h''| ≤ 2|k2| + 6|k3|s (the triangle inequality).
     """
-    k1, k2, k3, p1, p2 = coeffs
-    s = r * r
-    h1 = _max_abs_poly((k1, 2.0 * k2, 3.0 * k3), s)
-    h2 = _max_abs_poly((2.0 * k2, 6.0 * k3), s)
-    return 6.0 * h1 * r + 4.0 * h2 * r * s + 8.0 * (abs(p1) + abs(p2))
-
-
-def _nanmax(x: np.ndarray) -> float:
-    """Largest value ignoring NaN (−inf if none); much faster than np.nanmax."""
-    return float(np.fmax.reduce(x)) if x.size else -np.inf
-
-
-def _absmax(x: np.ndarray) -> float:
-    return float(max(np.fmax.reduce(x), -np.fmin.reduce(x))) if x.size else 0.0
-
-
-COMPACT_BELOW = 0.3  # iterate on compacted copies once fewer than this fraction is left
-CHORD_RATE = 0.01  # reuse J while ‖J⁻¹‖·M·(distance from where J was taken) stays below this
-
-
-def _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2):
-    """Newton on one block, in place on (xu, xv); returns (converged, iterations).
-
-    (tu, tv): the distorted targets (ũ', ṽ'); (xu, xv): the start, overwritten with the
-    answer (ũ, ṽ).  Each iteration evaluates the residual F(x) − (ũ', ṽ') of eqs 4–5 and
-    steps by δ = J₀⁻¹·residual, where J₀ is the Jacobian at the last "anchor" iterate:
-    it is re-evaluated (a full Newton step) until the block is so close to its roots that
-    reusing it (a chord step) contracts the error by a factor ≤ 0.01 per step.
-
-    Convergence check, per point, on the point returned.  With M the bound of
-    :func:`second_derivative_bound` over the block's radius, d the distance from the
-    anchor and x* the root, x₁ − x* = J₀⁻¹·(J₀ − J̄)(x − x*) with |J₀ − J̄| ≤ M·(d + |x −
-    x*|/2), and |x − x*| ≤ 1.05·|δ| once that bound is small, so
-    |x₁ − x*| ≤ 1.05·‖J₀⁻¹‖·M·(d + 0.525·|δ|)·|δ|.  A point is converged once this bound,
-    in pixels, is below ``tol_px`` (the rounding error of evaluating F, ~1e-13 px, comes on
-    top).  A point where the Jacobian's determinant is not positive (the model folds over
-    there), whose step is not finite, that ends outside the one-to-one region, or that
-    runs out of iterations, fails.
-    """
-    k1, k2, k3, p1, p2 = coeffs
-    c2p1, c2p2, c6p1, c6p2 = 2.0 * p1, 2.0 * p2, 6.0 * p1, 6.0 * p2
-    g1, g2, g3 = 2.0 * k1, 4.0 * k2, 6.0 * k3
-    s_min, s_max = min(su, sv), max(su, sv)
-    tol_mm = float(tol_px) / s_max
-    n = tu.size
-    converged = np.zeros(n, dtype=bool)
-    iterations = np.full(n, max_iter, dtype=np.int32)
-    idx = None  # None: the working set is the whole block, in order
-    # working set: current iterate, targets, J₀⁻¹ (symmetric: m00, m01, m11)
-    au, av, bu, bv = xu, xv, tu, tv
-    m00, m01, m11 = np.empty(n), np.empty(n), np.empty(n)
-    # scratch buffers, reused by every iteration (views [:size] once the set shrinks)
-    buf = np.empty((11, n))
-    have_j = False
-    dist = 0.0  # mm: largest distance of a working point from its anchor
-    jn = 1.0  # bound on ‖J₀⁻¹‖ over the working set
-    conv_w = np.zeros(n, dtype=bool)  # status of the working set's points
-    fail_w = np.zeros(n, dtype=bool)
-    bb = np.empty((3, n), dtype=bool)
-    mul, add = np.multiply, np.add
-    fold = bool(np.isfinite(r_fold2))
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        for it in range(1, max_iter + 1):
-            m = au.size
-            x2, y2, xy, r2, rad, ru, rv, t, du, dv, w = (b[:m] for b in buf)
-            mul(au, au, out=x2)
-            mul(av, av, out=y2)
-            mul(au, av, out=xy)
-            add(x2, y2, out=r2)
-            # rad = k1 r² + k2 r⁴ + k3 r⁶ (eq 4's radial factor minus 1)
-            if k3 != 0.0:
-                mul(r2, k3, out=rad)
-                rad += k2
-                rad *= r2
-            else:
-                mul(r2, k2, out=rad)
-            rad += k1
-            rad *= r2
-            # residual F(x) − target (eqs 4–5)
-            mul(au, rad, out=ru)
-            ru += au
-            ru -= bu
-            mul(xy, c2p1, out=t)
-            ru += t
-            mul(x2, 2.0, out=w)
-            w += r2
-            w *= p2
-            ru += w
-            mul(av, rad, out=rv)
-            rv += av
-            rv -= bv
-            mul(xy, c2p2, out=t)
-            rv += t
-            mul(y2, 2.0, out=w)
-            w += r2
-            w *= p1
-            rv += w
-            if not have_j:
-                # Jacobian of eqs 4–5 (as camera.distort_jacobian; symmetric), inverted
-                if k3 != 0.0:
-                    mul(r2, g3, out=w)
-                    w += g2
-                    w *= r2
-                else:
-                    mul(r2, g2, out=w)
-                w += g1  # w = g = 2·d(rad)/d(r²)
-                rad += 1.0
-                j00, j11, j01 = m11, m00, m01  # J's entries, swapped in place below
-                mul(w, x2, out=j00)
-                j00 += rad
-                mul(av, c2p1, out=t)
-                j00 += t
-                mul(au, c6p2, out=t)
-                j00 += t
-                mul(w, y2, out=j11)
-                j11 += rad
-                mul(av, c6p1, out=t)
-                j11 += t
-                mul(au, c2p2, out=t)
-                j11 += t
-                mul(w, xy, out=j01)
-                mul(au, c2p1, out=t)
-                j01 += t
-                mul(av, c2p2, out=t)
-                j01 += t
-                det = w
-                mul(j00, j11, out=det)
-                mul(j01, j01, out=t)
-                det -= t
-                pos = bb[0, :m]
-                np.greater(det, 0.0, out=pos)
-                np.divide(1.0, det, out=det)
-                if not pos.all():
-                    det[~pos] = np.nan  # the model folds over there: the point fails
-                m11 *= det  # m11 held J00, m00 held J11: J⁻¹ = [[J11, −J01], [−J01, J00]]/det
-                m00 *= det
-                m01 *= det
-                np.negative(m01, out=m01)
-                a01 = _absmax(m01)
-                jn = max(_absmax(m00) + a01, _absmax(m11) + a01)  # Gershgorin: ‖J⁻¹‖₂ ≤ jn
-                if not np.isfinite(jn):
-                    jn = 1.0  # only NaN points (which fail) make it non-finite
-                dist = 0.0
-            # δ = J₀⁻¹·residual; x ← x − δ
-            mul(m00, ru, out=du)
-            mul(m01, rv, out=t)
-            du += t
-            mul(m01, ru, out=dv)
-            mul(m11, rv, out=t)
-            dv += t
-            au -= du
-            av -= dv
-            over = None
-            if fold:
-                # a step that would cross the radial fold is halved until it does not:
-                # the root we want lies inside it
-                mul(au, au, out=t)
-                mul(av, av, out=w)
-                t += w
-                over = t > r_fold2
-                if over.any():
-                    k = np.flatnonzero(over)
-                    for _ in range(60):  # halve until inside (the old iterate is inside)
-                        du[k] *= 0.5
-                        dv[k] *= 0.5
-                        au[k] += du[k]
-                        av[k] += dv[k]
-                        k = k[(au[k] * au[k] + av[k] * av[k]) > r_fold2]
-                        if k.size == 0:
-                            break
-                else:
-                    over = None
-            du *= su
-            dv *= sv
-            du *= du
-            dv *= dv
-            du += dv
-            step2 = du  # |δ|² in pixels²
-            max_step_mm = float(np.sqrt(max(_nanmax(step2), 0.0))) / s_min
-            r_b = float(np.sqrt(max(_nanmax(r2), 0.0)))
-            if not np.isfinite(max_step_mm):
-                max_step_mm = 0.0
-            if not np.isfinite(r_b):
-                r_b = 0.0
-            mb = second_derivative_bound(coeffs, r_b + max_step_mm)
-            a = 1.05 * jn * mb
-            if a > 0.0:
-                # largest |δ| (mm) with a·(dist + 0.525·δ)·δ ≤ tol_mm
-                ad = a * dist
-                d_ok = (np.sqrt(ad * ad + 2.1 * a * tol_mm) - ad) / (1.05 * a)
-            else:
-                d_ok = tol_mm
-            thr = (d_ok * s_min) ** 2
-            # per-point status; points that are done keep iterating with the set (their
-            # error only shrinks further) until few are left, which avoids masked copies
-            tmp, pending = bb[1, :m], bb[2, :m]
-            np.less_equal(step2, thr, out=tmp)
-            if over is not None:
-                tmp &= ~over  # a shortened step certifies nothing
-            conv_w |= tmp
-            np.less(step2, np.inf, out=tmp)  # False for NaN/inf: failed
-            np.logical_not(tmp, out=tmp)
-            fail_w |= tmp
-            np.logical_or(conv_w, fail_w, out=pending)
-            np.logical_not(pending, out=pending)
-            n_pending = int(np.count_nonzero(pending))
-            if n_pending == 0 or n_pending < COMPACT_BELOW * m:
-                # write back the working set, then carry on with the pending points only
-                ok = conv_w & ~fail_w
-                if idx is None:
-                    xu[:] = au
-                    xv[:] = av
-                    converged[:] = ok
-                    iterations[:] = it
-                else:
-                    xu[idx] = au
-                    xv[idx] = av
-                    converged[idx] = ok
-                    iterations[idx] = it
-                if n_pending == 0:
-                    break
-                idx = np.flatnonzero(pending) if idx is None else idx[pending]
-                au, av, bu, bv = au[pending], av[pending], bu[pending], bv[pending]
-                m00, m01, m11 = m00[pending], m01[pending], m11[pending]
-                max_step_mm = float(np.sqrt(max(_nanmax(step2[pending]), 0.0))) / s_min
-                conv_w = np.zeros(n_pending, dtype=bool)
-                fail_w = np.zeros(n_pending, dtype=bool)
-            dist += max_step_mm
-            have_j = jn * mb * (dist + max_step_mm) <= CHORD_RATE
-        else:  # out of iterations: the pending points fail
-            ok = conv_w & ~fail_w
-            if idx is None:
-                xu[:], xv[:], converged[:] = au, av, ok
-            else:
-                xu[idx], xv[idx], converged[idx] = au, av, ok
-    converged &= np.isfinite(xu) & np.isfinite(xv)
-    # the answer must lie in the one-to-one region (r below the radial fold)
-    if np.isfinite(r_fold2):
-        converged &= (xu * xu + xv * xv) <= r_fold2
-    return converged, iterations
+    b0, b1, b2, b3 = kernels.bound_coeffs(*coeffs)
+    return float(r * (b0 + r * r * (b1 + r * r * b2)) + b3)
 
 
 def undistort_metric(ud, vd, params, sensor: Sensor, method: str = "exact", model: InverseModel | None = None,
@@ -724,64 +428,10 @@ def undistort_metric(ud, vd, params, sensor: Sensor, method: str = "exact", mode
 
     ``method``: ``inverse`` (eqs 21–22 only), ``exact`` (Newton from the distorted point),
     ``hybrid`` (Newton from the inverse model's answer).  ``tol_px``: the bound on each
-    returned point's error, in pixels (see :func:`_newton_block`).  ``workers``: threads
-    over blocks of points (numpy releases the GIL; the result does not depend on it).
+    returned point's error, in pixels (the certificate of :func:`kernels.undistort`).
+    ``workers``: threads over blocks of points (the result does not depend on it).
     """
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}")
-    if method in ("inverse", "hybrid") and model is None:
-        raise ValueError(f"method {method!r} needs an inverse model")
-    if not (tol_px > 0.0):
-        raise ValueError("tol_px must be positive")
-    params = np.asarray(params, dtype=float)
-    ud = np.asarray(ud, dtype=float)
-    vd = np.asarray(vd, dtype=float)
-    shape = np.broadcast_shapes(ud.shape, vd.shape)
-    fu = np.ascontiguousarray(np.broadcast_to(ud, shape).ravel())
-    fv = np.ascontiguousarray(np.broadcast_to(vd, shape).ravel())
-    n = fu.size
-    ut = np.empty(n)
-    vt = np.empty(n)
-    conv = np.empty(n, dtype=bool)
-    iters = np.zeros(n, dtype=np.int32)
-    su, sv = pixel_scale(params, sensor)
-    coeffs = _distortion_coeffs(params)
-    r_fold = radial_fold_radius(params)
-    r_fold2 = r_fold * r_fold
-
-    def block(s: int) -> None:
-        e = min(s + CHUNK, n)
-        tu, tv = fu[s:e], fv[s:e]
-        if method == "exact":
-            xu, xv = tu.copy(), tv.copy()
-        else:
-            xu, xv = apply_inverse(model.a, tu, tv)
-            if method == "inverse":
-                ok = np.isfinite(xu) & np.isfinite(xv)
-                xu[~ok] = np.nan
-                xv[~ok] = np.nan
-                ut[s:e], vt[s:e], conv[s:e] = xu, xv, ok
-                return
-            bad0 = ~(np.isfinite(xu) & np.isfinite(xv))
-            if np.isfinite(r_fold2):
-                bad0 |= (xu * xu + xv * xv) > r_fold2
-            if bad0.any():  # not finite, or beyond the fold: start from the distorted point
-                xu[bad0], xv[bad0] = tu[bad0], tv[bad0]
-        c, k = _newton_block(tu, tv, xu, xv, coeffs, su, sv, tol_px, max_iter, r_fold2)
-        xu[~c] = np.nan
-        xv[~c] = np.nan
-        ut[s:e], vt[s:e], conv[s:e], iters[s:e] = xu, xv, c, k
-
-    starts = range(0, n, CHUNK)
-    if workers > 1 and n > CHUNK:
-        from concurrent.futures import ThreadPoolExecutor
-
-        with ThreadPoolExecutor(max_workers=int(workers)) as pool:
-            list(pool.map(block, starts))
-    else:
-        for s in starts:
-            block(s)
-    return Undistorted(ut.reshape(shape), vt.reshape(shape), conv.reshape(shape), iters.reshape(shape))
+    return _undistort(ud, vd, (1.0, 0.0, 1.0, 0.0), params, sensor, method, model, tol_px, max_iter, workers)
 
 
 def undistort_pixels(u, v, params, sensor: Sensor, method: str = "exact", model: InverseModel | None = None,
@@ -792,10 +442,42 @@ def undistort_pixels(u, v, params, sensor: Sensor, method: str = "exact", model:
     Returns ``(u_c, v_c, converged, iterations)``; non-converged points are NaN.
     """
     params = np.asarray(params, dtype=float)
-    ud, vd = pixels_to_metric(u, v, params, sensor)
-    res = undistort_metric(ud, vd, params, sensor, method, model, tol_px, max_iter, workers)
-    uc, vc = metric_to_corrected_pixels(res.ut, res.vt, params, sensor)
-    return uc, vc, res.converged, res.iterations
+    su, sv = pixel_scale(params, sensor)
+    affine = (su, float(params[IDX["u0"]]), sv, float(params[IDX["v0"]]))
+    res = _undistort(u, v, affine, params, sensor, method, model, tol_px, max_iter, workers)
+    return res.ut, res.vt, res.converged, res.iterations
+
+
+def _undistort(pu, pv, affine, params, sensor, method, model, tol_px, max_iter, workers) -> Undistorted:
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}")
+    if method in ("inverse", "hybrid") and model is None:
+        raise ValueError(f"method {method!r} needs an inverse model")
+    if not (tol_px > 0.0):
+        raise ValueError("tol_px must be positive")
+    params = np.asarray(params, dtype=float)
+    shape = np.broadcast_shapes(np.shape(pu), np.shape(pv))
+    fu, fv = (np.ascontiguousarray(np.broadcast_to(np.asarray(x, float), shape)).ravel() for x in (pu, pv))
+    n = fu.size
+    ou, ov = np.empty(n), np.empty(n)
+    conv = np.empty(n, dtype=bool)
+    iters = np.zeros(n, dtype=np.int32)
+    a = np.zeros(N_COEFFS) if model is None else np.ascontiguousarray(model.a, dtype=float)
+    c = _distortion_coeffs(params)
+    args = (np.array(affine, float), METHODS.index(method), a, np.array(c), kernels.bound_coeffs(*c),
+            max(pixel_scale(params, sensor)), float(tol_px), int(max_iter), radial_fold_radius(params) ** 2)
+
+    def block(s: int, e: int) -> None:
+        kernels.undistort(fu[s:e], fv[s:e], *args, ou[s:e], ov[s:e], conv[s:e], iters[s:e])
+
+    if workers > 1 and n > CHUNK:  # the kernel releases the GIL; points are independent
+        from concurrent.futures import ThreadPoolExecutor
+
+        with ThreadPoolExecutor(max_workers=int(workers)) as pool:
+            list(pool.map(lambda s: block(s, min(s + CHUNK, n)), range(0, n, CHUNK)))
+    else:
+        block(0, n)
+    return Undistorted(ou.reshape(shape), ov.reshape(shape), conv.reshape(shape), iters.reshape(shape))
 
 
 def distort_pixels(u, v, params, sensor: Sensor):

@@ -1,0 +1,159 @@
+"""Compiled loops (numba) for the per-point work: the inverse model (eqs 21–22), exact
+undistortion (Newton on eqs 4–5), and the projection of eqs 1–6 with its Jacobian and
+normal-equation blocks for Levenberg–Marquardt.
+
+Plain sequential loops, one point at a time: no ``fastmath``, no parallel reductions, so
+every result is the same in every run, whatever the number of threads calling them.
+Compiled on first use and cached on disk (``cache=True``: next to this file, else numba's
+user cache or ``NUMBA_CACHE_DIR``; when none is writable, a private directory under the
+system's temporary directory, and failing that no cache at all).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+
+import numba
+import numpy as np
+
+
+CHORD_RATE = 0.01  # keep J while ‖J⁻¹‖·M·(distance from where it was taken) stays below this
+
+
+def _kernel(fn):
+    try:
+        return numba.njit(cache=True, nogil=True)(fn)
+    except RuntimeError:  # numba found no writable cache location
+        uid = os.getuid() if hasattr(os, "getuid") else 0
+        numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"heikkila-numba-{uid}")
+        try:
+            return numba.njit(cache=True, nogil=True)(fn)
+        except RuntimeError:
+            return numba.njit(nogil=True)(fn)
+
+
+# ---------------------------------------------------------------------------- step 4
+
+
+@_kernel
+def inverse_model(a, ud, vd, ut, vt):
+    """Eqs 21–22 over flat arrays: distorted (ud, vd) → corrected (ut, vt), mm, in place."""
+    a1, a2, a3, a4, a5, a6, a7, a8 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    for i in range(ud.size):
+        x, y = ud[i], vd[i]
+        r2 = x * x + y * y
+        g = (a5 * r2 + a6 * x + a7 * y + a8) * r2 + 1.0
+        rad = (a2 * r2 + a1) * r2 + 1.0
+        ig = 1.0 / g
+        ut[i] = (x * rad + a4 * (r2 + 2.0 * x * x) + 2.0 * a3 * x * y) * ig
+        vt[i] = (y * rad + a3 * (r2 + 2.0 * y * y) + 2.0 * a4 * x * y) * ig
+
+
+def bound_coeffs(k1, k2, k3, p1, p2):
+    """(b0, b1, b2, b3) with M(r) = r·(b0 + r²·(b1 + r²·b2)) + b3, the bound of
+    :func:`heikkila_cli.model.inverse.second_derivative_bound`: 6|h'|·r + 4|h''|·r³ + 8(|p1| +
+    |p2|) with |h'| ≤ |k1| + 2|k2|r² + 3|k3|r⁴ and |h''| ≤ 2|k2| + 6|k3|r²."""
+    return np.array([6.0 * abs(k1), 20.0 * abs(k2), 42.0 * abs(k3), 8.0 * (abs(p1) + abs(p2))])
+
+
+@_kernel
+def _inverse_point(a, x, y):
+    """Eqs 21–22 at one point."""
+    r2 = x * x + y * y
+    ig = 1.0 / ((a[4] * r2 + a[5] * x + a[6] * y + a[7]) * r2 + 1.0)
+    rad = (a[1] * r2 + a[0]) * r2 + 1.0
+    return ((x * rad + a[3] * (r2 + 2.0 * x * x) + 2.0 * a[2] * x * y) * ig,
+            (y * rad + a[2] * (r2 + 2.0 * y * y) + 2.0 * a[3] * x * y) * ig)
+
+
+@_kernel
+def _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2):
+    """Newton from (xu, xv) to F(x) = (bu, bv) until certified: (x, converged, iterations)."""
+    k1, k2, k3, p1, p2 = c[0], c[1], c[2], c[3], c[4]
+    m00 = m01 = m11 = jn = d = 0.0
+    have_j = ok = False
+    it = 0
+    while it < max_iter and not ok:
+        it += 1
+        x2, y2, xy = xu * xu, xv * xv, xu * xv
+        r2 = x2 + y2
+        rad = r2 * (k1 + r2 * (k2 + r2 * k3))
+        ru = xu * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
+        rv = xv * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
+        if not have_j:  # J of eqs 4–5 at x (symmetric), inverted
+            g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
+            j00 = 1.0 + rad + g * x2 + 2.0 * p1 * xv + 6.0 * p2 * xu
+            j11 = 1.0 + rad + g * y2 + 6.0 * p1 * xv + 2.0 * p2 * xu
+            j01 = g * xy + 2.0 * p1 * xu + 2.0 * p2 * xv
+            det = j00 * j11 - j01 * j01
+            if not det > 0.0:
+                break
+            idet = 1.0 / det
+            m00, m11, m01 = j11 * idet, j00 * idet, -j01 * idet
+            jn = max(abs(m00), abs(m11)) + abs(m01)
+            d = 0.0
+        du = m00 * ru + m01 * rv
+        dv = m01 * ru + m11 * rv
+        nu, nv = xu - du, xv - dv
+        short = nu * nu + nv * nv > r_fold2
+        if short:  # halve the step until it stays inside the fold (the old iterate is)
+            for _ in range(60):
+                du *= 0.5
+                dv *= 0.5
+                nu, nv = xu - du, xv - dv
+                if nu * nu + nv * nv <= r_fold2:
+                    break
+        step = math.sqrt(du * du + dv * dv)
+        if not math.isfinite(step):
+            break
+        rb = math.sqrt(r2) + d + 1.05 * step
+        s = rb * rb
+        q = jn * (rb * (mb[0] + s * (mb[1] + s * mb[2])) + mb[3])
+        ok = not short and q * (d + 0.525 * step) <= 0.045 and (
+            s_max * 1.05 * q * (d + 0.525 * step) * step <= tol_px)
+        xu, xv = nu, nv
+        d += step
+        have_j = q * (d + step) <= CHORD_RATE
+    ok = ok and math.isfinite(xu) and math.isfinite(xv) and xu * xu + xv * xv <= r_fold2
+    return xu, xv, ok, it
+
+
+@_kernel
+def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, conv, iters):
+    """Distorted → corrected points, one at a time; ``method`` 0 inverse model (eqs 21–22),
+    1 Newton from the distorted point, 2 Newton from the inverse model's answer.
+
+    ``affine`` (s_u, o_u, s_v, o_v): the inputs are (pu, pv) = (s_u·ũ' + o_u, s_v·ṽ' + o_v)
+    and the outputs (ou, ov) = (s_u·ũ + o_u, s_v·ṽ + o_v), (ũ, ṽ) in mm: pixels with eqs 22
+    and 3, or mm with (1, 0, 1, 0).  ``c``: k1, k2, k3, p1, p2; ``mb``: :func:`bound_coeffs`.
+
+    Newton on F(x) = target, F of eqs 4–5: δ = J₀⁻¹·(F(x) − target), x₁ = x − δ, with J₀
+    the Jacobian at the last anchor iterate, at distance d from x; it is re-evaluated (a
+    full step, d = 0) unless the last steps predict a contraction ≤ ``CHORD_RATE`` with
+    J₀ kept (a chord step).  With x* the root and M the bound on F'' over radius
+    |x| + d + 1.05·|δ|: x₁ − x* = J₀⁻¹·(J₀ − J̄)(x − x*) with |J₀ − J̄| ≤ M·(d + |x − x*|/2),
+    and |x − x*| ≤ 1.05·|δ| while ‖J₀⁻¹‖·M·(d + 0.525·|δ|) ≤ 0.045, so |x₁ − x*| ≤
+    1.05·‖J₀⁻¹‖·M·(d + 0.525·|δ|)·|δ| (mm; ‖J₀⁻¹‖ by Gershgorin).  A point is converged
+    once that bound, in pixels (× s_max), is at most ``tol_px``.  It fails (NaN) where J's determinant is not positive (the model folds
+    over), a step is not finite, it runs out of iterations, or it ends beyond the radial
+    fold (|x|² > r_fold2); a step that would cross the fold is halved until it does not and
+    certifies nothing.
+    """
+    su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
+    isu, isv = 1.0 / su, 1.0 / sv
+    for i in range(pu.size):
+        bu, bv = (pu[i] - cu) * isu, (pv[i] - cv) * isv
+        xu, xv = bu, bv
+        if method != 1:
+            xu, xv = _inverse_point(a, bu, bv)
+            finite = math.isfinite(xu) and math.isfinite(xv)
+            if method == 0:
+                ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, 0) if finite else (
+                    np.nan, np.nan, False, 0)
+                continue
+            if not finite or xu * xu + xv * xv > r_fold2:  # start from the distorted point instead
+                xu, xv = bu, bv
+        xu, xv, ok, it = _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2)
+        ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, it) if ok else (np.nan, np.nan, False, it)
