@@ -186,70 +186,24 @@ def batched_projection(X, view_of, params, poses, sensor: Sensor, free_idx=None,
     ``poses``: per view (rvec, t); ``free_idx``: the intrinsic columns wanted (default all).
     Returns pred (M, 2) pixels, J_i (M, 2, m) wrt those intrinsics, J_e (M, 2, 6) wrt the
     point's own pose (rvec, t), and the depths z (M,); the Jacobians are None without
-    ``want_jac``. Written component by component: numpy's batched 3 × 3 products are
-    several times slower for this. ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian
-    of SO(3).
+    ``want_jac``. ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian of SO(3). One
+    compiled loop over the points (:func:`heikkila_cli.model.kernels.projection`).
     """
-    if free_idx is None:
-        free_idx = list(range(N_INTRINSICS))
+    from heikkila_cli.model import kernels
+
+    free = np.arange(N_INTRINSICS) if free_idx is None else np.asarray(free_idx, dtype=np.int64)
     W = np.stack([np.asarray(p[0], float) for p in poses])
-    ts = np.stack([np.asarray(p[1], float) for p in poses])
-    Rv = matrices_from_rvecs(W).reshape(-1, 9)[view_of]  # (n, 9): each point's R, row-major
-    X0, X1, X2 = X[:, 0], X[:, 1], X[:, 2]
-    rx = [Rv[:, 3 * a] * X0 + Rv[:, 3 * a + 1] * X1 + Rv[:, 3 * a + 2] * X2 for a in range(3)]  # R·X
-    tv = ts[view_of]
-    x, y, z = rx[0] + tv[:, 0], rx[1] + tv[:, 1], rx[2] + tv[:, 2]
-    s_u, f = params[IDX["s_u"]], params[IDX["f"]]
-    Du, Dv = sensor.Du, sensor.Dv
-    iz = 1.0 / z
-    xz, yz = x * iz, y * iz
-    ut, vt = f * xz, f * yz
-    ud, vd = distort(ut, vt, params)
-    pred = np.stack([Du * s_u * ud + params[IDX["u0"]], Dv * vd + params[IDX["v0"]]], axis=1)
-    if not want_jac:
-        return pred, None, None, z
+    T = np.stack([np.asarray(p[1], float) for p in poses])
+    X = np.ascontiguousarray(X, dtype=float)
     n = len(X)
-    r2 = ut * ut + vt * vt
-    su, sv = Du * s_u, Dv
-    jd = distort_jacobian(ut, vt, params)
-    d00, d01, d10, d11 = jd[:, 0, 0], jd[:, 0, 1], jd[:, 1, 0], jd[:, 1, 1]
-    full = np.zeros((n, 2, N_INTRINSICS))
-    full[:, 0, IDX["s_u"]] = Du * ud
-    full[:, 0, IDX["f"]] = su * (d00 * xz + d01 * yz)
-    full[:, 1, IDX["f"]] = sv * (d10 * xz + d11 * yz)
-    full[:, 0, IDX["u0"]] = 1.0
-    full[:, 1, IDX["v0"]] = 1.0
-    power = r2
-    for name in ("k1", "k2", "k3"):
-        full[:, 0, IDX[name]] = su * ut * power
-        full[:, 1, IDX[name]] = sv * vt * power
-        power = power * r2
-    uv2 = 2.0 * ut * vt
-    full[:, 0, IDX["p1"]] = su * uv2
-    full[:, 1, IDX["p1"]] = sv * (r2 + 2.0 * vt * vt)
-    full[:, 0, IDX["p2"]] = su * (r2 + 2.0 * ut * ut)
-    full[:, 1, IDX["p2"]] = sv * uv2
-    j_i = full[:, :, free_idx]
-    # d(u, v)/d(x, y, z) = diag(su, sv)·J_d·d(ũ, ṽ)/d(x, y, z)
-    fz = f * iz
-    cam = [
-        [su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz],
-        [sv * d10 * fz, sv * d11 * fz, -sv * (d10 * ut + d11 * vt) * iz],
-    ]
-    # ∂(R·X)/∂w_i = (J_l·e_i) × (R·X), J_l the left Jacobian of SO(3)
-    Jl = left_jacobians(W).reshape(-1, 9)[view_of]  # row-major: column i of J_l is Jl[:, [i, 3+i, 6+i]]
-    j_e = np.empty((n, 2, 6))
-    for i in range(3):
-        a0, a1, a2 = Jl[:, i], Jl[:, 3 + i], Jl[:, 6 + i]
-        c0 = a1 * rx[2] - a2 * rx[1]
-        c1 = a2 * rx[0] - a0 * rx[2]
-        c2 = a0 * rx[1] - a1 * rx[0]
-        for r in range(2):
-            j_e[:, r, i] = cam[r][0] * c0 + cam[r][1] * c1 + cam[r][2] * c2
-    for r in range(2):
-        for k in range(3):
-            j_e[:, r, 3 + k] = cam[r][k]
-    return pred, j_i, j_e, z
+    pred, z = np.empty((n, 2)), np.empty(n)
+    j_i = np.empty((n, 2, free.size)) if want_jac else np.empty((0, 2, free.size))
+    j_e = np.empty((n, 2, 6)) if want_jac else np.empty((0, 2, 6))
+    kernels.projection(X, np.asarray(view_of, dtype=np.int64), matrices_from_rvecs(W).reshape(-1, 9),
+                       left_jacobians(W).reshape(-1, 9) if want_jac else np.zeros((len(W), 9)), T,
+                       np.ascontiguousarray(params, dtype=float), float(sensor.Du), float(sensor.Dv), free,
+                       bool(want_jac), pred, j_i, j_e, z)
+    return (pred, j_i, j_e, z) if want_jac else (pred, None, None, z)
 
 
 def projection_jacobian(

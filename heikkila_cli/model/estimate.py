@@ -97,25 +97,16 @@ def _offsets(views, params, poses, offset_fn, free_idx, want_jac):
 def _normal_equations(e, j_i, j_e, starts):
     """Blocks of JᵀJ and Jᵀe: A (m, m), B (V, m, 6), C (V, 6, 6), g_i (m,), g_e (V, 6).
 
-    One Gram matrix [J_i J_e e]ᵀ[J_i J_e e] per view (a BLAS call each).
+    One Gram matrix [J_i J_e e]ᵀ[J_i J_e e] per view, summed point by point in a fixed
+    order (:func:`heikkila_cli.model.kernels.normal_blocks`).
     """
-    m = j_i.shape[2]
-    full = np.concatenate([j_i, j_e, e[:, :, None]], axis=2)  # (n, 2, m + 7)
-    ends = list(starts[1:]) + [len(e)]
-    V = len(starts)
-    A = np.zeros((m, m))
-    g_i = np.zeros(m)
-    B = np.empty((V, m, 6))
-    C = np.empty((V, 6, 6))
-    g_e = np.empty((V, 6))
-    for v, (a, b) in enumerate(zip(starts, ends)):
-        blk = full[a:b].reshape(-1, m + 7)
-        G = blk.T @ blk
-        A += G[:m, :m]
-        g_i += G[:m, m + 6]
-        B[v] = G[:m, m : m + 6]
-        C[v] = G[m : m + 6, m : m + 6]
-        g_e[v] = G[m : m + 6, m + 6]
+    from heikkila_cli.model import kernels
+
+    m, V = j_i.shape[2], len(starts)
+    A, g_i = np.zeros((m, m)), np.zeros(m)
+    B, C, g_e = np.zeros((V, m, 6)), np.zeros((V, 6, 6)), np.zeros((V, 6))
+    bounds = np.append(np.asarray(starts, dtype=np.int64), len(e))
+    kernels.normal_blocks(np.ascontiguousarray(e), j_i, j_e, bounds, A, B, C, g_i, g_e)
     return A, B, C, g_i, g_e
 
 

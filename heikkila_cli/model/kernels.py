@@ -157,3 +157,103 @@ def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2
                 xu, xv = bu, bv
         xu, xv, ok, it = _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2)
         ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, it) if ok else (np.nan, np.nan, False, it)
+
+
+# ---------------------------------------------------------------------------- step 2
+
+
+@_kernel
+def projection(X, view_of, R, Jl, T, params, Du, Dv, free_idx, want_jac, pred, j_i, j_e, z):
+    """Eqs 1–6 at every point, and the Jacobian wrt the free intrinsics and the point's pose.
+
+    ``R``, ``Jl`` (V, 9): each view's rotation matrix and left Jacobian of SO(3), row-major;
+    ``T`` (V, 3); ``free_idx``: the intrinsic columns of ``j_i`` (M, 2, m). Fills ``pred``
+    (M, 2), ``z`` (M,) and, with ``want_jac``, ``j_i`` and ``j_e`` (M, 2, 6), as
+    :func:`heikkila_cli.model.camera.batched_projection` documents.
+    """
+    s_u, f, u0, v0, k1, k2, k3, p1, p2 = (params[0], params[1], params[2], params[3], params[4], params[5],
+                                          params[6], params[7], params[8])
+    su, sv = Du * s_u, Dv
+    full = np.zeros((2, 9))
+    full[0, 2] = 1.0
+    full[1, 3] = 1.0
+    for n in range(X.shape[0]):
+        k = view_of[n]
+        X0, X1, X2 = X[n, 0], X[n, 1], X[n, 2]
+        rx0 = R[k, 0] * X0 + R[k, 1] * X1 + R[k, 2] * X2
+        rx1 = R[k, 3] * X0 + R[k, 4] * X1 + R[k, 5] * X2
+        rx2 = R[k, 6] * X0 + R[k, 7] * X1 + R[k, 8] * X2
+        zz = rx2 + T[k, 2]
+        iz = 1.0 / zz
+        xz, yz = (rx0 + T[k, 0]) * iz, (rx1 + T[k, 1]) * iz
+        ut, vt = f * xz, f * yz
+        r2 = ut * ut + vt * vt
+        radial = r2 * (k1 + r2 * (k2 + r2 * k3))
+        ud = ut * (1.0 + radial) + 2.0 * p1 * ut * vt + p2 * (r2 + 2.0 * ut * ut)
+        vd = vt * (1.0 + radial) + p1 * (r2 + 2.0 * vt * vt) + 2.0 * p2 * ut * vt
+        pred[n, 0] = su * ud + u0
+        pred[n, 1] = sv * vd + v0
+        z[n] = zz
+        if not want_jac:
+            continue
+        g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
+        d00 = 1.0 + radial + g * ut * ut + 2.0 * p1 * vt + 6.0 * p2 * ut
+        d01 = g * ut * vt + 2.0 * p1 * ut + 2.0 * p2 * vt
+        d11 = 1.0 + radial + g * vt * vt + 6.0 * p1 * vt + 2.0 * p2 * ut
+        full[0, 0] = Du * ud
+        full[0, 1] = su * (d00 * xz + d01 * yz)
+        full[1, 1] = sv * (d01 * xz + d11 * yz)
+        r4 = r2 * r2
+        uv2 = 2.0 * ut * vt
+        full[0, 4], full[1, 4] = su * ut * r2, sv * vt * r2
+        full[0, 5], full[1, 5] = su * ut * r4, sv * vt * r4
+        full[0, 6], full[1, 6] = su * ut * (r4 * r2), sv * vt * (r4 * r2)
+        full[0, 7], full[1, 7] = su * uv2, sv * (r2 + 2.0 * vt * vt)
+        full[0, 8], full[1, 8] = su * (r2 + 2.0 * ut * ut), sv * uv2
+        for c in range(free_idx.size):
+            j_i[n, 0, c] = full[0, free_idx[c]]
+            j_i[n, 1, c] = full[1, free_idx[c]]
+        # d(u, v)/d(x, y, z) = diag(su, sv)·J_d·d(ũ, ṽ)/d(x, y, z); ∂(R·X)/∂w_i = (J_l·e_i) × (R·X)
+        fz = f * iz
+        c00, c01, c02 = su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz
+        c10, c11, c12 = sv * d01 * fz, sv * d11 * fz, -sv * (d01 * ut + d11 * vt) * iz
+        for i in range(3):
+            a0, a1, a2 = Jl[k, i], Jl[k, 3 + i], Jl[k, 6 + i]
+            e0 = a1 * rx2 - a2 * rx1
+            e1 = a2 * rx0 - a0 * rx2
+            e2 = a0 * rx1 - a1 * rx0
+            j_e[n, 0, i] = c00 * e0 + c01 * e1 + c02 * e2
+            j_e[n, 1, i] = c10 * e0 + c11 * e1 + c12 * e2
+        j_e[n, 0, 3], j_e[n, 0, 4], j_e[n, 0, 5] = c00, c01, c02
+        j_e[n, 1, 3], j_e[n, 1, 4], j_e[n, 1, 5] = c10, c11, c12
+
+
+@_kernel
+def normal_blocks(e, j_i, j_e, starts, A, B, C, g_i, g_e):
+    """Blocks of JᵀJ and Jᵀe, view by view (points ``starts[v]`` … ``starts[v + 1]``), in
+    a fixed order: A (m, m) and g_i (m,) summed over views, B (V, m, 6), C (V, 6, 6),
+    g_e (V, 6).  All outputs start at zero."""
+    m = j_i.shape[2]
+    M = m + 7
+    w0, w1 = np.empty(M), np.empty(M)
+    G = np.empty((M, M))
+    for v in range(starts.size - 1):
+        G[:, :] = 0.0
+        for n in range(starts[v], starts[v + 1]):
+            for a in range(m):
+                w0[a], w1[a] = j_i[n, 0, a], j_i[n, 1, a]
+            for a in range(6):
+                w0[m + a], w1[m + a] = j_e[n, 0, a], j_e[n, 1, a]
+            w0[m + 6], w1[m + 6] = e[n, 0], e[n, 1]
+            for a in range(M):
+                x0, x1 = w0[a], w1[a]
+                for b in range(a, M):
+                    G[a, b] += x0 * w0[b] + x1 * w1[b]
+        for a in range(M):
+            for b in range(a):
+                G[a, b] = G[b, a]
+        A += G[:m, :m]
+        g_i += G[:m, m + 6]
+        B[v] = G[:m, m:m + 6]
+        C[v] = G[m:m + 6, m:m + 6]
+        g_e[v] = G[m:m + 6, m + 6]
