@@ -13,9 +13,11 @@ import hashlib
 import json
 import math
 import os
+import re
 import sys
 import tempfile
 from dataclasses import dataclass, field
+from itertools import chain
 from pathlib import Path
 from typing import Any, Iterable
 
@@ -26,7 +28,7 @@ from heikkila_cli import __version__
 from heikkila_cli.errors import InputError
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2  # 2: per-view point columns (observations; camera residuals); 1 is still read
 FLOAT_DIGITS = 15  # significant digits written for every float
 KINDS = (
     "heikkila/observations",
@@ -69,16 +71,21 @@ def header(kind: str, inputs: Iterable[dict] = ()) -> dict:
     }
 
 
-def canonical(obj: Any) -> Any:
+def canonical(obj: Any, _packed: list | None = None) -> Any:
     """Plain, deterministic Python data: numpy → lists/floats, floats rounded to 15 digits.
 
-    Non-finite floats become ``None`` (artefacts never hold NaN or inf).
+    Non-finite floats become ``None`` (artefacts never hold NaN or inf).  With ``_packed``
+    (a list, :func:`dumps`), numeric numpy arrays of one or two dimensions are formatted
+    at once as compact JSON text appended to it, and replaced by a placeholder.
     """
     if isinstance(obj, dict):
-        return {str(k): canonical(v) for k, v in obj.items()}
+        return {str(k): canonical(v, _packed) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
-        return [canonical(v) for v in obj]
+        return [canonical(v, _packed) for v in obj]
     if isinstance(obj, np.ndarray):
+        if _packed is not None and obj.ndim in (1, 2) and obj.dtype.kind in "fiu":
+            _packed.append(_array_json(obj))
+            return f"\x00{len(_packed) - 1}\x00"
         return canonical(obj.tolist())
     if isinstance(obj, (bool, np.bool_)):
         return bool(obj)
@@ -102,10 +109,36 @@ def is_yaml_path(path: str | os.PathLike) -> bool:
 
 
 def dumps(obj: Any, yaml_format: bool = False) -> str:
-    data = canonical(obj)
     if yaml_format:
+        data = canonical(obj)
         return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True, width=100)
-    return json.dumps(data, indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+    packed: list[str] = []
+    text = json.dumps(canonical(obj, packed), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+    if packed:  # numeric arrays: compact, one line each
+        text = _PACKED.sub(lambda m: packed[int(m.group(1))], text)
+    return text
+
+
+_PACKED = re.compile(r'"\\u0000(\d+)\\u0000"')
+
+
+def _array_json(a: np.ndarray) -> str:
+    """A numeric array (N,) or (N, k) as compact JSON: integers as they are, floats with 15
+    significant digits (as :func:`canonical`, though integral values lose their ``.0``),
+    non-finite values as null."""
+    from heikkila_cli.numtext import format_g15
+
+    if a.dtype.kind in "iu":
+        items = [str(x) for x in a.ravel().tolist()]
+    else:
+        items = format_g15(a, nan="null")
+    if a.ndim == 1:
+        return "[" + ",".join(items) + "]"
+    k = a.shape[1]
+    if k == 0:
+        return "[" + ",".join(["[]"] * a.shape[0]) + "]"
+    rows = [",".join(items[i:i + k]) for i in range(0, len(items), k)]
+    return "[[" + "],[".join(rows) + "]]" if rows else "[]"
 
 
 def atomic_write_text(path: str | os.PathLike, text: str) -> None:
@@ -414,6 +447,7 @@ def failed_view(name: str, reason: str, source: dict | None = None) -> View:
 
 
 def observations_to_dict(obs: Observations) -> dict:
+    """The observations artefact; each view's points as columns (one array per field)."""
     out = header("heikkila/observations", obs.inputs)
     out["camera"] = sensor_to_config(obs.sensor)
     out["target"] = obs.target
@@ -429,25 +463,36 @@ def observations_to_dict(obs: Observations) -> dict:
             vd["reason"] = v.reason
         if v.info:
             vd["info"] = v.info
-        pts = []
-        for i in range(v.n):
-            p: dict[str, Any] = {
-                "id": int(v.ids[i]),
-                "object": v.object[i],
-                "image": v.image[i],
-            }
-            if v.normal is not None:
-                p["normal"] = v.normal[i]
-            for key, arr in v.extra.items():
-                p[key] = arr[i]
-            pts.append(p)
-        vd["points"] = pts
+        cols: dict[str, Any] = {
+            "id": np.asarray(v.ids, dtype=np.int64).reshape(-1),
+            "object": np.asarray(v.object, dtype=float).reshape(-1, 3),
+            "image": np.asarray(v.image, dtype=float).reshape(-1, 2),
+        }
+        if v.normal is not None:
+            cols["normal"] = np.asarray(v.normal, dtype=float).reshape(-1, 3)
+        cols.update(v.extra)
+        vd["points"] = cols
         views.append(vd)
     out["views"] = views
     return out
 
 
 _POINT_KEYS = {"id", "object", "image", "normal"}
+
+
+def point_records(points) -> list[dict]:
+    """Per-point mappings from an artefact's ``points`` in either layout: a list of
+    per-point mappings (schema 1), or columns (schema 2) — a mapping of equal-length lists,
+    or a list of them whose other entries (such as ``view``) hold for all their points."""
+    out: list[dict] = []
+    for block in [points] if isinstance(points, dict) else (points or []):
+        if not isinstance(block.get("id"), list):
+            out.append(block)
+            continue
+        cols = {k: c for k, c in block.items() if isinstance(c, list)}
+        common = {k: c for k, c in block.items() if k not in cols}
+        out.extend({**common, **dict(zip(cols, row))} for row in zip(*cols.values()))
+    return out
 
 
 def observations_from_dict(data: dict, path: str) -> Observations:
@@ -470,56 +515,19 @@ def observations_from_dict(data: dict, path: str) -> Observations:
         status = c.get(rv, "status", where, str, required=False, default="ok")
         if status not in ("ok", "failed"):
             c.fail(f"{where}.status", f"expected 'ok' or 'failed', got {status!r}")
-        pts = c.get(rv, "points", where, list, required=False, default=[])
-        n = len(pts)
-        ids = np.zeros(n, dtype=int)
-        obj = np.zeros((n, 3))
-        img = np.zeros((n, 2))
-        normals = np.zeros((n, 3))
-        have_normal = None
-        extra_keys: list[str] = []
-        extra_vals: dict[str, list] = {}
-        seen = set()
-        for pi, p in enumerate(pts):
-            pw = f"{where}.points[{pi}]"
-            if not isinstance(p, dict):
-                c.fail(pw, "expected a mapping")
-            pid = c.get(p, "id", pw, int)
-            if pid in seen:
-                c.fail(f"{pw}.id", f"duplicate point id {pid}")
-            seen.add(pid)
-            ids[pi] = pid
-            obj[pi] = c.vector(c.get(p, "object", pw), f"{pw}.object", 3)
-            img[pi] = c.vector(c.get(p, "image", pw), f"{pw}.image", 2)
-            hn = p.get("normal") is not None
-            if have_normal is None:
-                have_normal = hn
-            elif have_normal != hn:
-                c.fail(f"{pw}.normal", "some points of this view have normals and some do not")
-            if hn:
-                nv = c.vector(p["normal"], f"{pw}.normal", 3)
-                norm = float(np.linalg.norm(nv))
-                if norm < 1e-9:
-                    c.fail(f"{pw}.normal", "zero vector")
-                normals[pi] = nv / norm
-            if pi == 0:
-                extra_keys = [k for k in p if k not in _POINT_KEYS]
-                extra_vals = {k: [] for k in extra_keys}
-            for k in extra_keys:
-                extra_vals[k].append(p.get(k))
-        extra = {}
-        for k, vals in extra_vals.items():
-            try:
-                extra[k] = np.array([np.nan if x is None else x for x in vals], dtype=float)
-            except (TypeError, ValueError):
-                extra[k] = np.array(vals, dtype=object)
+        pts = c.get(rv, "points", where, (list, dict), required=False, default=[])
+        columns = _point_columns(c, pts, f"{where}.points") if isinstance(pts, dict) else _point_rows(c, pts, where)
+        ids, obj, img, normals, extra = columns
+        if len(np.unique(ids)) != len(ids):
+            k = int(np.flatnonzero(np.diff(np.sort(ids)) == 0)[0])
+            c.fail(f"{where}.points", f"duplicate point id {int(np.sort(ids)[k])}")
         views.append(
             View(
                 name=name,
                 ids=ids,
                 object=obj,
                 image=img,
-                normal=normals if have_normal else None,
+                normal=normals,
                 source=rv.get("source"),
                 status=status,
                 reason=rv.get("reason"),
@@ -528,6 +536,101 @@ def observations_from_dict(data: dict, path: str) -> Observations:
             )
         )
     return Observations(sensor, target, views, inputs=data.get("inputs") or [], info=data.get("info") or {})
+
+
+def _number_column(c: Checker, values, key: str, n: int, width: int = 0) -> np.ndarray:
+    """``n`` numbers (``width`` 0) or ``n`` rows of ``width`` numbers → a float array,
+    checked as :meth:`Checker.number` checks one number (which names the first bad one)."""
+    if not isinstance(values, list) or len(values) != n:
+        c.fail(key, f"expected {n} {'numbers' if width == 0 else f'rows of {width} numbers'}")
+    flat = values
+    if width:
+        if n and (set(map(type, values)) != {list} or set(map(len, values)) != {width}):
+            i = next(i for i, r in enumerate(values) if not isinstance(r, list) or len(r) != width)
+            c.fail(f"{key}[{i}]", f"expected {width} numbers")
+        flat = list(chain.from_iterable(values))
+    if not set(map(type, flat)) <= {int, float}:
+        for i, x in enumerate(flat):
+            c.number(x, f"{key}[{i // max(width, 1)}]")
+    a = np.array(flat, dtype=float).reshape((n,) if width == 0 else (n, width))
+    rows = a.reshape(n, max(width, 1))
+    bad = np.flatnonzero(~np.isfinite(rows).all(axis=1) | (np.abs(rows) > 1e12).any(axis=1))
+    for x in rows[bad[0]] if bad.size else ():
+        c.number(float(x), f"{key}[{bad[0]}]")
+    return a
+
+
+def _point_columns(c: Checker, pts: dict, where: str):
+    """Schema 2: a view's points as columns."""
+    raw_ids = c.get(pts, "id", where, list, required=False, default=[])
+    if any(isinstance(i, bool) or not isinstance(i, int) for i in raw_ids):
+        k = next(k for k, i in enumerate(raw_ids) if isinstance(i, bool) or not isinstance(i, int))
+        c.fail(f"{where}.id[{k}]", f"expected an integer, got {type(raw_ids[k]).__name__}")
+    n = len(raw_ids)
+    ids = np.array(raw_ids, dtype=np.int64).reshape(n)
+    obj = _number_column(c, c.get(pts, "object", where, list, required=n > 0, default=[]), f"{where}.object", n, 3)
+    img = _number_column(c, c.get(pts, "image", where, list, required=n > 0, default=[]), f"{where}.image", n, 2)
+    normals = None
+    if pts.get("normal") is not None:
+        normals = _number_column(c, pts["normal"], f"{where}.normal", n, 3)
+        norm = np.linalg.norm(normals, axis=1)
+        if np.any(norm < 1e-9):
+            c.fail(f"{where}.normal[{int(np.argmax(norm < 1e-9))}]", "zero vector")
+        normals = _unit(normals)
+    extra = {}
+    for k, vals in pts.items():
+        if k in _POINT_KEYS:
+            continue
+        if not isinstance(vals, list) or len(vals) != n:
+            c.fail(f"{where}.{k}", f"expected a list of {n} values")
+        extra[k] = _extra_array(vals)
+    return ids, obj, img, normals, extra
+
+
+def _extra_array(vals: list) -> np.ndarray:
+    try:
+        return np.array([np.nan if x is None else x for x in vals], dtype=float)
+    except (TypeError, ValueError):
+        return np.array(vals, dtype=object)
+
+
+def _point_rows(c: Checker, pts: list, where: str):
+    """Schema 1: a view's points as a list of per-point mappings."""
+    n = len(pts)
+    ids = np.zeros(n, dtype=np.int64)
+    obj = np.zeros((n, 3))
+    img = np.zeros((n, 2))
+    normals = np.zeros((n, 3))
+    have_normal = None
+    extra_keys: list[str] = []
+    extra_vals: dict[str, list] = {}
+    for pi, p in enumerate(pts):
+        pw = f"{where}.points[{pi}]"
+        if not isinstance(p, dict):
+            c.fail(pw, "expected a mapping")
+        ids[pi] = c.get(p, "id", pw, int)
+        obj[pi] = c.vector(c.get(p, "object", pw), f"{pw}.object", 3)
+        img[pi] = c.vector(c.get(p, "image", pw), f"{pw}.image", 2)
+        hn = p.get("normal") is not None
+        if have_normal is None:
+            have_normal = hn
+        elif have_normal != hn:
+            c.fail(f"{pw}.normal", "some points of this view have normals and some do not")
+        if hn:
+            normals[pi] = c.vector(p["normal"], f"{pw}.normal", 3)
+            if float(np.linalg.norm(normals[pi])) < 1e-9:
+                c.fail(f"{pw}.normal", "zero vector")
+        if pi == 0:
+            extra_keys = [k for k in p if k not in _POINT_KEYS]
+            extra_vals = {k: [] for k in extra_keys}
+        for k in extra_keys:
+            extra_vals[k].append(p.get(k))
+    extra = {k: _extra_array(vals) for k, vals in extra_vals.items()}
+    return ids, obj, img, _unit(normals) if have_normal else None, extra
+
+
+def _unit(normals: np.ndarray) -> np.ndarray:
+    return normals / np.sqrt(np.sum(normals * normals, axis=1))[:, None]
 
 
 def load_observations(path: str) -> Observations:

@@ -16,7 +16,7 @@ from heikkila_cli.model.estimate import LMResult, ViewData, undetermined
 
 def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarray], worst: int = 10) -> dict:
     """``rms_px`` (√ mean |r|², as cv2.calibrateCamera), ``std_px`` [x, y], ``max_px``, per view,
-    the worst points, and every point's residual."""
+    the worst points, and every point's residual (per view: its ids and residuals as columns)."""
     allr = np.concatenate(residuals)
     norms = np.linalg.norm(allr, axis=1)
     per_view = []
@@ -31,9 +31,10 @@ def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarra
                 "max_px": float(nv.max()),
             }
         )
-        for i in range(v.n):
-            points.append({"view": v.name, "id": int(v.ids[i]), "residual": r[i]})
+        points.append({"view": v.name, "id": np.asarray(v.ids, dtype=np.int64), "residual": np.asarray(r, float)})
     order = np.argsort(-norms, kind="stable")[:worst]
+    names = np.repeat(np.arange(len(views)), [v.n for v in views])
+    all_ids = np.concatenate([np.asarray(v.ids, dtype=np.int64) for v in views])
     return {
         "n_points": int(len(allr)),
         "rms_px": float(np.sqrt(np.mean(norms**2))),
@@ -41,7 +42,7 @@ def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarra
         "max_px": float(norms.max()),
         "per_view": per_view,
         "worst": [
-            {"view": points[i]["view"], "id": points[i]["id"], "residual_px": float(norms[i])} for i in order
+            {"view": views[names[i]].name, "id": int(all_ids[i]), "residual_px": float(norms[i])} for i in order
         ],
         "points": points,
     }

@@ -37,7 +37,7 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 from heikkila_cli import __version__
-from heikkila_cli.artefacts import atomic_write_text, load_data, sha256_file
+from heikkila_cli.artefacts import atomic_write_text, load_data, point_records, sha256_file
 from heikkila_cli.errors import InputError
 
 STEP_KEYS = ("detect", "import_points", "calibrate", "correct_bias", "fit_inverse", "undistort")
@@ -525,8 +525,8 @@ def compare_observations(name: str, old: dict, new: dict, tol: dict) -> list[Dif
         if a.get("status") != b.get("status"):
             out.append(Difference(name, "observations", f"view {vname}", a.get("status"), b.get("status"), "status changed", False))
             continue
-        pa = {p["id"]: p["image"] for p in a.get("points") or []}
-        pb = {p["id"]: p["image"] for p in b.get("points") or []}
+        pa = {p["id"]: p["image"] for p in point_records(a.get("points"))}
+        pb = {p["id"]: p["image"] for p in point_records(b.get("points"))}
         if set(pa) != set(pb):
             out.append(Difference(name, "observations", f"view {vname} ids", len(pa), len(pb), "point ids differ", False))
             continue

@@ -195,8 +195,10 @@ def residual_vectors(points: Iterable[dict], views: Sequence) -> list[ViewVector
     positions of the matching observed points (``views``: objects with ``name``, ``ids``,
     ``image``). Views without residuals are left out; points without an observation are
     dropped. Order: that of ``views``."""
+    from heikkila_cli.artefacts import point_records
+
     by_view: dict[str, dict[int, tuple[float, float]]] = {}
-    for p in points:
+    for p in point_records(points):
         by_view.setdefault(str(p["view"]), {})[int(p["id"])] = tuple(p["residual"])
     out = []
     for v in views:

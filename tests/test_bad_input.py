@@ -95,7 +95,7 @@ CASES = [
     # --- correct-bias
     ("bias-camera-is-obs", {}, ["correct-bias", "{good}/obs.json", "{good}/obs.json", "-o", "c.json"], 2, ["obs.json", "wrong kind"]),
     ("bias-no-radius", {"o.json": lambda g: _mutate(g / "obs.json", _del(["target", "dot_radius_mm"]))}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json"], 2, ["o.json", "radius"]),
-    ("bias-no-normals", {"o.json": lambda g: _mutate(g / "obs.json", lambda d: [p.pop("normal") for p in d["views"][0]["points"]])}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json"], 2, ["o.json", "normal"]),
+    ("bias-no-normals", {"o.json": lambda g: _mutate(g / "obs.json", lambda d: d["views"][0]["points"].pop("normal"))}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json"], 2, ["o.json", "normal"]),
     ("bias-camera-missing-intrinsic", {"c.json": lambda g: _mutate(g / "cam.json", _del(["intrinsics", "f_mm"]))}, ["correct-bias", "{good}/obs.json", "c.json", "-o", "c2.json"], 2, ["c.json", "intrinsics.f_mm: missing"]),
     # --- fit-inverse, undistort, export, import
     ("inverse-camera-negative-f", {"c.json": lambda g: _mutate(g / "cam.json", _set(["intrinsics", "f_mm"], -8.0))}, ["fit-inverse", "c.json", "-o", "i.json"], 2, ["c.json", "f_mm"]),

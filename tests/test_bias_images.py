@@ -7,6 +7,7 @@ import os
 import numpy as np
 import pytest
 from cli_util import REPO, run_cli
+from heikkila_cli.artefacts import point_records
 
 SONY = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 CUBE3 = os.path.join(REPO, "configs", "targets", "cube3_8x8.yaml")
@@ -29,7 +30,7 @@ def _chain(d, camera, target, images, truth, bias_args=()):
     for v in o["views"]:
         t = json.loads((images / f"{v['name']}.truth.json").read_text())
         cen = {p["id"]: p["centroid_px"] for p in t["dots"]}
-        errs += [np.subtract(p["image"], cen[p["id"]]) for p in v["points"]]
+        errs += [np.subtract(p["image"], cen[p["id"]]) for p in point_records(v["points"])]
     det_rms = float(np.sqrt(np.mean(np.sum(np.square(errs), axis=1))))
     return two, fin, det_rms
 

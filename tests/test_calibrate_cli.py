@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from cli_util import REPO, assert_clean_failure, run_cli, snapshot
 from synthetic import TABLE1, cube_view, planar_views, write_table
+from heikkila_cli.artefacts import point_records
 
 CAMERA = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 
@@ -25,7 +26,7 @@ def cube_obs(tmp_path):
 def test_import_and_calibrate_single_cube_view(tmp_path, cube_obs):
     data = json.loads(cube_obs.read_text())
     assert data["kind"] == "heikkila/observations" and data["target"]["dot_radius_mm"] == 5.0
-    assert len(data["views"][0]["points"]) == 192 and "normal" in data["views"][0]["points"][0]
+    assert len(data["views"][0]["points"]["id"]) == 192 and len(data["views"][0]["points"]["normal"]) == 192
     out = tmp_path / "camera.json"
     p = run_cli("calibrate", cube_obs, "-o", out)
     assert p.returncode == 0, p.stderr
@@ -33,7 +34,7 @@ def test_import_and_calibrate_single_cube_view(tmp_path, cube_obs):
     assert cam["kind"] == "heikkila/camera" and cam["steps"] == ["dlt", "lm"]
     f, sf = cam["intrinsics"]["f_mm"], cam["std"]["f_mm"]
     assert abs(f - TABLE1[1]) < 4 * sf
-    assert cam["residuals"]["rms_px"] < 0.03 and len(cam["residuals"]["points"]) == 192
+    assert cam["residuals"]["rms_px"] < 0.03 and len(point_records(cam["residuals"]["points"])) == 192
     assert "RMS" in p.stderr and p.stdout == ""
 
 
@@ -75,7 +76,7 @@ def test_origin_one_shifts_pixels(tmp_path):
     write_table(tmp_path / "m.txt", shifted)
     obs = tmp_path / "o.json"
     assert run_cli("import-points", "--camera", CAMERA, "--origin", "1", tmp_path / "m.txt", "-o", obs).returncode == 0
-    pts = json.loads(obs.read_text())["views"][0]["points"]
+    pts = point_records(json.loads(obs.read_text())["views"][0]["points"])
     assert np.allclose([p["image"] for p in pts], view.image, atol=1e-9)
 
 
@@ -150,10 +151,10 @@ def test_bad_artefacts(tmp_path, cube_obs):
     del d["camera"]["image_size"]
     cases.append((d, "camera.image_size: missing"))
     d = json.loads(json.dumps(data))
-    d["views"][0]["points"][1]["id"] = d["views"][0]["points"][0]["id"]
+    d["views"][0]["points"]["id"][1] = d["views"][0]["points"]["id"][0]
     cases.append((d, "duplicate point id"))
     d = json.loads(json.dumps(data))
-    d["views"][0]["points"][3]["image"] = ["a", 2]
+    d["views"][0]["points"]["image"][3] = ["a", 2]
     cases.append((d, "expected a number"))
     for i, (d, frag) in enumerate(cases):
         bad = tmp_path / f"bad{i}.json"

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from cli_util import REPO, assert_clean_failure, run_cli, snapshot
+from heikkila_cli.artefacts import point_records
 from heikkila_cli import synth
 from heikkila_cli.detect import detect_target
 from heikkila_cli.model.camera import Sensor
@@ -258,7 +259,7 @@ def test_cli_writes_observations_with_failure_reasons(tmp_path, image_dir, views
         assert v["status"] == "ok"
         assert v["source"]["sha256"] and v["source"]["path"].endswith(f"{name}.png")
         truth = views[idx][3]
-        for pt in v["points"]:
+        for pt in point_records(v["points"]):
             assert np.hypot(*(np.array(pt["image"]) - truth[pt["id"]])) < 0.06
             assert pt["object"] == pytest.approx(SYM.object_points()[pt["id"]].tolist())
             assert pt["normal"] == [0.0, 0.0, 1.0]
@@ -385,4 +386,4 @@ def test_sample_views_lose_no_dot(tmp_path):
     views = json.loads(out.read_text())["views"]
     assert len(views) == 12
     for v in views:
-        assert len(v["points"]) == 88, (v["name"], v.get("info", {}).get("dropped"))
+        assert len(v["points"]["id"]) == 88, (v["name"], v.get("info", {}).get("dropped"))

@@ -228,9 +228,9 @@ def test_seeded_identification_matches_truth_and_seed_file(cube_view):
     assert p.returncode == 0, p.stderr
     view = json.loads((d / "obs.json").read_text())["views"][0]
     assert view["status"] == "ok" and view["info"]["identification"]["method"] == "seeds"
-    ids = np.array([q["id"] for q in view["points"]])
-    img = np.array([q["image"] for q in view["points"]])
-    obj = np.array([q["object"] for q in view["points"]])
+    ids = np.array(view["points"]["id"])
+    img = np.array(view["points"]["image"])
+    obj = np.array(view["points"]["object"])
     tc = _true_centroids(truth)
     assert len(ids) == 192
     # every measured centre is the true centroid of the dot with that id
@@ -251,7 +251,7 @@ def test_unseeded_identification_agrees_with_seeded(cube_view):
     a = json.loads((d / "obs_grids.json").read_text())["views"][0]
     b = json.loads((d / "obs_seed.json").read_text())["views"][0]
     assert a["info"]["identification"]["method"] == "grids" and b["info"]["identification"]["method"] == "seeds"
-    assert a["points"] == b["points"] and len(a["points"]) == 192
+    assert a["points"] == b["points"] and len(a["points"]["id"]) == 192
 
 
 @pytest.mark.parametrize("bad", SEED_IDS)
@@ -286,7 +286,7 @@ def test_wrong_seed_cli_fails_the_view_with_exit_1(cube_view):
     assert p.returncode == 1, p.stderr
     assert "seed 70" in p.stderr
     view = json.loads((d / "obs_bad.json").read_text())["views"][0]
-    assert view["status"] == "failed" and "seed 70" in view["reason"] and view["points"] == []
+    assert view["status"] == "failed" and "seed 70" in view["reason"] and view["points"]["id"] == []
 
 
 def test_symmetric_target_without_seeds_is_ambiguous(tmp_path):

@@ -147,10 +147,10 @@ def test_points_observations_artefact(work):
     assert out["kind"] == "heikkila/observations"
     assert out["info"]["undistorted"]["method"] == "hybrid"
     for k, vw in enumerate(out["views"]):
-        img = np.array([p["image"] for p in vw["points"]])
+        img = np.array(vw["points"]["image"])
         du, dv = forward_px(img[:, 0], img[:, 1], TABLE1)
         assert np.hypot(du - views[k].image[:, 0], dv - views[k].image[:, 1]).max() < 1e-8
-        assert [p["id"] for p in vw["points"]] == list(range(30))
+        assert vw["points"]["id"] == list(range(30))
 
 
 def test_points_not_converging_are_nan(work):

@@ -222,11 +222,13 @@ def build_report(run: Run, plots) -> Report:
         if not pts:
             rep.skip("residual vectors and histograms", f"{run.final_name} records no per-point residuals")
         else:
-            res_final = np.array([p["residual"] for p in pts], float)
+            from heikkila_cli.artefacts import point_records
+
+            res_final = np.array([p["residual"] for p in point_records(pts)], float)
             before = None
             if run.camera is not None and run.camera_lm is not None:
                 bp = (run.camera_lm.raw.get("residuals") or {}).get("points")
-                before = np.array([p["residual"] for p in bp], float) if bp else None
+                before = np.array([p["residual"] for p in point_records(bp)], float) if bp else None
             labels = ("after step 3", "before (steps 1–2)") if before is not None else (run.final_name, "")
             rep.figures.append(("residual_histograms.png",
                                 f"Residuals (observed − model) in u and v of {len(res_final)} points ({run.final_name})"

@@ -27,63 +27,65 @@ def _is_artefact_path(path: str) -> bool:
 def read_point_table(path: str):
     """A CSV/TSV/whitespace table with a header naming ``u`` and ``v`` columns.
 
-    Returns (delimiter, header fields, rows as lists of strings, u index, v index, u, v).
+    Returns (delimiter, header fields, columns: each column's fields as written, u index,
+    v index, u, v).  Lines are split and numbers parsed a column at a time (C speed).
     """
     import numpy as np
 
     from heikkila_cli.artefacts import read_text
     from heikkila_cli.errors import InputError
+    from heikkila_cli.numtext import no_gc, parse_floats
 
     text = read_text(path)
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
-        raise InputError("no header line (expected columns named u and v)", path)
-    head = lines[0]
-    delim = "\t" if "\t" in head else ("," if "," in head else None)
+    with no_gc():
+        lines = text.splitlines()
+        if "#" in text:
+            lines = [ln for ln in lines if not ln.lstrip().startswith("#")]
+        lines = [ln for ln in lines if ln and not ln.isspace()]
+        if not lines:
+            raise InputError("no header line (expected columns named u and v)", path)
+        head = lines[0]
+        delim = "\t" if "\t" in head else ("," if "," in head else None)
+        strip = delim is not None and any(c in text for c in " \t\r\f\v" if c != delim)
+        fields = [x.strip() for x in head.split(delim)] if delim else head.split()
+        names = [f.lower() for f in fields]
+        if "u" not in names or "v" not in names:
+            raise InputError(f"header must name columns 'u' and 'v' (got {', '.join(fields)})", path)
+        iu, iv = names.index("u"), names.index("v")
+        rows = [ln.split(delim) for ln in lines[1:]]
+        lens = list(map(len, rows))
+        if rows and (min(lens) != len(fields) or max(lens) != len(fields)):
+            k = next(k for k, m in enumerate(lens) if m != len(fields))
+            raise InputError(f"line {k + 2}: {lens[k]} fields, header has {len(fields)}", path)
+        columns = [list(c) for c in zip(*rows)] if rows else [[] for _ in fields]
+        del rows
+        if strip:
+            columns = [[x.strip() for x in c] for c in columns]
+    try:
+        u, v = parse_floats(columns[iu]), parse_floats(columns[iv])
+    except ValueError:  # name the first row that Python cannot read either
+        for k, (x, y) in enumerate(zip(columns[iu], columns[iv])):
+            try:
+                float(x), float(y)
+            except ValueError:
+                raise InputError(f"line {k + 2}: u, v are not numbers ({x!r}, {y!r})", path) from None
+        u, v = (np.array([float(x) for x in columns[i]]) for i in (iu, iv))
+    bad = np.flatnonzero(~(np.isfinite(u) & np.isfinite(v)))
+    if bad.size:
+        raise InputError(f"line {bad[0] + 2}: u, v must be finite", path)
+    return delim, fields, columns, iu, iv, u, v
 
-    def split(ln):
-        return [x.strip() for x in ln.split(delim)] if delim else ln.split()
 
-    fields = split(head)
-    names = [f.lower() for f in fields]
-    if "u" not in names or "v" not in names:
-        raise InputError(f"header must name columns 'u' and 'v' (got {', '.join(fields)})", path)
-    iu, iv = names.index("u"), names.index("v")
-    rows = []
-    u = np.empty(len(lines) - 1)
-    v = np.empty(len(lines) - 1)
-    for k, ln in enumerate(lines[1:]):
-        row = split(ln)
-        if len(row) != len(fields):
-            raise InputError(f"line {k + 2}: {len(row)} fields, header has {len(fields)}", path)
-        try:
-            u[k], v[k] = float(row[iu]), float(row[iv])
-        except ValueError:
-            raise InputError(f"line {k + 2}: u, v are not numbers ({row[iu]!r}, {row[iv]!r})", path) from None
-        if not (np.isfinite(u[k]) and np.isfinite(v[k])):
-            raise InputError(f"line {k + 2}: u, v must be finite", path)
-        rows.append(row)
-    return delim, fields, rows, iu, iv, u, v
+def format_point_table(delim, fields, columns, iu, iv, u, v) -> str:
+    """The table again, with the u and v columns replaced (``%.15g``, nan where not converged)."""
+    from heikkila_cli.numtext import format_g15, no_gc
 
-
-def format_point_table(delim, fields, rows, iu, iv, u, v) -> str:
     sep = delim if delim else " "
-    out = [sep.join(fields)]
-    for row, x, y in zip(rows, u, v):
-        row = list(row)
-        row[iu] = _fmt(x)
-        row[iv] = _fmt(y)
-        out.append(sep.join(row))
-    return "\n".join(out) + "\n"
-
-
-def _fmt(x: float) -> str:
-    import math
-
-    if not math.isfinite(x):
-        return "nan"
-    s = format(float(x), ".15g")
-    return "0" if s == "-0" else s
+    cols = list(columns)
+    cols[iu], cols[iv] = format_g15(u), format_g15(v)
+    with no_gc():
+        body = "\n".join(map(sep.join, zip(*cols)))
+    return sep.join(fields) + "\n" + (body + "\n" if body else "")
 
 
 # ---------------------------------------------------------------------------- command
