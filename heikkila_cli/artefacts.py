@@ -563,7 +563,7 @@ def _number_column(c: Checker, values, key: str, n: int, width: int = 0) -> np.n
 def _point_columns(c: Checker, pts: dict, where: str):
     """Schema 2: a view's points as columns."""
     raw_ids = c.get(pts, "id", where, list, required=False, default=[])
-    if any(isinstance(i, bool) or not isinstance(i, int) for i in raw_ids):
+    if not set(map(type, raw_ids)) <= {int}:
         k = next(k for k, i in enumerate(raw_ids) if isinstance(i, bool) or not isinstance(i, int))
         c.fail(f"{where}.id[{k}]", f"expected an integer, got {type(raw_ids[k]).__name__}")
     n = len(raw_ids)

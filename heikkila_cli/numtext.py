@@ -8,6 +8,7 @@ and a non-finite value as ``nan`` (or the ``nan`` text given, e.g. JSON's ``null
 from __future__ import annotations
 
 import gc
+import math
 from contextlib import contextmanager
 
 import numpy as np
@@ -29,8 +30,8 @@ def no_gc():
 def format_g15(values, nan: str = "nan") -> list[str]:
     """Each value of ``values`` as ``%.15g`` text, in order."""
     x = np.asarray(values, dtype=float).ravel()
-    if x.size == 0:
-        return []
+    if x.size < 64:  # small: the array machinery would cost more than it saves
+        return [("%.15g" % (v + 0.0)) if math.isfinite(v) else nan for v in x.tolist()]
     finite = np.isfinite(x)
     x = x + 0.0  # -0.0 → 0.0
     with no_gc():

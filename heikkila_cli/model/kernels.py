@@ -230,28 +230,24 @@ def projection(X, view_of, R, Jl, T, params, Du, Dv, free_idx, want_jac, pred, j
 
 @_kernel
 def normal_blocks(e, j_i, j_e, starts, A, B, C, g_i, g_e):
-    """Blocks of JᵀJ and Jᵀe, view by view (points ``starts[v]`` … ``starts[v + 1]``), in
-    a fixed order: A (m, m) and g_i (m,) summed over views, B (V, m, 6), C (V, 6, 6),
-    g_e (V, 6).  All outputs start at zero."""
+    """Blocks of JᵀJ and Jᵀe, view by view (points ``starts[v]`` … ``starts[v + 1]``): the
+    Gram matrix of [J_i J_e e] of each view (one BLAS product), A (m, m) and g_i (m,)
+    summed over the views in order, B (V, m, 6), C (V, 6, 6), g_e (V, 6).  A and g_i
+    start at zero."""
     m = j_i.shape[2]
-    M = m + 7
-    w0, w1 = np.empty(M), np.empty(M)
-    G = np.empty((M, M))
+    n_max = 0
     for v in range(starts.size - 1):
-        G[:, :] = 0.0
+        n_max = max(n_max, starts[v + 1] - starts[v])
+    blk = np.empty((2 * n_max, m + 7))
+    for v in range(starts.size - 1):
+        rows = 2 * (starts[v + 1] - starts[v])
         for n in range(starts[v], starts[v + 1]):
-            for a in range(m):
-                w0[a], w1[a] = j_i[n, 0, a], j_i[n, 1, a]
-            for a in range(6):
-                w0[m + a], w1[m + a] = j_e[n, 0, a], j_e[n, 1, a]
-            w0[m + 6], w1[m + 6] = e[n, 0], e[n, 1]
-            for a in range(M):
-                x0, x1 = w0[a], w1[a]
-                for b in range(a, M):
-                    G[a, b] += x0 * w0[b] + x1 * w1[b]
-        for a in range(M):
-            for b in range(a):
-                G[a, b] = G[b, a]
+            q = 2 * (n - starts[v])
+            for r in range(2):
+                blk[q + r, :m] = j_i[n, r]
+                blk[q + r, m:m + 6] = j_e[n, r]
+                blk[q + r, m + 6] = e[n, r]
+        G = np.dot(blk[:rows].T, blk[:rows])
         A += G[:m, :m]
         g_i += G[:m, m + 6]
         B[v] = G[:m, m:m + 6]
