@@ -9,9 +9,9 @@ for the Table 1 "sony" camera and for a strong-distortion one (k1 at 3×):
   (5 fixed-point iterations, no convergence check);
 * ``cv2 20 it``: the same with ``criteria=(COUNT, 20, 0)``.
 
-The reference is our exact Newton with a 1e-12 px bound.  Times are the best of
-``--repeat`` runs (wall clock, one process; the machine may be shared, so compare the
-ratios of one run).  Errors are the length of (result − reference) in pixels.
+The reference is our exact Newton with a 1e-12 px bound.  Times are medians of
+``--repeat`` interleaved runs (wall clock, one process; the machine may be shared, so
+compare the ratios of one run).  Errors are the length of (result − reference) in pixels.
 
 Run: python benchmarks/undistort.py [--n 1000000] [--repeat 5]
 """
@@ -81,13 +81,14 @@ def run(name, params, n, repeat, seed):
     ]
     rows = {}
     # interleave the repeats so that machine load affects all alike
-    best = {k: np.inf for k, _ in cases}
+    times = {k: [] for k, _ in cases}
     outs = {}
     for _ in range(repeat):
         for k, fn in cases:
             t, o = best_time(fn, 1)
-            best[k] = min(best[k], t)
+            times[k].append(t)
             outs[k] = o
+    best = {k: float(np.median(t)) for k, t in times.items()}
     for k, _ in cases:
         a, b = outs[k]
         e = np.hypot(a - ref_u, b - ref_v)
@@ -102,6 +103,23 @@ def run(name, params, n, repeat, seed):
         ratio = base_max / mx if mx > 0 else np.inf
         print(f"{k:<20}{t:>10.1f}{t / base_t:>11.2f}{mx:>13.3e}{rms:>13.3e}{ratio:>13.3g}{nn:>6}")
     return rows
+
+
+def measure(n=300_000, repeat=5, seed=1) -> list[dict]:
+    """Rows for benchmarks/all.py: per-point time of ours against cv2.undistortPoints."""
+    out = []
+    p = TABLE1.copy()
+    p[IDX["k1"]] *= 3.0
+    for name, params in (("Table 1", TABLE1), ("k1 = 3 × Table 1", p)):
+        r = run(name, params, n, repeat, seed)
+        cv, cv20 = r["cv2 default"], r["cv2 20 it"]
+        for ours, base, label in (("ours hybrid", cv, "default"), ("ours hybrid", cv20, "20 iterations"),
+                                  ("ours hybrid 2 thr", cv, "default"), ("ours inverse", cv, "default")):
+            out.append({"work": f"undistort points, {ours[5:]} ({name}), per point",
+                        "ours_s": r[ours][0] * 1e-9, "opencv_s": base[0] * 1e-9,
+                        "note": f"cv2.undistortPoints {label}; max error ours {r[ours][1]:.1e} px, "
+                                f"OpenCV {base[1]:.1e} px"})
+    return out
 
 
 def main():

@@ -547,7 +547,7 @@ def _number_column(c: Checker, values, key: str, n: int, width: int = 0) -> np.n
     if width:
         if n and (set(map(type, values)) != {list} or set(map(len, values)) != {width}):
             i = next(i for i, r in enumerate(values) if not isinstance(r, list) or len(r) != width)
-            c.fail(f"{key}[{i}]", f"expected {width} numbers")
+            c.fail(key, f"expected {width} numbers (row {i})")
         flat = list(chain.from_iterable(values))
     if not set(map(type, flat)) <= {int, float}:
         for i, x in enumerate(flat):

@@ -45,3 +45,55 @@ def format_g15(values, nan: str = "nan") -> list[str]:
 def parse_floats(strings) -> np.ndarray:
     """Strings → float array (raises ValueError naming nothing; the caller finds the row)."""
     return np.array(strings, dtype=float) if len(strings) else np.zeros(0)
+
+
+# ---------------------------------------------------------------------------- delimited tables
+#
+# The fast path of a CSV/TSV table with one header line, a one-byte delimiter and nothing
+# else (no comments, blank lines, carriage returns or spaces): the field boundaries are
+# found by a compiled scan of the bytes, two columns are parsed by numpy in one call each,
+# and the table is written back with those two columns replaced, bytes copied as they were.
+# Anything else returns None, and the caller takes its general (line by line) path.
+
+def fast_columns(body: bytes, delim: str, nf: int, ia: int, ib: int):
+    """``body``: the table's bytes after its header line.  Returns (rows, fields, a, b) —
+    row and field spans and the float columns ``ia`` < ``ib`` — or None (use the general
+    path)."""
+    if len(delim) != 1 or not body or any(x in body for x in (b"#", b"\r", b"\n\n", b" ")) or body[:1] == b"\n":
+        return None
+    from heikkila_cli._textkernels import parse_floats, scan
+
+    buf = np.frombuffer(body, dtype=np.uint8)
+    n = body.count(b"\n") + (not body.endswith(b"\n"))
+    rows, fields = np.zeros((n, 2), dtype=np.int64), np.zeros((n, 4), dtype=np.int64)
+    if scan(buf, ord(delim), nf, ia, ib, rows, fields) != n:
+        return None
+    cols = []
+    for spans in (np.ascontiguousarray(fields[:, 0:2]), np.ascontiguousarray(fields[:, 2:4])):
+        col, exact = np.empty(n), np.empty(n, dtype=bool)
+        parse_floats(buf, spans, col, exact)
+        for r in np.flatnonzero(~exact).tolist():  # more digits, or not a plain number
+            try:
+                col[r] = float(body[spans[r, 0]:spans[r, 1]])
+            except ValueError:
+                return None
+        cols.append(col)
+    return rows, fields, cols[0], cols[1]
+
+
+def fast_write(body: bytes, rows, fields, a, b) -> bytes:
+    """The table's rows again with the columns found by :func:`fast_columns` replaced by
+    ``a`` and ``b`` (``%.15g``, ``nan`` where not finite)."""
+    from heikkila_cli._textkernels import assemble
+
+    buf = np.frombuffer(body, dtype=np.uint8)
+    texts = []
+    for x in (a, b):
+        items = format_g15(x)
+        offsets = np.zeros(len(items) + 1, dtype=np.int64)
+        np.cumsum(np.fromiter(map(len, items), dtype=np.int64, count=len(items)) + 1, out=offsets[1:])
+        texts.append((np.frombuffer(("\n".join(items) + "\n").encode("ascii"), dtype=np.uint8), offsets))
+    size = len(body) + 1 + sum(int(t.size) for t, _ in texts)
+    out = np.empty(size, dtype=np.uint8)
+    used = assemble(buf, rows, fields, texts[0][0], texts[0][1], texts[1][0], texts[1][1], out)
+    return out[:used].tobytes()

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -96,7 +97,7 @@ def test_schema_1_layout_still_loads(tmp_path):
 @pytest.mark.parametrize("mutate, fragment", [
     (lambda c: c["image"].__setitem__(2, [1.0, "x"]), "views[0].points.image[2]: expected a number, got str"),
     (lambda c: c["image"].__setitem__(2, [1.0, True]), "views[0].points.image[2]: expected a number, got bool"),
-    (lambda c: c["image"].__setitem__(2, [1.0]), "views[0].points.image[2]: expected 2 numbers"),
+    (lambda c: c["image"].__setitem__(2, [1.0]), "views[0].points.image: expected 2 numbers (row 2)"),
     (lambda c: c["object"].__setitem__(5, [1.0, 2.0, 1e300]), "views[0].points.object[5]: number out of range"),
     (lambda c: c["object"].pop(), "views[0].points.object: expected 40 rows of 3 numbers"),
     (lambda c: c["id"].__setitem__(7, c["id"][6]), "duplicate point id"),
@@ -109,5 +110,5 @@ def test_bad_columns_name_the_entry(tmp_path, mutate, fragment):
     mutate(data["views"][0]["points"])
     p = tmp_path / "bad.json"
     p.write_text(json.dumps(data))
-    with pytest.raises(InputError, match=fragment.replace("[", r"\[").replace("]", r"\]")):
+    with pytest.raises(InputError, match=re.escape(fragment)):
         load_observations(str(p))

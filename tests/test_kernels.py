@@ -49,3 +49,48 @@ def test_help_loads_neither_numpy_nor_numba():
     p = _python(code)
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_plain_table_fast_path_reads_and_writes_as_the_general_path(tmp_path):
+    """A plain CSV takes the compiled path; the same table with a comment line takes the
+    line-by-line path; both give the same numbers and the same output rows."""
+    import numpy as np
+
+    from heikkila_cli.cli.undistort import _FastRows, format_point_table, read_point_table
+
+    rng = np.random.default_rng(2)
+    u, v = rng.uniform(-0.5, 767.5, 500), rng.uniform(-0.5, 575.5, 500)
+    cells = [repr(float(x)) for x in u[:200]] + [f"{x:.12g}" for x in u[200:400]] + [f"{x:.3e}" for x in u[400:]]
+    u = np.array([float(c) for c in cells])
+    body = "".join(f"p{i},{c},{float(y)!r},ä\n" for i, (c, y) in enumerate(zip(cells, v)))
+    plain, other = tmp_path / "plain.csv", tmp_path / "other.csv"
+    plain.write_text("name,u,v,note\n" + body)
+    other.write_text("# a comment\nname,u,v,note\n" + body)
+    a, b = read_point_table(str(plain)), read_point_table(str(other))
+    assert isinstance(a[2], _FastRows) and not isinstance(b[2], _FastRows)
+    np.testing.assert_array_equal(a[5], u)
+    np.testing.assert_array_equal(a[5], b[5])
+    np.testing.assert_array_equal(a[6], b[6])
+    uc, vc = a[5] * 1.5 - 0.0, np.where(np.arange(500) % 7 == 0, np.nan, a[6] / 3.0)
+    assert format_point_table(*a[:5], uc, vc) == format_point_table(*b[:5], uc, vc)
+    assert format_point_table(*a[:5], uc, vc).splitlines()[8] == f"p7,{uc[7]:.15g},nan,ä"
+
+
+def test_decimal_fast_path_is_exact_or_declines():
+    import numpy as np
+
+    from heikkila_cli._textkernels import parse_floats
+
+    rng = np.random.default_rng(0)
+    x = np.concatenate([rng.uniform(-1e4, 1e4, 3000), 10.0 ** rng.uniform(-30, 30, 3000)])
+    good = [repr(float(a)) for a in x] + [f"{a:.15g}" for a in x] + ["-0", "0.000123", "1E-3", "+4.5", ".5", "5.", "007"]
+    bad = ["nan", "inf", "1e", "--1", "1.2.3", "", "0x10", "1e99999", "12345678901234567890"]
+    texts = good + bad
+    data = "\n".join(texts).encode()
+    ends = np.cumsum([len(t) + 1 for t in texts]) - 1
+    spans = np.stack([ends - [len(t) for t in texts], ends], axis=1).astype(np.int64)
+    out, exact = np.zeros(len(texts)), np.zeros(len(texts), dtype=bool)
+    parse_floats(np.frombuffer(data, dtype=np.uint8), spans, out, exact)
+    assert exact[:len(good)].mean() > 0.5 and not exact[len(good):].any()
+    for t, y, e in zip(good, out, exact):
+        assert not e or (y == float(t) and np.signbit(y) == np.signbit(float(t))), t

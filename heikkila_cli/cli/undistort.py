@@ -37,6 +37,9 @@ def read_point_table(path: str):
     from heikkila_cli.numtext import no_gc, parse_floats
 
     text = read_text(path)
+    fast = _read_fast(text)
+    if fast is not None:
+        return fast
     with no_gc():
         lines = text.splitlines()
         if "#" in text:
@@ -76,11 +79,48 @@ def read_point_table(path: str):
     return delim, fields, columns, iu, iv, u, v
 
 
+def _read_fast(text: str):
+    """:func:`read_point_table` for a plain CSV/TSV (one header line, then rows and nothing
+    else), at C speed; None for anything else."""
+    import numpy as np
+
+    from heikkila_cli.numtext import fast_columns
+
+    head, nl, rest = text.partition("\n")
+    delim = "\t" if "\t" in head else ("," if "," in head else None)
+    if delim is None or not nl or head != head.strip() or " " in head:
+        return None
+    fields = head.split(delim)
+    names = [f.lower() for f in fields]
+    if "u" not in names or "v" not in names:
+        return None
+    iu, iv = names.index("u"), names.index("v")
+    body = rest.encode("utf-8")
+    found = fast_columns(body, delim, len(fields), min(iu, iv), max(iu, iv))
+    if found is None:
+        return None
+    rows, spans, a, b = found
+    u, v = (a, b) if iu < iv else (b, a)
+    if not (np.isfinite(u).all() and np.isfinite(v).all()):
+        return None  # the general path names the row
+    return delim, fields, _FastRows(body, rows, spans), iu, iv, u, v
+
+
+class _FastRows:
+    """A plain table's bytes and the spans of its rows and of its u and v fields."""
+
+    def __init__(self, body, rows, spans):
+        self.body, self.rows, self.spans = body, rows, spans
+
+
 def format_point_table(delim, fields, columns, iu, iv, u, v) -> str:
     """The table again, with the u and v columns replaced (``%.15g``, nan where not converged)."""
-    from heikkila_cli.numtext import format_g15, no_gc
+    from heikkila_cli.numtext import fast_write, format_g15, no_gc
 
     sep = delim if delim else " "
+    if isinstance(columns, _FastRows):
+        a, b = (u, v) if iu < iv else (v, u)
+        return sep.join(fields) + "\n" + fast_write(columns.body, columns.rows, columns.spans, a, b).decode("utf-8")
     cols = list(columns)
     cols[iu], cols[iv] = format_g15(u), format_g15(v)
     with no_gc():

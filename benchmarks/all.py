@@ -1,0 +1,127 @@
+"""Every speed benchmark, one table of ratios (ours / OpenCV: below 1 is faster than OpenCV).
+
+Runs, each side by side with its OpenCV equivalent on the same data:
+``undistort.py`` (points, per point), ``undistort_cli.py`` (1 M points CSV → CSV, whole
+process), ``calibrate.py`` (per call at 20, 200, 1000 views; whole process at 1000 views;
+artefact I/O), ``detect.py`` (5-megapixel rendered images, per image), ``startup.py``
+(``--help``, kernels cold and warm, each command, the demo, images).  Prints the machine
+and the date first, and a Markdown table (the README's speed tables come from it).
+
+The accuracy benchmarks (``bias.py``, ``real.py``) print their own tables; ``--accuracy``
+runs them after this one.
+
+Run: python benchmarks/all.py [--quick] [--accuracy]
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import datetime
+import os
+import platform
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.dirname(HERE))
+
+
+def machine() -> str:
+    import cv2
+    import numba
+    import numpy as np
+
+    cpu = platform.processor() or ""
+    try:
+        with open("/proc/cpuinfo") as fh:
+            cpu = next(ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name"))
+    except (OSError, StopIteration):
+        pass
+    try:
+        load = " load %.1f %.1f %.1f" % os.getloadavg()
+    except OSError:
+        load = ""
+    return (f"{cpu}, {os.cpu_count()} cores;{load}; Python {platform.python_version()}, numpy {np.__version__}, "
+            f"numba {numba.__version__}, OpenCV {cv2.__version__}; "
+            f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
+
+
+def _detect_rows(n_views, repeat) -> list[dict]:
+    import numpy as np
+
+    import detect
+
+    times, found, errs, (dmin, dmax) = detect.speed(n_views, repeat)
+    ours = float(np.mean(times["ours"]))
+    rows = []
+    for name in times:
+        if name == "ours":
+            continue
+        rows.append({"work": f"detect, {n_views} rendered views 2448 × 2048 (dots {dmin:.0f}–{dmax:.0f} px), per image",
+                     "ours_s": ours, "opencv_s": float(np.mean(times[name])),
+                     "note": f"findCirclesGrid ({name}); found ours {found['ours']}/{n_views}, "
+                             f"OpenCV {found[name]}/{n_views}"})
+    return rows
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="fewer repeats and smaller sets (a smoke run)")
+    ap.add_argument("--accuracy", action="store_true", help="also run bias.py and real.py")
+    args = ap.parse_args()
+    rep = 1 if args.quick else 3
+    import calibrate
+    import startup
+    import undistort
+    import undistort_cli
+
+    print(machine())
+    groups = [
+        ("undistort points", lambda: undistort.measure(100_000 if args.quick else 300_000, 3 if args.quick else 7)),
+        ("undistort CLI", lambda: undistort_cli.measure(200_000 if args.quick else 1_000_000, rep)),
+        ("calibrate", lambda: [calibrate.per_call(n, rep if args.quick else 5) for n in (20, 200, 1000)]
+         + calibrate.whole_process(200 if args.quick else 1000, rep)),
+        ("detect", lambda: _detect_rows(2 if args.quick else 6, rep)),
+        ("start-up", lambda: startup.kernels(rep) + startup.commands(rep, demo=not args.quick)
+         + startup.images(8, rep)),
+    ]
+    rows = []
+    for name, fn in groups:
+        print(f"running {name} …", file=sys.stderr, flush=True)
+        try:
+            with contextlib.redirect_stdout(sys.stderr):  # the scripts' own tables: details
+                rows += fn()
+        except Exception as exc:  # a benchmark that cannot run here is reported, not fatal
+            rows.append({"work": name, "ours_s": float("nan"), "opencv_s": None, "note": f"not run: {exc}"})
+    print()
+    print("| work | heikkila | OpenCV equivalent | ratio | notes |")
+    print("|---|---|---|---|---|")
+    for r in rows:
+        cv = r.get("opencv_s")
+        ratio = r.get("ratio") or (r["ours_s"] / cv if cv else None)
+        print(f"| {r['work']} | {_t(r['ours_s'])} | {_t(cv) if cv else '—'} | "
+              f"{f'{ratio:.2f}' if ratio else '—'} | {r.get('note', '')} |")
+    if args.accuracy:
+        for script in ("bias.py", "real.py"):
+            path = os.path.join(HERE, script)
+            if os.path.exists(path):
+                print(f"\n## {script}\n", flush=True)
+                subprocess.run([sys.executable, path], check=False)
+
+
+def _t(s: float) -> str:
+    if s != s:
+        return "—"
+    if s < 1e-6:
+        return f"{s * 1e9:.0f} ns"
+    if s < 1e-3:
+        return f"{s * 1e6:.0f} µs"
+    if s < 1.0:
+        return f"{s * 1e3:.1f} ms"
+    return f"{s:.2f} s"
+
+
+if __name__ == "__main__":
+    main()
