@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from heikkila_cli.model.kernels import _kernel
@@ -112,3 +114,122 @@ def parse_floats(buf, spans, out, exact):
             v = float(m) * p10[scale] if scale >= 0 else float(m) / p10[-scale]
             out[r] = -v if neg else v
         exact[r] = ok
+
+
+@_kernel
+def _two_product(a, b):
+    """(p, err) with p + err = a·b exactly (Dekker's splitting; no fused multiply-add)."""
+    p = a * b
+    c = 134217729.0 * a
+    ah = c - (c - a)
+    al = a - ah
+    c = 134217729.0 * b
+    bh = c - (c - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@_kernel
+def format_g15(x, nan, out, offsets):
+    """``%.15g`` of each value, each followed by a newline, into ``out`` (at least 25
+    bytes per value), value r at ``offsets[r]``; ``nan`` (bytes) for a non-finite value;
+    ``-0`` as ``0``.  Exact (round half to even on the exact binary value, as C's printf)
+    for zero and 1e-8 ≤ |x| < 1e15; returns False (and stops) at any other magnitude."""
+    p10 = np.empty(23)
+    p10[0] = 1.0
+    for i in range(1, 23):
+        p10[i] = p10[i - 1] * 10.0
+    digits = np.empty(15, dtype=np.uint8)
+    j = 0
+    for r in range(x.size):
+        offsets[r] = j
+        a = abs(x[r])
+        if not math.isfinite(a) or a == 0.0:
+            if a == 0.0:
+                out[j] = 48
+                j += 1
+            else:
+                for c in nan:
+                    out[j] = c
+                    j += 1
+            out[j] = 10
+            j += 1
+            continue
+        if not (1e-8 <= a < 1e15):
+            return False
+        e = int(math.floor(math.log10(a)))
+        m = 0
+        ok = False
+        for _ in range(3):  # log10 may be one off near powers of ten
+            k = 14 - e
+            if k < 0 or k > 22:
+                break
+            y, err = _two_product(a, p10[k])
+            if y < 1e14:
+                e -= 1
+                continue
+            if y >= 1e15:
+                e += 1
+                continue
+            f = math.floor(y)
+            d = (y - f) - 0.5
+            m = int(f)
+            if d > -err or (d == -err and m % 2 == 1):
+                m += 1
+            if m == 1000000000000000:
+                m = 100000000000000
+                e += 1
+            ok = True
+            break
+        if not ok:
+            return False
+        for i in range(14, -1, -1):
+            digits[i] = 48 + m % 10
+            m //= 10
+        nd = 15
+        while nd > 1 and digits[nd - 1] == 48:
+            nd -= 1
+        if x[r] < 0.0:
+            out[j] = 45
+            j += 1
+        if -4 <= e < 15:
+            if e < 0:
+                out[j] = 48
+                out[j + 1] = 46
+                j += 2
+                for _ in range(-e - 1):
+                    out[j] = 48
+                    j += 1
+                for i in range(nd):
+                    out[j] = digits[i]
+                    j += 1
+            else:
+                for i in range(max(nd, e + 1)):
+                    if i == e + 1:
+                        out[j] = 46
+                        j += 1
+                    out[j] = digits[i] if i < nd else 48
+                    j += 1
+        else:
+            out[j] = digits[0]
+            j += 1
+            if nd > 1:
+                out[j] = 46
+                j += 1
+                for i in range(1, nd):
+                    out[j] = digits[i]
+                    j += 1
+            out[j] = 101
+            out[j + 1] = 45 if e < 0 else 43
+            j += 2
+            ee = -e if e < 0 else e
+            if ee >= 100:
+                out[j] = 48 + ee // 100
+                j += 1
+            out[j] = 48 + (ee // 10) % 10
+            out[j + 1] = 48 + ee % 10
+            j += 2
+        out[j] = 10
+        j += 1
+    offsets[x.size] = j
+    return True

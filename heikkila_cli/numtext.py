@@ -32,6 +32,9 @@ def format_g15(values, nan: str = "nan") -> list[str]:
     x = np.asarray(values, dtype=float).ravel()
     if x.size < 64:  # small: the array machinery would cost more than it saves
         return [("%.15g" % (v + 0.0)) if math.isfinite(v) else nan for v in x.tolist()]
+    found = _format_compiled(x, nan)
+    if found is not None:
+        return found[0].tobytes().decode("ascii")[:-1].split("\n")
     finite = np.isfinite(x)
     x = x + 0.0  # -0.0 → 0.0
     with no_gc():
@@ -40,6 +43,17 @@ def format_g15(values, nan: str = "nan") -> list[str]:
             for i in np.flatnonzero(~finite).tolist():
                 out[i] = nan
     return out
+
+
+def _format_compiled(x: np.ndarray, nan: str):
+    """(bytes, offsets) of :func:`heikkila_cli._textkernels.format_g15`, or None."""
+    from heikkila_cli._textkernels import format_g15 as kernel
+
+    out = np.empty(x.size * (25 + len(nan)), dtype=np.uint8)
+    offsets = np.empty(x.size + 1, dtype=np.int64)
+    if not kernel(np.ascontiguousarray(x), np.frombuffer(nan.encode("ascii"), dtype=np.uint8), out, offsets):
+        return None
+    return out[:offsets[-1]], offsets
 
 
 def parse_floats(strings) -> np.ndarray:
@@ -89,10 +103,14 @@ def fast_write(body: bytes, rows, fields, a, b) -> bytes:
     buf = np.frombuffer(body, dtype=np.uint8)
     texts = []
     for x in (a, b):
-        items = format_g15(x)
-        offsets = np.zeros(len(items) + 1, dtype=np.int64)
-        np.cumsum(np.fromiter(map(len, items), dtype=np.int64, count=len(items)) + 1, out=offsets[1:])
-        texts.append((np.frombuffer(("\n".join(items) + "\n").encode("ascii"), dtype=np.uint8), offsets))
+        x = np.asarray(x, dtype=float)
+        found = _format_compiled(x, "nan")
+        if found is None:
+            items = format_g15(x)
+            offsets = np.zeros(len(items) + 1, dtype=np.int64)
+            np.cumsum(np.fromiter(map(len, items), dtype=np.int64, count=len(items)) + 1, out=offsets[1:])
+            found = (np.frombuffer(("\n".join(items) + "\n").encode("ascii"), dtype=np.uint8), offsets)
+        texts.append(found)
     size = len(body) + 1 + sum(int(t.size) for t, _ in texts)
     out = np.empty(size, dtype=np.uint8)
     used = assemble(buf, rows, fields, texts[0][0], texts[0][1], texts[1][0], texts[1][1], out)

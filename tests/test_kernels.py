@@ -94,3 +94,20 @@ def test_decimal_fast_path_is_exact_or_declines():
     assert exact[:len(good)].mean() > 0.5 and not exact[len(good):].any()
     for t, y, e in zip(good, out, exact):
         assert not e or (y == float(t) and np.signbit(y) == np.signbit(float(t))), t
+
+
+def test_compiled_g15_formatting_is_printf():
+    """The compiled %.15g (artefact arrays, point tables) against C's printf via Python,
+    halves and powers of ten included; magnitudes it does not handle go to printf."""
+    import numpy as np
+
+    from heikkila_cli.numtext import format_g15
+
+    rng = np.random.default_rng(4)
+    x = np.concatenate([rng.uniform(-1e4, 1e4, 5000), 10.0 ** rng.uniform(-8, 15, 5000) * rng.choice([-1, 1], 5000),
+                        np.arange(-500, 500) * 0.5, np.arange(1, 3000) * 2.0 ** -10, 10.0 ** np.arange(-8, 15),
+                        [999999999999999.5, 99999999999999.95, 0.1 + 0.2, 1 + 2.0 ** -52, -0.0, np.nan, np.inf]])
+    ref = [("%.15g" % (v + 0.0)) if np.isfinite(v) else "null" for v in x]
+    assert format_g15(x, nan="null") == ref
+    wide = np.r_[1e20, 3e-12, x[:100]]
+    assert format_g15(wide) == ["%.15g" % v if np.isfinite(v) else "nan" for v in wide + 0.0]
