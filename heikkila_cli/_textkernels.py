@@ -233,3 +233,31 @@ def format_g15(x, nan, out, offsets):
         j += 1
     offsets[x.size] = j
     return True
+
+
+@_kernel
+def json_list(text, offsets, width, out):
+    """The values of :func:`format_g15`'s output as a JSON list, flat (``width`` 0) or of
+    rows of ``width`` values, into ``out``; returns the length used."""
+    n = offsets.size - 1
+    out[0] = 91
+    j = 1
+    for r in range(n):
+        if width and r % width == 0:
+            if r:
+                out[j] = 93
+                out[j + 1] = 44
+                j += 2
+            out[j] = 91
+            j += 1
+        elif r:
+            out[j] = 44
+            j += 1
+        for i in range(offsets[r], offsets[r + 1] - 1):
+            out[j] = text[i]
+            j += 1
+    if width and n:
+        out[j] = 93
+        j += 1
+    out[j] = 93
+    return j + 1

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
+import orjson
 import yaml
 
 from heikkila_cli import __version__
@@ -113,7 +114,7 @@ def dumps(obj: Any, yaml_format: bool = False) -> str:
         data = canonical(obj)
         return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True, width=100)
     packed: list[str] = []
-    text = json.dumps(canonical(obj, packed), indent=1, ensure_ascii=False, allow_nan=False) + "\n"
+    text = orjson.dumps(canonical(obj, packed), option=orjson.OPT_INDENT_2).decode("utf-8") + "\n"
     if packed:  # numeric arrays: compact, one line each
         text = _PACKED.sub(lambda m: packed[int(m.group(1))], text)
     return text
@@ -126,12 +127,13 @@ def _array_json(a: np.ndarray) -> str:
     """A numeric array (N,) or (N, k) as compact JSON: integers as they are, floats with 15
     significant digits (as :func:`canonical`, though integral values lose their ``.0``),
     non-finite values as null."""
-    from heikkila_cli.numtext import format_g15
+    from heikkila_cli.numtext import format_g15, json_list
 
-    if a.dtype.kind in "iu":
-        items = [str(x) for x in a.ravel().tolist()]
-    else:
-        items = format_g15(a, nan="null")
+    if a.dtype.kind not in "iu" and a.size >= 64:
+        text = json_list(a, a.shape[1] if a.ndim == 2 else 0)
+        if text is not None:
+            return text
+    items = [str(x) for x in a.ravel().tolist()] if a.dtype.kind in "iu" else format_g15(a, nan="null")
     if a.ndim == 1:
         return "[" + ",".join(items) + "]"
     k = a.shape[1]

@@ -45,6 +45,19 @@ def format_g15(values, nan: str = "nan") -> list[str]:
     return out
 
 
+def json_list(x: np.ndarray, width: int = 0) -> str | None:
+    """A float array as a compact JSON list (rows of ``width`` with ``width`` > 0), ``%.15g``
+    and null for non-finite values; None where the compiled formatting does not apply."""
+    from heikkila_cli._textkernels import json_list as kernel
+
+    found = _format_compiled(np.asarray(x, dtype=float).ravel(), "null")
+    if found is None:
+        return None
+    text, offsets = found
+    out = np.empty(text.size + 2 * x.size + 2, dtype=np.uint8)
+    return out[:kernel(text, offsets, width, out)].tobytes().decode("ascii")
+
+
 def _format_compiled(x: np.ndarray, nan: str):
     """(bytes, offsets) of :func:`heikkila_cli._textkernels.format_g15`, or None."""
     from heikkila_cli._textkernels import format_g15 as kernel
