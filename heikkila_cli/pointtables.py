@@ -8,6 +8,7 @@ the authors' Matlab toolbox.
 
 from __future__ import annotations
 
+import io
 import math
 import re
 
@@ -24,6 +25,10 @@ def parse_point_table(text: str, path: str) -> tuple[np.ndarray, np.ndarray, np.
     Raises InputError naming the file and line for malformed rows, NaN/inf, a varying
     number of columns, a zero normal or an empty table.
     """
+    data = _parse_plain(text)
+    if data is not None:  # the common case at numpy's C speed; anything else line by line
+        normals = None if data.shape[1] == 5 else data[:, 5:8] / np.linalg.norm(data[:, 5:8], axis=1)[:, None]
+        return data[:, 0:3], data[:, 3:5], normals
     rows: list[list[float]] = []
     ncols = None
     header_allowed = True
@@ -67,6 +72,22 @@ def parse_point_table(text: str, path: str) -> tuple[np.ndarray, np.ndarray, np.
             raise InputError(f"data row {bad + 1}: zero normal vector", path)
         normals = normals / norms[:, None]
     return data[:, 0:3], data[:, 3:5], normals
+
+
+def _parse_plain(text: str) -> np.ndarray | None:
+    """The table as an (N, 5 or 8) array when it is plain numbers (no comments, no header)
+    that pass every check of :func:`parse_point_table`; None otherwise."""
+    if "#" in text or not text.strip():
+        return None
+    try:
+        data = np.loadtxt(io.StringIO(text.replace(",", " ").replace(";", " ")), ndmin=2)
+    except ValueError:
+        return None
+    if data.shape[1] not in (5, 8) or not np.isfinite(data).all() or (np.abs(data) > 1e9).any():
+        return None
+    if data.shape[1] == 8 and (np.linalg.norm(data[:, 5:8], axis=1) < 1e-9).any():
+        return None
+    return data
 
 
 def _is_number(s: str) -> bool:

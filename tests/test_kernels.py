@@ -111,3 +111,21 @@ def test_compiled_g15_formatting_is_printf():
     assert format_g15(x, nan="null") == ref
     wide = np.r_[1e20, 3e-12, x[:100]]
     assert format_g15(wide) == ["%.15g" % v if np.isfinite(v) else "nan" for v in wide + 0.0]
+
+
+def test_point_table_plain_fast_path_equals_line_by_line(monkeypatch):
+    import numpy as np
+
+    from heikkila_cli import pointtables
+
+    rng = np.random.default_rng(5)
+    n = rng.normal(size=(50, 3))
+    rows = np.column_stack([rng.uniform(-50, 50, (50, 3)), rng.uniform(0, 767, (50, 2)), n])
+    text = "\n".join((", " if i % 3 else " ").join(repr(float(x)) for x in r) for i, r in enumerate(rows)) + "\n"
+    assert pointtables._parse_plain(text) is not None
+    fast = pointtables.parse_point_table(text, "t.txt")
+    monkeypatch.setattr(pointtables, "_parse_plain", lambda t: None)
+    slow = pointtables.parse_point_table(text, "t.txt")
+    for a, b in zip(fast, slow):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_allclose(np.linalg.norm(fast[2], axis=1), 1.0, rtol=1e-15)
