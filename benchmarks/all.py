@@ -84,7 +84,7 @@ def main() -> None:
         ("calibrate", lambda: [calibrate.per_call(n, rep if args.quick else 5) for n in (20, 200, 1000)]
          + calibrate.whole_process(200 if args.quick else 1000, rep)),
         ("detect", lambda: _detect_rows(2 if args.quick else 6, rep)),
-        ("start-up", lambda: startup.kernels(rep) + startup.commands(rep, demo=not args.quick)
+        ("start-up", lambda: startup.kernels(rep) + startup.commands(1, demo=not args.quick)
          + startup.images(8, rep)),
     ]
     rows = []
