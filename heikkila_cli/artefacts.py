@@ -497,7 +497,9 @@ def point_records(points) -> list[dict]:
     return out
 
 
-def observations_from_dict(data: dict, path: str) -> Observations:
+def observations_from_dict(data: dict, path: str, bools: bool = True) -> Observations:
+    """``bools``: whether the text may hold booleans (JSON without ``true``/``false`` cannot),
+    which a list of numbers must not contain; without, columns are checked as arrays."""
     c = Checker(path)
     sensor = sensor_from_config(c.get(data, "camera", "", dict), path, "camera")
     target = c.get(data, "target", "", dict, required=False, default={})
@@ -518,7 +520,8 @@ def observations_from_dict(data: dict, path: str) -> Observations:
         if status not in ("ok", "failed"):
             c.fail(f"{where}.status", f"expected 'ok' or 'failed', got {status!r}")
         pts = c.get(rv, "points", where, (list, dict), required=False, default=[])
-        columns = _point_columns(c, pts, f"{where}.points") if isinstance(pts, dict) else _point_rows(c, pts, where)
+        columns = _point_columns(c, pts, f"{where}.points", bools) if isinstance(pts, dict) else (
+            _point_rows(c, pts, where))
         ids, obj, img, normals, extra = columns
         if len(np.unique(ids)) != len(ids):
             k = int(np.flatnonzero(np.diff(np.sort(ids)) == 0)[0])
@@ -540,11 +543,21 @@ def observations_from_dict(data: dict, path: str) -> Observations:
     return Observations(sensor, target, views, inputs=data.get("inputs") or [], info=data.get("info") or {})
 
 
-def _number_column(c: Checker, values, key: str, n: int, width: int = 0) -> np.ndarray:
+def _number_column(c: Checker, values, key: str, n: int, width: int = 0, bools: bool = True) -> np.ndarray:
     """``n`` numbers (``width`` 0) or ``n`` rows of ``width`` numbers → a float array,
     checked as :meth:`Checker.number` checks one number (which names the first bad one)."""
     if not isinstance(values, list) or len(values) != n:
         c.fail(key, f"expected {n} {'numbers' if width == 0 else f'rows of {width} numbers'}")
+    if not bools:  # only ints and floats make a numeric array of the right shape
+        try:
+            a = np.array(values)
+        except ValueError:
+            a = None
+        if a is not None and a.dtype.kind in "if" and a.shape == ((n,) if width == 0 else (n, width)):
+            a = a.astype(float)
+            rows = a.reshape(n, max(width, 1))
+            if np.isfinite(rows).all() and not (np.abs(rows) > 1e12).any():
+                return a
     flat = values
     if width:
         if n and (set(map(type, values)) != {list} or set(map(len, values)) != {width}):
@@ -562,7 +575,7 @@ def _number_column(c: Checker, values, key: str, n: int, width: int = 0) -> np.n
     return a
 
 
-def _point_columns(c: Checker, pts: dict, where: str):
+def _point_columns(c: Checker, pts: dict, where: str, bools: bool = True):
     """Schema 2: a view's points as columns."""
     raw_ids = c.get(pts, "id", where, list, required=False, default=[])
     if not set(map(type, raw_ids)) <= {int}:
@@ -570,11 +583,13 @@ def _point_columns(c: Checker, pts: dict, where: str):
         c.fail(f"{where}.id[{k}]", f"expected an integer, got {type(raw_ids[k]).__name__}")
     n = len(raw_ids)
     ids = np.array(raw_ids, dtype=np.int64).reshape(n)
-    obj = _number_column(c, c.get(pts, "object", where, list, required=n > 0, default=[]), f"{where}.object", n, 3)
-    img = _number_column(c, c.get(pts, "image", where, list, required=n > 0, default=[]), f"{where}.image", n, 2)
+    obj = _number_column(c, c.get(pts, "object", where, list, required=n > 0, default=[]), f"{where}.object", n, 3,
+                         bools)
+    img = _number_column(c, c.get(pts, "image", where, list, required=n > 0, default=[]), f"{where}.image", n, 2,
+                         bools)
     normals = None
     if pts.get("normal") is not None:
-        normals = _number_column(c, pts["normal"], f"{where}.normal", n, 3)
+        normals = _number_column(c, pts["normal"], f"{where}.normal", n, 3, bools)
         norm = np.linalg.norm(normals, axis=1)
         if np.any(norm < 1e-9):
             c.fail(f"{where}.normal[{int(np.argmax(norm < 1e-9))}]", "zero vector")
@@ -638,7 +653,8 @@ def _unit(normals: np.ndarray) -> np.ndarray:
 def load_observations(path: str) -> Observations:
     text = read_text(path)
     data = read_artefact(path, "heikkila/observations", text)
-    return observations_from_dict(data, str(path))
+    bools = is_yaml_path(path) or "true" in text or "false" in text
+    return observations_from_dict(data, str(path), bools)
 
 
 def intrinsics_from_dict(d: dict, path: str, where: str = "intrinsics") -> np.ndarray:
