@@ -582,6 +582,9 @@ def _point_columns(c: Checker, pts: dict, where: str, bools: bool = True):
         k = next(k for k, i in enumerate(raw_ids) if isinstance(i, bool) or not isinstance(i, int))
         c.fail(f"{where}.id[{k}]", f"expected an integer, got {type(raw_ids[k]).__name__}")
     n = len(raw_ids)
+    if n and max(map(abs, raw_ids)) > 2**53:
+        k = next(k for k, i in enumerate(raw_ids) if abs(i) > 2**53)
+        c.fail(f"{where}.id[{k}]", f"out of range (|id| ≤ 2^53), got {raw_ids[k]}")
     ids = np.array(raw_ids, dtype=np.int64).reshape(n)
     obj = _number_column(c, c.get(pts, "object", where, list, required=n > 0, default=[]), f"{where}.object", n, 3,
                          bools)

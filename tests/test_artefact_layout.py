@@ -102,6 +102,7 @@ def test_schema_1_layout_still_loads(tmp_path):
     (lambda c: c["object"].pop(), "views[0].points.object: expected 40 rows of 3 numbers"),
     (lambda c: c["id"].__setitem__(7, c["id"][6]), "duplicate point id"),
     (lambda c: c["id"].__setitem__(7, 1.5), "views[0].points.id[7]: expected an integer"),
+    (lambda c: c["id"].__setitem__(7, 2**70), "views[0].points.id[7]: out of range"),
     (lambda c: c["normal"].__setitem__(0, [0, 0, 0]), "views[0].points.normal[0]: zero vector"),
     (lambda c: c["area_px"].pop(), "views[0].points.area_px: expected a list of 40 values"),
 ])
