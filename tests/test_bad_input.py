@@ -129,10 +129,10 @@ CASES = [
     ("obs-version-string", {"o.json": lambda g: _mutate(g / "obs.json", _set(["schema_version"], "1"))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "schema_version"]),
     ("obs-no-views", {"o.json": lambda g: _mutate(g / "obs.json", _del(["views"]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "views: missing"]),
     ("obs-views-not-list", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views"], {"a": 1}))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "views: expected a list"]),
-    ("obs-dup-id", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 1, "id"], 0))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "duplicate point id 0"]),
-    ("obs-short-object", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 2, "object"], [1.0, 2.0]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "object: expected 3 numbers"]),
-    ("obs-string-coord", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 2, "image"], ["1", 2]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "expected a number"]),
-    ("obs-huge", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", 2, "image"], [1e300, 2]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "out of range"]),
+    ("obs-dup-id", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", "id", 1], 0))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "duplicate point id 0"]),
+    ("obs-short-object", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", "object", 2], [1.0, 2.0]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "object: expected 3 numbers"]),
+    ("obs-string-coord", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", "image", 2], ["1", 2]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "expected a number"]),
+    ("obs-huge", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "points", "image", 2], [1e300, 2]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "out of range"]),
     ("obs-nan", {"o.json": lambda g: (g / "obs.json").read_text().replace('"image": [', '"image": [NaN, ', 1)}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "NaN"]),
     ("obs-infinity", {"o.json": lambda g: (g / "obs.json").read_text().replace('"image": [', '"image": [Infinity, ', 1)}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "Infinity"]),
     ("obs-python-tag", {"o.yaml": "kind: !!python/name:os.system\n"}, ["calibrate", "o.yaml", "-o", "c.json"], 2, ["o.yaml", "YAML tag not allowed"]),
@@ -145,7 +145,7 @@ CASES = [
     # --- correct-bias
     ("bias-camera-is-obs", {}, ["correct-bias", "{good}/obs.json", "{good}/obs.json", "-o", "c.json"], 2, ["obs.json", "wrong kind"]),
     ("bias-no-radius", {"o.json": lambda g: _mutate(g / "obs.json", _del(["target", "dot_radius_mm"]))}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json"], 2, ["o.json", "radius"]),
-    ("bias-no-normals", {"o.json": lambda g: _mutate(g / "obs.json", lambda d: [p.pop("normal") for p in d["views"][0]["points"]])}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json"], 2, ["o.json", "normal"]),
+    ("bias-no-normals", {"o.json": lambda g: _mutate(g / "obs.json", lambda d: d["views"][0]["points"].pop("normal"))}, ["correct-bias", "o.json", "{good}/cam.json", "-o", "c.json"], 2, ["o.json", "normal"]),
     ("bias-camera-missing-intrinsic", {"c.json": lambda g: _mutate(g / "cam.json", _del(["intrinsics", "f_mm"]))}, ["correct-bias", "{good}/obs.json", "c.json", "-o", "c2.json"], 2, ["c.json", "intrinsics.f_mm: missing"]),
     # --- fit-inverse, undistort, export, import
     ("inverse-camera-negative-f", {"c.json": lambda g: _mutate(g / "cam.json", _set(["intrinsics", "f_mm"], -8.0))}, ["fit-inverse", "c.json", "-o", "i.json"], 2, ["c.json", "f_mm"]),

@@ -364,6 +364,16 @@ def test_fitted_region_mask_against_truth():
     assert truth_inside.sum() > 1000 and (~truth_inside).sum() > 1000
 
 
+def _tamper_first_id(d):
+    """The first point's id of the first view, whichever layout the points have (a mapping
+    of columns, or a list of per-point mappings)."""
+    pts = d["views"][0]["points"]
+    if isinstance(pts, dict):
+        pts["id"][0] = 999
+    else:
+        pts[0]["id"] = 999
+
+
 def test_verify_fails_on_every_kind_of_tampering(tmp_path):
     cfg = _cfg(tmp_path / "c.yaml")
     assert run_cli("run", cfg, "-q").returncode == 0
@@ -383,7 +393,7 @@ def test_verify_fails_on_every_kind_of_tampering(tmp_path):
         "kind": ("camera_lm.json", lambda d: d.__setitem__("kind", "heikkila/inverse-model")),
         "f with σ inflated": ("camera.json", inflate),
         "a view renamed": ("observations.json", lambda d: d["views"][0].__setitem__("name", "other")),
-        "a point id": ("observations_corrected.json", lambda d: d["views"][0]["points"][0].__setitem__("id", 999)),
+        "a point id": ("observations_corrected.json", _tamper_first_id),
         "an input hash": ("observations.json", lambda d: d["inputs"][0].__setitem__("sha256", "0" * 64)),
         "a key removed": ("camera.json", lambda d: d.pop("fixed")),
     }

@@ -1,0 +1,263 @@
+"""Compiled byte scans for :mod:`heikkila_cli.numtext` (delimited tables at C speed)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from heikkila_cli.model.kernels import _kernel
+
+
+@_kernel
+def scan(buf, delim, nf, ia, ib, rows, fields):
+    """Rows (start, end) and fields ia, ib (start, end) of each line of ``buf``; the
+    number of rows, or −1 when a row has not ``nf`` fields."""
+    n = 0
+    start = 0
+    k = 0
+    for i in range(buf.size + 1):
+        c = buf[i] if i < buf.size else 10
+        if c == delim or c == 10:
+            if k == ia:
+                fields[n, 0], fields[n, 1] = start, i
+            if k == ib:
+                fields[n, 2], fields[n, 3] = start, i
+            k += 1
+            start = i + 1
+            if c == 10:
+                if k != nf:
+                    return -1
+                rows[n, 1] = i
+                n += 1
+                if n < rows.shape[0]:
+                    rows[n, 0] = i + 1
+                k = 0
+                if i + 1 >= buf.size:
+                    break
+    return n
+
+@_kernel
+def assemble(buf, rows, fields, fa, offa, fb, offb, out):
+    """Each row with its fields a, b (spans ``fields``, a before b) replaced by the texts
+    ``fa``/``fb`` (row r at offsets off[r] … off[r + 1] − 1); returns the length used."""
+    j = 0
+    for r in range(rows.shape[0]):
+        for s, e, t, o in ((rows[r, 0], fields[r, 0], fa, offa), (fields[r, 1], fields[r, 2], fb, offb)):
+            for i in range(s, e):
+                out[j] = buf[i]
+                j += 1
+            for i in range(o[r], o[r + 1] - 1):
+                out[j] = t[i]
+                j += 1
+        for i in range(fields[r, 3], rows[r, 1]):
+            out[j] = buf[i]
+            j += 1
+        out[j] = 10
+        j += 1
+    return j
+
+
+@_kernel
+def parse_floats(buf, spans, out, exact):
+    """The decimal number in each span → ``out``, when it converts exactly in one step: an
+    integer mantissa below 2⁵³ and a power of ten of at most 22, one correctly rounded
+    product or quotient (Clinger's fast path).  ``exact[r]`` is False where that
+    does not hold (more digits, a larger exponent, or not such a number): the caller
+    converts those another way."""
+    p10 = np.empty(23)
+    p10[0] = 1.0
+    for i in range(1, 23):
+        p10[i] = p10[i - 1] * 10.0
+    for r in range(spans.shape[0]):
+        i, e = spans[r, 0], spans[r, 1]
+        neg = i < e and buf[i] == 45
+        if i < e and (buf[i] == 45 or buf[i] == 43):
+            i += 1
+        m = 0
+        digits = 0
+        scale = 0
+        seen = False
+        ok = True
+        while i < e and 48 <= buf[i] <= 57:
+            if m > 0 or buf[i] != 48:
+                digits += 1
+            m = m * 10 + (buf[i] - 48) if digits <= 18 else m
+            scale += 1 if digits > 18 else 0
+            seen = True
+            i += 1
+        if i < e and buf[i] == 46:
+            i += 1
+            while i < e and 48 <= buf[i] <= 57:
+                if m > 0 or buf[i] != 48:
+                    digits += 1
+                if digits <= 18:
+                    m = m * 10 + (buf[i] - 48)
+                    scale -= 1
+                seen = True
+                i += 1
+        if i < e and (buf[i] == 101 or buf[i] == 69):
+            i += 1
+            eneg = i < e and buf[i] == 45
+            if i < e and (buf[i] == 45 or buf[i] == 43):
+                i += 1
+            x = 0
+            seen_e = False
+            while i < e and 48 <= buf[i] <= 57 and x < 10000:
+                x = x * 10 + (buf[i] - 48)
+                seen_e = True
+                i += 1
+            ok = seen_e
+            scale += -x if eneg else x
+        ok = ok and seen and i == e and digits <= 18 and m < 9007199254740992 and -22 <= scale <= 22
+        if ok:
+            v = float(m) * p10[scale] if scale >= 0 else float(m) / p10[-scale]
+            out[r] = -v if neg else v
+        exact[r] = ok
+
+
+@_kernel
+def _two_product(a, b):
+    """(p, err) with p + err = a·b exactly (Dekker's splitting; no fused multiply-add)."""
+    p = a * b
+    c = 134217729.0 * a
+    ah = c - (c - a)
+    al = a - ah
+    c = 134217729.0 * b
+    bh = c - (c - b)
+    bl = b - bh
+    return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
+
+
+@_kernel
+def format_g15(x, nan, out, offsets):
+    """``%.15g`` of each value, each followed by a newline, into ``out`` (at least 25
+    bytes per value), value r at ``offsets[r]``; ``nan`` (bytes) for a non-finite value;
+    ``-0`` as ``0``.  Exact (round half to even on the exact binary value, as C's printf)
+    for zero and 1e-8 ≤ |x| < 1e15; returns False (and stops) at any other magnitude."""
+    p10 = np.empty(23)
+    p10[0] = 1.0
+    for i in range(1, 23):
+        p10[i] = p10[i - 1] * 10.0
+    digits = np.empty(15, dtype=np.uint8)
+    j = 0
+    for r in range(x.size):
+        offsets[r] = j
+        a = abs(x[r])
+        if not math.isfinite(a) or a == 0.0:
+            if a == 0.0:
+                out[j] = 48
+                j += 1
+            else:
+                for c in nan:
+                    out[j] = c
+                    j += 1
+            out[j] = 10
+            j += 1
+            continue
+        if not (1e-8 <= a < 1e15):
+            return False
+        e = int(math.floor(math.log10(a)))
+        m = 0
+        ok = False
+        for _ in range(3):  # log10 may be one off near powers of ten
+            k = 14 - e
+            if k < 0 or k > 22:
+                break
+            y, err = _two_product(a, p10[k])
+            if y < 1e14:
+                e -= 1
+                continue
+            if y >= 1e15:
+                e += 1
+                continue
+            f = math.floor(y)
+            d = (y - f) - 0.5
+            m = int(f)
+            if d > -err or (d == -err and m % 2 == 1):
+                m += 1
+            if m == 1000000000000000:
+                m = 100000000000000
+                e += 1
+            ok = True
+            break
+        if not ok:
+            return False
+        for i in range(14, -1, -1):
+            digits[i] = 48 + m % 10
+            m //= 10
+        nd = 15
+        while nd > 1 and digits[nd - 1] == 48:
+            nd -= 1
+        if x[r] < 0.0:
+            out[j] = 45
+            j += 1
+        if -4 <= e < 15:
+            if e < 0:
+                out[j] = 48
+                out[j + 1] = 46
+                j += 2
+                for _ in range(-e - 1):
+                    out[j] = 48
+                    j += 1
+                for i in range(nd):
+                    out[j] = digits[i]
+                    j += 1
+            else:
+                for i in range(max(nd, e + 1)):
+                    if i == e + 1:
+                        out[j] = 46
+                        j += 1
+                    out[j] = digits[i] if i < nd else 48
+                    j += 1
+        else:
+            out[j] = digits[0]
+            j += 1
+            if nd > 1:
+                out[j] = 46
+                j += 1
+                for i in range(1, nd):
+                    out[j] = digits[i]
+                    j += 1
+            out[j] = 101
+            out[j + 1] = 45 if e < 0 else 43
+            j += 2
+            ee = -e if e < 0 else e
+            if ee >= 100:
+                out[j] = 48 + ee // 100
+                j += 1
+            out[j] = 48 + (ee // 10) % 10
+            out[j + 1] = 48 + ee % 10
+            j += 2
+        out[j] = 10
+        j += 1
+    offsets[x.size] = j
+    return True
+
+
+@_kernel
+def json_list(text, offsets, width, out):
+    """The values of :func:`format_g15`'s output as a JSON list, flat (``width`` 0) or of
+    rows of ``width`` values, into ``out``; returns the length used."""
+    n = offsets.size - 1
+    out[0] = 91
+    j = 1
+    for r in range(n):
+        if width and r % width == 0:
+            if r:
+                out[j] = 93
+                out[j + 1] = 44
+                j += 2
+            out[j] = 91
+            j += 1
+        elif r:
+            out[j] = 44
+            j += 1
+        for i in range(offsets[r], offsets[r + 1] - 1):
+            out[j] = text[i]
+            j += 1
+    if width and n:
+        out[j] = 93
+        j += 1
+    out[j] = 93
+    return j + 1

@@ -1,0 +1,130 @@
+"""Numbers ↔ text for big arrays: one C-level formatting or parsing call per array
+instead of a Python call per number.
+
+``format_g15`` writes each float with 15 significant digits (``%.15g``), ``-0`` as ``0``
+and a non-finite value as ``nan`` (or the ``nan`` text given, e.g. JSON's ``null``).
+"""
+
+from __future__ import annotations
+
+import gc
+import math
+from contextlib import contextmanager
+
+import numpy as np
+
+
+@contextmanager
+def no_gc():
+    """Pause the cyclic garbage collector while millions of small objects (row lists,
+    strings) are made: they hold no cycles, and its passes would cost more than the work."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def format_g15(values, nan: str = "nan") -> list[str]:
+    """Each value of ``values`` as ``%.15g`` text, in order."""
+    x = np.asarray(values, dtype=float).ravel()
+    if x.size < 64:  # small: the array machinery would cost more than it saves
+        return [("%.15g" % (v + 0.0)) if math.isfinite(v) else nan for v in x.tolist()]
+    found = _format_compiled(x, nan)
+    if found is not None:
+        return found[0].tobytes().decode("ascii")[:-1].split("\n")
+    finite = np.isfinite(x)
+    x = x + 0.0  # -0.0 → 0.0
+    with no_gc():
+        out = (("%.15g\n" * x.size) % tuple(np.where(finite, x, 0.0).tolist()))[:-1].split("\n")
+        if not finite.all():
+            for i in np.flatnonzero(~finite).tolist():
+                out[i] = nan
+    return out
+
+
+def json_list(x: np.ndarray, width: int = 0) -> str | None:
+    """A float array as a compact JSON list (rows of ``width`` with ``width`` > 0), ``%.15g``
+    and null for non-finite values; None where the compiled formatting does not apply."""
+    from heikkila_cli._textkernels import json_list as kernel
+
+    found = _format_compiled(np.asarray(x, dtype=float).ravel(), "null")
+    if found is None:
+        return None
+    text, offsets = found
+    out = np.empty(text.size + 2 * x.size + 2, dtype=np.uint8)
+    return out[:kernel(text, offsets, width, out)].tobytes().decode("ascii")
+
+
+def _format_compiled(x: np.ndarray, nan: str):
+    """(bytes, offsets) of :func:`heikkila_cli._textkernels.format_g15`, or None."""
+    from heikkila_cli._textkernels import format_g15 as kernel
+
+    out = np.empty(x.size * (25 + len(nan)), dtype=np.uint8)
+    offsets = np.empty(x.size + 1, dtype=np.int64)
+    if not kernel(np.ascontiguousarray(x), np.frombuffer(nan.encode("ascii"), dtype=np.uint8), out, offsets):
+        return None
+    return out[:offsets[-1]], offsets
+
+
+def parse_floats(strings) -> np.ndarray:
+    """Strings → float array (raises ValueError naming nothing; the caller finds the row)."""
+    return np.array(strings, dtype=float) if len(strings) else np.zeros(0)
+
+
+# ---------------------------------------------------------------------------- delimited tables
+#
+# The fast path of a CSV/TSV table with one header line, a one-byte delimiter and nothing
+# else (no comments, blank lines, carriage returns or spaces): the field boundaries are
+# found by a compiled scan of the bytes, two columns are parsed by numpy in one call each,
+# and the table is written back with those two columns replaced, bytes copied as they were.
+# Anything else returns None, and the caller takes its general (line by line) path.
+
+def fast_columns(body: bytes, delim: str, nf: int, ia: int, ib: int):
+    """``body``: the table's bytes after its header line.  Returns (rows, fields, a, b) —
+    row and field spans and the float columns ``ia`` < ``ib`` — or None (use the general
+    path)."""
+    if len(delim) != 1 or not body or any(x in body for x in (b"#", b"\r", b"\n\n", b" ")) or body[:1] == b"\n":
+        return None
+    from heikkila_cli._textkernels import parse_floats, scan
+
+    buf = np.frombuffer(body, dtype=np.uint8)
+    n = body.count(b"\n") + (not body.endswith(b"\n"))
+    rows, fields = np.zeros((n, 2), dtype=np.int64), np.zeros((n, 4), dtype=np.int64)
+    if scan(buf, ord(delim), nf, ia, ib, rows, fields) != n:
+        return None
+    cols = []
+    for spans in (np.ascontiguousarray(fields[:, 0:2]), np.ascontiguousarray(fields[:, 2:4])):
+        col, exact = np.empty(n), np.empty(n, dtype=bool)
+        parse_floats(buf, spans, col, exact)
+        for r in np.flatnonzero(~exact).tolist():  # more digits, or not a plain number
+            try:
+                col[r] = float(body[spans[r, 0]:spans[r, 1]])
+            except ValueError:
+                return None
+        cols.append(col)
+    return rows, fields, cols[0], cols[1]
+
+
+def fast_write(body: bytes, rows, fields, a, b) -> bytes:
+    """The table's rows again with the columns found by :func:`fast_columns` replaced by
+    ``a`` and ``b`` (``%.15g``, ``nan`` where not finite)."""
+    from heikkila_cli._textkernels import assemble
+
+    buf = np.frombuffer(body, dtype=np.uint8)
+    texts = []
+    for x in (a, b):
+        x = np.asarray(x, dtype=float)
+        found = _format_compiled(x, "nan")
+        if found is None:
+            items = format_g15(x)
+            offsets = np.zeros(len(items) + 1, dtype=np.int64)
+            np.cumsum(np.fromiter(map(len, items), dtype=np.int64, count=len(items)) + 1, out=offsets[1:])
+            found = (np.frombuffer(("\n".join(items) + "\n").encode("ascii"), dtype=np.uint8), offsets)
+        texts.append(found)
+    size = len(body) + 1 + sum(int(t.size) for t, _ in texts)
+    out = np.empty(size, dtype=np.uint8)
+    used = assemble(buf, rows, fields, texts[0][0], texts[0][1], texts[1][0], texts[1][1], out)
+    return out[:used].tobytes()
