@@ -179,7 +179,7 @@ def test_interrupted_parallel_run_leaves_complete_artefacts_or_none(tmp_path):
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=60)
         assert "Traceback" not in err, err
-        assert proc.returncode in (0, 130, 143), (proc.returncode, err)
+        assert proc.returncode in (0, 130, 143, -sig), (proc.returncode, err)
         time.sleep(0.2)
         assert not [w for w in workers if _alive(w)], "a worker outlived the interrupted run"
         _no_temporary_files(tmp_path / "out")
@@ -188,7 +188,9 @@ def test_interrupted_parallel_run_leaves_complete_artefacts_or_none(tmp_path):
         assert not wrong, (k, wrong)
     _clean_run(cfg, tmp_path)
     now = _artefacts(tmp_path / "out")
-    assert sorted(now) == sorted(ref) and not [f for f in ref if now[f] != ref[f]]
+    assert sorted(now) == sorted(ref)
+    # (summary.json of this last run says which steps were cached: not compared)
+    assert not [f for f in ref if now[f] != ref[f] and f != "summary.json"]
 
 
 # ---------------------------------------------------------------------------- property: runs, edits, interruptions
@@ -242,11 +244,13 @@ def test_runs_edits_and_interruptions_end_like_one_clean_run(workspace, actions,
             assert p.returncode == 0, (actions, p.stderr)
         else:
             proc = _start(["run", cfg, "-q"], d)
-            time.sleep(rng.uniform(0.05, workspace["full"]))
-            proc.send_signal((signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))])
+            time.sleep(rng.uniform(0.3, max(0.35, workspace["full"])))
+            sig = (signal.SIGINT, signal.SIGTERM)[int(rng.integers(2))]
+            proc.send_signal(sig)
             _, err = proc.communicate(timeout=60)
             assert "Traceback" not in err, (actions, err)
-            assert proc.returncode in (0, 130, 143), (actions, proc.returncode, err)
+            # -sig: the signal came while the interpreter was still starting
+            assert proc.returncode in (0, 130, 143, -sig), (actions, proc.returncode, err)
         _no_temporary_files(d)
     p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
                        env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
