@@ -478,3 +478,19 @@ def test_fix_accepts_artefact_names(tmp_path, arts):
     assert p.returncode == 0, p.stderr
     d = json.loads((tmp_path / "c.json").read_text())
     assert d["intrinsics"]["f_mm"] == 8.5 and "f_mm" in d["fixed"]
+
+
+def test_progress_without_a_terminal_is_a_line_every_few_seconds(monkeypatch, capsys):
+    from heikkila_cli.cli import options
+
+    monkeypatch.setattr(options.sys.stderr, "isatty", lambda: False, raising=False)
+    monkeypatch.setattr(options, "PROGRESS_EVERY_S", 0.0)
+    with options.progress_bar("detect", 4, quiet=False) as advance:
+        for _ in range(4):
+            advance()
+    lines = capsys.readouterr().err.splitlines()
+    assert lines == ["detect: 1 of 4", "detect: 2 of 4", "detect: 3 of 4"]
+    with options.progress_bar("detect", 4, quiet=True) as advance:
+        for _ in range(4):
+            advance()
+    assert capsys.readouterr().err == ""
