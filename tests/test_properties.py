@@ -1,7 +1,7 @@
 """Property-based tests (hypothesis) of the camera model and the estimate."""
 
 import numpy as np
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from synthetic import SONY, TABLE1, planar_views
 
@@ -100,6 +100,8 @@ mild = st.tuples(
 
 @settings(max_examples=30, deadline=None)
 @given(params=mild, seed=st.integers(0, 2**31))
+# hypothesis found this once: a denormal k2 overflowed the fold radius's companion matrix
+@example(params=np.array([1.0, 6.0, 340.0, 260.0, 0.0, 2.225073858507e-311, 0.0, 0.0, 0.0]), seed=0)
 def test_projection_correction_round_trip(params, seed):
     """distort (the forward model) → undistort (exact and hybrid) returns the point to 1e-8 px;
     the inverse model alone to its fit accuracy."""

@@ -75,6 +75,10 @@ def radial_fold_radius(params: np.ndarray) -> float:
     coeffs = np.array([7.0 * k3, 5.0 * k2, 3.0 * k1, 1.0])
     nz = np.flatnonzero(coeffs != 0.0)
     coeffs = coeffs[nz[0]:]
+    # a leading coefficient so small that the companion matrix would overflow only adds a
+    # root beyond any radius (s > 1e300 mm²): drop it (e.g. a denormal k2)
+    while len(coeffs) > 1 and np.abs(coeffs[1:]).max() > 1e300 * abs(coeffs[0]):
+        coeffs = coeffs[1:]
     if len(coeffs) < 2:
         return float("inf")
     roots = np.roots(coeffs)
