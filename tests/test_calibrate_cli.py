@@ -35,6 +35,25 @@ def test_import_and_calibrate_single_cube_view(tmp_path, cube_obs):
     assert abs(f - TABLE1[1]) < 4 * sf
     assert cam["residuals"]["rms_px"] < 0.03 and len(cam["residuals"]["points"]) == 192
     assert "RMS" in p.stderr and p.stdout == ""
+    # the pose a user reads: the camera stands where cube_view put it, turned as it turned it
+    from synthetic import cube_points, look_at
+
+    from heikkila_cli.model.rotation import matrix_from_rvec
+
+    X, _ = cube_points(3)
+    direction = np.array([1.0, 0.9, 1.1])
+    eye = X.mean(axis=0) + direction / np.linalg.norm(direction) * 330.0
+    R_true = matrix_from_rvec(look_at(eye, X.mean(axis=0))[0])
+    from artefact_access import extrinsics
+
+    (ext,) = extrinsics(cam).values()
+    assert np.linalg.norm(np.array(ext["camera_centre_mm"]) - eye) < 0.5  # mm, at 330 mm (noise 0.02 px)
+    w, ph, k = np.radians(ext["angles_deg"])
+    c, s_ = np.cos, np.sin
+    Rx = np.array([[1, 0, 0], [0, c(w), -s_(w)], [0, s_(w), c(w)]])
+    Ry = np.array([[c(ph), 0, s_(ph)], [0, 1, 0], [-s_(ph), 0, c(ph)]])
+    Rz = np.array([[c(k), -s_(k), 0], [s_(k), c(k), 0], [0, 0, 1]])
+    assert np.abs(Rz @ Ry @ Rx - R_true).max() < 1e-3  # eq 1: M = R_z(κ)·R_y(φ)·R_x(ω)
 
 
 def test_calibrate_is_byte_identical_across_runs(tmp_path, cube_obs):
@@ -202,8 +221,15 @@ def test_reject_outliers_option(tmp_path):
     out = tmp_path / "cam.json"
     p = run_cli("calibrate", obs, "-o", out)
     assert p.returncode == 0 and "--reject-outliers removes them" in p.stderr
-    sus = {(s["view"], s["id"]) for s in json.loads(out.read_text())["outliers"]["suspects"]}
+    first = json.loads(out.read_text())
+    sus = {(s["view"], s["id"]) for s in first["outliers"]["suspects"]}
     assert {("view000", 3), ("view000", 40)} <= sus
+    # a residual is observed − model: the blunders' residuals point the way they were moved
+    from artefact_access import residual_points
+
+    res = residual_points(first)
+    assert np.dot(res[("view000", 3)], [12.0, -9.0]) > 0.8 * 15.0**2
+    assert np.dot(res[("view000", 40)], [12.0, -9.0]) > 0.8 * 15.0**2
     p = run_cli("calibrate", obs, "--reject-outliers", "-o", out)
     assert p.returncode == 0, p.stderr
     cam = json.loads(out.read_text())

@@ -113,7 +113,13 @@ def test_centroid_model_recovers_the_camera(data, capsys):
     assert raw["bias"]["model"] == "centroid" and raw["bias"]["mode"] == "recursive"
     assert raw["bias"]["radius_mm"] == RADIUS
     assert len(raw["bias"]["corrections"]["per_view"]) == 12
-    assert 0.1 < raw["bias"]["corrections"]["max_px"] < 2.0
+    # the corrections recorded are the true offsets: exact centroids − projected centres
+    true_off = np.concatenate([v.image - project(v.object, rvec, t, TRUTH, SENSOR)
+                               for v, (rvec, t) in zip(data["views"], data["true_poses"])])
+    true_norms = np.hypot(true_off[:, 0], true_off[:, 1])
+    assert raw["bias"]["corrections"]["max_px"] == pytest.approx(true_norms.max(), abs=2e-3)
+    assert raw["bias"]["corrections"]["rms_px"] == pytest.approx(np.sqrt(np.mean(true_norms**2)), abs=2e-3)
+    assert true_norms.max() > 0.1
     assert raw["residuals"]["rms_px"] < 1e-3
     assert "f" in capsys.readouterr().err
     # the corrected observations are the projections of the dot centres (ground truth)
@@ -235,7 +241,7 @@ def _chain(sc, tmp_path, *extra):
     return load_camera(str(tmp_path / "cam.json")), load_camera(str(out))
 
 
-def _check_acceptance(sc, r, cam, f_tol=5e-5):
+def _check_acceptance(sc, r, cam, f_tol=5e-5, pp_tol=0.1):
     T = sc.truth
     two_step = r.params[1] / T[1] - 1
     err = cam.params[1] / T[1] - 1
@@ -246,8 +252,16 @@ def _check_acceptance(sc, r, cam, f_tol=5e-5):
         assert abs(err) * 5 <= abs(two_step)
     assert abs(cam.params[2] - T[2]) <= 3 * std["u0"]
     assert abs(cam.params[3] - T[3]) <= 3 * std["v0"]
-    # residuals at the noise level: E|r|² = 2σ² (1 − P / 2N)
-    assert cam.raw["residuals"]["rms_px"] < 1.15 * np.sqrt(2) * sc.noise_px
+    print(f"\n{sc.name}: f {err:+.2e} (σ {std['f_mm'] / T[1]:.1e}), u0 {cam.params[2] - T[2]:+.3f} px, "
+          f"v0 {cam.params[3] - T[3]:+.3f} px, RMS {cam.raw['residuals']['rms_px']:.5f} px")
+    # and in absolute terms (a σ inflated by a bug must not let an error through)
+    assert abs(cam.params[2] - T[2]) <= pp_tol and abs(cam.params[3] - T[3]) <= pp_tol
+    # residuals at the noise level: E|r|² = 2σ² (1 − P / 2N), so √2σ·√(1 − P/2N) ≈ RMS;
+    # an RMS well below that is not a better fit but a wrong RMS (e.g. per coordinate: ÷√2)
+    n_pts = sum(v.n for v in sc.views)
+    p_free = 8 + 6 * len(sc.views)
+    expected = np.sqrt(2 * (1 - p_free / (2 * n_pts))) * sc.noise_px
+    assert 0.9 * expected < cam.raw["residuals"]["rms_px"] < 1.15 * np.sqrt(2) * sc.noise_px
     assert r.raw["residuals"]["rms_px"] > cam.raw["residuals"]["rms_px"]
 
 
@@ -274,7 +288,7 @@ def test_acceptance_3d_corner_single_view(tmp_path):
 
     sc = bias_scenarios.corner(noise=0.005, seed=0, faces=3)
     r, cam = _chain(sc, tmp_path, "--iterations", "2")
-    _check_acceptance(sc, r, cam)
+    _check_acceptance(sc, r, cam, pp_tol=0.3)  # one view: v0 is 0.13 px off (within 3σ)
 
 
 def test_3d_corner_noise_free_is_exact(tmp_path):
@@ -287,3 +301,16 @@ def test_3d_corner_noise_free_is_exact(tmp_path):
     assert abs(cam.params[1] / sc.truth[1] - 1) < 1e-6
     assert np.max(np.abs(cam.params[2:4] - sc.truth[2:4])) < 0.01
     assert cam.raw["residuals"]["rms_px"] < 1e-4
+    # the bias section records the corrections subtracted: the renderer's centroids minus the
+    # projections of the dot centres (the true offsets), view by view
+    (view,), ((rvec, t),) = sc.views, sc.true_poses
+    true_off = view.image - project(view.object, rvec, t, sc.truth, sc.sensor)
+    norms = np.hypot(true_off[:, 0], true_off[:, 1])
+    corr = cam.raw["bias"]["corrections"]
+    print(f"\nbias: max {corr['max_px']:.5f} (true {norms.max():.5f}), rms {corr['rms_px']:.5f} "
+          f"(true {np.sqrt(np.mean(norms ** 2)):.5f})")
+    assert corr["max_px"] == pytest.approx(norms.max(), abs=2e-4)
+    assert corr["rms_px"] == pytest.approx(np.sqrt(np.mean(norms**2)), abs=2e-4)
+    (pv,) = corr["per_view"] if isinstance(corr["per_view"], list) else [corr["per_view"]]
+    np.testing.assert_allclose(pv["mean_px"], true_off.mean(axis=0), atol=2e-4)
+    assert norms.max() > 0.1  # offsets worth recording

@@ -21,6 +21,7 @@ import json
 
 import numpy as np
 import pytest
+from artefact_access import extrinsics, records, residual_points
 from synthetic import SONY, TABLE1
 
 from heikkila_cli import __version__
@@ -64,36 +65,6 @@ def _rvec(R):
     import cv2
 
     return cv2.Rodrigues(R)[0].ravel()  # an independent Rodrigues
-
-
-def records(section, keys):
-    """Rows of a section written either as a list of mappings or as a mapping of columns."""
-    if isinstance(section, dict):
-        n = len(section[keys[0]])
-        return [{k: section[k][i] for k in keys if k in section} for i in range(n)]
-    return [{k: row[k] for k in keys if k in row} for row in section]
-
-
-def extrinsics(raw):
-    """{view: {position, angles_deg, rvec, camera_centre_mm, std_rvec, std_position}}."""
-    out = {}
-    ext = raw["extrinsics"]
-    rows = records(ext, ["view", "position", "angles_deg", "rvec", "camera_centre_mm", "std"])
-    for r in rows:
-        d = {k: np.asarray(r[k], float) for k in ("position", "angles_deg", "rvec", "camera_centre_mm")}
-        std = r.get("std")
-        if std is not None:
-            d["std_rvec"], d["std_position"] = np.asarray(std["rvec"], float), np.asarray(std["position"], float)
-        out[r["view"]] = d
-    return out
-
-
-def residual_points(raw):
-    """{(view, id): residual (2,)} from the residuals section."""
-    pts = raw["residuals"]["points"]
-    if isinstance(pts, dict) and "view" not in pts:  # per view: {view: {id: [...], residual: [...]}}
-        return {(v, int(i)): np.asarray(r, float) for v, col in pts.items() for i, r in zip(col["id"], col["residual"])}
-    return {(p["view"], int(p["id"])): np.asarray(p["residual"], float) for p in records(pts, ["view", "id", "residual"])}
 
 
 # ---------------------------------------------------------------------------- the known-residual problem
