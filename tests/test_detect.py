@@ -31,7 +31,8 @@ SYM = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0, name="circles_11x8")
 ASYM = CircleGrid("asymmetric-circle-grid", 11, 4, 20.0, 5.0, name="acircles_4x11")
 SMALL_SYM = CircleGrid("symmetric-circle-grid", 4, 5, 20.0, 5.0, name="circles_5x4")
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real-images"
+REAL = Path(os.environ.get("HEIKKILA_REAL_IMAGES")
+            or Path(__file__).resolve().parents[1].parent / "shared" / "real-images")
 CAMERA_YAML = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 TARGET_YAML = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
 
@@ -188,22 +189,36 @@ def test_uneven_illumination_and_clutter():
     assert np.abs(e).max() < 0.05
 
 
-def test_dots_cut_by_the_border_are_dropped_with_a_reason():
+def test_uneven_illumination_moves_no_centre():
+    """A light gradient of ±80 % across the image (no clutter, noise 0.5 grey levels): the
+    centres stay at the true area centroids as under even light (RMS 0.0024 px against
+    0.0026 px under even light). A plain background-minus-image deficit, without dividing
+    by the local light, is off by 0.024 px RMS here: 4× the bound."""
+    pose = synth.generate_poses(SONY, TABLE1, SYM, 1, seed=7, tilt_range_deg=(20.0, 40.0), fill=0.75)[0]
+    r = _render(SYM, SONY, TABLE1, pose, 1.0, seed=7, illumination=0.8, illumination_angle_deg=30.0, noise=0.5)
+    det = detect_target(r.image, SYM)
+    assert det.found and len(det.ids) == SYM.n_points, det.reason
+    e = det.centre - r.truth.centroid_px[det.ids]
+    assert np.sqrt(np.mean(np.sum(e * e, axis=1))) < 0.006
+    assert np.abs(e).max() < 0.015
+
+
+def test_a_grid_cut_by_the_border_is_not_found_and_says_why():
+    """README, Limitations: a grid must be wholly in the image to be identified. With the
+    first column of dots cut through (or only a tenth of each cut off) the view is not
+    found, measures nothing, and the reason counts the dots seen. (Partial views are issue
+    13's: when they land, this test becomes "the cut dots are dropped with a reason, the
+    others measured to 0.05 px".)"""
     pose = synth.generate_poses(SONY, TABLE1, SYM, 1, seed=8, tilt_range_deg=(0.0, 10.0), fill=0.7)[0]
     r = _render(SYM, SONY, TABLE1, pose, 0.8, seed=8)
-    # crop the image so that the first column of dots is cut through its middle
-    u_cut = int(np.floor(r.truth.centroid_px[0, 0]))
-    img = np.ascontiguousarray(r.image[:, u_cut:])
-    det = detect_target(img, SYM)
-    if det.found:
-        dropped = dict(det.dropped)
-        first_col = [i * SYM.cols for i in range(SYM.rows)]
-        assert all(i in dropped and "border" in dropped[i] for i in first_col if i not in det.ids)
-        assert not set(first_col) & set(det.ids.tolist())
-        e = det.centre - (r.truth.centroid_px[det.ids] - [u_cut, 0])
-        assert np.abs(e).max() < 0.05
-    else:  # an incomplete grid may also be reported as not found, but never measured wrongly
-        assert det.reason
+    radius = np.sqrt(r.truth.area_px[0] / np.pi)
+    for shift in (0.0, -0.9 * radius):
+        u_cut = int(np.floor(r.truth.centroid_px[0, 0] + shift))
+        det = detect_target(np.ascontiguousarray(r.image[:, u_cut:]), SYM)
+        assert not det.found and len(det.ids) == 0 and len(det.centre) == 0
+        assert det.reason.startswith("target not found") and "the target has 88 dots" in det.reason, det.reason
+    # uncut, the same view is found whole
+    assert detect_target(r.image, SYM).found
 
 
 def test_wrong_target_size_is_a_reason(views):
@@ -324,6 +339,22 @@ _REAL_SETS = {
 }
 
 
+# median distance of our centres to OpenCV's per image: measured at most 0.017 px (asymmetric
+# set, 0.014 over all images) and 0.040 px (symmetric set, 0.030 over all); bounds 3× those,
+# and 0.3 px (3× the largest single distance measured, 0.10 px) for any one dot
+_REAL_MEDIAN_PX = {"abhijit_acircles_4x11": 0.05, "abhijit_circles_5x6": 0.12}
+_REAL_MAX_PX = 0.3
+
+
+def _distances_to_opencv(full, cc, tg):
+    """Distances (px) from our centres (NaN where not measured), mapped through the target
+    symmetry that fits best, to OpenCV's; and whether that mapping is the identity."""
+    perms = planar_symmetries(tg.object_points())
+    best = min(perms, key=lambda p: np.nanmax(np.hypot(*(full[p] - cc).T)))
+    d = np.hypot(*(full[best] - cc).T)
+    return d[np.isfinite(d)], np.array_equal(best, np.arange(tg.n_points))
+
+
 def test_real_images_all_found_and_consistent_with_opencv():
     if not REAL.is_dir():
         pytest.skip(f"{REAL} is absent")
@@ -331,6 +362,7 @@ def test_real_images_all_found_and_consistent_with_opencv():
     for folder, tg in _REAL_SETS.items():
         files = sorted((REAL / folder / "images").glob("*.png"))
         assert files
+        medians = []
         for f in files:
             img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
             det = detect_target(img, tg)
@@ -340,16 +372,21 @@ def test_real_images_all_found_and_consistent_with_opencv():
             ok, cc = cv2.findCirclesGrid(img, tg.pattern_size, flags=flag)
             assert ok
             cc = cc.reshape(-1, 2)
-            # ours, mapped through one of the target's symmetries, lies on OpenCV's points
             full = np.full((tg.n_points, 2), np.nan)
             full[det.ids] = det.centre
-            best = min(np.nanmax(np.hypot(*(full[perm] - cc).T)) for perm in planar_symmetries(tg.object_points()))
-            assert best < 1.0, (f.name, best)
+            # ours, mapped through one of the target's symmetries, lies on OpenCV's points
+            d, identity = _distances_to_opencv(full, cc, tg)
+            assert np.median(d) < _REAL_MEDIAN_PX[folder] and d.max() < _REAL_MAX_PX, (f.name, np.median(d), d.max())
             # and where OpenCV's order is not mirrored, it is ours exactly
             J = np.linalg.lstsq(np.column_stack([tg.object_points()[:, :2], np.ones(tg.n_points)]), cc, rcond=None)[0]
             if np.linalg.det(J[:2].T) > 0:
-                assert np.nanmax(np.hypot(*(full - cc).T)) < 1.0, f.name
+                assert identity, f.name
+            # the check has teeth: centres with the pixel-corner origin (+0.5 px) fail it
+            d_shift, _ = _distances_to_opencv(full + 0.5, cc, tg)
+            assert np.median(d_shift) > 3 * _REAL_MEDIAN_PX[folder], f.name
+            medians.append(np.median(d))
             n += 1
+        print(f"\n{folder}: median distance to OpenCV {np.median(medians):.4f} px (worst image {max(medians):.4f})")
     assert n == 35
 
 

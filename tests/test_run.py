@@ -44,9 +44,8 @@ def test_run_cache_and_downstream_recompute(tmp_path):
     assert cam["status"] == "ok" and abs(cam["errors"]["f_rel"]) < 1e-3
     assert "against the truth" in p.stderr and "inverse model max error" in p.stderr
     stamps = {f: (out / f).stat().st_mtime_ns for f in os.listdir(out)}
-    t0 = time.perf_counter()
-    p = run_cli("run", cfg)
-    assert p.returncode == 0 and time.perf_counter() - t0 < 2.0 + 3.0  # interpreter start-up included
+    p = run_cli("run", cfg)  # (how fast a cached run is: benchmarks, not tests)
+    assert p.returncode == 0, p.stderr
     steps = json.loads((out / "summary.json").read_text())["cameras"][0]["steps"]
     assert all(s["status"] == "cached" for s in steps), steps
     for f in ("observations.json", "camera_lm.json", "camera.json", "inverse.json"):
@@ -167,27 +166,35 @@ DEMO = os.path.join(REPO, "configs", "demo.yaml")
 
 
 def test_demo_meets_the_ground_truth_and_second_run_is_fast(tmp_path):
-    """The quick start's pipeline on the bundled sample: f to 0.1 %, u0/v0 to 0.5 px, in
-    under a minute; the second run recomputes nothing and takes under 2 s."""
+    """The quick start's pipeline on the bundled sample meets the accuracy the README claims:
+    f to 0.005 %, u0 and v0 to 0.1 px (measured −0.0006 %, −0.07 px, +0.02 px); the summary's
+    errors are those of camera.json against truth.json; the second run recomputes nothing.
+    (Times: generous bounds only; speed is measured by benchmarks/.)"""
     out = tmp_path / "demo"
     t0 = time.perf_counter()
     p = run_cli("run", DEMO, "--output-dir", out)
     first = time.perf_counter() - t0
     assert p.returncode == 0, p.stderr
-    assert first < 60.0
+    assert first < 300.0
     cam = json.loads((out / "summary.json").read_text())["cameras"][0]
     truth = json.loads(open(os.path.join(REPO, "sample_data", "planar", "truth.json")).read())["intrinsics"]
-    final = cam["final"]["intrinsics"]
+    final = json.loads((out / "camera.json").read_text())["intrinsics"]
     assert cam["views_found"] == 12
-    assert abs(final["f_mm"] - truth["f_mm"]) / truth["f_mm"] < 1e-3
-    assert abs(final["u0"] - truth["u0"]) < 0.5 and abs(final["v0"] - truth["v0"]) < 0.5
+    assert cam["final"]["intrinsics"] == final
+    assert abs(final["f_mm"] - truth["f_mm"]) / truth["f_mm"] < 5e-5
+    assert abs(final["u0"] - truth["u0"]) < 0.1 and abs(final["v0"] - truth["v0"]) < 0.1
+    assert cam["errors"]["f_rel"] == pytest.approx(final["f_mm"] / truth["f_mm"] - 1, rel=1e-9, abs=1e-15)
+    assert cam["errors"]["u0_px"] == pytest.approx(final["u0"] - truth["u0"], abs=1e-9)
+    assert cam["errors"]["v0_px"] == pytest.approx(final["v0"] - truth["v0"], abs=1e-9)
+    stamps = {f: (out / f).stat().st_mtime_ns for f in os.listdir(out) if f != "summary.json"}
     t0 = time.perf_counter()
     p = run_cli("run", DEMO, "--output-dir", out, "-q")
     second = time.perf_counter() - t0
     assert p.returncode == 0
-    assert second < 2.0, second
+    assert second < first, (second, first)
     steps = json.loads((out / "summary.json").read_text())["cameras"][0]["steps"]
     assert all(s["status"] == "cached" for s in steps)
+    assert {f: (out / f).stat().st_mtime_ns for f in stamps} == stamps
 
 
 def test_verify_fails_when_a_sample_image_is_altered(tmp_path):

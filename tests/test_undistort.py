@@ -232,9 +232,29 @@ def test_images_match_cv2_undistort_with_exported_parameters(work):
     inner = (slice(20, -20), slice(20, -20))  # borders: black fill may differ by a pixel
     diff = np.abs(ours.astype(float) - ref.astype(float))[inner]
     print("\nmean |ours − cv2.undistort| =", diff.mean(), "max", diff.max())
-    assert diff.mean() < 0.5
+    # measured 0.055 grey levels (rounding of two interpolations); a remap grid shifted by
+    # 0.1 px gives 0.43: the bound is under 3× the baseline
+    assert diff.mean() < 0.15
     # and it is a real correction: the input differs from both
     assert np.abs(img.astype(float) - ref.astype(float))[inner].mean() > 2.0
+
+
+def test_remap_tables_are_the_forward_model():
+    """Each output pixel samples the measured image where the forward model (camera.py) puts
+    the corrected pixel it shows: to float32 rounding, ≤ 1e-3 px (a 0.1 px shift is 100×)."""
+    from heikkila_cli.model.remap import new_camera, remap_tables, same_camera
+
+    for out in (same_camera(TABLE1, SONY), new_camera(TABLE1, SONY, 0.5)[0]):
+        mx, my = remap_tables(TABLE1, SONY, out)
+        assert mx.shape == (576, 768) and mx.dtype == np.float32
+        vv, uu = np.mgrid[0:576:7, 0:768:7].astype(float)
+        # output pixel → corrected pixel of the camera (eq 3 with the output's scale and centre)
+        uc = (uu - out.c_u) / out.a_u * SONY.Du * TABLE1[IDX["s_u"]] + TABLE1[IDX["u0"]]
+        vc = (vv - out.c_v) / out.a_v * SONY.Dv + TABLE1[IDX["v0"]]
+        du, dv = forward_px(uc.ravel(), vc.ravel(), TABLE1)
+        err = np.hypot(mx[::7, ::7].ravel() - du, my[::7, ::7].ravel() - dv)
+        assert err.max() < 1e-3, err.max()
+        assert np.hypot(du - uu.ravel(), dv - vv.ravel()).max() > 5.0  # a real correction
 
 
 def test_images_many_parallel_keep_all_and_valid(work):
