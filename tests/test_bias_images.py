@@ -66,11 +66,13 @@ def test_planar_grid_tilted_30_to_60_degrees(tmp_path):
     T = truth["intrinsics"]
     two, fin, det_rms = _chain(tmp_path, tmp_path / "cam.yaml", tmp_path / "tgt.yaml", img, truth)
     _report("planar", two, fin, T, det_rms)
+    PP_TOL = 0.1  # px
     assert abs(_f_err(two, T)) > 1e-4  # the bias is there
     assert abs(_f_err(fin, T)) <= 5e-5
     assert abs(_f_err(fin, T)) * 5 <= abs(_f_err(two, T))
     for k in ("u0", "v0"):
         assert abs(fin["intrinsics"][k] - T[k]) <= 3 * fin["std"][k], k
+        assert abs(fin["intrinsics"][k] - T[k]) <= PP_TOL, k  # absolute companion
     assert fin["residuals"]["rms_px"] <= 1.2 * det_rms < two["residuals"]["rms_px"]
     assert fin["steps"] == ["dlt", "lm", "bias"]
 
@@ -85,10 +87,12 @@ def test_three_face_target_single_view(tmp_path):
                 "--fill", 0.85, "--noise", 0.5, "--seed", 3, "-o", img, "-q")
     assert p.returncode == 0, p.stderr
     T = json.loads((img / "truth.json").read_text())["intrinsics"]
+    PP_TOL = 0.3  # px: one image determines the principal point to about 0.1 px (σ)
     two, fin, det_rms = _chain(tmp_path, SONY, CUBE3, img, None, ("--iterations", "2"))
     _report("three faces", two, fin, T, det_rms)
     assert abs(_f_err(fin, T)) <= 5e-5
     for k in ("u0", "v0"):
         assert abs(fin["intrinsics"][k] - T[k]) <= 3 * fin["std"][k], k
+        assert abs(fin["intrinsics"][k] - T[k]) <= PP_TOL, k  # absolute companion
     assert abs(fin["intrinsics"]["k1"] / T["k1"] - 1) < 0.02
     assert fin["residuals"]["rms_px"] <= 1.2 * det_rms < two["residuals"]["rms_px"]

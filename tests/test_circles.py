@@ -303,7 +303,7 @@ def _rendered_dots():
     under ordinary distortion; returns (diameter_px, measured offset, centroid model,
     ellipse model), the measured offset being synth's coverage centroid minus the
     projection of the dot centre."""
-    synth = pytest.importorskip("heikkila_cli.synth")
+    from heikkila_cli import synth
     sensor = Sensor((1280, 960), (6.4, 4.8), 8.0, "synthetic")
     params = np.array([1.0005, 8.0, 645.0, 478.0, -2.25e-3, 0.0, 0.0, 4e-5, -3e-5])  # k1·f² = −0.144
     rng = np.random.default_rng(1)

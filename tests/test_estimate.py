@@ -94,6 +94,10 @@ def test_same_optimum_as_scipy_least_squares():
     assert abs(rms_ls - cal.result.rms_px) < 1e-9
     for i in free:
         assert abs(p_ls[i] - cal.result.params[i]) < 1e-3 * cal.result.std[i], PARAM_NAMES[i]
+    # absolute: the two cameras put every point at the same pixel to 1e-5 px (measured 2.4e-6)
+    for v, q in zip(views, cal.result.poses):
+        moved = project(v.object, q[0], q[1], p_ls, SONY) - project(v.object, q[0], q[1], cal.result.params, SONY)
+        assert np.abs(moved).max() < 1e-5
 
 
 def test_reported_sigma_is_honest():
@@ -128,7 +132,9 @@ def test_matches_opencv_calibrate_camera():
     s_u, f, u0, v0, k1, k2, _, p1, p2 = res.params
     ours = np.array([f * SONY.Du * s_u, f * SONY.Dv, u0, v0, k1 * f**2, k2 * f**4, p1 * f, p2 * f])
     theirs = np.array([K[0, 0], K[1, 1], K[0, 2], K[1, 2], *dist.ravel()[[0, 1, 2, 3]]])
-    # agreement well inside one σ of each parameter
+    # the same camera in absolute terms: measured 6e-8 px (fx, fy, cx, cy) and 8e-12 (distortion)
+    assert np.all(np.abs(ours - theirs)[:4] < 1e-6) and np.all(np.abs(ours - theirs)[4:] < 1e-7)
+    # and agreement well inside one σ of each parameter
     sig = np.array([
         res.std[IDX["f"]] * SONY.Du, res.std[IDX["f"]] * SONY.Dv, res.std[IDX["u0"]], res.std[IDX["v0"]],
         res.std[IDX["k1"]] * f**2, res.std[IDX["k2"]] * f**4, res.std[IDX["p1"]] * f, res.std[IDX["p2"]] * f,

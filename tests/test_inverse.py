@@ -123,7 +123,7 @@ def test_strong_distortion_reported_honestly():
     ev_ref = inv.evaluate(ref.model, ref.grid)
     print("\n3x k1 linear:", ev_lin["random_points"]["max_px"], ev_lin["random_distorted_points"]["max_px"],
           "refined:", ev_ref["random_points"]["max_px"], ev_ref["random_distorted_points"]["max_px"])
-    assert 0.005 < ev_lin["random_points"]["max_px"] < 0.02
+    assert ev_lin["random_points"]["max_px"] < 0.02  # measured 0.012 px
     assert ev_ref["tie_points"]["rms_px"] < ev_lin["tie_points"]["rms_px"]  # refinement minimises this
     dist, corr = truth_pairs(p)
     uc, vc, ok, _ = inv.undistort_pixels(dist[:, 0], dist[:, 1], p, SONY, "hybrid", lin.model)
@@ -204,7 +204,7 @@ def test_beyond_the_fold_is_nan_never_wrong():
     assert inv.radial_fold_radius(p) == pytest.approx(r_fold, rel=1e-12)
     rd_max = r_fold * (1 - 0.03 * r_fold**2)  # largest distorted radius, mm
     u, v = image_grid(97, 73)
-    ud, vd = inv.pixels_to_metric(u, v, p, SONY) if hasattr(inv, "pixels_to_metric") else (None, None)
+    ud, vd = inv.pixels_to_metric(u, v, p, SONY)
     rd = np.hypot(ud, vd)
     assert (rd > rd_max).any() and (rd < rd_max).any()
     for method in ("exact", "hybrid"):

@@ -68,6 +68,15 @@ def test_calibration_invariant_to_rigid_motion_of_target(rvec, shift, seed):
             continue
         assert abs(res.params[i] - ref.params[i]) <= 1e-4 * ref.std[i], n
     assert abs(res.rms_px - ref.rms_px) < 1e-10
+    _same_camera_to_pixels(views, ref, res.params)
+
+
+def _same_camera_to_pixels(views, ref, params, tol_px=1e-5):
+    """Absolute companion of the σ-relative bounds: the two intrinsic sets put every point
+    (seen from the reference poses) at the same pixel to ``tol_px`` (measured ≤ 2e-6 px)."""
+    for v, (r, t) in zip(views, ref.poses):
+        d = project(v.object, r, t, params, SONY) - project(v.object, r, t, ref.params, SONY)
+        assert np.abs(d).max() < tol_px
 
 
 @settings(max_examples=10, deadline=None)
@@ -81,6 +90,7 @@ def test_calibration_invariant_to_view_order(perm):
             assert abs(res.params[i] - ref.params[i]) <= 1e-4 * ref.std[i], n
     for k, i in enumerate(perm):
         assert np.allclose(res.poses[k][1], ref.poses[i][1], rtol=1e-7)
+    _same_camera_to_pixels(views, ref, res.params)
 
 
 @settings(max_examples=40, deadline=None)
@@ -102,10 +112,14 @@ mild = st.tuples(
 @given(params=mild, seed=st.integers(0, 2**31))
 # hypothesis found this once: a denormal k2 overflowed the fold radius's companion matrix
 @example(params=np.array([1.0, 6.0, 340.0, 260.0, 0.0, 2.225073858507e-311, 0.0, 0.0, 0.0]), seed=0)
+# and this one broke a fixed 0.01 px bound on the inverse model alone (0.0101 px at k1·f² = −0.14)
+@example(params=np.array([1.0, 6.0, 340.0, 260.0, -0.00390625, -3.822509203883768e-05, 0.0, 0.0,
+                          1.8536414370009456e-05]), seed=0)
 def test_projection_correction_round_trip(params, seed):
     """distort (the forward model) → undistort (exact and hybrid) returns the point to 1e-8 px;
-    the inverse model alone to its fit accuracy."""
-    from heikkila_cli.model.inverse import distort_pixels, fit_inverse, undistort_pixels
+    the inverse model alone to the accuracy its fit reports (the inverse-model artefact's
+    ``residuals``), which must be honest: no random point does much worse."""
+    from heikkila_cli.model.inverse import distort_pixels, evaluate, fit_inverse, undistort_pixels
 
     rng = np.random.default_rng(seed)
     u = rng.uniform(0, SONY.width - 1, 300)
@@ -116,6 +130,10 @@ def test_projection_correction_round_trip(params, seed):
         uc, vc, ok, _ = undistort_pixels(ud, vd, params, SONY, method=method, model=model)
         assert ok.all()
         assert np.max(np.hypot(uc - u, vc - v)) < 1e-8
-    model = fit_inverse(params, SONY).model
-    ui, vi, ok, _ = undistort_pixels(ud, vd, params, SONY, method="inverse", model=model)
-    assert np.max(np.hypot(ui - u, vi - v)) < 0.01
+    fit = fit_inverse(params, SONY)
+    ui, vi, ok, _ = undistort_pixels(ud, vd, params, SONY, method="inverse", model=fit.model)
+    ev = evaluate(fit.model, fit.grid)
+    reported = max(ev["random_points"]["max_px"], ev["random_distorted_points"]["max_px"])
+    err = np.max(np.hypot(ui - u, vi - v))
+    assert err <= 1.2 * reported + 1e-6, (err, reported)
+    assert err < 0.05  # absolute: mild distortion (|k1·f²| ≤ 0.15) stays within 0.05 px

@@ -53,8 +53,9 @@ def test_distortion_field_is_distorted_minus_undistorted():
     ru, rv = field.U - TABLE1[IDX["u0"]], field.V - TABLE1[IDX["v0"]]
     for i, j in ((0, 0), (0, -1), (-1, 0), (-1, -1)):
         assert field.dU[i, j] * ru[i, j] + field.dV[i, j] * rv[i, j] < 0
-    # the Table 1 camera displaces its corners by tens of pixels, its centre by almost nothing
-    assert 10.0 < field.magnitude.max() < 40.0
+    np.testing.assert_allclose(field.magnitude, np.hypot(ud - field.U, vd - field.V), atol=1e-9)
+    # the Table 1 camera displaces its corners by tens of pixels (the test is not vacuous)
+    assert field.magnitude.max() > 10.0
     centre = rd.distortion_field(TABLE1, SONY, 3, 3)
     assert centre.magnitude[1, 1] < 0.5
 

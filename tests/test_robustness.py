@@ -35,6 +35,10 @@ def test_blunders_are_rejected_and_clean_result_recovered():
         # within the noise: the clean estimate's σ, and far better than the naive estimate
         assert abs(res.params[i] - clean.params[i]) < clean.std[i], name
         assert abs(res.params[i] - TABLE1[i]) < 3 * clean.std[i], name
+    # absolute companions (measured: f 0.006 %, u0 0.07 px, v0 0.05 px from the clean estimate)
+    assert abs(res.params[IDX["f"]] / clean.params[IDX["f"]] - 1) < 2e-4
+    assert abs(res.params[IDX["u0"]] - clean.params[IDX["u0"]]) < 0.2
+    assert abs(res.params[IDX["v0"]] - clean.params[IDX["v0"]]) < 0.2
     assert naive.rms_px > 1.0 and res.rms_px < 0.08
 
 

@@ -231,8 +231,11 @@ def test_blur_does_not_move_the_intensity_centroid():
             assert np.max(np.abs(c2 - tr.pixel_centroid_px[i])) < 1e-6
             assert np.max(np.abs(c0 - tr.pixel_centroid_px[i])) < 1e-9
             alias.append(np.max(np.abs(c0 - tr.centroid_px[i])))
-    # pixel sampling without optical blur: a real, small, error of the grey-level centroid
-    assert 1e-4 < max(alias) < 3e-3
+    # pixel sampling without optical blur: a small error of the grey-level centroid (bounded),
+    # and a real one (physics, not a shortcoming: it is what tells pixel_centroid_px from
+    # centroid_px, so the comparisons above could not pass by confusing the two)
+    assert max(alias) < 3e-3
+    assert max(alias) > 1e-4
 
 
 def test_optical_blur_matches_a_brute_force_render():
