@@ -100,6 +100,7 @@ MUTANTS = [
     M("inverse_a2_dropped", "a2 left out of eq 21",
       [("model/inverse.py", "rad = a2 * r2\n", "rad = 0.0 * r2\n", 1)],
       ["tests/test_inverse.py::test_paper_experiment_table1", "tests/test_undistort.py::test_points_csv_round_trip",
+       "tests/test_undistort.py::test_fit_inverse_artefact",
        "tests/test_report.py::test_inverse_residual_grid_table1_below_a_thousandth_of_a_pixel"]),
     M("one_newton_step", "undistortion stops after one Newton step",
       [("model/inverse.py", "tol_px: float = 1e-10, max_iter: int = 50,", "tol_px: float = 1e-10, max_iter: int = 1,", 2)],

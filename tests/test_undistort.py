@@ -58,10 +58,40 @@ def test_fit_inverse_artefact(work):
     assert res["tie_points"]["max_px"] > 0 and res["tie_points"]["rms_px"] > 0
     assert art["fit"]["condition_number"] > art["fit"]["condition_number_scaled"] > 1
     assert "refine" in art["fit"] and "a_linear" in art
+    assert art["a_units"] == ["mm^-2", "mm^-4", "mm^-1", "mm^-1", "mm^-4", "mm^-3", "mm^-3", "mm^-2"]
+    assert art["intrinsics"]["f_mm"] == TABLE1[1] and art["camera"]["image_size"] == [768, 576]
+    # the recorded errors, re-derived from the recorded grid and a1…a8 with eq 21 written here
+    g = art["grid"]
+    ex = g["extent_px"]
+    assert g["n_u"] * g["n_v"] == g["points"] and g["cover"] == "image"
+    assert (ex["u_min"], ex["u_max"]) == pytest.approx((-0.5 - 76.8, 767.5 + 76.8))
+    assert (ex["v_min"], ex["v_max"]) == pytest.approx((-0.5 - 57.6, 575.5 + 57.6))
+    uu, vv = np.meshgrid(np.linspace(ex["u_min"], ex["u_max"], g["n_u"]), np.linspace(ex["v_min"], ex["v_max"], g["n_v"]))
+    err = _inverse_error_px(art["a"], uu.ravel(), vv.ravel())
+    assert res["tie_points"]["max_px"] == pytest.approx(err.max(), rel=1e-6)
+    assert res["tie_points"]["rms_px"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-6)
+    # random points in the image: the recorded maximum is what other random points see
+    rng = np.random.default_rng(11)
+    err = _inverse_error_px(art["a"], rng.uniform(-0.5, 767.5, 4000), rng.uniform(-0.5, 575.5, 4000))
+    assert 0.7 * res["random_points"]["max_px"] < err.max() < 1.3 * res["random_points"]["max_px"]
     # deterministic: byte-identical on a second run
     out2 = d / "inverse2.json"
     assert run_cli("fit-inverse", cam, "-o", out2, "--refine", "-q").returncode == 0
     assert open(out, "rb").read().replace(b"inverse2", b"inverse") == open(out2, "rb").read()
+
+
+def _inverse_error_px(a, uc, vc, params=TABLE1, sensor=SONY):
+    """|eq 21–22 correction − truth| in pixels for corrected pixels (uc, vc): distorted by
+    camera.py, then corrected with a1…a8 (eqs 21–22 written out here)."""
+    du, dv = forward_px(uc, vc, params, sensor)
+    su, sv = sensor.Du * params[IDX["s_u"]], sensor.Dv
+    x, y = (du - params[IDX["u0"]]) / su, (dv - params[IDX["v0"]]) / sv
+    a1, a2, a3, a4, a5, a6, a7, a8 = a
+    r2 = x * x + y * y
+    G = (a5 * r2 + a6 * x + a7 * y + a8) * r2 + 1.0
+    ut = (x + x * (a1 * r2 + a2 * r2 * r2) + 2 * a3 * x * y + a4 * (r2 + 2 * x * x)) / G
+    vt = (y + y * (a1 * r2 + a2 * r2 * r2) + a3 * (r2 + 2 * y * y) + 2 * a4 * x * y) / G
+    return np.hypot(su * ut + params[IDX["u0"]] - uc, sv * vt + params[IDX["v0"]] - vc)
 
 
 def test_fit_inverse_bad_inputs(work):
