@@ -115,7 +115,7 @@ MUTANTS = [
       [("detect/__init__.py", "det = Detection(True, None, ids[ok], meas.centre[ok],", "det = Detection(True, None, ids[ok], meas.centre[ok] + 0.5,", 2)],
       ["tests/test_detect.py::test_synthetic_views_all_found_and_centres_within_0_01_px",
        "tests/test_detect.py::test_real_images_all_found_and_consistent_with_opencv",
-       "tests/test_chain.py", "tests/test_run.py::test_demo_meets_the_ground_truth_and_second_run_is_fast"]),
+       "tests/test_run.py::test_demo_meets_the_ground_truth_and_second_run_is_fast"]),
     M("illumination", "uneven-illumination division removed from the deficit",
       [("detect/centroid.py", "        return (b - values) * (bg[0] / np.maximum(b, 1e-6)) if bg[0] > 1.0 else b - values",
         "        return b - values", 1)],

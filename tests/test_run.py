@@ -186,6 +186,13 @@ def test_demo_meets_the_ground_truth_and_second_run_is_fast(tmp_path):
     assert cam["errors"]["f_rel"] == pytest.approx(final["f_mm"] / truth["f_mm"] - 1, rel=1e-9, abs=1e-15)
     assert cam["errors"]["u0_px"] == pytest.approx(final["u0"] - truth["u0"], abs=1e-9)
     assert cam["errors"]["v0_px"] == pytest.approx(final["v0"] - truth["v0"], abs=1e-9)
+    # steps 1–2 alone on these rendered images (synth → detect → calibrate; this was
+    # tests/test_chain.py): f within 0.05 %, u0/v0 within 0.5 px (measured −0.012 %, −0.11 px,
+    # +0.03 px) — and biased: step 3 brings f at least 5× closer
+    two = json.loads((out / "camera_lm.json").read_text())["intrinsics"]
+    f_two = two["f_mm"] / truth["f_mm"] - 1
+    assert abs(f_two) < 5e-4 and abs(two["u0"] - truth["u0"]) < 0.5 and abs(two["v0"] - truth["v0"]) < 0.5
+    assert abs(final["f_mm"] / truth["f_mm"] - 1) * 5 < abs(f_two)
     stamps = {f: (out / f).stat().st_mtime_ns for f in os.listdir(out) if f != "summary.json"}
     t0 = time.perf_counter()
     p = run_cli("run", DEMO, "--output-dir", out, "-q")
