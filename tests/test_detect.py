@@ -268,16 +268,27 @@ def test_cli_writes_observations_with_failure_reasons(tmp_path, image_dir, views
     assert by["truncated"]["status"] == "failed"
     assert by["nodots"]["status"] == "failed" and "dots" in by["nodots"]["reason"]
     assert by["small"]["status"] == "failed" and "100 × 100" in by["small"]["reason"]
+    import hashlib
+
+    assert data["info"]["images"] == 7 and data["info"]["found"] == 2
+    assert [i["sha256"] for i in data["inputs"][:2]] == [hashlib.sha256(open(f, "rb").read()).hexdigest()
+                                                        for f in (TARGET_YAML, CAMERA_YAML)]
+    assert data["camera"]["image_size"] == [768, 576] and data["target"]["rows"] == SYM.rows
     for name, idx in (("sym00", 0), ("sym01", 1)):
         v = by[name]
         assert v["status"] == "ok"
-        assert v["source"]["sha256"] and v["source"]["path"].endswith(f"{name}.png")
-        truth = views[idx][3]
+        assert v["source"]["path"].endswith(f"{name}.png")
+        assert v["source"]["sha256"] == hashlib.sha256((image_dir / f"{name}.png").read_bytes()).hexdigest()
+        truth, areas = views[idx][3], views[idx][4]
         for pt in v["points"]:
             assert np.hypot(*(np.array(pt["image"]) - truth[pt["id"]])) < 0.06
             assert pt["object"] == pytest.approx(SYM.object_points()[pt["id"]].tolist())
             assert pt["normal"] == [0.0, 0.0, 1.0]
-            assert len(pt["ellipse"]) == 3 and pt["area_px"] > 0 and pt["contrast"] > 0 and pt["quality"] > 0
+            # the measurements, against the renderer: area, ellipse (π·a·b = area), contrast 200 − 40
+            assert pt["area_px"] == pytest.approx(areas[pt["id"]], rel=0.03)
+            a, b, _ = pt["ellipse"]
+            assert a >= b and np.pi * a * b == pytest.approx(areas[pt["id"]], rel=0.05)
+            assert pt["contrast"] == pytest.approx(160.0, rel=0.05) and 0 < pt["quality"] < 0.05
     assert sorted(os.listdir(tmp_path / "dbg")) == sorted(f"{n}.detect.png" for n in ("sym00", "nodots", "sym01"))
     # the artefact loads with the shared reader
     from heikkila_cli.artefacts import load_observations
