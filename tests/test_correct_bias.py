@@ -121,6 +121,12 @@ def test_centroid_model_recovers_the_camera(data, capsys):
     assert raw["bias"]["corrections"]["rms_px"] == pytest.approx(np.sqrt(np.mean(true_norms**2)), abs=2e-3)
     assert true_norms.max() > 0.1
     assert raw["residuals"]["rms_px"] < 1e-3
+    change = raw["bias"]["change_from_input"]  # what step 3 changed: this camera − the input camera
+    for i, key in enumerate(("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")):
+        # (both cameras are read back at 15 significant digits)
+        assert change[key] == pytest.approx(cam.params[i] - data["two_step"].params[i], rel=0,
+                                            abs=1e-14 * abs(cam.params[i]) + 1e-20), key
+    assert abs(change["f_mm"]) > 1e-4 * TRUTH[1]
     assert "f" in capsys.readouterr().err
     # the corrected observations are the projections of the dot centres (ground truth)
     obs = load_observations(str(corr))

@@ -181,6 +181,32 @@ def test_condition_number_and_correlations_from_the_dense_covariance(known):
     assert np.max(np.abs(corr - np.eye(m))) < 0.99  # hence no high correlation to report
 
 
+def test_distortion_sigma_from_the_dense_covariance(known):
+    """solver.distortion_sigma_px_max: the largest 1-σ length of the distortion's uncertainty
+    over a 9 × 7 grid spanning the image, propagated here by central differences of
+    camera.project (a ray through each grid pixel, at unit depth)."""
+    s, cov = known["raw"]["solver"], known["cov"]
+    us, vs = np.meshgrid(np.linspace(0, 767, 9), np.linspace(0, 575, 7))
+    f = TABLE1[1]
+    x = (us.ravel() - TABLE1[2]) / (SONY.Du * TABLE1[0]) / f
+    y = (vs.ravel() - TABLE1[3]) / SONY.Dv / f
+    X = np.c_[x, y, np.ones_like(x)]
+    names = ["k1", "k2", "p1", "p2"]
+    J = []
+    for n in names:
+        i = PARAM_NAMES.index(n)
+        h = 1e-3 * abs(TABLE1[i])
+        d = np.zeros(9)
+        d[i] = h
+        J.append((project(X, np.zeros(3), np.zeros(3), TABLE1 + d, SONY)
+                  - project(X, np.zeros(3), np.zeros(3), TABLE1 - d, SONY)) / (2 * h))
+    J = np.stack(J, axis=-1)  # (63, 2, 4)
+    idx = [FREE.index(n) for n in names]
+    C = cov[np.ix_(idx, idx)]
+    var = np.einsum("nki,ij,nkj->nk", J, C, J).sum(axis=1)
+    assert s["distortion_sigma_px_max"] == pytest.approx(np.sqrt(var.max()), rel=1e-3)
+
+
 def test_extrinsics_position_angles_rvec_centre(known):
     ext = extrinsics(known["raw"])
     assert list(ext) == [f"v{k}" for k in range(len(POSES_DEG))]

@@ -301,9 +301,15 @@ def test_images_many_parallel_keep_all_and_valid(work):
         proc = run_cli("undistort", cam, "--images", *files, "--out-dir", out_dir, "--keep", keep,
                        "--interpolation", "cubic", "-j", "2", "--summary", summ)
         assert proc.returncode == 0, proc.stderr
-        s = json.load(open(summ))["undistort"]["output_camera"]
+        summary = json.load(open(summ))
+        s = summary["undistort"]["output_camera"]
         a_u, a_v = s["pixels_per_mm"]
         c_u, c_v = s["centre_px"]
+        f = TABLE1[IDX["f"]]
+        np.testing.assert_allclose(s["camera_matrix"], [[f * a_u, 0, c_u], [0, f * a_v, c_v], [0, 0, 1]], rtol=1e-14)
+        assert s["image_size"] == [768, 576] and summary["undistort"]["keep"] == keep
+        assert [os.path.basename(i["source"]["path"]) for i in summary["undistort"]["images"]] == \
+            [f"img{k}.png" for k in range(3)]
         # border of the output image → where it samples the input (forward model)
         bu = np.concatenate([np.arange(768.0), np.full(576, 767.0), np.arange(768.0), np.zeros(576)])
         bv = np.concatenate([np.zeros(768), np.arange(576.0), np.full(768, 575.0), np.arange(576.0)])
