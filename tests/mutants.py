@@ -226,6 +226,9 @@ def main(argv=None) -> int:
             t0 = time.perf_counter()
             failed, summary = run_tests(work, all_tests, args.timeout * 2)
             print(f"unmutated: {summary} ({time.perf_counter() - t0:.0f} s)", flush=True)
+            if "skipped" in summary:
+                print("  (a skipped test kills nothing: the real-photograph test needs ../shared/real-images "
+                      "or $HEIKKILA_REAL_IMAGES)", flush=True)
             if failed:
                 print("the tests must pass on the unmutated source first:", *sorted(failed), sep="\n    ")
                 return 2
