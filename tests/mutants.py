@@ -110,7 +110,7 @@ MUTANTS = [
       [("detect/centroid.py", "        return (b - values) * (bg[0] / np.maximum(b, 1e-6)) if bg[0] > 1.0 else b - values",
         "        return ((b - values) > 0.5 * (b - 40.0)).astype(float) * 160.0", 1)],
       ["tests/test_detect.py::test_synthetic_views_all_found_and_centres_within_0_01_px",
-       "tests/test_detect.py::test_uneven_illumination_and_clutter", "tests/test_detect.py::test_light_on_dark_polarity"]),
+       "tests/test_detect.py::test_uneven_illumination_and_clutter", "tests/test_detect.py::test_uneven_illumination_moves_no_centre"]),
     M("origin_half_px", "detected centres shifted by +0.5 px (pixel-corner origin)",
       [("detect/__init__.py", "det = Detection(True, None, ids[ok], meas.centre[ok],", "det = Detection(True, None, ids[ok], meas.centre[ok] + 0.5,", 2)],
       ["tests/test_detect.py::test_synthetic_views_all_found_and_centres_within_0_01_px",
