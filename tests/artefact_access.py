@@ -7,10 +7,15 @@ import numpy as np
 
 
 def records(section, keys):
-    """Rows of a section written either as a list of mappings or as a mapping of columns."""
+    """Rows of a section written either as a list of mappings or as a mapping of columns
+    (a column may itself be a mapping of columns, e.g. ``std: {rvec: [...], position: [...]}``)."""
     if isinstance(section, dict):
         n = len(section[keys[0]])
-        return [{k: section[k][i] for k in keys if k in section} for i in range(n)]
+
+        def cell(col, i):
+            return {k: v[i] for k, v in col.items()} if isinstance(col, dict) else col[i]
+
+        return [{k: cell(section[k], i) for k in keys if k in section} for i in range(n)]
     return [{k: row[k] for k in keys if k in row} for row in section]
 
 
@@ -29,8 +34,15 @@ def extrinsics(raw):
 
 
 def residual_points(raw):
-    """{(view, id): residual (2,)} from the residuals section."""
+    """{(view, id): residual (2,)} from the residuals section: one mapping per point, one
+    mapping of columns, per-view columns keyed by view name, or a list of per-view columns."""
     pts = raw["residuals"]["points"]
-    if isinstance(pts, dict) and "view" not in pts:  # per view: {view: {id: [...], residual: [...]}}
+    if isinstance(pts, dict) and "view" not in pts:  # {view: {id: [...], residual: [...]}}
         return {(v, int(i)): np.asarray(r, float) for v, col in pts.items() for i, r in zip(col["id"], col["residual"])}
-    return {(p["view"], int(p["id"])): np.asarray(p["residual"], float) for p in records(pts, ["view", "id", "residual"])}
+    out = {}
+    for p in records(pts, ["view", "id", "residual"]):
+        if isinstance(p["id"], list):  # one row per view, with columns
+            out.update({(p["view"], int(i)): np.asarray(r, float) for i, r in zip(p["id"], p["residual"])})
+        else:
+            out[(p["view"], int(p["id"]))] = np.asarray(p["residual"], float)
+    return out

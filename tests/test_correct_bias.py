@@ -317,6 +317,10 @@ def test_3d_corner_noise_free_is_exact(tmp_path):
           f"(true {np.sqrt(np.mean(norms ** 2)):.5f})")
     assert corr["max_px"] == pytest.approx(norms.max(), abs=2e-4)
     assert corr["rms_px"] == pytest.approx(np.sqrt(np.mean(norms**2)), abs=2e-4)
-    (pv,) = corr["per_view"] if isinstance(corr["per_view"], list) else [corr["per_view"]]
+    from artefact_access import records
+
+    (pv,) = records(corr["per_view"], ["view", "mean_px", "max_px", "rms_px"])
     np.testing.assert_allclose(pv["mean_px"], true_off.mean(axis=0), atol=2e-4)
+    assert pv["max_px"] == pytest.approx(norms.max(), abs=2e-4)
+    assert pv["rms_px"] == pytest.approx(np.sqrt(np.mean(norms**2)), abs=2e-4)
     assert norms.max() > 0.1  # offsets worth recording

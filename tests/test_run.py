@@ -181,6 +181,13 @@ def test_demo_meets_the_ground_truth_and_second_run_is_fast(tmp_path):
     final = json.loads((out / "camera.json").read_text())["intrinsics"]
     assert cam["views_found"] == 12
     assert cam["final"]["intrinsics"] == final
+    # the rest of the summary is what the artefacts hold
+    c3, c2 = (json.loads((out / f).read_text()) for f in ("camera.json", "camera_lm.json"))
+    assert cam["final"]["rms_px"] == c3["residuals"]["rms_px"] and cam["two_step"]["rms_px"] == c2["residuals"]["rms_px"]
+    assert cam["final"]["std"] == c3["std"] and cam["two_step"]["steps"] == ["dlt", "lm"]
+    assert cam["final"]["views"] == 12 and cam["views_total"] == 12 and cam["status"] == "ok"
+    assert cam["inverse"]["residuals"] == json.loads((out / "inverse.json").read_text())["residuals"]
+    assert cam["truth"]["intrinsics"] == truth
     assert abs(final["f_mm"] - truth["f_mm"]) / truth["f_mm"] < 5e-5
     assert abs(final["u0"] - truth["u0"]) < 0.1 and abs(final["v0"] - truth["v0"]) < 0.1
     assert cam["errors"]["f_rel"] == pytest.approx(final["f_mm"] / truth["f_mm"] - 1, rel=1e-9, abs=1e-15)
