@@ -132,7 +132,7 @@ MUTANTS = [
     M("remap_shift", "image remap grid shifted by +0.1 px",
       [("model/remap.py", "uu = np.arange(w, dtype=float)\n", "uu = np.arange(w, dtype=float) + 0.1\n", 1)],
       ["tests/test_undistort.py::test_images_match_cv2_undistort_with_exported_parameters",
-       "tests/test_undistort.py::test_remap_tables_are_the_forward_model"]),
+       "tests/test_undistort.py::test_remap_tables_are_the_forward_model", "tests/test_remap.py"]),
     M("ellipse_for_centroid", "the centroid model replaced by the paper's ellipse model (distortion ignored)",
       [("model/circles.py", 'if model == "centroid":\n        return centroid_bias(centres, normals, radius, R, t, params, sensor, **kw)',
         'if model == "centroid":\n        return ellipse_bias(centres, normals, radius, R, t, params, sensor)', 1)],
@@ -167,6 +167,11 @@ def apply(mutant: Mutant, pkg_dir: str) -> None:
             fh.write(text.replace(old, new))
 
 
+def present(tests: list, root: str = REPO) -> list:
+    """The tests whose file exists (a mutant may name a test file another branch adds)."""
+    return [t for t in tests if os.path.isfile(os.path.join(root, t.split("::")[0]))]
+
+
 def run_tests(work: str, tests: list, timeout: float) -> tuple[set, str]:
     """Run pytest on ``tests`` in ``work``; returns (failed node ids, summary line)."""
     env = dict(os.environ, PYTHONPATH=work, PYTHONDONTWRITEBYTECODE="1")
@@ -199,6 +204,11 @@ def main(argv=None) -> int:
     ap.add_argument("--timeout", type=float, default=900.0, help="seconds per mutant (a timeout counts as a kill)")
     args = ap.parse_args(argv)
     chosen = [m for m in MUTANTS if not args.names or m.name in args.names]
+    for m in chosen:
+        missing = sorted(set(m.tests) - set(present(m.tests)))
+        if missing:
+            print(f"{m.name}: not in this tree, skipped: {', '.join(missing)}", file=sys.stderr)
+        m.tests = present(m.tests)
     unknown = set(args.names) - {m.name for m in MUTANTS}
     if unknown:
         ap.error(f"unknown mutant(s): {', '.join(sorted(unknown))}")
