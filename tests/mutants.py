@@ -39,7 +39,7 @@ PKG = "heikkila_cli"
 class Mutant:
     name: str
     what: str
-    edits: list  # (path relative to the package, old text, new text, expected count)
+    edits: list  # (path relative to the package, old text, new text, expected count or None: ≥ 1)
     tests: list = field(default_factory=list)  # pytest node ids relative to the repository
 
 
@@ -62,8 +62,7 @@ MUTANTS = [
       ["tests/test_export.py::test_opencv_matrix_entries", "tests/test_fields.py::test_header_camera_and_bookkeeping_fields",
        "tests/test_camera.py::test_projection_against_opencv"]),
     M("s_u_dropped", "s_u left out of eq 6",
-      [("model/camera.py", "return sensor.Du * s_u * ud + u0, sensor.Dv * vd + v0", "return sensor.Du * ud + u0, sensor.Dv * vd + v0", 1),
-       ("model/camera.py", "pred = np.stack([Du * s_u * ud + params", "pred = np.stack([Du * ud + params", 1)],
+      [("model/camera.py", "return sensor.Du * s_u * ud + u0, sensor.Dv * vd + v0", "return sensor.Du * ud + u0, sensor.Dv * vd + v0", 1)],
       ["tests/test_camera.py::test_projection_against_opencv", "tests/test_export.py::test_opencv_export_reprojects_exactly",
        "tests/test_estimate.py::test_planar_views_noise_free"]),
     M("k2_r3", "radial term k2·r³ instead of k2·r⁴",
@@ -98,7 +97,9 @@ MUTANTS = [
         "offs = offsets_for(params, poses)\n        corrected = [_with_image(v, v.image + o)", 1)],
       ["tests/test_correct_bias.py", "tests/test_run.py::test_demo_meets_the_ground_truth_and_second_run_is_fast"]),
     M("inverse_a2_dropped", "a2 left out of eq 21",
-      [("model/inverse.py", "rad = a2 * r2\n", "rad = 0.0 * r2\n", 1)],
+      [("model/inverse.py", '    """Eqs 21–22 with coefficients ``a`` (8,): distorted (ũ\', ṽ\') → corrected (ũ, ṽ), mm."""\n',
+        '    """Eqs 21–22 with coefficients ``a`` (8,): distorted (ũ\', ṽ\') → corrected (ũ, ṽ), mm."""\n'
+        '    a = np.array(a, dtype=float).reshape(-1)\n    a[1] = 0.0\n', 1)],
       ["tests/test_inverse.py::test_paper_experiment_table1", "tests/test_undistort.py::test_points_csv_round_trip",
        "tests/test_undistort.py::test_fit_inverse_artefact",
        "tests/test_report.py::test_inverse_residual_grid_table1_below_a_thousandth_of_a_pixel"]),
@@ -112,7 +113,7 @@ MUTANTS = [
       ["tests/test_detect.py::test_synthetic_views_all_found_and_centres_within_0_01_px",
        "tests/test_detect.py::test_uneven_illumination_and_clutter", "tests/test_detect.py::test_uneven_illumination_moves_no_centre"]),
     M("origin_half_px", "detected centres shifted by +0.5 px (pixel-corner origin)",
-      [("detect/__init__.py", "det = Detection(True, None, ids[ok], meas.centre[ok],", "det = Detection(True, None, ids[ok], meas.centre[ok] + 0.5,", 2)],
+      [("detect/__init__.py", "meas.centre[ok], meas.ellipse[ok]", "meas.centre[ok] + 0.5, meas.ellipse[ok]", None)],
       ["tests/test_detect.py::test_synthetic_views_all_found_and_centres_within_0_01_px",
        "tests/test_detect.py::test_real_images_all_found_and_consistent_with_opencv",
        "tests/test_run.py::test_demo_meets_the_ground_truth_and_second_run_is_fast"]),
@@ -160,7 +161,7 @@ def apply(mutant: Mutant, pkg_dir: str) -> None:
         with open(path, encoding="utf-8") as fh:
             text = fh.read()
         found = text.count(old)
-        if found != count:
+        if found != count and not (count is None and found >= 1):
             raise SystemExit(f"mutants.py: {mutant.name}: anchor found {found} times (expected {count}) "
                              f"in {PKG}/{rel}:\n    {old!r}\nupdate the mutant to the current source")
         with open(path, "w", encoding="utf-8") as fh:
