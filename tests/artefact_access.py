@@ -46,3 +46,11 @@ def residual_points(raw):
         else:
             out[(p["view"], int(p["id"]))] = np.asarray(p["residual"], float)
     return out
+
+
+def point_rows(points):
+    """An observations view's points as one mapping per point, whether written as a list of
+    mappings or as columns (one array per field)."""
+    if isinstance(points, dict):
+        return records(points, ["id"] + [k for k in points if k != "id"])
+    return list(points)

@@ -33,9 +33,10 @@ def test_import_and_calibrate_single_cube_view(tmp_path, cube_obs):
     assert cam["kind"] == "heikkila/camera" and cam["steps"] == ["dlt", "lm"]
     f, sf = cam["intrinsics"]["f_mm"], cam["std"]["f_mm"]
     assert abs(f - TABLE1[1]) < 4 * sf
-    assert abs(f / TABLE1[1] - 1) < 5e-4  # absolute: one view at 0.02 px gives σ_f ≈ 0.017 %
     assert cam["residuals"]["rms_px"] < 0.03 and len(cam["residuals"]["points"]) == 192
     assert "RMS" in p.stderr and p.stdout == ""
+
+    assert abs(f / TABLE1[1] - 1) < 5e-4  # absolute: one view at 0.02 px gives σ_f ≈ 0.017 %
     # the pose a user reads: the camera stands where cube_view put it, turned as it turned it
     from synthetic import cube_points, look_at
 

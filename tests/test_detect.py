@@ -277,13 +277,21 @@ def test_cli_writes_observations_with_failure_reasons(tmp_path, image_dir, views
     for name, idx in (("sym00", 0), ("sym01", 1)):
         v = by[name]
         assert v["status"] == "ok"
-        assert v["source"]["path"].endswith(f"{name}.png")
-        assert v["source"]["sha256"] == hashlib.sha256((image_dir / f"{name}.png").read_bytes()).hexdigest()
-        truth, areas = views[idx][3], views[idx][4]
+        assert v["source"]["sha256"] and v["source"]["path"].endswith(f"{name}.png")
+        truth = views[idx][3]
         for pt in v["points"]:
             assert np.hypot(*(np.array(pt["image"]) - truth[pt["id"]])) < 0.06
             assert pt["object"] == pytest.approx(SYM.object_points()[pt["id"]].tolist())
             assert pt["normal"] == [0.0, 0.0, 1.0]
+            assert len(pt["ellipse"]) == 3 and pt["area_px"] > 0 and pt["contrast"] > 0 and pt["quality"] > 0
+
+    from artefact_access import point_rows
+
+    for name, idx in (("sym00", 0), ("sym01", 1)):
+        v = by[name]
+        assert v["source"]["sha256"] == hashlib.sha256((image_dir / f"{name}.png").read_bytes()).hexdigest()
+        areas = views[idx][4]
+        for pt in point_rows(v["points"]):
             # the measurements, against the renderer: area, ellipse (π·a·b = area), contrast 200 − 40
             assert pt["area_px"] == pytest.approx(areas[pt["id"]], rel=0.03)
             a, b, _ = pt["ellipse"]

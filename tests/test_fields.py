@@ -26,6 +26,7 @@ from synthetic import SONY, TABLE1
 
 from heikkila_cli import __version__
 from heikkila_cli.artefacts import (
+    SCHEMA_VERSION,
     Observations,
     View,
     failed_view,
@@ -133,7 +134,7 @@ def known(tmp_path_factory):
 
 def test_header_camera_and_bookkeeping_fields(known):
     raw, obs = known["raw"], known["obs"]
-    assert raw["kind"] == "heikkila/camera" and raw["schema_version"] == 1
+    assert raw["kind"] == "heikkila/camera" and raw["schema_version"] == SCHEMA_VERSION  # what the readers take
     assert raw["producer"] == {"tool": "heikkila", "version": __version__}
     assert raw["inputs"] == [{"path": str(obs), "sha256": hashlib.sha256(obs.read_bytes()).hexdigest()}]
     c = raw["camera"]
