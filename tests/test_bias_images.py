@@ -87,7 +87,7 @@ def test_three_face_target_single_view(tmp_path):
                 "--fill", 0.85, "--noise", 0.5, "--seed", 3, "-o", img, "-q")
     assert p.returncode == 0, p.stderr
     T = json.loads((img / "truth.json").read_text())["intrinsics"]
-    PP_TOL = 0.3  # px: one image determines the principal point to about 0.1 px (σ)
+    PP_TOL = 0.3  # px: one image (σ of u0, v0 ≈ 0.05 px; the two-step u0 is 0.9 px off)
     two, fin, det_rms = _chain(tmp_path, SONY, CUBE3, img, None, ("--iterations", "2"))
     _report("three faces", two, fin, T, det_rms)
     assert abs(_f_err(fin, T)) <= 5e-5
