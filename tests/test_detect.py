@@ -32,7 +32,8 @@ SYM = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0, name="circles_11x8")
 ASYM = CircleGrid("asymmetric-circle-grid", 11, 4, 20.0, 5.0, name="acircles_4x11")
 SMALL_SYM = CircleGrid("symmetric-circle-grid", 4, 5, 20.0, 5.0, name="circles_5x4")
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real-images"
+REAL = Path(os.environ.get("HEIKKILA_REAL_IMAGES")
+            or Path(__file__).resolve().parents[1].parent / "shared" / "real-images")
 CAMERA_YAML = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 TARGET_YAML = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
 
@@ -189,6 +190,20 @@ def test_uneven_illumination_and_clutter():
     assert np.abs(e).max() < 0.05
 
 
+def test_uneven_illumination_moves_no_centre():
+    """A light gradient of ±80 % across the image (no clutter, noise 0.5 grey levels): the
+    centres stay at the true area centroids as under even light (RMS 0.0024 px against
+    0.0026 px under even light). A plain background-minus-image deficit, without dividing
+    by the local light, is off by 0.024 px RMS here: 4× the bound."""
+    pose = synth.generate_poses(SONY, TABLE1, SYM, 1, seed=7, tilt_range_deg=(20.0, 40.0), fill=0.75)[0]
+    r = _render(SYM, SONY, TABLE1, pose, 1.0, seed=7, illumination=0.8, illumination_angle_deg=30.0, noise=0.5)
+    det = detect_target(r.image, SYM)
+    assert det.found and len(det.ids) == SYM.n_points, det.reason
+    e = det.centre - r.truth.centroid_px[det.ids]
+    assert np.sqrt(np.mean(np.sum(e * e, axis=1))) < 0.006
+    assert np.abs(e).max() < 0.015
+
+
 def test_dots_cut_by_the_border_are_dropped_with_a_reason():
     pose = synth.generate_poses(SONY, TABLE1, SYM, 1, seed=8, tilt_range_deg=(0.0, 10.0), fill=0.7)[0]
     r = _render(SYM, SONY, TABLE1, pose, 0.8, seed=8)
@@ -254,6 +269,12 @@ def test_cli_writes_observations_with_failure_reasons(tmp_path, image_dir, views
     assert by["truncated"]["status"] == "failed"
     assert by["nodots"]["status"] == "failed" and "dots" in by["nodots"]["reason"]
     assert by["small"]["status"] == "failed" and "100 × 100" in by["small"]["reason"]
+    import hashlib
+
+    assert data["info"]["images"] == 7 and data["info"]["found"] == 2
+    assert [i["sha256"] for i in data["inputs"][:2]] == [hashlib.sha256(open(f, "rb").read()).hexdigest()
+                                                        for f in (TARGET_YAML, CAMERA_YAML)]
+    assert data["camera"]["image_size"] == [768, 576] and data["target"]["rows"] == SYM.rows
     for name, idx in (("sym00", 0), ("sym01", 1)):
         v = by[name]
         assert v["status"] == "ok"
@@ -264,6 +285,19 @@ def test_cli_writes_observations_with_failure_reasons(tmp_path, image_dir, views
             assert pt["object"] == pytest.approx(SYM.object_points()[pt["id"]].tolist())
             assert pt["normal"] == [0.0, 0.0, 1.0]
             assert len(pt["ellipse"]) == 3 and pt["area_px"] > 0 and pt["contrast"] > 0 and pt["quality"] > 0
+
+    from artefact_access import point_rows
+
+    for name, idx in (("sym00", 0), ("sym01", 1)):
+        v = by[name]
+        assert v["source"]["sha256"] == hashlib.sha256((image_dir / f"{name}.png").read_bytes()).hexdigest()
+        areas = views[idx][4]
+        for pt in point_rows(v["points"]):
+            # the measurements, against the renderer: area, ellipse (π·a·b = area), contrast 200 − 40
+            assert pt["area_px"] == pytest.approx(areas[pt["id"]], rel=0.03)
+            a, b, _ = pt["ellipse"]
+            assert a >= b and np.pi * a * b == pytest.approx(areas[pt["id"]], rel=0.05)
+            assert pt["contrast"] == pytest.approx(160.0, rel=0.05) and 0 < pt["quality"] < 0.05
     assert sorted(os.listdir(tmp_path / "dbg")) == sorted(f"{n}.detect.png" for n in ("sym00", "nodots", "sym01"))
     # the artefact loads with the shared reader
     from heikkila_cli.artefacts import load_observations
@@ -325,6 +359,22 @@ _REAL_SETS = {
 }
 
 
+# median distance of our centres to OpenCV's per image: measured at most 0.017 px (asymmetric
+# set, 0.014 over all images) and 0.040 px (symmetric set, 0.030 over all); bounds 3× those,
+# and 0.3 px (3× the largest single distance measured, 0.10 px) for any one dot
+_REAL_MEDIAN_PX = {"abhijit_acircles_4x11": 0.05, "abhijit_circles_5x6": 0.12}
+_REAL_MAX_PX = 0.3
+
+
+def _distances_to_opencv(full, cc, tg):
+    """Distances (px) from our centres (NaN where not measured), mapped through the target
+    symmetry that fits best, to OpenCV's; and whether that mapping is the identity."""
+    perms = planar_symmetries(tg.object_points())
+    best = min(perms, key=lambda p: np.nanmax(np.hypot(*(full[p] - cc).T)))
+    d = np.hypot(*(full[best] - cc).T)
+    return d[np.isfinite(d)], np.array_equal(best, np.arange(tg.n_points))
+
+
 def test_real_images_all_found_and_consistent_with_opencv():
     if not REAL.is_dir():
         pytest.skip(f"{REAL} is absent")
@@ -332,6 +382,7 @@ def test_real_images_all_found_and_consistent_with_opencv():
     for folder, tg in _REAL_SETS.items():
         files = sorted((REAL / folder / "images").glob("*.png"))
         assert files
+        medians = []
         for f in files:
             img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
             det = detect_target(img, tg)
@@ -341,16 +392,21 @@ def test_real_images_all_found_and_consistent_with_opencv():
             ok, cc = cv2.findCirclesGrid(img, tg.pattern_size, flags=flag)
             assert ok
             cc = cc.reshape(-1, 2)
-            # ours, mapped through one of the target's symmetries, lies on OpenCV's points
             full = np.full((tg.n_points, 2), np.nan)
             full[det.ids] = det.centre
-            best = min(np.nanmax(np.hypot(*(full[perm] - cc).T)) for perm in planar_symmetries(tg.object_points()))
-            assert best < 1.0, (f.name, best)
+            # ours, mapped through one of the target's symmetries, lies on OpenCV's points
+            d, identity = _distances_to_opencv(full, cc, tg)
+            assert np.median(d) < _REAL_MEDIAN_PX[folder] and d.max() < _REAL_MAX_PX, (f.name, np.median(d), d.max())
             # and where OpenCV's order is not mirrored, it is ours exactly
             J = np.linalg.lstsq(np.column_stack([tg.object_points()[:, :2], np.ones(tg.n_points)]), cc, rcond=None)[0]
             if np.linalg.det(J[:2].T) > 0:
-                assert np.nanmax(np.hypot(*(full - cc).T)) < 1.0, f.name
+                assert identity, f.name
+            # the check has teeth: centres with the pixel-corner origin (+0.5 px) fail it
+            d_shift, _ = _distances_to_opencv(full + 0.5, cc, tg)
+            assert np.median(d_shift) > 3 * _REAL_MEDIAN_PX[folder], f.name
+            medians.append(np.median(d))
             n += 1
+        print(f"\n{folder}: median distance to OpenCV {np.median(medians):.4f} px (worst image {max(medians):.4f})")
     assert n == 35
 
 

@@ -58,10 +58,40 @@ def test_fit_inverse_artefact(work):
     assert res["tie_points"]["max_px"] > 0 and res["tie_points"]["rms_px"] > 0
     assert art["fit"]["condition_number"] > art["fit"]["condition_number_scaled"] > 1
     assert "refine" in art["fit"] and "a_linear" in art
+    assert art["a_units"] == ["mm^-2", "mm^-4", "mm^-1", "mm^-1", "mm^-4", "mm^-3", "mm^-3", "mm^-2"]
+    assert art["intrinsics"]["f_mm"] == TABLE1[1] and art["camera"]["image_size"] == [768, 576]
+    # the recorded errors, re-derived from the recorded grid and a1…a8 with eq 21 written here
+    g = art["grid"]
+    ex = g["extent_px"]
+    assert g["n_u"] * g["n_v"] == g["points"] and g["cover"] == "image"
+    assert (ex["u_min"], ex["u_max"]) == pytest.approx((-0.5 - 76.8, 767.5 + 76.8))
+    assert (ex["v_min"], ex["v_max"]) == pytest.approx((-0.5 - 57.6, 575.5 + 57.6))
+    uu, vv = np.meshgrid(np.linspace(ex["u_min"], ex["u_max"], g["n_u"]), np.linspace(ex["v_min"], ex["v_max"], g["n_v"]))
+    err = _inverse_error_px(art["a"], uu.ravel(), vv.ravel())
+    assert res["tie_points"]["max_px"] == pytest.approx(err.max(), rel=1e-6)
+    assert res["tie_points"]["rms_px"] == pytest.approx(np.sqrt(np.mean(err**2)), rel=1e-6)
+    # random points in the image: the recorded maximum is what other random points see
+    rng = np.random.default_rng(11)
+    err = _inverse_error_px(art["a"], rng.uniform(-0.5, 767.5, 4000), rng.uniform(-0.5, 575.5, 4000))
+    assert 0.7 * res["random_points"]["max_px"] < err.max() < 1.3 * res["random_points"]["max_px"]
     # deterministic: byte-identical on a second run
     out2 = d / "inverse2.json"
     assert run_cli("fit-inverse", cam, "-o", out2, "--refine", "-q").returncode == 0
     assert open(out, "rb").read().replace(b"inverse2", b"inverse") == open(out2, "rb").read()
+
+
+def _inverse_error_px(a, uc, vc, params=TABLE1, sensor=SONY):
+    """|eq 21–22 correction − truth| in pixels for corrected pixels (uc, vc): distorted by
+    camera.py, then corrected with a1…a8 (eqs 21–22 written out here)."""
+    du, dv = forward_px(uc, vc, params, sensor)
+    su, sv = sensor.Du * params[IDX["s_u"]], sensor.Dv
+    x, y = (du - params[IDX["u0"]]) / su, (dv - params[IDX["v0"]]) / sv
+    a1, a2, a3, a4, a5, a6, a7, a8 = a
+    r2 = x * x + y * y
+    G = (a5 * r2 + a6 * x + a7 * y + a8) * r2 + 1.0
+    ut = (x + x * (a1 * r2 + a2 * r2 * r2) + 2 * a3 * x * y + a4 * (r2 + 2 * x * x)) / G
+    vt = (y + y * (a1 * r2 + a2 * r2 * r2) + a3 * (r2 + 2 * y * y) + 2 * a4 * x * y) / G
+    return np.hypot(su * ut + params[IDX["u0"]] - uc, sv * vt + params[IDX["v0"]] - vc)
 
 
 def test_fit_inverse_bad_inputs(work):
@@ -232,9 +262,29 @@ def test_images_match_cv2_undistort_with_exported_parameters(work):
     inner = (slice(20, -20), slice(20, -20))  # borders: black fill may differ by a pixel
     diff = np.abs(ours.astype(float) - ref.astype(float))[inner]
     print("\nmean |ours − cv2.undistort| =", diff.mean(), "max", diff.max())
-    assert diff.mean() < 0.5
+    # measured 0.055 grey levels (rounding of two interpolations); a remap grid shifted by
+    # 0.1 px gives 0.43: the bound is under 3× the baseline
+    assert diff.mean() < 0.15
     # and it is a real correction: the input differs from both
     assert np.abs(img.astype(float) - ref.astype(float))[inner].mean() > 2.0
+
+
+def test_remap_tables_are_the_forward_model():
+    """Each output pixel samples the measured image where the forward model (camera.py) puts
+    the corrected pixel it shows: to float32 rounding, ≤ 1e-3 px (a 0.1 px shift is 100×)."""
+    from heikkila_cli.model.remap import new_camera, remap_tables, same_camera
+
+    for out in (same_camera(TABLE1, SONY), new_camera(TABLE1, SONY, 0.5)[0]):
+        mx, my = remap_tables(TABLE1, SONY, out)
+        assert mx.shape == (576, 768) and mx.dtype == np.float32
+        vv, uu = np.mgrid[0:576:7, 0:768:7].astype(float)
+        # output pixel → corrected pixel of the camera (eq 3 with the output's scale and centre)
+        uc = (uu - out.c_u) / out.a_u * SONY.Du * TABLE1[IDX["s_u"]] + TABLE1[IDX["u0"]]
+        vc = (vv - out.c_v) / out.a_v * SONY.Dv + TABLE1[IDX["v0"]]
+        du, dv = forward_px(uc.ravel(), vc.ravel(), TABLE1)
+        err = np.hypot(mx[::7, ::7].ravel() - du, my[::7, ::7].ravel() - dv)
+        assert err.max() < 1e-3, err.max()
+        assert np.hypot(du - uu.ravel(), dv - vv.ravel()).max() > 5.0  # a real correction
 
 
 def test_images_many_parallel_keep_all_and_valid(work):
@@ -251,9 +301,15 @@ def test_images_many_parallel_keep_all_and_valid(work):
         proc = run_cli("undistort", cam, "--images", *files, "--out-dir", out_dir, "--keep", keep,
                        "--interpolation", "cubic", "-j", "2", "--summary", summ)
         assert proc.returncode == 0, proc.stderr
-        s = json.load(open(summ))["undistort"]["output_camera"]
+        summary = json.load(open(summ))
+        s = summary["undistort"]["output_camera"]
         a_u, a_v = s["pixels_per_mm"]
         c_u, c_v = s["centre_px"]
+        f = TABLE1[IDX["f"]]
+        np.testing.assert_allclose(s["camera_matrix"], [[f * a_u, 0, c_u], [0, f * a_v, c_v], [0, 0, 1]], rtol=1e-14)
+        assert s["image_size"] == [768, 576] and summary["undistort"]["keep"] == keep
+        assert [os.path.basename(i["source"]["path"]) for i in summary["undistort"]["images"]] == \
+            [f"img{k}.png" for k in range(3)]
         # border of the output image → where it samples the input (forward model)
         bu = np.concatenate([np.arange(768.0), np.full(576, 767.0), np.arange(768.0), np.zeros(576)])
         bv = np.concatenate([np.zeros(768), np.arange(576.0), np.full(768, 575.0), np.arange(576.0)])
