@@ -103,12 +103,12 @@ def test_rotation_vector_round_trip(rvec):
 mild = st.tuples(
     st.floats(0.98, 1.02, **finite), st.floats(6.0, 16.0, **finite),
     st.floats(340.0, 420.0, **finite), st.floats(260.0, 320.0, **finite),
-    st.floats(-4e-3, 4e-3, **finite), st.floats(-2e-5, 2e-5, **finite), st.just(0.0),
+    st.floats(-4e-3, 4e-3, **finite), st.floats(-5e-5, 5e-5, **finite), st.just(0.0),
     st.floats(-5e-5, 5e-5, **finite), st.floats(-5e-5, 5e-5, **finite),
 ).map(np.array)
-# |k2| ≤ 2e-5: the inverse model's 0.01 px (the paper's "realistic conditions") holds over this
-# box (worst corner measured: 0.0074 px); with |k2| up to 5e-5 of k1's sign it errs by up to
-# 0.021 px, which hypothesis found once
+# at this box's corners (k1 and k2 of one sign) the inverse model alone errs by up to 0.021 px,
+# beyond the paper's 0.01 px for "realistic" distortion: hence the bound below is the model's
+# own reported fit error, which must be honest
 
 
 @settings(max_examples=30, deadline=None)
