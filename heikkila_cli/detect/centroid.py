@@ -84,6 +84,10 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         L = int(level[k])
         img_l, st_l = levels[L]
         f = 2.0 ** L
+        # at full resolution; the segmented region's ellipse is rough (up to a pixel or two
+        # too large), so here only a dot clearly cut is dropped, and pass 2 decides
+        if _cut_by_border(st.c[k], st.cov[k], grey.shape[1], grey.shape[0], clear=-1.5):
+            return {"reason": "cut by the image border"}
         r = _plain_pass(img_l, sign, k, st_l, (s_full + (f * f - 1) / 12.0) / (f * f), noise / f)
         if L and r.get("centre") is not None:
             r["centre"] = f * r["centre"] + (f - 1) / 2.0
@@ -117,6 +121,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             r["geo_cov"] = geo
         st.update(k, r["centre"], r["geo_cov"])
     out = []
+    H, W = grey.shape
     for k in range(n):
         if first[k].get("centre") is None:
             out.append(first[k])
@@ -126,6 +131,18 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             # the model's ellipse was off: once more with the ellipse the band pass found
             st.update(k, r["centre"], r["geo_cov"])
             r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
+        for _ in range(CLIPPED_ITER):
+            # part of the edge band lies beyond the border and takes the model's value: the
+            # model must sit where the visible part says, so repeat until it does
+            if r.get("centre") is None or not r["clipped"]:
+                break
+            moved = float(np.hypot(*(r["centre"] - st.c[k])))
+            st.update(k, r["centre"], r["geo_cov"])
+            if moved < 1e-4:
+                break
+            r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
+        if r.get("centre") is not None and r["clipped"] and _cut_by_border(r["centre"], r["geo_cov"], W, H):
+            r = {"reason": "cut by the image border"}
         out.append(r)
     meas = DotMeasurement(np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                           np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan), [None] * n)
@@ -145,6 +162,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
 
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
 PASS1_MAX_LEVEL = 3
+CLIPPED_ITER = 6  # band passes for a dot whose edge band the border clips
 PROBE_DOTS = 12  # dots measured first, with a generous window, for a first blur estimate
 
 
@@ -165,8 +183,7 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ev = np.maximum(ev, 0.25)
     a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
     ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
-    if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
-            or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
+    if _cut_by_border(c, geo, W, H):
         return {"reason": "cut by the image border"}
     half = a_ax + margin + 2 * ring + 1.0
     x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
@@ -179,6 +196,9 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
         + (qf[1, 1] * dyr * dyr)[:, None]
     lo = max(1.0 - (band + 1.0) / b_ax, 0.0)
     hi = 1.0 + (margin + 2 * ring + 1.0) / b_ax
+    # a window that the border clips: band pixels outside the image take the model's value
+    ext = 2.0 * np.sqrt(np.maximum(np.diag(geo), 0.0)) + band
+    clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
     iy, ix = np.nonzero((r2 >= np.float32(lo * lo)) & (r2 <= np.float32(hi * hi)))
     dx, dy = dxr[ix], dyr[iy]
     d_k = _edge_distance(dx, dy, q)
@@ -198,7 +218,8 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ringm = _ring(d_k, d_other, margin, band, ring)
     if ringm is None:
         return {"reason": "no background visible around the dot"}
-    bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm], noise)
+    bg, resid_sd, bg_cov = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm],
+                                       noise)
     if bg is None:
         return {"reason": "clutter in the background ring around the dot"}
     bx, by = dx[in_band].astype(np.float64), dy[in_band].astype(np.float64)
@@ -229,9 +250,9 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ev2 = np.maximum(ev2, 0.0)
     ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
     ang = (ang + 90.0) % 180.0 - 90.0
-    quality = max(resid_sd, 0.29) * np.sqrt(float((bx * bx + by * by).sum())) / total
+    quality = _quality(bx, by, total, resid_sd, bg_cov)
     return {"centre": c_new, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
-            "area_model_ratio": total / m0,
+            "area_model_ratio": total / m0, "clipped": clipped,
             "quality": quality, "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
 
 
@@ -293,12 +314,10 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     half = a_ax + margin + ring + 1.0
     x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
     y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
-    # pass 1 only needs the dot itself in frame (its margin is a guess); pass 2 checks the
-    # whole blurred dot
-    m1 = min(margin, 2.0)
-    if (c[0] - a_ax - m1 < 0 or c[1] - a_ax - m1 < 0
-            or c[0] + a_ax + m1 > W - 1 or c[1] + a_ax + m1 > H - 1):
-        return {"reason": "cut by the image border"}
+    # only a dot that is itself cut is dropped; a window that the border clips gives a
+    # rough start (its blur is not used), which pass 2 refines
+    ext = 2.0 * np.sqrt(np.maximum(np.diag(gcov), 0.0)) + margin
+    clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
     patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
     dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
@@ -323,7 +342,7 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
         ringm = _ring(d_k, d_other, margin, band, ring)
     if ringm is None or np.count_nonzero(ringm) < 12:
         return {"reason": "no background visible around the dot"}
-    bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
+    bg, resid_sd, _ = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
     if bg is None:
         return {"reason": "clutter in the background ring around the dot"}
     wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
@@ -349,12 +368,22 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     mcov = np.array([[(w * ex * ex).sum(), (w * ex * ey).sum()],
                      [(w * ex * ey).sum(), (w * ey * ey).sum()]]) / total
     area = total / contrast
-    s_dot = _blur_variance(mcov, area)
+    s_dot = None if clipped else _blur_variance(mcov, area)
     geo = mcov - (s if s_dot is None else s_dot) * np.eye(2)
     if np.linalg.eigvalsh(geo)[0] <= 0.0:
         geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
     return {"centre": c + np.array([mx, my]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
-            "mcov": mcov}
+            "mcov": mcov, "clipped": clipped}
+
+
+BORDER_CLEAR = 1.0  # px: a dot whose edge comes closer than this to the image's edge is cut
+
+
+def _cut_by_border(c, geo, W, H, clear: float = BORDER_CLEAR) -> bool:
+    """The dot itself (its ellipse, second moments ``geo``) reaches within ``clear`` px of
+    the image's edge (−0.5 … W − 0.5 in pixel-centre coordinates)."""
+    ext = 2.0 * np.sqrt(np.maximum(np.diag(geo), 0.0)) + clear
+    return bool(c[0] - ext[0] < -0.5 or c[1] - ext[1] < -0.5 or c[0] + ext[0] > W - 0.5 or c[1] + ext[1] > H - 0.5)
 
 
 def _deficit(sign, bg, x, y, values):
@@ -423,6 +452,21 @@ def _clutter_in_window(wn, window, shape):
     return None
 
 
+def _quality(bx, by, total, resid_sd, bg_cov):
+    """Predicted 1-σ (radial) centre error: the image noise over the edge band's pixels
+    (bx, by: offsets from the centre), plus the error of the background plane fitted in the
+    ring (covariance ``bg_cov`` of its coefficients a, b, c), which shifts the centroid by
+    Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or reduced to the
+    gaps of a dense grid fits the plane worse, and says so here."""
+    q2 = max(resid_sd, 0.29) ** 2 * float((bx * bx + by * by).sum()) / (total * total)
+    if bg_cov is not None:
+        sx, sy = float(bx.sum()), float(by.sum())
+        sxx, sxy, syy = float((bx * bx).sum()), float((bx * by).sum()), float((by * by).sum())
+        J = np.array([[sx, sxx, sxy], [sy, sxy, syy]]) / total
+        q2 += float(np.trace(J @ bg_cov @ J.T))
+    return float(np.sqrt(q2))
+
+
 def _blur_variance(mcov, area):
     """Per-axis variance s with det(mcov − s·I) = (area/4π)² (smaller root), or None."""
     k2 = (area / (4.0 * np.pi)) ** 2
@@ -439,8 +483,8 @@ def _background(rx, ry, rv, noise):
     """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection (residuals
     beyond 4 robust σ, at least 4× the image noise, are refitted without).
 
-    Returns (coefficients, residual σ), or (None, 0) when more than a tenth of the ring is
-    not background (clutter).
+    Returns (coefficients, residual σ, covariance of the coefficients), or (None, 0, None)
+    when more than a tenth of the ring is not background (clutter).
     """
     if len(rv) > RING_MAX:  # thin the ring evenly
         step = int(np.ceil(len(rv) / RING_MAX))
@@ -455,14 +499,18 @@ def _background(rx, ry, rv, noise):
     n_keep = int(np.count_nonzero(keep))
     if n_keep < n:
         if n_keep < max(10, 0.9 * n):
-            return None, 0.0
+            return None, 0.0, None
         Ak = A[keep]
         sol = np.linalg.solve(Ak.T @ Ak, Ak.T @ rv[keep])
         r = rv - A @ sol
         keep = np.abs(r) <= lim
         if np.count_nonzero(keep) < max(10, 0.9 * n):
-            return None, 0.0
+            return None, 0.0, None
     rk = r[keep] if n_keep < n else r
     coef = np.zeros(3)
     coef[:len(sol)] = sol
-    return coef, max(float(np.sqrt(rk @ rk / len(rk))), 1e-3)
+    sd = max(float(np.sqrt(rk @ rk / len(rk))), 1e-3)
+    Au = A[keep] if n_keep < n else A
+    cov = np.zeros((3, 3))
+    cov[:len(sol), :len(sol)] = sd * sd * np.linalg.inv(Au.T @ Au)
+    return coef, sd, cov
