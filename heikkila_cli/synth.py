@@ -129,11 +129,13 @@ class Dots:
 
 def dots_from_target(target) -> Dots:
     """:class:`Dots` of a :class:`~heikkila_cli.targets.CircleGrid` (or anything with
-    ``object_points()``, ``normals()``, ``dot_radius_mm`` and optionally ``ids()``)."""
+    ``object_points()``, ``normals()``, ``dot_radius_mm`` and optionally ``ids()``, and
+    ``radii()`` for dots of different radii: a grid's marker dots)."""
     if isinstance(target, Dots):
         return target
     ids = target.ids() if hasattr(target, "ids") else None
-    return Dots(target.object_points(), target.normals(), target.dot_radius_mm, ids,
+    radii = target.radii() if hasattr(target, "radii") else target.dot_radius_mm  # markers: their own radius
+    return Dots(target.object_points(), target.normals(), radii, ids,
                 bool(getattr(target, "one_sided", False)))
 
 

@@ -8,6 +8,8 @@ A target config (``configs/targets/*.yaml``)::
     spacing_mm: 20.0               # OpenCV's "square size" for that grid type
     dot_radius_mm: 5.0
     polarity: dark-on-light        # or light-on-dark
+    markers:                       # optional: dots whose radius differs (they fix origin and
+      - {id: 0, radius_mm: 10.0}   # orientation, and place partial views)
 
 Object points follow OpenCV's calibration sample: point ``id = i·cols + j`` (row i, column j)
 lies at (j·s, i·s, 0) on a symmetric grid and at ((2j + i mod 2)·s, i·s, 0) on an asymmetric
@@ -53,7 +55,8 @@ from heikkila_cli.errors import InputError
 GRID_TYPES = ("symmetric-circle-grid", "asymmetric-circle-grid")
 TYPES_3D = ("points-3d", "multi-grid")
 POLARITIES = ("dark-on-light", "light-on-dark")
-_KEYS = {"name", "type", "rows", "cols", "spacing_mm", "dot_radius_mm", "polarity", "description"}
+_KEYS = {"name", "type", "rows", "cols", "spacing_mm", "dot_radius_mm", "polarity", "description", "markers"}
+MARKER_MIN_RATIO = 1.3  # a marker's radius differs from the other dots' by at least this factor
 
 
 @dataclass(frozen=True)
@@ -65,10 +68,18 @@ class CircleGrid:
     dot_radius_mm: float
     polarity: str = "dark-on-light"
     name: str = ""
+    markers: tuple = ()  # ((id, radius_mm), …) sorted by id: dots whose radius differs
 
     @property
     def n_points(self) -> int:
         return self.rows * self.cols
+
+    def radii(self) -> np.ndarray:
+        """(N,) dot radius in mm per point (id order): ``dot_radius_mm``, markers their own."""
+        r = np.full(self.n_points, float(self.dot_radius_mm))
+        for i, rad in self.markers:
+            r[i] = rad
+        return r
 
     @property
     def asymmetric(self) -> bool:
@@ -95,7 +106,7 @@ class CircleGrid:
         return np.arange(self.n_points)
 
     def as_dict(self) -> dict:
-        return {
+        out = {
             "name": self.name,
             "type": self.type,
             "rows": self.rows,
@@ -104,6 +115,9 @@ class CircleGrid:
             "dot_radius_mm": self.dot_radius_mm,
             "polarity": self.polarity,
         }
+        if self.markers:
+            out["markers"] = [{"id": int(i), "radius_mm": float(r)} for i, r in self.markers]
+        return out
 
 
 def target_from_dict(d: dict, path: str) -> "CircleGrid | PointTarget | MultiGrid":
@@ -152,7 +166,51 @@ def _grid_from_dict(d: dict, path: str, where: str = "", keys=None, need_radius:
         if polarity not in POLARITIES:
             raise InputError(f"polarity: expected one of {', '.join(POLARITIES)}, got {polarity!r}", path)
     name = d.get("name", "")
-    return CircleGrid(ttype, vals["rows"], vals["cols"], vals["spacing_mm"], vals["dot_radius_mm"], polarity, str(name))
+    markers = _markers(d.get("markers"), vals, ttype, path) if "markers" in d else ()
+    return CircleGrid(ttype, vals["rows"], vals["cols"], vals["spacing_mm"], vals["dot_radius_mm"], polarity, str(name),
+                      markers)
+
+
+def _markers(raw, vals: dict, ttype: str, path: str) -> tuple:
+    """``markers: [{id, radius_mm}, …]`` → ((id, radius_mm), …) sorted by id, validated: ids
+    of the grid, each once, a radius that differs from ``dot_radius_mm`` by at least
+    ``MARKER_MIN_RATIO`` (else detection cannot tell the marker) and leaves the marker clear
+    of its neighbours."""
+    if not isinstance(raw, list) or not raw:
+        raise InputError("markers: expected a non-empty list of {id, radius_mm}", path)
+    n = vals["rows"] * vals["cols"]
+    r0 = vals["dot_radius_mm"]
+    pitch = vals["spacing_mm"] if ttype == "symmetric-circle-grid" else vals["spacing_mm"] * np.sqrt(2.0)
+    out = {}
+    for k, m in enumerate(raw):
+        where = f"markers[{k}]"
+        if not isinstance(m, dict):
+            raise InputError(f"{where}: expected a mapping with id and radius_mm", path)
+        _check_keys(m, {"id", "radius_mm"}, f"{where}.", path)
+        for key in ("id", "radius_mm"):
+            if key not in m:
+                raise InputError(f"{where}.{key}: missing", path)
+        mid = m["id"]
+        if isinstance(mid, bool) or not isinstance(mid, int) or not 0 <= mid < n:
+            raise InputError(f"{where}.id: expected a point id from 0 to {n - 1}, got {mid!r}", path)
+        if mid in out:
+            raise InputError(f"{where}.id: duplicate id {mid}", path)
+        rad = _number(m["radius_mm"], f"{where}.radius_mm", path, positive=True)
+        if 1.0 / MARKER_MIN_RATIO < rad / r0 < MARKER_MIN_RATIO:
+            raise InputError(f"{where}.radius_mm: {rad:g} mm is too close to dot_radius_mm {r0:g} to tell the marker "
+                             f"(differ by a factor of at least {MARKER_MIN_RATIO:g})", path)
+        if rad + r0 >= pitch:
+            raise InputError(f"{where}.radius_mm: a marker of radius {rad:g} mm overlaps its neighbours at this spacing",
+                             path)
+        out[mid] = rad
+    grid = CircleGrid(ttype, vals["rows"], vals["cols"], vals["spacing_mm"], r0)
+    xyz = grid.object_points()
+    ids = sorted(out)
+    for a in ids:
+        for b in ids:
+            if a < b and np.linalg.norm(xyz[a] - xyz[b]) <= out[a] + out[b]:
+                raise InputError(f"markers: the markers at ids {a} and {b} overlap", path)
+    return tuple(sorted(out.items()))
 
 
 # ---------------------------------------------------------------------------- 3-D targets

@@ -24,7 +24,7 @@ import numpy as np
 
 from heikkila_cli.detect.candidates import Candidates, find_candidates
 from heikkila_cli.detect.centroid import DotMeasurement, measure_dots
-from heikkila_cli.detect.grid import identify
+from heikkila_cli.detect.grid import MIN_DOTS, MIN_LINES, identify
 from heikkila_cli.detect.image import to_grey
 from heikkila_cli.targets import CircleGrid, is_3d
 
@@ -78,11 +78,15 @@ def _clutter(cand: Candidates, idx: np.ndarray) -> np.ndarray:
 
 
 def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0.5, seeds: dict | None = None,
-                  sensor=None) -> Detection:
+                  sensor=None, min_dots: int | None = MIN_DOTS) -> Detection:
     """Find ``target`` in ``image`` and measure its dots.
 
-    The view counts as found when the whole grid was identified and at least
-    ``min_fraction`` of its dots could be measured.
+    The view counts as found when the grid was identified and at least ``min_fraction`` of
+    the identified dots could be measured. A grid cut by the frame or partly hidden is
+    identified when the placement of its visible part in the target is unique (a marker
+    dot in view fixes it; see :func:`heikkila_cli.detect.grid.identify`); such a partial
+    view counts with at least ``min_dots`` measured dots on ≥ 3 rows and columns
+    (``min_dots=None``: whole grids only). ``info["partial"]`` says which it was.
 
     For a 3-D target (:func:`heikkila_cli.targets.is_3d`), ``seeds`` ({id: (u, v)} pixels,
     ≥ 6, not coplanar) start the identification; without them a multi-grid target is
@@ -98,26 +102,41 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
         raise ValueError("seeds apply to 3-D targets (points-3d, multi-grid); a circle grid is identified without")
     grey = to_grey(image, keep_uint8=True)
     # coarse levels first (cheap); the full-resolution level only when they do not suffice
+    # (or find only part of the grid)
     cand = find_candidates(grey, target.polarity, first_level=1)
-    match = identify(cand.centre, cand.radius, cand.cut, target)
-    if match.index is None:
-        cand = find_candidates(grey, target.polarity, first_level=0)
-        match = identify(cand.centre, cand.radius, cand.cut, target)
+    match = identify(cand.centre, cand.radius, cand.cut, target, min_dots)
+    if match.index is None or match.partial:
+        cand0 = find_candidates(grey, target.polarity, first_level=0)
+        match0 = identify(cand0.centre, cand0.radius, cand0.cut, target, min_dots)
+        if match.index is None or (match0.index is not None and np.count_nonzero(match0.index >= 0)
+                                   > np.count_nonzero(match.index >= 0)):
+            cand, match = cand0, match0
     if match.index is None:
         return Detection(False, match.reason, candidates=cand, n_candidates=cand.n)
-    idx = match.index
+    rows = np.flatnonzero(match.index >= 0)  # ids in view (all for a whole grid)
+    idx = match.index[rows]
     others = _clutter(cand, idx)
     meas: DotMeasurement = measure_dots(grey, target.polarity, cand.centre[idx], cand.cov[idx],
                                         cand.centre[others], cand.cov[others], noise=max(cand.noise, 0.1))
     ok = meas.ok
-    ids = np.arange(target.n_points)
-    dropped = [(int(i), meas.reason[i]) for i in ids if not ok[i]]
-    det = Detection(True, None, ids[ok], meas.centre[ok], meas.ellipse[ok], meas.area[ok], meas.contrast[ok],
-                    meas.quality[ok], meas.blur[ok], dropped, cand, idx, cand.n)
-    if ok.sum() < min_fraction * target.n_points or ok.sum() < 4:
+    dropped = [(int(i), meas.reason[k]) for k, i in enumerate(rows) if not ok[k]]
+    info = {"partial": True, "identified": int(len(rows))} if match.partial else {}
+    det = Detection(True, None, rows[ok], meas.centre[ok], meas.ellipse[ok], meas.area[ok], meas.contrast[ok],
+                    meas.quality[ok], meas.blur[ok], dropped, cand, match.index, cand.n,
+                    dropped_at=cand.centre[idx[~ok]], info=info)
+    n_ok = int(ok.sum())
+    first = f" (first reason: {dropped[0][1]})" if dropped else ""
+    if n_ok < min_fraction * len(rows) or n_ok < 4:
         det.found = False
-        det.reason = (f"only {int(ok.sum())} of {target.n_points} dots could be measured "
-                      f"(first reason: {dropped[0][1]})")
+        det.reason = (f"only {n_ok} of {len(rows)} {'identified ' if match.partial else ''}dots could be measured"
+                      f"{first}")
+    elif match.partial:
+        r, c = np.divmod(rows[ok], target.cols)
+        if n_ok < min_dots or len(np.unique(r)) < MIN_LINES or len(np.unique(c)) < MIN_LINES:
+            det.found = False
+            det.reason = (f"partial view: {n_ok} dots measured on {len(np.unique(r))} rows and "
+                          f"{len(np.unique(c))} columns (at least {min_dots} dots on {MIN_LINES} rows and "
+                          f"{MIN_LINES} columns needed){first}")
     return det
 
 

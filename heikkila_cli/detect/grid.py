@@ -35,10 +35,17 @@ SIZE_RATIO = 1.7  # neighbouring dots differ in size by less than this
 SHAPE_TOL = 1.2  # 3-D targets: neighbouring dots' normalised second moments differ by less than this
 
 
+MIN_DOTS = 12  # a partial view counts with at least this many dots …
+MIN_LINES = 3  # … on at least this many rows and columns of the grid
+MARKER_TOL = 1.3  # a dot is of a size class when its radius is within this factor of the class
+MAX_ANISOTROPY = 4.0  # target → image affine map: singular values differ by at most this (tilt ≲ 75°)
+
+
 @dataclass
 class GridMatch:
-    index: np.ndarray | None  # (N,) candidate index per target id, or None when not found
+    index: np.ndarray | None  # (N,) candidate index per target id (−1: not in view), or None
     reason: str | None = None
+    partial: bool = False  # the grid is not wholly in view (placed from the visible part)
 
 
 def target_lattice(target: CircleGrid) -> tuple[np.ndarray, np.ndarray]:
@@ -72,14 +79,27 @@ _MATS_LARGE = [m for m in _MATS if np.abs(m).max() > 1]
 _DIRS = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
 
 
-def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: CircleGrid) -> GridMatch:
-    """Assign candidates (centres (M, 2), radii (M,), border-cut flags (M,)) to target ids."""
+def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: CircleGrid,
+             min_dots: int | None = MIN_DOTS) -> GridMatch:
+    """Assign candidates (centres (M, 2), radii (M,), border-cut flags (M,)) to target ids.
+
+    The whole grid is looked for first. When no lattice of dots holds it, a lattice of at
+    least ``min_dots`` dots on ≥ ``MIN_LINES`` rows and columns is placed as a part of the
+    grid (a view cut by the frame or partly occluded) when its placement in the target is
+    unique (:func:`_place_partial`); ``min_dots=None``: whole grids only.
+
+    Marker dots (``target.markers``) are accepted at their own size and must land on their
+    ids (see :func:`_size_classes`); that fixes a symmetric grid's rotation and places
+    partial views.
+    """
     m = len(centre)
     n = target.n_points
-    if m < n:
+    need = n if min_dots is None else min(n, max(int(min_dots), 4))
+    if m < need:
         return GridMatch(None, f"target not found: {m} dot candidates, the target has {n} dots"
                          if m else "no dots found")
     tree = cKDTree(centre)
+    ratios = _size_ratios(target)
     seeds = _seeds(centre, radius, tree)
     t, basis = target_lattice(target)
     best_reason = None
@@ -89,23 +109,77 @@ def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: Ci
         tried += 1
         if tried > MAX_SEEDS:
             break
-        lat = _grow(seed, v1, v2, centre, radius, cut, tree)
-        if len(lat) < n:
+        lat = _grow(seed, v1, v2, centre, radius, cut, tree, ratios=ratios)
+        if len(lat) < need:
             if len(lat) > best_count:
                 best_count = len(lat)
                 best_reason = f"target not found: largest lattice of dots has {len(lat)} of {n} dots"
             continue
-        result = _place(lat, centre, t, basis, target)
+        classes = _size_classes(lat, radius, cut, target)
+        result = _place(lat, centre, t, basis, target, classes) if len(lat) >= n else \
+            "target not found: the lattice of dots does not contain the whole grid"
+        partial = False
+        if isinstance(result, str) and not result.startswith("ambiguous") and min_dots is not None:
+            result = _place_partial(lat, centre, t, basis, target, classes, need)
+            partial = True
         if isinstance(result, str):
             best_reason = result
             best_count = max(best_count, len(lat))
             if result.startswith("ambiguous"):
                 return GridMatch(None, result)
             continue
-        return GridMatch(result)
+        return GridMatch(result, partial=partial)
     if tried == 0:
         return GridMatch(None, "target not found: no lattice of dots")
     return GridMatch(None, best_reason or "target not found")
+
+
+def _size_ratios(target: CircleGrid) -> list[float]:
+    """Radius ratios that two neighbouring dots of the target can have (1, and those of the
+    markers to the dots and to each other)."""
+    sizes = sorted({float(target.dot_radius_mm)} | {float(r) for _, r in getattr(target, "markers", ())})
+    return sorted({a / b for a in sizes for b in sizes})
+
+
+def _size_classes(lat: dict, radius, cut, target: CircleGrid) -> dict:
+    """Lattice key → the radius (mm) class its dot is seen at, or None (unknown: cut by the
+    border, or between classes), for targets with markers; {} for targets without.
+
+    A dot's size is taken relative to the median of its lattice neighbours (perspective
+    changes sizes slowly); it is of the class whose ratio to the dots' radius is nearest,
+    when within ``MARKER_TOL``.
+    """
+    markers = getattr(target, "markers", ())
+    if not markers:
+        return {}
+    r0 = float(target.dot_radius_mm)
+    classes = sorted({r0} | {float(r) for _, r in markers})
+    out = {}
+    for (a, b), c in lat.items():
+        if cut[c]:
+            out[(a, b)] = None
+            continue
+        nb = [lat[(a + da, b + db)] for da, db in _DIRS if (a + da, b + db) in lat]
+        nb = [j for j in nb if not cut[j]]
+        if len(nb) < 2:
+            out[(a, b)] = None
+            continue
+        ref = float(np.median([radius[j] for j in nb]))
+        ratio = radius[c] / ref  # the neighbours are mostly plain dots (radius r0)
+        k = int(np.argmin([abs(np.log(ratio * r0 / rc)) for rc in classes]))
+        out[(a, b)] = classes[k] if abs(np.log(ratio * r0 / classes[k])) < np.log(MARKER_TOL) else None
+    return out
+
+
+def _marker_consistent(index, keys_of, classes: dict, radii) -> bool:
+    """Every visible dot is seen at the size of its id (or its size is unknown)."""
+    for i, key in zip(range(len(index)), keys_of):
+        if key is None:
+            continue
+        cls = classes.get(key)
+        if cls is not None and abs(cls - radii[i]) > 1e-9 * max(cls, 1.0):
+            return False
+    return True
 
 
 def _seeds(centre, radius, tree):
@@ -146,7 +220,8 @@ def _seeds(centre, radius, tree):
             yield int(p), v1, v2
 
 
-def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float = SHAPE_TOL) -> dict:
+def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float = SHAPE_TOL,
+          ratios=(1.0,)) -> dict:
     """Lattice coordinates → candidate index, grown breadth-first from the seed.
 
     Positions are handled as Python complex numbers (u + i·v): this loop is scalar work.
@@ -154,7 +229,9 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
     candidate is then taken only when its shape differs from its reference neighbour's by
     less than ``shape_tol`` (Frobenius norm), which keeps a lattice on one face of a 3-D
     target, where the dots of the next face are foreshortened in another direction.
+    ``ratios``: the radius ratios neighbouring dots of the target may have (marker dots).
     """
+    ratios = [float(x) for x in ratios]
     z = [complex(x, y) for x, y in centre]
     rad = [float(r) for r in radius]
     cut = [bool(c) for c in cut]
@@ -180,7 +257,8 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
             if c in used:
                 continue
             ratio = rad[c] / rad[ref]
-            if not (1 / SIZE_RATIO < ratio < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio < SIZE_RATIO)):
+            if not any(1 / SIZE_RATIO < ratio / q < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio / q < SIZE_RATIO)
+                       for q in ratios):
                 continue
             if shape is not None and np.linalg.norm(shape[c] - shape[ref]) > shape_tol:
                 continue
@@ -244,7 +322,7 @@ def _occupancy(lat: dict, centre):
     return keys, vals, lo, occ, coef[:2].T
 
 
-def _place(lat: dict, centre, t, basis, target: CircleGrid):
+def _place(lat: dict, centre, t, basis, target: CircleGrid, classes: dict | None = None):
     """Candidate index per target id, or a reason string."""
     keys, vals, lo, occ, E = _occupancy(lat, centre)
     sign_img = np.sign(np.linalg.det(E))
@@ -255,7 +333,100 @@ def _place(lat: dict, centre, t, basis, target: CircleGrid):
     if not solutions:
         for A in _MATS_LARGE:
             _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
+    if classes and solutions:
+        key_of = {v: k for k, v in lat.items()}
+        radii = target.radii()
+        solutions = [s for s in solutions if _marker_consistent(s, [key_of[c] for c in s], classes, radii)]
+        if not solutions:
+            return "target not found: the marker dots are not where the grid puts them"
     return _choose(solutions, centre, target)
+
+
+def _place_partial(lat: dict, centre, t, basis, target: CircleGrid, classes: dict, need: int):
+    """A lattice that is part of the grid: candidate index per target id (−1 for ids not in
+    the lattice), or a reason string.
+
+    Every placement g = A·t + c of the target's lattice (A unimodular and not mirrored, the
+    target → image map it implies no more anisotropic than ``MAX_ANISOTROPY``) that covers
+    the whole grown lattice G ⊆ A·T + c, and puts every marker-sized dot on a marker id of
+    that size and no plain dot on a marker id, is a possible identification. Placements that
+    differ by a symmetry of the target (markers included) give the same calibration and
+    count as one; when more than one remains the view is ambiguous: nothing is guessed.
+    """
+    keys, vals, lo, occ, E = _occupancy(lat, centre)
+    n = target.n_points
+    sign_img = np.sign(np.linalg.det(E))
+    sign_obj = np.sign(np.linalg.det(basis))
+    radii = target.radii()
+    binv = np.linalg.inv(basis.astype(float))
+    solutions: list[np.ndarray] = []
+    for A in _MATS:
+        if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
+            continue  # mirrored
+        sv = np.linalg.svd(E @ A @ binv, compute_uv=False)
+        if not sv[1] > 0 or sv[0] / sv[1] > MAX_ANISOTROPY:
+            continue
+        at = t @ A.T  # (N, 2) the target's lattice points under A
+        tlo = at.min(axis=0)
+        tocc = -np.ones(tuple(at.max(axis=0) - tlo + 1), dtype=int)
+        tocc[tuple((at - tlo).T)] = np.arange(n)
+        tshape = np.array(tocc.shape)
+        if np.any(np.ptp(keys, axis=0) >= tshape):
+            continue
+        # translations that put the lattice's first key on some target point
+        q = keys[None, :, :] + (at - keys[0] - tlo)[:, None, :]  # (N, K, 2)
+        inside = np.all((q >= 0) & (q < tshape), axis=(1, 2))
+        for ci in np.flatnonzero(inside):
+            ids = tocc[q[ci, :, 0], q[ci, :, 1]]
+            if np.any(ids < 0):
+                continue
+            index = -np.ones(n, dtype=int)
+            index[ids] = vals
+            if classes and not all(classes.get(tuple(k)) is None or abs(classes[tuple(k)] - radii[i]) < 1e-9
+                                   for k, i in zip(keys, ids)):
+                continue
+            solutions.append(index)
+    if not solutions:
+        return "target not found: the lattice of dots is not part of the grid"
+    rows, cols = np.divmod(np.flatnonzero(solutions[0] >= 0), target.cols)
+    if len(np.unique(rows)) < MIN_LINES or len(np.unique(cols)) < MIN_LINES:
+        return (f"target not found: the visible part of the grid spans {len(np.unique(rows))} rows and "
+                f"{len(np.unique(cols))} columns (at least {MIN_LINES} of each needed)")
+    sym = target_symmetries(target)
+    distinct: dict = {}
+    for s in solutions:
+        key = min(tuple(s[p]) for p in sym)
+        distinct.setdefault(key, []).append(s)
+    if len(distinct) > 1:
+        hint = "" if getattr(target, "markers", ()) else "; a marker dot would fix it"
+        return (f"ambiguous: the {len(vals)} visible dots fit {len(distinct)} places in the grid"
+                f" (a partial view){hint}")
+    uniq = []
+    for s in next(iter(distinct.values())):
+        if not any(np.array_equal(s, u) for u in uniq):
+            uniq.append(s)
+    return min(uniq, key=lambda s: _opencv_key_partial(s, centre, target))
+
+
+def target_symmetries(target: CircleGrid) -> list[np.ndarray]:
+    """Permutations σ of the target's ids (identity first) under which the target maps onto
+    itself by an in-plane rotation, marker radii included (index[σ] is the same placement
+    seen through the symmetry)."""
+    from heikkila_cli.targets import planar_symmetries
+
+    radii = target.radii()
+    return [p for p in planar_symmetries(target.object_points(), mirrors=False) if np.allclose(radii[p], radii)]
+
+
+def _opencv_key_partial(index, centre, target: CircleGrid):
+    """As :func:`_opencv_key` for a placement of part of the grid: the image direction of
+    the target's x axis from an affine fit to the visible dots."""
+    ids = np.flatnonzero(index >= 0)
+    obj = target.object_points()[ids, :2]
+    A = np.column_stack([obj, np.ones(len(ids))])
+    coef, *_ = np.linalg.lstsq(A, np.asarray(centre, float)[index[ids]], rcond=None)
+    row_vec = coef[0] * (target.cols - 1) * target.spacing_mm
+    return (-np.sign(np.round(row_vec[0], 6)), -row_vec[1], -row_vec[0])
 
 
 def _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions):
