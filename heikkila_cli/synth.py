@@ -82,6 +82,8 @@ __all__ = [
     "ellipse_centres",
     "generate_poses",
     "generate_poses_3d",
+    "generate_partial_poses",
+    "dots_in_frame",
     "face_normals",
     "visible_dots",
     "illumination_gain",
@@ -923,6 +925,87 @@ def generate_poses(
         else:
             raise RenderError(f"could not place view {k} inside the image (fill {fill_k}, tilt {np.degrees(tilt):.1f}°)")
     return poses
+
+
+def dots_in_frame(dots: Dots, rvec, t, params, sensor: Sensor, margin_px: float = 0.0,
+                  n_samples: int = 64) -> np.ndarray:
+    """(N,) bool: the dot's whole image (its rim, ``n_samples`` points) lies at least
+    ``margin_px`` inside the image."""
+    R = matrix_from_rvec(rvec)
+    W, H = sensor.width, sensor.height
+    out = np.zeros(len(dots), dtype=bool)
+    for i in range(len(dots)):
+        xc = rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, np.asarray(t, float), n_samples)
+        if np.any(xc[:, 2] <= 0):
+            continue
+        rim = project_camera_points(xc, params, sensor)
+        out[i] = bool(rim.min() >= margin_px - 0.5 and rim[:, 0].max() <= W - 0.5 - margin_px
+                      and rim[:, 1].max() <= H - 0.5 - margin_px)
+    return out
+
+
+def generate_partial_poses(
+    sensor: Sensor,
+    params,
+    target,
+    n_views: int,
+    seed: int = 0,
+    visible: tuple[float, float] = (0.4, 0.9),
+    keep_ids=(),
+    hide_ids=(),
+    tilt_range_deg: tuple[float, float] = (0.0, 60.0),
+    fill: float = 0.8,
+    margin_px: float = 3.0,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Poses (rvec, t) in which the target is cut by the frame: a fraction in ``visible`` of
+    its dots lies wholly (with ``margin_px``) in the image, the dots ``keep_ids`` among them
+    and the dots ``hide_ids`` not.
+
+    Each view starts from a pose of :func:`generate_poses` (the whole target in view,
+    spanning ``fill``) and slides the target across the image plane toward a random image
+    corner or side, by a bisected amount, until the visible fraction is in range; the
+    target then covers that corner or side of the image, where lens distortion is largest.
+    """
+    dots = dots_from_target(target)
+    params = np.asarray(params, float)
+    rng = np.random.default_rng(seed)
+    ids = list(dots.ids)
+    keep = [ids.index(i) for i in keep_ids]
+    hide = [ids.index(i) for i in hide_ids]
+    lo, hi = visible
+    f_px = params[IDX["f"]] * sensor.Du * params[IDX["s_u"]]
+    out = []
+    k = 0
+    attempts = 0
+    while len(out) < n_views:
+        attempts += 1
+        if attempts > 50 * n_views:
+            raise RenderError(f"could not cut {n_views} views to {lo:.0%}–{hi:.0%} visible dots")
+        rvec, t = generate_poses(sensor, params, target, 1, seed=int(rng.integers(1 << 31)),
+                                 tilt_range_deg=tilt_range_deg, fill=fill)[0]
+        ang = rng.uniform(0, 2 * np.pi)
+        d = np.array([np.cos(ang), np.sin(ang)])
+        goal = rng.uniform(lo, hi)
+        z = float((matrix_from_rvec(rvec) @ dots.centres.mean(axis=0) + t)[2])
+
+        def shifted(s):
+            t2 = np.asarray(t, float).copy()
+            t2[:2] += d * s * z / f_px
+            return t2
+
+        # bisect the shift (px) for the visible fraction
+        a, b = 0.0, float(sensor.width + sensor.height)
+        for _ in range(20):
+            mid = 0.5 * (a + b)
+            frac = dots_in_frame(dots, rvec, shifted(mid), params, sensor, margin_px, n_samples=24).mean()
+            a, b = (mid, b) if frac > goal else (a, mid)
+        t2 = shifted(0.5 * (a + b))
+        inside = dots_in_frame(dots, rvec, t2, params, sensor, margin_px)
+        if not lo <= inside.mean() <= hi or not all(inside[keep]) or any(inside[hide]):
+            continue
+        out.append((np.asarray(rvec, float), t2))
+        k += 1
+    return out
 
 
 def face_normals(dots: Dots, tol_deg: float = 1.0) -> np.ndarray:

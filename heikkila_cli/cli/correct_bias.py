@@ -146,7 +146,8 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
     poses0 = [cam.poses[v.name] for v in used]
     try:
         bc = circles.correct_bias(
-            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed
+            views, sensor, cam.params, poses0, rad if radius is not None else _view_radii(obs.target, views, rad, observations),
+            model=model, mode=mode, iterations=iterations, fixed=fixed
         )
     except ValueError as exc:
         raise ComputationError(f"bias correction failed: {exc}", camera) from None
@@ -196,6 +197,29 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
             f"RMS {np.sqrt(np.mean(np.sum(all_off**2, axis=1))):.4f} px; f changed by {(f1 / f0 - 1) * 100:+.5f} %"
         )
         print_camera_summary(console, artefact, title="correct-bias")
+
+
+def _view_radii(target: dict, views, rad, path):
+    """The dot radius per view: ``rad`` (mm), or, for a target with marker dots (its
+    ``markers`` list of {id, radius_mm}), an array per view with each marker's own radius."""
+    import math
+
+    import numpy as np
+
+    from heikkila_cli.errors import InputError
+
+    markers = target.get("markers") if isinstance(target, dict) else None
+    if markers is None:
+        return rad
+    own = {}
+    for k, m in enumerate(markers if isinstance(markers, list) else [None]):
+        mid = m.get("id") if isinstance(m, dict) else None
+        r = m.get("radius_mm") if isinstance(m, dict) else None
+        if (isinstance(mid, bool) or not isinstance(mid, int) or isinstance(r, bool) or not isinstance(r, (int, float))
+                or not math.isfinite(r) or r <= 0):
+            raise InputError(f"target.markers[{k}]: expected {{id: whole number, radius_mm: positive number}}", path)
+        own[mid] = float(r)
+    return [np.array([own.get(int(i), float(rad)) for i in v.ids]) for v in views]
 
 
 def _bias_section(bc, used, rad, iterations, params_in) -> dict:

@@ -141,7 +141,7 @@ def match_seeds(seed_map: dict, paths: list[str], path: str) -> list:
 
 
 def process_image(path: str, target, image_size, debug_dir: str | None, name: str, seeds: dict | None = None,
-                  sensor=None) -> dict:
+                  sensor=None, min_dots: int | None = None) -> dict:
     """Read, detect, and return plain data for one image (runs in a worker process)."""
     import cv2
     import numpy as np
@@ -176,7 +176,7 @@ def process_image(path: str, target, image_size, debug_dir: str | None, name: st
         if getattr(target, "type", "") in ("points-3d", "multi-grid"):
             det = detect_target(img, target, seeds=seeds, sensor=sensor)
         else:
-            det = detect_target(img, target)
+            det = detect_target(img, target, **({} if min_dots is None else {"min_dots": min_dots}))
     except ValueError as exc:
         return {**out, "reason": f"cannot use this image: {exc}"}
     except Exception as exc:  # a bug must not lose the other images' results
@@ -189,7 +189,9 @@ def process_image(path: str, target, image_size, debug_dir: str | None, name: st
         overlay = draw_overlay(to_grey(img), det, target)
         cv2.imwrite(os.path.join(debug_dir, f"{name}.detect.png"), overlay)
     out["n_candidates"] = det.n_candidates
-    if det.info:
+    if det.info.get("partial"):
+        out["partial"] = True
+    elif det.info:
         out["identification"] = det.info
     if not det.found:
         out["reason"] = det.reason
@@ -217,6 +219,8 @@ def _to_view(r: dict, target):
             "blur_px": float(np.median(r["blur"])) if len(ids) else None}
     if r.get("identification"):
         info["identification"] = r["identification"]
+    if r.get("partial"):
+        info["partial"] = True  # the grid was not wholly in view: placed from its visible part
     if r["dropped"]:
         info["dropped"] = [{"id": int(i), "reason": why} for i, why in r["dropped"]]
     row_of = {int(i): k for k, i in enumerate(target.ids())}
@@ -249,8 +253,12 @@ def _to_view(r: dict, target):
                    "{id: [u, v]} (pixels).")
 @click.option("--seed", "seed_items", multiple=True, metavar="ID:U,V",
               help="3-D targets, a single image: the rough position of dot ID (repeat ≥ 6 times).")
+@click.option("--min-dots", "min_dots", type=click.IntRange(4, None), default=12, show_default=True,
+              help="Circle grids: a view in which the grid is not wholly visible (cut by the frame, partly "
+                   "hidden) counts when at least this many of its dots, on at least 3 rows and 3 columns, "
+                   "are measured.")
 @quiet_option
-def command(target_path, camera_path, images, output, jobs, debug_dir, seeds_path, seed_items, quiet):
+def command(target_path, camera_path, images, output, jobs, debug_dir, seeds_path, seed_items, min_dots, quiet):
     """Find the dots of a circle-grid or 3-D target in images and measure their centres.
 
     IMAGES are PNG, JPEG, TIFF or BMP files (8 or 16 bit, grey or colour), directories
@@ -265,6 +273,13 @@ def command(target_path, camera_path, images, output, jobs, debug_dir, seeds_pat
     and quality (predicted 1-σ centre error in px from the image noise). Images where the
     target is not found stay in the artefact with the reason; dots cut by the image border or
     by clutter are listed under the view's info.dropped. Exit 1 when no image has the target.
+
+    A circle grid need not be wholly in the image: a grid cut by the frame (or partly hidden)
+    is identified when its visible part fits the target in one place only (info.partial:
+    true); dots cut by the border are dropped. Marker dots (the target's markers: dots of
+    another radius) fix that place and the grid's orientation; without a marker in view, a
+    part that fits in several places is reported as ambiguous, never guessed. --min-dots sets
+    how many measured dots such a view needs.
 
     3-D targets (type points-3d or multi-grid, e.g. configs/targets/cube3_8x8.yaml) calibrate
     a camera from a single view. Give ≥ 6 rough dot positions per image, read off an image
@@ -334,13 +349,13 @@ def command(target_path, camera_path, images, output, jobs, debug_dir, seeds_pat
     with progress_bar("detect", len(paths), quiet) as advance:
         if n_jobs <= 1:
             for p, nm, sd in zip(paths, names, per_image):
-                results.append(process_image(p, target, size, debug_dir, nm, sd, sensor))
+                results.append(process_image(p, target, size, debug_dir, nm, sd, sensor, min_dots))
                 advance()
         else:
             from concurrent.futures import ProcessPoolExecutor
 
             with ProcessPoolExecutor(max_workers=n_jobs) as pool:
-                futs = [pool.submit(process_image, p, target, size, debug_dir, nm, sd, sensor)
+                futs = [pool.submit(process_image, p, target, size, debug_dir, nm, sd, sensor, min_dots)
                         for p, nm, sd in zip(paths, names, per_image)]
                 for f in futs:
                     results.append(f.result())

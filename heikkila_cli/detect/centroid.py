@@ -120,6 +120,11 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
                 continue
             r["geo_cov"] = geo
         st.update(k, r["centre"], r["geo_cov"])
+    # dots without background of their own (a dense grid, a marker close to its neighbours):
+    # measured by _dense_pass, from where the segmentation put them
+    dense = [k for k in range(n) if first[k].get("reason") in DENSE_REASONS]
+    for k in dense:
+        first[k] = {"dense": True}
     out = []
     H, W = grey.shape
     for k in range(n):
@@ -143,7 +148,14 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
         if r.get("centre") is not None and r["clipped"] and _cut_by_border(r["centre"], r["geo_cov"], W, H):
             r = {"reason": "cut by the image border"}
+        if r.get("reason") in DENSE_REASONS:
+            dense.append(k)
+            r = {"dense": True}
         out.append(r)
+    if dense:
+        s_dense = _dense_rounds(grey, sign, sorted(dense), st, s_all if s_view else None, noise, out)
+        for k in dense:
+            first[k] = {"s": s_dense}
     meas = DotMeasurement(np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                           np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan), [None] * n)
     for k, r in enumerate(out):
@@ -158,6 +170,132 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         s_dot = first[k].get("s")
         meas.blur[k] = np.sqrt(s_dot if s_dot is not None and s_dot > 0 else s_all)
     return meas
+
+
+DENSE_REASONS = ("no background visible around the dot", "clutter in the background ring around the dot",
+                 "a neighbouring dot is too close (edges overlap when blurred)")
+DENSE_ROUNDS = 4  # dense passes over all dense dots (their neighbours' models improve each time)
+DENSE_S0 = 1.0  # px²: blur variance to start from when no dot of the view has background of its own
+
+
+def _dense_rounds(grey, sign, dense, st, s_view, noise, out):
+    """Measure the dense dots ``dense`` (indices) by :func:`_dense_pass` in rounds: each round
+    measures every one of them with the neighbours' ellipses of the round before (so the
+    result does not depend on the order), then updates them. Without a blur from dots with
+    background of their own (``s_view`` None), the blur is the median of the dense dots' own
+    estimates of the round before. Writes the results into ``out``; returns the blur used."""
+    s = DENSE_S0 if s_view is None else s_view
+    res: dict = {}
+    for rnd in range(DENSE_ROUNDS):
+        res = {k: _dense_pass(grey, sign, k, st, s, noise) for k in dense}
+        good = [k for k in dense if res[k].get("centre") is not None]
+        for k in good:
+            st.update(k, res[k]["centre"], res[k]["geo_cov"])
+        if s_view is None and rnd < DENSE_ROUNDS - 1:
+            est = [res[k]["s"] for k in good if res[k].get("s") is not None]
+            if est:
+                s = float(np.clip(np.median(est), 0.1, 9.0))
+    for k in dense:
+        out[k] = res[k]
+    return s
+
+
+def _dense_pass(grey, sign, k, st, s, noise):
+    """A dot whose neighbours leave no background ring (a dense grid): background and
+    contrast from a joint fit, and the centroid as in :func:`_band_pass`.
+
+    In the dot's cell (the pixels nearer to its edge than to any other blob's, up to the blur
+    margin), the image is modelled as a plane minus C times the blurred ellipses of the dot
+    and of its neighbours, v = a + b·x + c·y − C·(M_k + Σ M_j): linear in (a, b, c, C), fitted
+    by least squares, where the gaps between the dots (blurred, never at the background
+    level) and the dot's core pin down the plane and C. The neighbours' tails are then taken
+    out of the data, and the edge band of the dot inside its cell gives the centroid update
+    (the model stands in elsewhere). The plane's covariance goes into the quality: a gap of
+    a few pixels fits it worse than a ring, and the quality says so.
+    """
+    H, W = grey.shape
+    c = st.c[k].copy()
+    geo = st.cov[k].copy()
+    if _cut_by_border(c, geo, W, H):
+        return {"reason": "cut by the image border"}
+    sig = np.sqrt(max(s, 0.01))
+    margin = TAIL * sig + TAIL_PX
+    band = BAND * sig + BAND_PX
+    ev, evec = np.linalg.eigh(geo)
+    ev = np.maximum(ev, 0.25)
+    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
+    half = a_ax + margin + 1.0
+    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
+    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
+    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
+    dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
+    dx, dy = np.broadcast_arrays(dx, dy)
+    d_k = _edge_distance(dx, dy, q)
+    vals = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    d_other = np.full(d_k.shape, np.inf, np.float32)
+    m_other = np.zeros(d_k.shape)
+    for j in st.tree.query_ball_point(c, half + st.reach + margin):
+        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + st.major[j] + 1.0:
+            continue
+        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
+        if not st.is_dot[j]:
+            if np.any((dj <= margin) & (d_k <= margin)):
+                return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+            continue
+        np.minimum(d_other, dj, out=d_other)
+        m_other += ndtr(-dj.astype(np.float64) / sig)
+    cell = (d_k <= margin) & (d_k <= d_other)
+    m_k = ndtr(-d_k.astype(np.float64) / sig)
+    # the fit: the cell's pixels, thinned evenly to RING_MAX·2
+    fy, fx = np.nonzero(cell)
+    if len(fx) < 30:
+        return {"reason": "no background visible around the dot"}
+    step = max(1, len(fx) // (2 * RING_MAX))
+    fy, fx = fy[::step], fx[::step]
+    px, py = dx[fy, fx].astype(np.float64), dy[fy, fx].astype(np.float64)
+    mm = m_k[fy, fx] + m_other[fy, fx]
+    v = vals[fy, fx]
+    A = np.column_stack([np.ones(len(v)), px, py, -sign * mm])
+    keep = np.ones(len(v), bool)
+    for _ in range(2):
+        sol, *_ = np.linalg.lstsq(A[keep], v[keep], rcond=None)
+        r = v - A @ sol
+        sd = max(float(np.sqrt(np.mean(r[keep] ** 2))), 1e-3)
+        keep = np.abs(r) <= max(4.0 * sd, 4.0 * noise, 1.0)
+        if np.count_nonzero(keep) < 0.9 * len(v):
+            return {"reason": "clutter in the dot's window (dense grid)"}
+    contrast = float(sol[3])
+    if not np.isfinite(contrast) or contrast <= 4.0 * sd:
+        return {"reason": "dot contrast too low"}
+    cov4 = sd * sd * np.linalg.inv(A[keep].T @ A[keep])
+    bg_cov = cov4[:3, :3]
+    # the dot's deficit in its edge band (inside its cell and the image), neighbours taken out
+    in_band = (np.abs(d_k) <= band) & (d_k <= d_other)
+    by_, bx_ = np.nonzero(in_band)
+    bx, by = dx[by_, bx_].astype(np.float64), dy[by_, bx_].astype(np.float64)
+    plane = sol[0] + sol[1] * bx + sol[2] * by
+    w = sign * (plane - vals[by_, bx_]) - contrast * m_other[by_, bx_]
+    delta = w - contrast * m_k[by_, bx_]
+    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
+    total = m0 + float(delta.sum())
+    if not np.isfinite(total) or total <= 0:
+        return {"reason": "dot contrast too low"}
+    shift = np.array([(delta * bx).sum(), (delta * by).sum()]) / total
+    second = m0 * (geo + s * np.eye(2)) + np.array(
+        [[(delta * bx * bx).sum(), (delta * bx * by).sum()], [(delta * bx * by).sum(), (delta * by * by).sum()]])
+    mcov = second / total - np.outer(shift, shift)
+    area = total / contrast
+    s_dot = _blur_variance(mcov, area)
+    geo_new = mcov - s * np.eye(2)
+    ev2, evec2 = np.linalg.eigh(geo_new)
+    if ev2[0] <= 0.05:
+        return {"reason": "dot too small for the blur to measure its shape"}
+    ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
+    ang = (ang + 90.0) % 180.0 - 90.0
+    return {"centre": c + shift, "geo_cov": geo_new, "area": area, "contrast": contrast, "s": s_dot,
+            "quality": _quality(bx, by, total, sd, bg_cov), "clipped": False, "dense": True,
+            "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
 
 
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)

@@ -123,10 +123,12 @@ def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: Ci
             result = _place_partial(lat, centre, t, basis, target, classes, need)
             partial = True
         if isinstance(result, str):
-            best_reason = result
-            best_count = max(best_count, len(lat))
-            if result.startswith("ambiguous"):
+            if result.startswith("ambiguous") and not partial:
                 return GridMatch(None, result)
+            # a part of the grid that fits several places: another seed may grow a larger part
+            if len(lat) >= best_count or not (best_reason or "").startswith("ambiguous"):
+                best_reason = result
+            best_count = max(best_count, len(lat))
             continue
         return GridMatch(result, partial=partial)
     if tried == 0:
