@@ -933,15 +933,20 @@ def dots_in_frame(dots: Dots, rvec, t, params, sensor: Sensor, margin_px: float 
     ``margin_px`` inside the image."""
     R = matrix_from_rvec(rvec)
     W, H = sensor.width, sensor.height
-    out = np.zeros(len(dots), dtype=bool)
-    for i in range(len(dots)):
-        xc = rim_camera_points(dots.centres[i], dots.normals[i], dots.radii[i], R, np.asarray(t, float), n_samples)
-        if np.any(xc[:, 2] <= 0):
-            continue
-        rim = project_camera_points(xc, params, sensor)
-        out[i] = bool(rim.min() >= margin_px - 0.5 and rim[:, 0].max() <= W - 0.5 - margin_px
-                      and rim[:, 1].max() <= H - 0.5 - margin_px)
-    return out
+    n = len(dots)
+    theta = 2.0 * np.pi * np.arange(n_samples) / n_samples
+    xc = np.empty((n, n_samples, 3))
+    for i in range(n):
+        e1, e2 = plane_basis(dots.normals[i])
+        xc[i] = dots.centres[i] + dots.radii[i] * (np.cos(theta)[:, None] * e1 + np.sin(theta)[:, None] * e2)
+    xc = xc.reshape(-1, 3) @ R.T + np.asarray(t, float)
+    front = (xc[:, 2] > 0).reshape(n, n_samples).all(axis=1)
+    xc[xc[:, 2] <= 0, 2] = 1e-9  # behind the camera: such dots are out anyway
+    rim = project_camera_points(xc, params, sensor).reshape(n, n_samples, 2)
+    with np.errstate(invalid="ignore"):
+        inside = ((rim.min(axis=(1, 2)) >= margin_px - 0.5) & (rim[..., 0].max(axis=1) <= W - 0.5 - margin_px)
+                  & (rim[..., 1].max(axis=1) <= H - 0.5 - margin_px))
+    return front & inside
 
 
 def generate_partial_poses(
@@ -962,7 +967,7 @@ def generate_partial_poses(
     and the dots ``hide_ids`` not.
 
     Each view starts from a pose of :func:`generate_poses` (the whole target in view,
-    spanning ``fill``) and slides the target across the image plane toward a random image
+    spanning ``fill``; above 0.9, that of 0.9 brought closer by fill/0.9) and slides the target across the image plane toward a random image
     corner or side, by a bisected amount, until the visible fraction is in range; the
     target then covers that corner or side of the image, where lens distortion is largest.
     """
@@ -982,7 +987,10 @@ def generate_partial_poses(
         if attempts > 50 * n_views:
             raise RenderError(f"could not cut {n_views} views to {lo:.0%}–{hi:.0%} visible dots")
         rvec, t = generate_poses(sensor, params, target, 1, seed=int(rng.integers(1 << 31)),
-                                 tilt_range_deg=tilt_range_deg, fill=fill)[0]
+                                 tilt_range_deg=tilt_range_deg, fill=min(fill, 0.9))[0]
+        if fill > 0.9:  # closer than a whole view allows: the target's centre nearer by fill/0.9
+            xc = matrix_from_rvec(rvec) @ dots.centres.mean(axis=0) + t
+            t = xc * (0.9 / fill) - (xc - t)
         ang = rng.uniform(0, 2 * np.pi)
         d = np.array([np.cos(ang), np.sin(ang)])
         goal = rng.uniform(lo, hi)

@@ -116,7 +116,9 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             # no usable blur of its own (small or noisy dot): the view's blur sets its ellipse
             geo = r["mcov"] - s_all * np.eye(2)
             if np.linalg.eigvalsh(geo)[0] <= 0.05:
-                first[k] = {"reason": "dot too small for the blur to measure its shape"}
+                # a window that the border clips and no shape left: the dot is cut
+                first[k] = {"reason": "cut by the image border" if r.get("clipped") else
+                            "dot too small for the blur to measure its shape"}
                 continue
             r["geo_cov"] = geo
         st.update(k, r["centre"], r["geo_cov"])
