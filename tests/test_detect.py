@@ -31,7 +31,8 @@ SYM = CircleGrid("symmetric-circle-grid", 8, 11, 20.0, 5.0, name="circles_11x8")
 ASYM = CircleGrid("asymmetric-circle-grid", 11, 4, 20.0, 5.0, name="acircles_4x11")
 SMALL_SYM = CircleGrid("symmetric-circle-grid", 4, 5, 20.0, 5.0, name="circles_5x4")
 
-REAL = Path(__file__).resolve().parents[1].parent / "shared" / "real-images"
+REAL = Path(os.environ.get("HEIKKILA_REAL_IMAGES")
+            or Path(__file__).resolve().parents[1].parent / "shared" / "real-images")
 CAMERA_YAML = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 TARGET_YAML = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
 
@@ -356,6 +357,37 @@ def test_real_images_all_found_and_consistent_with_opencv():
                 assert np.nanmax(np.hypot(*(full - cc).T)) < 1.0, f.name
             n += 1
     assert n == 35
+
+
+# the dense BoofCV target: 28 rows of 12 dots (asymmetric), dot diameter 0.83 × the
+# distance to the nearest neighbour (√2 · spacing)
+BOOFCV = CircleGrid("asymmetric-circle-grid", 28, 12, 1.0, 0.83 / 2 * np.sqrt(2.0))
+
+
+def test_real_dense_target_every_view_found_with_95_percent_of_its_dots():
+    if not REAL.is_dir():
+        pytest.skip(f"{REAL} is absent")
+    files = sorted((REAL / "boofcv_hexagonal_28x12" / "images").glob("*.jpg"))
+    assert len(files) == 7
+    obj = BOOFCV.object_points()[:, :2]
+    for f in files:
+        det = detect_target(cv2.imread(str(f), cv2.IMREAD_UNCHANGED), BOOFCV)
+        assert det.found, (f.name, det.reason)
+        if det.info.get("partial"):
+            continue  # a view cut by the frame may be identified from its visible part
+        assert len(det.ids) >= 0.95 * BOOFCV.n_points, (f.name, len(det.ids), det.dropped[:5])
+        # no wrong label: every dot lies where an affine map fitted to its labelled
+        # neighbours (within 3.5 spacings, itself left out) puts it, to far better than the
+        # distance to the nearest neighbour (≥ 20 px here; a wrong label is off by that)
+        worst = 0.0
+        o = obj[det.ids]
+        for k in range(len(det.ids)):
+            nb = np.flatnonzero((np.hypot(*(o - o[k]).T) <= 3.5 * BOOFCV.spacing_mm) & (np.arange(len(o)) != k))
+            assert len(nb) >= 6
+            A = np.column_stack([o[nb], np.ones(len(nb))])
+            coef, *_ = np.linalg.lstsq(A, det.centre[nb], rcond=None)
+            worst = max(worst, float(np.hypot(*(np.append(o[k], 1.0) @ coef - det.centre[k]))))
+        assert worst < 3.0, (f.name, worst)
 
 
 def test_cli_reads_tiff_16_bit_bmp_colour_and_jpeg(tmp_path, views):
