@@ -10,7 +10,22 @@ each found; OpenCV's order is matched to the truth up to the target's symmetries
 Speed: 20 images of 2448 × 2048 px (the 11×8 grid, 12 mm lens with distortion), time per
 image for each detector (median of --repeat runs per image, interleaved), and the ratio.
 
-Run: python benchmarks/detect.py [--repeat 3] [--views-5mp 20]
+Issue 13 sets (--views N each, 1280 × 960 px, tilts 0–60°, blur σ 0.5–1.5 px, noise σ 2):
+(a) a 10 × 10 grid with one marker dot of twice the diameter at id 0, whole in view; (b) the
+same cut by the frame, 40–90 % of the dots visible, marker visible; (d) cut by the frame with
+the marker hidden; a dense asymmetric grid (dot diameter 0.83 × the nearest-neighbour
+distance); the real dense BoofCV photographs when ../shared/real-images is there. Per set and
+detector: views identified, wrong labels (a measured dot > 1 px from the truth of its id),
+ambiguous (ours), centre RMS. OpenCV's order is matched to the truth up to the plain grid's
+rotations (it knows no markers), which is generous to it.
+
+Calibration from views that reach the image corners: the same number of views, all whole vs
+half of them partial views slid into the four corners; error of the estimated camera in the
+image corners against the truth: a grid of pixels in the four corner regions is
+back-projected through the true camera and projected through the estimated one (RMS and max
+of the pixel differences).
+
+Run: python benchmarks/detect.py [--repeat 3] [--views-5mp 20] [--views 20] [--skip-speed]
 """
 
 from __future__ import annotations
@@ -156,11 +171,168 @@ def speed(n_views, repeat):
     return times, found, errs, (float(diam.min()), float(diam.max()))
 
 
+VGA2 = Sensor((1280, 960), (1280.0, 960.0), None, "sxga")
+VGA2_PARAMS = np.array([1.0, 1000.0, 643.1, 478.2, -1.2e-7, 4.0e-14, 0.0, 1.0e-6, -8.0e-7])
+MARKED = CircleGrid("symmetric-circle-grid", 10, 10, 20.0, 5.0, markers=((0, 10.0),))
+DENSE = CircleGrid("asymmetric-circle-grid", 14, 6, 10.0 / np.sqrt(2.0), 0.83 / 2 * 10.0)
+BOOFCV = CircleGrid("asymmetric-circle-grid", 28, 12, 1.0, 0.83 / 2 * np.sqrt(2.0))
+REAL = os.environ.get("HEIKKILA_REAL_IMAGES") or os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", "..",
+                                                               "shared", "real-images")
+
+
+def issue13_sets(n):
+    """(name, target, [(image, truth centroids)]) for the issue 13 sets."""
+    rng = np.random.default_rng(13)
+    blurs = rng.uniform(0.5, 1.5, 4 * n)
+    sets = {
+        "(a) marker, whole": (MARKED, synth.generate_poses(VGA2, VGA2_PARAMS, MARKED, n, seed=131, fill=0.8)),
+        "(b) cut, marker in view": (MARKED, synth.generate_partial_poses(
+            VGA2, VGA2_PARAMS, MARKED, n, seed=132, visible=(0.4, 0.9), keep_ids=(0,), fill=1.0)),
+        "(d) cut, marker hidden": (MARKED, synth.generate_partial_poses(
+            VGA2, VGA2_PARAMS, MARKED, n - n // 4, seed=133, visible=(0.4, 0.9), hide_ids=(0,), fill=1.0)
+            + synth.generate_partial_poses(VGA2, VGA2_PARAMS, MARKED, n // 4, seed=134, visible=(0.9, 0.99),
+                                           hide_ids=(0,), fill=0.85)),
+        "dense 0.83": (DENSE, synth.generate_poses(VGA2, VGA2_PARAMS, DENSE, n, seed=135, fill=0.8)),
+    }
+    out = []
+    k = 0
+    for name, (tg, poses) in sets.items():
+        views = []
+        for pose in poses:
+            o = synth.RenderOptions(blur_sigma=float(blurs[k]), noise_sigma=2.0)
+            r = synth.render_view(synth.dots_from_target(tg), *pose, VGA2_PARAMS, VGA2, o, seed=1300 + k)
+            views.append((r.image, r.truth.centroid_px))
+            k += 1
+        out.append((name, tg, views))
+    return out
+
+
+def run_issue13(n):
+    print(f"issue 13 sets: {n} views each, 1280 x 960 px, tilts 0-60 deg, blur 0.5-1.5 px, noise 2 grey levels")
+    print(f"{'set':<26} {'detector':<8} {'identified':>11} {'wrong':>6} {'ambiguous':>10} {'dots':>6} "
+          f"{'RMS px':>8} {'max px':>8}")
+    for name, tg, views in issue13_sets(n):
+        rows = {"ours": [0, 0, 0, []], "cv2": [0, 0, 0, []]}
+        for img, truth in views:
+            d = detect_target(img, tg)
+            if d.found:
+                e = d.centre - truth[d.ids]
+                bad = np.hypot(*e.T).max() > 1.0
+                rows["ours"][1 if bad else 0] += 1
+                if not bad:
+                    rows["ours"][3].append(e)
+            elif d.reason.startswith("ambiguous"):
+                rows["ours"][2] += 1
+            ok, c = run_opencv(img, tg, None)
+            if ok:
+                e = opencv_errors(c, truth, tg)
+                bad = np.hypot(*e.T).max() > 1.0
+                rows["cv2"][1 if bad else 0] += 1
+                if not bad:
+                    rows["cv2"][3].append(e)
+        for det, (found, wrong, amb, errs) in rows.items():
+            e = np.vstack(errs) if errs else np.zeros((0, 2))
+            rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
+            mx = float(np.hypot(*e.T).max()) if len(e) else float("nan")
+            amb_s = str(amb) if det == "ours" else "-"
+            print(f"{name:<26} {det:<8} {found:>5} of {len(views):<3} {wrong:>6} {amb_s:>10} {len(e):>6} "
+                  f"{rms:>8.4f} {mx:>8.4f}")
+    folder = os.path.join(REAL, "boofcv_hexagonal_28x12", "images")
+    if os.path.isdir(folder):
+        files = sorted(f for f in os.listdir(folder) if f.endswith(".jpg"))
+        ours, cvn, dots = 0, 0, []
+        for f in files:
+            img = cv2.imread(os.path.join(folder, f), cv2.IMREAD_UNCHANGED)
+            d = detect_target(img, BOOFCV)
+            ours += int(d.found)
+            dots.append(len(d.ids) if d.found else 0)
+            cvn += int(run_opencv(img, BOOFCV, None)[0])
+        print(f"{'real BoofCV 28x12 (dense)':<26} {'ours':<8} {ours:>5} of {len(files):<3} (dots measured per view "
+              f"{min(dots)}-{max(dots)} of {BOOFCV.n_points})")
+        print(f"{'real BoofCV 28x12 (dense)':<26} {'cv2':<8} {cvn:>5} of {len(files):<3}")
+    print("(identified: every measured dot within 1 px of its id's truth; wrong: a grid reported with some dot more\n"
+          " than 1 px off; ambiguous: reported as fitting several places; RMS over the dots of identified views)")
+
+
+def corner_error(params, truth_params, sensor, frac=0.2, n=15):
+    """RMS and max (px) over pixels in the four corner regions (``frac`` of each side) of
+    the true camera's pixel → ray → the estimated camera's pixel."""
+    from heikkila_cli.model.camera import IDX, pixels_to_metric, project_camera_points
+
+    W, H = sensor.width, sensor.height
+    us, vs = np.meshgrid(np.linspace(0, frac * (W - 1), n), np.linspace(0, frac * (H - 1), n))
+    pts = []
+    for sx, sy in ((0, 0), (1, 0), (0, 1), (1, 1)):
+        pts.append(np.c_[(us if sx == 0 else W - 1 - us).ravel(), (vs if sy == 0 else H - 1 - vs).ravel()])
+    p = np.vstack(pts)
+    ud, vd = pixels_to_metric(p[:, 0], p[:, 1], truth_params, sensor)
+    ut, vt, _, ok = synth.undistort_metric(ud, vd, truth_params)
+    f = truth_params[IDX["f"]]
+    rays = np.c_[ut / f, vt / f, np.ones(len(ut))]
+    q = project_camera_points(rays, params, sensor)
+    e = np.hypot(*(q - p).T)
+    return float(np.sqrt(np.mean(e * e))), float(e.max())
+
+
+def run_calibration(n, seeds=3):
+    from heikkila_cli.model.circles import correct_bias
+    from heikkila_cli.model.estimate import ViewData, calibrate
+
+    print()
+    print(f"calibration: {n} views of the 10 x 10 marker grid, 1280 x 960 px, radial distortion about "
+          f"{1.2e-7 * 800 ** 3 - 4e-14 * 800 ** 5:.0f} px at the corners; all whole vs {n - n // 2} whole + {n // 2} "
+          f"partial views slid into the corners (blur 1 px, noise 2 grey levels)")
+    print(f"{'seed':>5} {'set':<14} {'step':>5} {'views used':>11} {'dots':>6} {'detect px':>9} {'fit px':>8} "
+          f"{'corner RMS px':>14} {'corner max px':>14}")
+    res = {"whole only": [], "with partial": []}
+    for seed in range(seeds):
+        whole = synth.generate_poses(VGA2, VGA2_PARAMS, MARKED, n, seed=140 + seed, fill=0.75)
+        part = synth.generate_partial_poses(VGA2, VGA2_PARAMS, MARKED, n // 2, seed=150 + seed, visible=(0.4, 0.8),
+                                            keep_ids=(0,), fill=0.9, corners=True)
+        for name, poses in (("whole only", whole), ("with partial", whole[: n - n // 2] + part)):
+            views, det_err = [], []
+            for k, pose in enumerate(poses):
+                o = synth.RenderOptions(blur_sigma=1.0, noise_sigma=2.0)
+                r = synth.render_view(synth.dots_from_target(MARKED), *pose, VGA2_PARAMS, VGA2, o,
+                                      seed=1400 + 50 * seed + k)
+                d = detect_target(r.image, MARKED)
+                if d.found:
+                    views.append(ViewData(f"v{k}", d.ids, MARKED.object_points()[d.ids], d.centre,
+                                          MARKED.normals()[d.ids]))
+                    det_err.append(d.centre - r.truth.centroid_px[d.ids])
+            cal = calibrate(views, VGA2, fixed={"k3"}).result
+            # step 3 (the perspective and distortion bias of the dots' centroids), each dot with
+            # its own radius (the marker's is twice the others')
+            radii = [MARKED.radii()[v.ids] for v in views]
+            bc = correct_bias(views, VGA2, cal.params, cal.poses, radii, iterations=2, fixed={"k3"})
+            e = np.vstack(det_err)
+            for step, params, rms_fit in (("2", cal.params, cal.rms_px), ("3", bc.result.params, bc.result.rms_px)):
+                rms, mx = corner_error(params, VGA2_PARAMS, VGA2)
+                if step == "3":
+                    res[name].append(rms)
+                print(f"{seed:>5} {name:<14} {step:>5} {len(views):>5} of {len(poses):<3} {sum(v.n for v in views):>6} "
+                      f"{np.sqrt(np.mean(np.sum(e * e, axis=1))):>9.4f} {rms_fit:>8.4f} {rms:>14.4f} {mx:>14.4f}")
+    a, b = np.mean(res["whole only"]), np.mean(res["with partial"])
+    print(f"mean corner RMS after step 3: whole only {a:.4f} px, with partial views {b:.4f} px (ratio {a / b:.1f})")
+    print("(detect px: RMS of the detected centres against the true area centroids; fit px: the estimate's residual\n"
+          " RMS; corner: pixels of the four corner regions, 20 % of each side, through the true and the estimated camera)")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3)
     ap.add_argument("--views-5mp", type=int, default=20)
+    ap.add_argument("--views", type=int, default=20, help="views per issue-13 set")
+    ap.add_argument("--calibration-views", type=int, default=12)
+    ap.add_argument("--calibration-seeds", type=int, default=3)
+    ap.add_argument("--skip-speed", action="store_true", help="only the issue-13 sets and the calibration")
     args = ap.parse_args(argv)
+
+    run_issue13(args.views)
+    run_calibration(args.calibration_views, args.calibration_seeds)
+    if args.skip_speed:
+        return
+    print()
 
     views = accuracy_views()
     diam = 2 * np.sqrt(np.concatenate([v[3] for v in views]) / np.pi)

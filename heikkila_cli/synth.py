@@ -961,6 +961,7 @@ def generate_partial_poses(
     tilt_range_deg: tuple[float, float] = (0.0, 60.0),
     fill: float = 0.8,
     margin_px: float = 3.0,
+    corners: bool = False,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Poses (rvec, t) in which the target is cut by the frame: a fraction in ``visible`` of
     its dots lies wholly (with ``margin_px``) in the image, the dots ``keep_ids`` among them
@@ -970,6 +971,7 @@ def generate_partial_poses(
     spanning ``fill``; above 0.9, that of 0.9 brought closer by fill/0.9) and slides the target across the image plane toward a random image
     corner or side, by a bisected amount, until the visible fraction is in range; the
     target then covers that corner or side of the image, where lens distortion is largest.
+    ``corners``: slide toward the four image corners in turn (view k toward corner k mod 4).
     """
     dots = dots_from_target(target)
     params = np.asarray(params, float)
@@ -991,7 +993,11 @@ def generate_partial_poses(
         if fill > 0.9:  # closer than a whole view allows: the target's centre nearer by fill/0.9
             xc = matrix_from_rvec(rvec) @ dots.centres.mean(axis=0) + t
             t = xc * (0.9 / fill) - (xc - t)
-        ang = rng.uniform(0, 2 * np.pi)
+        if corners:
+            sx, sy = ((1, 1), (-1, 1), (-1, -1), (1, -1))[len(out) % 4]
+            ang = np.arctan2(sy * sensor.height, sx * sensor.width) + rng.normal(0.0, 0.1)
+        else:
+            ang = rng.uniform(0, 2 * np.pi)
         d = np.array([np.cos(ang), np.sin(ang)])
         goal = rng.uniform(lo, hi)
         z = float((matrix_from_rvec(rvec) @ dots.centres.mean(axis=0) + t)[2])

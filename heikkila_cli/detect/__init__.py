@@ -108,8 +108,10 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     if match.index is None or match.partial:
         cand0 = find_candidates(grey, target.polarity, first_level=0)
         match0 = identify(cand0.centre, cand0.radius, cand0.cut, target, min_dots)
+        # a partial view: the full-resolution level unless it identifies fewer dots (a coarse
+        # level may merge a marker with its neighbour where the gap is a pixel or two)
         if match.index is None or (match0.index is not None and np.count_nonzero(match0.index >= 0)
-                                   > np.count_nonzero(match.index >= 0)):
+                                   >= np.count_nonzero(match.index >= 0)):
             cand, match = cand0, match0
     if match.index is None:
         return Detection(False, match.reason, candidates=cand, n_candidates=cand.n)

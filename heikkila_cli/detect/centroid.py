@@ -175,8 +175,12 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
 
 
 DENSE_REASONS = ("no background visible around the dot", "clutter in the background ring around the dot",
-                 "a neighbouring dot is too close (edges overlap when blurred)")
-DENSE_ROUNDS = 4  # dense passes over all dense dots (their neighbours' models improve each time)
+                 "a neighbouring dot is too close (edges overlap when blurred)",
+                 "clutter (another blob) in the dot's window")
+DENSE_ROUNDS = 3  # dense passes over all dense dots (their neighbours' models improve each time) …
+DENSE_MAX_ROUNDS = 12  # … and at most this many for the dots still moving
+DENSE_SETTLED = 1e-3  # px: a dense dot that moves less than this in a round has settled
+DENSE_CONVERGED = 0.01  # px: a dense dot that still moves this much in the last round is dropped
 DENSE_S0 = 1.0  # px²: blur variance to start from when no dot of the view has background of its own
 
 
@@ -188,17 +192,39 @@ def _dense_rounds(grey, sign, dense, st, s_view, noise, out):
     estimates of the round before. Writes the results into ``out``; returns the blur used."""
     s = DENSE_S0 if s_view is None else s_view
     res: dict = {}
-    for rnd in range(DENSE_ROUNDS):
-        res = {k: _dense_pass(grey, sign, k, st, s, noise) for k in dense}
-        good = [k for k in dense if res[k].get("centre") is not None]
+    moved: dict = {}
+    last: dict = {}
+    todo = list(dense)
+    for rnd in range(DENSE_MAX_ROUNDS):
+        # the first rounds re-measure every dense dot (and settle the blur); later ones only
+        # those still moving
+        new = {k: _dense_pass(grey, sign, k, st, s, noise) for k in todo}
+        res.update(new)
+        good = [k for k in todo if new[k].get("centre") is not None]
         for k in good:
-            st.update(k, res[k]["centre"], res[k]["geo_cov"])
+            step = new[k]["centre"] - st.c[k]
+            if k in last and float(step @ last[k]) < 0:
+                # turning back: the pixel sets of the fit change with the position and make a
+                # two-cycle of a few thousandths of a pixel; half steps settle in between
+                step = 0.5 * step
+                new[k]["centre"] = st.c[k] + step
+            last[k] = step
+            moved[k] = float(np.hypot(*step))
+            st.update(k, new[k]["centre"], new[k]["geo_cov"])
         if s_view is None and rnd < DENSE_ROUNDS - 1:
-            est = [res[k]["s"] for k in good if res[k].get("s") is not None]
+            est = [new[k]["s"] for k in good if new[k].get("s") is not None]
             if est:
                 s = float(np.clip(np.median(est), 0.1, 9.0))
+        if rnd >= DENSE_ROUNDS - 1:
+            todo = [k for k in good if moved[k] > DENSE_SETTLED]
+            if not todo:
+                break
     for k in dense:
-        out[k] = res[k]
+        if res[k].get("centre") is not None and moved.get(k, 0.0) > DENSE_CONVERGED:
+            # still moving in the last round: its start (or a neighbour's) was far off
+            out[k] = {"reason": "the dense-grid fit did not settle (a neighbour or the start was far off)"}
+        else:
+            out[k] = res[k]
     return s
 
 
@@ -258,7 +284,14 @@ def _dense_pass(grey, sign, k, st, s, noise):
     px, py = dx[fy, fx].astype(np.float64), dy[fy, fx].astype(np.float64)
     mm = m_k[fy, fx] + m_other[fy, fx]
     v = vals[fy, fx]
-    A = np.column_stack([np.ones(len(v)), px, py, -sign * mm])
+    # nuisance columns: the dot's model moved (x, y) and grown, so that a dot not yet where
+    # the model is cannot tilt or lift the plane (its edge signal is not background)
+    gx = q[0, 0] * px + q[0, 1] * py
+    gy = q[0, 1] * px + q[1, 1] * py
+    gn = np.maximum(np.hypot(gx, gy), 1e-12)
+    phi = np.exp(-0.5 * (d_k[fy, fx].astype(np.float64) / sig) ** 2) / (np.sqrt(2.0 * np.pi) * sig)
+    A = np.column_stack([np.ones(len(v)), px, py, -sign * mm, -sign * phi * gx / gn, -sign * phi * gy / gn,
+                         -sign * phi])
     keep = np.ones(len(v), bool)
     for _ in range(2):
         sol, *_ = np.linalg.lstsq(A[keep], v[keep], rcond=None)
@@ -270,8 +303,8 @@ def _dense_pass(grey, sign, k, st, s, noise):
     contrast = float(sol[3])
     if not np.isfinite(contrast) or contrast <= 4.0 * sd:
         return {"reason": "dot contrast too low"}
-    cov4 = sd * sd * np.linalg.inv(A[keep].T @ A[keep])
-    bg_cov = cov4[:3, :3]
+    cov_fit = sd * sd * np.linalg.inv(A[keep].T @ A[keep])
+    bg_cov = cov_fit[:3, :3]
     # the dot's deficit in its edge band (inside its cell and the image), neighbours taken out
     in_band = (np.abs(d_k) <= band) & (d_k <= d_other)
     by_, bx_ = np.nonzero(in_band)
