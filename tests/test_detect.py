@@ -192,21 +192,23 @@ def test_uneven_illumination_and_clutter():
 def test_dots_cut_by_the_border_are_dropped_with_a_reason():
     pose = synth.generate_poses(SONY, TABLE1, SYM, 1, seed=8, tilt_range_deg=(0.0, 10.0), fill=0.7)[0]
     r = _render(SYM, SONY, TABLE1, pose, 0.8, seed=8)
-    # crop the image so that the first column of dots is cut through its middle
+    # crop the image at dot 0's centre: the left edge cuts through the first dots of the
+    # (rolled) grid, some dots are beyond it, the rest fits the target in one place only
     u_cut = int(np.floor(r.truth.centroid_px[0, 0]))
     img = np.ascontiguousarray(r.image[:, u_cut:])
     det = detect_target(img, SYM)
-    if det.found:
-        # a cut dot identified as part of the grid is dropped with the reason; one that the
-        # segmentation did not keep is simply not in view (a partial view)
-        dropped = dict(det.dropped)
-        first_col = [i * SYM.cols for i in range(SYM.rows)]
-        assert all("border" in dropped[i] for i in first_col if i in dropped)
-        assert not set(first_col) & set(det.ids.tolist())
-        e = det.centre - (r.truth.centroid_px[det.ids] - [u_cut, 0])
-        assert np.abs(e).max() < 0.05
-    else:  # an incomplete grid may also be reported as not found, but never measured wrongly
-        assert det.reason
+    assert det.found and det.info.get("partial"), det.reason
+    left = r.truth.bbox[:, 0] - u_cut  # each dot's leftmost rim point in the cropped image
+    right = r.truth.bbox[:, 2] - u_cut
+    cut = np.flatnonzero((left < 0.5) & (right > -0.5))  # the edge (−0.5) within 1 px of the dot or through it
+    whole = np.flatnonzero(left >= 2.0)
+    assert len(cut) >= 3 and len(whole) >= 70
+    dropped = dict(det.dropped)
+    assert not set(cut) & set(det.ids.tolist())  # no cut dot is measured …
+    assert all("border" in dropped[i] for i in cut if i in dropped), det.dropped  # … those in the lattice say why
+    assert set(whole) <= set(det.ids.tolist()), set(whole) - set(det.ids.tolist())  # every whole dot counts
+    e = det.centre - (r.truth.centroid_px[det.ids] - [u_cut, 0])
+    assert np.hypot(*e.T).max() < 0.05
 
 
 def test_wrong_target_size_is_a_reason(views):
