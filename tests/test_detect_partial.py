@@ -149,9 +149,10 @@ def test_b_partial_views_with_the_marker_are_identified_within_0_01_px(partial_m
         e = _errors(det, r.truth)
         assert e.max() < 0.1  # zero wrong labels
         errs.append(e)
-        # every whole dot counts; a dot that is not in frame is not measured
-        whole = np.flatnonzero(r.truth.in_frame)
-        assert len(set(whole) - set(det.ids.tolist())) <= 2, set(whole) - set(det.ids.tolist())
+        # every whole dot (its rim ≥ 2 px inside the image) counts
+        lo, hi = r.truth.bbox[:, :2], r.truth.bbox[:, 2:]
+        whole = np.flatnonzero(np.all(lo >= 1.5, axis=1) & np.all(hi <= np.array([638.5, 478.5]), axis=1))
+        assert set(whole) <= set(det.ids.tolist()), set(whole) - set(det.ids.tolist())
         for i, why in det.dropped:
             if not r.truth.in_frame[i]:
                 assert "border" in why

@@ -24,7 +24,7 @@ import numpy as np
 
 from heikkila_cli.detect.candidates import Candidates, find_candidates
 from heikkila_cli.detect.centroid import DotMeasurement, measure_dots
-from heikkila_cli.detect.grid import MIN_DOTS, MIN_LINES, identify
+from heikkila_cli.detect.grid import MIN_DOTS, MIN_LINES, complete_partial, identify
 from heikkila_cli.detect.image import to_grey
 from heikkila_cli.targets import CircleGrid, is_3d
 
@@ -115,6 +115,8 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
             cand, match = cand0, match0
     if match.index is None:
         return Detection(False, match.reason, candidates=cand, n_candidates=cand.n)
+    if match.partial:
+        match.index = complete_partial(match.index, cand.centre, cand.radius, target)
     rows = np.flatnonzero(match.index >= 0)  # ids in view (all for a whole grid)
     idx = match.index[rows]
     others = _clutter(cand, idx)

@@ -410,6 +410,46 @@ def _place_partial(lat: dict, centre, t, basis, target: CircleGrid, classes: dic
     return min(uniq, key=lambda s: _opencv_key_partial(s, centre, target))
 
 
+def complete_partial(index: np.ndarray, centre: np.ndarray, radius: np.ndarray, target: CircleGrid) -> np.ndarray:
+    """A partial placement with the candidates added that sit where the placement puts an id
+    next to the identified ones (a homography through those predicts it; within ``TOL`` of
+    the local spacing, the nearest, unused), typically dots cut by the border that the
+    lattice growth did not take. They are then measured (and dropped with the reason) as
+    grid dots rather than taken for clutter next to the dots beside them."""
+    import cv2
+
+    index = np.array(index, dtype=int)
+    have = np.flatnonzero(index >= 0)
+    if len(have) < 6:
+        return index
+    t, _ = target_lattice(target)
+    obj = target.object_points()[:, :2]
+    H, _ = cv2.findHomography(obj[have], np.asarray(centre, float)[index[have]], 0)
+    if H is None:
+        return index
+    occupied = {tuple(x) for x in t[have]}
+    missing = [i for i in np.flatnonzero(index < 0)
+               if any((t[i, 0] + da, t[i, 1] + db) in occupied for da, db in _DIRS)]
+    if not missing:
+        return index
+    pred = cv2.perspectiveTransform(obj[missing].reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+    tree = cKDTree(centre)
+    used = set(index[have].tolist())
+    near_id = {tuple(x): i for i, x in zip(have, t[have])}
+    for i, p in zip(missing, pred):
+        nb = [near_id[(t[i, 0] + da, t[i, 1] + db)] for da, db in _DIRS[:4] if (t[i, 0] + da, t[i, 1] + db) in near_id]
+        if not nb:
+            continue
+        step = float(np.median([np.hypot(*(p - centre[index[j]])) for j in nb]))
+        cands = [c for c in tree.query_ball_point(p, TOL * step) if c not in used
+                 and radius[c] < SIZE_RATIO * max(radius[index[j]] for j in nb)]
+        if cands:
+            c = min(cands, key=lambda c: np.hypot(*(centre[c] - p)))
+            index[i] = c
+            used.add(c)
+    return index
+
+
 def target_symmetries(target: CircleGrid) -> list[np.ndarray]:
     """Permutations σ of the target's ids (identity first) under which the target maps onto
     itself by an in-plane rotation, marker radii included (index[σ] is the same placement
