@@ -16,8 +16,8 @@ ROWS = (0, 200, 255)
 def draw_overlay(grey: np.ndarray, detection, target) -> np.ndarray:
     """(H, W, 3) uint8 BGR image: candidates in grey-blue, measured dots in green with their
     ellipse and id, marker dots ringed in magenta, the grid's row order as a polyline,
-    dropped dots as red crosses, and a legend (with the view's status) in the top-left
-    corner."""
+    dropped dots as red crosses, and a legend (with the view's status) in the image corner
+    with the fewest dots."""
     g = np.clip(grey, 0, 255).astype(np.uint8)
     img = cv2.cvtColor(g, cv2.COLOR_GRAY2BGR)
     scale = max(1.0, min(img.shape[:2]) / 600.0)
@@ -55,7 +55,7 @@ def draw_overlay(grey: np.ndarray, detection, target) -> np.ndarray:
 
 
 def _legend(img, detection, scale, thick, has_markers) -> None:
-    """A key to the colours and the view's status, on a dark box in the top-left corner."""
+    """A key to the colours and the view's status, on a dark box in an image corner."""
     n_drop = len(detection.dropped or [])
     if detection.found:
         status = f"found: {len(detection.ids)} dots" + (" (partial view)" if detection.info.get("partial") else "")
@@ -69,11 +69,21 @@ def _legend(img, detection, scale, thick, has_markers) -> None:
     lh = int(14 * scale)
     width = max(cv2.getTextSize(t, cv2.FONT_HERSHEY_SIMPLEX, fs, thick)[0][0] for t, _ in lines) + int(30 * scale)
     h = lh * len(lines) + int(6 * scale)
-    x1, y1 = min(width, img.shape[1] - 1), min(h, img.shape[0] - 1)
-    img[:y1, :x1] = (img[:y1, :x1] * 0.35).astype(np.uint8)
+    H, W = img.shape[:2]
+    w1, h1 = min(width, W - 1), min(h, H - 1)
+    # the image corner with the fewest measured dots (then candidates) under the box
+    def under(pts, c):
+        pts = np.asarray(pts, float).reshape(-1, 2)
+        return int(np.count_nonzero((pts[:, 0] >= c[0]) & (pts[:, 0] < c[0] + w1) & (pts[:, 1] >= c[1])
+                                    & (pts[:, 1] < c[1] + h1)))
+
+    cand = detection.candidates.centre if detection.candidates is not None else np.zeros((0, 2))
+    corners = [(0, 0), (W - w1, 0), (0, H - h1), (W - w1, H - h1)]
+    x0, y0 = min(corners, key=lambda c: (under(detection.centre, c), under(cand, c)))
+    img[y0:y0 + h1, x0:x0 + w1] = (img[y0:y0 + h1, x0:x0 + w1] * 0.35).astype(np.uint8)
     for k, (text, colour) in enumerate(lines):
-        y = int(4 * scale) + lh * (k + 1) - int(3 * scale)
+        y = y0 + int(4 * scale) + lh * (k + 1) - int(3 * scale)
         if k:
-            cv2.circle(img, (int(10 * scale), y - int(4 * scale)), int(4 * scale), colour, -1)
-        cv2.putText(img, text, (int(20 * scale) if k else int(4 * scale), y), cv2.FONT_HERSHEY_SIMPLEX, fs, colour,
-                    thick, cv2.LINE_AA)
+            cv2.circle(img, (x0 + int(10 * scale), y - int(4 * scale)), int(4 * scale), colour, -1)
+        cv2.putText(img, text, (x0 + (int(20 * scale) if k else int(4 * scale)), y), cv2.FONT_HERSHEY_SIMPLEX, fs,
+                    colour, thick, cv2.LINE_AA)
