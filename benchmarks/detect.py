@@ -274,26 +274,34 @@ def corner_error(params, truth_params, sensor, frac=0.2, n=15):
     return float(np.sqrt(np.mean(e * e))), float(e.max())
 
 
+# the lens of the calibration experiment has a sixth-order term that the default model (k3
+# fixed at 0) lacks, as real lenses do: where no dot was seen, the fitted polynomial is
+# extrapolated
+LENS_PARAMS = VGA2_PARAMS.copy()
+LENS_PARAMS[6] = 1.0e-20  # k3: about 2 px at the corners (r ≈ 800 px)
+
+
 def run_calibration(n, seeds=3):
     from heikkila_cli.model.circles import correct_bias
     from heikkila_cli.model.estimate import ViewData, calibrate
 
     print()
     print(f"calibration: {n} views of the 10 x 10 marker grid, 1280 x 960 px, radial distortion about "
-          f"{1.2e-7 * 800 ** 3 - 4e-14 * 800 ** 5:.0f} px at the corners; all whole vs {n - n // 2} whole + {n // 2} "
+          f"{1.2e-7 * 800 ** 3 - 4e-14 * 800 ** 5 - 1e-20 * 800 ** 7:.0f} px at the corners, k3 1e-20 (the model "
+          f"fixes k3 = 0, as by default); all whole vs {n - n // 2} whole + {n // 2} "
           f"partial views slid into the corners (blur 1 px, noise 2 grey levels)")
     print(f"{'seed':>5} {'set':<14} {'step':>5} {'views used':>11} {'dots':>6} {'detect px':>9} {'fit px':>8} "
           f"{'corner RMS px':>14} {'corner max px':>14}")
     res = {"whole only": [], "with partial": []}
     for seed in range(seeds):
-        whole = synth.generate_poses(VGA2, VGA2_PARAMS, MARKED, n, seed=140 + seed, fill=0.75)
-        part = synth.generate_partial_poses(VGA2, VGA2_PARAMS, MARKED, n // 2, seed=150 + seed, visible=(0.4, 0.8),
+        whole = synth.generate_poses(VGA2, LENS_PARAMS, MARKED, n, seed=140 + seed, fill=0.75)
+        part = synth.generate_partial_poses(VGA2, LENS_PARAMS, MARKED, n // 2, seed=150 + seed, visible=(0.4, 0.8),
                                             keep_ids=(0,), fill=0.9, corners=True)
         for name, poses in (("whole only", whole), ("with partial", whole[: n - n // 2] + part)):
             views, det_err = [], []
             for k, pose in enumerate(poses):
                 o = synth.RenderOptions(blur_sigma=1.0, noise_sigma=2.0)
-                r = synth.render_view(synth.dots_from_target(MARKED), *pose, VGA2_PARAMS, VGA2, o,
+                r = synth.render_view(synth.dots_from_target(MARKED), *pose, LENS_PARAMS, VGA2, o,
                                       seed=1400 + 50 * seed + k)
                 d = detect_target(r.image, MARKED)
                 if d.found:
@@ -307,7 +315,7 @@ def run_calibration(n, seeds=3):
             bc = correct_bias(views, VGA2, cal.params, cal.poses, radii, iterations=2, fixed={"k3"})
             e = np.vstack(det_err)
             for step, params, rms_fit in (("2", cal.params, cal.rms_px), ("3", bc.result.params, bc.result.rms_px)):
-                rms, mx = corner_error(params, VGA2_PARAMS, VGA2)
+                rms, mx = corner_error(params, LENS_PARAMS, VGA2)
                 if step == "3":
                     res[name].append(rms)
                 print(f"{seed:>5} {name:<14} {step:>5} {len(views):>5} of {len(poses):<3} {sum(v.n for v in views):>6} "

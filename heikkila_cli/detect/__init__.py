@@ -24,7 +24,7 @@ import numpy as np
 
 from heikkila_cli.detect.candidates import Candidates, find_candidates
 from heikkila_cli.detect.centroid import DotMeasurement, measure_dots
-from heikkila_cli.detect.grid import MIN_DOTS, MIN_LINES, complete_partial, identify
+from heikkila_cli.detect.grid import MIN_DOTS, MIN_LINES, complete_partial, identify, unseen_dots
 from heikkila_cli.detect.image import to_grey
 from heikkila_cli.targets import CircleGrid, is_3d
 
@@ -120,8 +120,12 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     rows = np.flatnonzero(match.index >= 0)  # ids in view (all for a whole grid)
     idx = match.index[rows]
     others = _clutter(cand, idx)
-    meas: DotMeasurement = measure_dots(grey, target.polarity, cand.centre[idx], cand.cov[idx],
-                                        cand.centre[others], cand.cov[others], noise=max(cand.noise, 0.1))
+    oc, ocov = cand.centre[others], cand.cov[others]
+    if match.partial:  # grid dots that no candidate stands for, where the placement puts them
+        uc, ucov = unseen_dots(match.index, cand.centre, cand.cov, target, grey.shape[:2])
+        oc, ocov = np.vstack([oc, uc]), np.concatenate([ocov, ucov])
+    meas: DotMeasurement = measure_dots(grey, target.polarity, cand.centre[idx], cand.cov[idx], oc, ocov,
+                                        noise=max(cand.noise, 0.1))
     ok = meas.ok
     dropped = [(int(i), meas.reason[k]) for k, i in enumerate(rows) if not ok[k]]
     info = {"partial": True, "identified": int(len(rows))} if match.partial else {}

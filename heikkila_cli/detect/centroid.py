@@ -269,7 +269,7 @@ def _dense_pass(grey, sign, k, st, s, noise):
         dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
         if not st.is_dot[j]:
             if np.any((dj <= margin) & (d_k <= margin)):
-                return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+                return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
             continue
         np.minimum(d_other, dj, out=d_other)
         m_other += ndtr(-dj.astype(np.float64) / sig)
@@ -384,7 +384,7 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
             continue
         dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
         if not st.is_dot[j] and np.any((dj <= margin) & in_band):
-            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+            return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
         if st.is_dot[j] and np.any((dj <= band) & in_band):
             return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
         d_other = dj if d_other is None else np.minimum(d_other, dj)
@@ -505,7 +505,7 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
             continue
         dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
         if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= margin)):
-            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+            return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
         d_other = dj if d_other is None else np.minimum(d_other, dj)
     if d_other is None:
         window = d_k <= margin

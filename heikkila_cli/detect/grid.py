@@ -450,6 +450,34 @@ def complete_partial(index: np.ndarray, centre: np.ndarray, radius: np.ndarray, 
     return index
 
 
+def unseen_dots(index: np.ndarray, centre: np.ndarray, cov: np.ndarray, target: CircleGrid,
+                shape: tuple[int, int]) -> tuple[np.ndarray, np.ndarray]:
+    """Where a partial placement puts the ids it has no candidate for, inside the image
+    (``shape`` (H, W)): centres (K, 2) from a homography through the identified dots, and the
+    second moments of the nearest identified dot. A dot there that the segmentation lost (merged
+    with another, hidden) would bias its neighbours' measurements unseen; given to the
+    measurement as blobs that are not grid dots, it makes them drop their neighbours instead."""
+    import cv2
+
+    have = np.flatnonzero(index >= 0)
+    miss = np.flatnonzero(index < 0)
+    if len(have) < 6 or not len(miss):
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    obj = target.object_points()[:, :2]
+    img = np.asarray(centre, float)[index[have]]
+    H, _ = cv2.findHomography(obj[have], img, 0)
+    if H is None:
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    pred = cv2.perspectiveTransform(obj[miss].reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
+    h, w = shape
+    inside = (pred[:, 0] >= 0) & (pred[:, 0] <= w - 1) & (pred[:, 1] >= 0) & (pred[:, 1] <= h - 1)
+    pred = pred[inside]
+    if not len(pred):
+        return np.zeros((0, 2)), np.zeros((0, 2, 2))
+    _, near = cKDTree(img).query(pred)
+    return pred, np.asarray(cov, float)[index[have][near]]
+
+
 def target_symmetries(target: CircleGrid) -> list[np.ndarray]:
     """Permutations σ of the target's ids (identity first) under which the target maps onto
     itself by an in-plane rotation, marker radii included (index[σ] is the same placement
