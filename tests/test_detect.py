@@ -207,24 +207,31 @@ def test_uneven_illumination_moves_no_centre():
 def test_dots_cut_by_the_border_are_dropped_with_a_reason():
     pose = synth.generate_poses(SONY, TABLE1, SYM, 1, seed=8, tilt_range_deg=(0.0, 10.0), fill=0.7)[0]
     r = _render(SYM, SONY, TABLE1, pose, 0.8, seed=8)
-    # crop the image so that the first column of dots is cut through its middle
+    # crop the image at dot 0's centre: the left edge cuts through the first dots of the
+    # (rolled) grid, some dots are beyond it, the rest fits the target in one place only
     u_cut = int(np.floor(r.truth.centroid_px[0, 0]))
     img = np.ascontiguousarray(r.image[:, u_cut:])
     det = detect_target(img, SYM)
-    if det.found:
-        dropped = dict(det.dropped)
-        first_col = [i * SYM.cols for i in range(SYM.rows)]
-        assert all(i in dropped and "border" in dropped[i] for i in first_col if i not in det.ids)
-        assert not set(first_col) & set(det.ids.tolist())
-        e = det.centre - (r.truth.centroid_px[det.ids] - [u_cut, 0])
-        assert np.abs(e).max() < 0.05
-    else:  # an incomplete grid may also be reported as not found, but never measured wrongly
-        assert det.reason
+    assert det.found and det.info.get("partial"), det.reason
+    left = r.truth.bbox[:, 0] - u_cut  # each dot's leftmost rim point in the cropped image
+    right = r.truth.bbox[:, 2] - u_cut
+    cut = np.flatnonzero((left < 0.5) & (right > -0.5))  # the edge (−0.5) within 1 px of the dot or through it
+    whole = np.flatnonzero(left >= 2.0)
+    assert len(cut) >= 3 and len(whole) >= 70
+    dropped = dict(det.dropped)
+    assert not set(cut) & set(det.ids.tolist())  # no cut dot is measured …
+    assert all("border" in dropped[i] for i in cut if i in dropped), det.dropped  # … those in the lattice say why
+    assert set(whole) <= set(det.ids.tolist()), set(whole) - set(det.ids.tolist())  # every whole dot counts
+    e = det.centre - (r.truth.centroid_px[det.ids] - [u_cut, 0])
+    assert np.hypot(*e.T).max() < 0.05
 
 
 def test_wrong_target_size_is_a_reason(views):
     name, tg, img, truth, area = views[1]
+    # an 8 × 11 grid in view fits a 9 × 11 target in two places: ambiguous, never a guess
     det = detect_target(img, CircleGrid("symmetric-circle-grid", 9, 11, 20.0, 5.0))
+    assert not det.found and det.reason.startswith("ambiguous"), det.reason
+    det = detect_target(img, CircleGrid("symmetric-circle-grid", 9, 11, 20.0, 5.0), min_dots=None)
     assert not det.found and "target not found" in det.reason
     det = detect_target(np.full((300, 400), 128, np.uint8), SYM)
     assert not det.found and det.reason
@@ -408,6 +415,37 @@ def test_real_images_all_found_and_consistent_with_opencv():
             n += 1
         print(f"\n{folder}: median distance to OpenCV {np.median(medians):.4f} px (worst image {max(medians):.4f})")
     assert n == 35
+
+
+# the dense BoofCV target: 28 rows of 12 dots (asymmetric), dot diameter 0.83 × the
+# distance to the nearest neighbour (√2 · spacing)
+BOOFCV = CircleGrid("asymmetric-circle-grid", 28, 12, 1.0, 0.83 / 2 * np.sqrt(2.0))
+
+
+def test_real_dense_target_every_view_found_with_95_percent_of_its_dots():
+    if not REAL.is_dir():
+        pytest.skip(f"{REAL} is absent")
+    files = sorted((REAL / "boofcv_hexagonal_28x12" / "images").glob("*.jpg"))
+    assert len(files) == 7
+    obj = BOOFCV.object_points()[:, :2]
+    for f in files:
+        det = detect_target(cv2.imread(str(f), cv2.IMREAD_UNCHANGED), BOOFCV)
+        assert det.found, (f.name, det.reason)
+        if det.info.get("partial"):
+            continue  # a view cut by the frame may be identified from its visible part
+        assert len(det.ids) >= 0.95 * BOOFCV.n_points, (f.name, len(det.ids), det.dropped[:5])
+        # no wrong label: every dot lies where an affine map fitted to its labelled
+        # neighbours (within 3.5 spacings, itself left out) puts it, to far better than the
+        # distance to the nearest neighbour (≥ 20 px here; a wrong label is off by that)
+        worst = 0.0
+        o = obj[det.ids]
+        for k in range(len(det.ids)):
+            nb = np.flatnonzero((np.hypot(*(o - o[k]).T) <= 3.5 * BOOFCV.spacing_mm) & (np.arange(len(o)) != k))
+            assert len(nb) >= 6
+            A = np.column_stack([o[nb], np.ones(len(nb))])
+            coef, *_ = np.linalg.lstsq(A, det.centre[nb], rcond=None)
+            worst = max(worst, float(np.hypot(*(np.append(o[k], 1.0) @ coef - det.centre[k]))))
+        assert worst < 3.0, (f.name, worst)
 
 
 def test_cli_reads_tiff_16_bit_bmp_colour_and_jpeg(tmp_path, views):

@@ -147,7 +147,8 @@ def command(observations, camera, output, corrected_out, model, mode, iterations
         raise InputError("the camera estimates a board warp: use --mode recursive", camera)
     try:
         bc = circles.correct_bias(
-            views, sensor, cam.params, poses0, rad, model=model, mode=mode, iterations=iterations, fixed=fixed,
+            views, sensor, cam.params, poses0, rad if radius is not None else _view_radii(obs.target, views, rad, observations),
+            model=model, mode=mode, iterations=iterations, fixed=fixed,
             max_iter=MAX_ITER if max_iter is None else max_iter, board_warp=warp_in,
         )
     except ValueError as exc:
@@ -217,6 +218,29 @@ def _board_warp(raw: dict, path: str):
     if not (np.all(np.isfinite(b)) and np.all(np.isfinite(ext))):
         raise InputError("board_warp: not finite", path)
     return b, ext
+
+
+def _view_radii(target: dict, views, rad, path):
+    """The dot radius per view: ``rad`` (mm), or, for a target with marker dots (its
+    ``markers`` list of {id, radius_mm}), an array per view with each marker's own radius."""
+    import math
+
+    import numpy as np
+
+    from heikkila_cli.errors import InputError
+
+    markers = target.get("markers") if isinstance(target, dict) else None
+    if markers is None:
+        return rad
+    own = {}
+    for k, m in enumerate(markers if isinstance(markers, list) else [None]):
+        mid = m.get("id") if isinstance(m, dict) else None
+        r = m.get("radius_mm") if isinstance(m, dict) else None
+        if (isinstance(mid, bool) or not isinstance(mid, int) or isinstance(r, bool) or not isinstance(r, (int, float))
+                or not math.isfinite(r) or r <= 0):
+            raise InputError(f"target.markers[{k}]: expected {{id: whole number, radius_mm: positive number}}", path)
+        own[mid] = float(r)
+    return [np.array([own.get(int(i), float(rad)) for i in v.ids]) for v in views]
 
 
 def _bias_section(bc, used, rad, iterations, params_in) -> dict:

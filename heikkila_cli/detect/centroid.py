@@ -84,6 +84,10 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         L = int(level[k])
         img_l, st_l = levels[L]
         f = 2.0 ** L
+        # at full resolution; the segmented region's ellipse is rough (up to a pixel or two
+        # too large), so here only a dot clearly cut is dropped, and pass 2 decides
+        if _cut_by_border(st.c[k], st.cov[k], grey.shape[1], grey.shape[0], clear=-1.5):
+            return {"reason": "cut by the image border"}
         r = _plain_pass(img_l, sign, k, st_l, (s_full + (f * f - 1) / 12.0) / (f * f), noise / f)
         if L and r.get("centre") is not None:
             r["centre"] = f * r["centre"] + (f - 1) / 2.0
@@ -112,11 +116,19 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             # no usable blur of its own (small or noisy dot): the view's blur sets its ellipse
             geo = r["mcov"] - s_all * np.eye(2)
             if np.linalg.eigvalsh(geo)[0] <= 0.05:
-                first[k] = {"reason": "dot too small for the blur to measure its shape"}
+                # a window that the border clips and no shape left: the dot is cut
+                first[k] = {"reason": "cut by the image border" if r.get("clipped") else
+                            "dot too small for the blur to measure its shape"}
                 continue
             r["geo_cov"] = geo
         st.update(k, r["centre"], r["geo_cov"])
+    # dots without background of their own (a dense grid, a marker close to its neighbours):
+    # measured by _dense_pass, from where the segmentation put them
+    dense = [k for k in range(n) if first[k].get("reason") in DENSE_REASONS]
+    for k in dense:
+        first[k] = {"dense": True}
     out = []
+    H, W = grey.shape
     for k in range(n):
         if first[k].get("centre") is None:
             out.append(first[k])
@@ -126,7 +138,26 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             # the model's ellipse was off: once more with the ellipse the band pass found
             st.update(k, r["centre"], r["geo_cov"])
             r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
+        for _ in range(CLIPPED_ITER):
+            # part of the edge band lies beyond the border and takes the model's value: the
+            # model must sit where the visible part says, so repeat until it does
+            if r.get("centre") is None or not r["clipped"]:
+                break
+            moved = float(np.hypot(*(r["centre"] - st.c[k])))
+            st.update(k, r["centre"], r["geo_cov"])
+            if moved < 1e-4:
+                break
+            r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
+        if r.get("centre") is not None and r["clipped"] and _cut_by_border(r["centre"], r["geo_cov"], W, H):
+            r = {"reason": "cut by the image border"}
+        if r.get("reason") in DENSE_REASONS:
+            dense.append(k)
+            r = {"dense": True}
         out.append(r)
+    if dense:
+        s_dense = _dense_rounds(grey, sign, sorted(dense), st, s_all if s_view else None, noise, out)
+        for k in dense:
+            first[k] = {"s": s_dense}
     meas = DotMeasurement(np.full((n, 2), np.nan), np.full((n, 3), np.nan), np.full(n, np.nan),
                           np.full(n, np.nan), np.full(n, np.nan), np.full(n, np.nan), [None] * n)
     for k, r in enumerate(out):
@@ -143,8 +174,168 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     return meas
 
 
+DENSE_REASONS = ("no background visible around the dot", "clutter in the background ring around the dot",
+                 "a neighbouring dot is too close (edges overlap when blurred)",
+                 "clutter (another blob) in the dot's window")
+DENSE_ROUNDS = 3  # dense passes over all dense dots (their neighbours' models improve each time) …
+DENSE_MAX_ROUNDS = 12  # … and at most this many for the dots still moving
+DENSE_SETTLED = 1e-3  # px: a dense dot that moves less than this in a round has settled
+DENSE_CONVERGED = 0.01  # px: a dense dot that still moves this much in the last round is dropped
+DENSE_S0 = 1.0  # px²: blur variance to start from when no dot of the view has background of its own
+
+
+def _dense_rounds(grey, sign, dense, st, s_view, noise, out):
+    """Measure the dense dots ``dense`` (indices) by :func:`_dense_pass` in rounds: each round
+    measures every one of them with the neighbours' ellipses of the round before (so the
+    result does not depend on the order), then updates them. Without a blur from dots with
+    background of their own (``s_view`` None), the blur is the median of the dense dots' own
+    estimates of the round before. Writes the results into ``out``; returns the blur used."""
+    s = DENSE_S0 if s_view is None else s_view
+    res: dict = {}
+    moved: dict = {}
+    last: dict = {}
+    todo = list(dense)
+    for rnd in range(DENSE_MAX_ROUNDS):
+        # the first rounds re-measure every dense dot (and settle the blur); later ones only
+        # those still moving
+        new = {k: _dense_pass(grey, sign, k, st, s, noise) for k in todo}
+        res.update(new)
+        good = [k for k in todo if new[k].get("centre") is not None]
+        for k in good:
+            step = new[k]["centre"] - st.c[k]
+            if k in last and float(step @ last[k]) < 0:
+                # turning back: the pixel sets of the fit change with the position and make a
+                # two-cycle of a few thousandths of a pixel; half steps settle in between
+                step = 0.5 * step
+                new[k]["centre"] = st.c[k] + step
+            last[k] = step
+            moved[k] = float(np.hypot(*step))
+            st.update(k, new[k]["centre"], new[k]["geo_cov"])
+        if s_view is None and rnd < DENSE_ROUNDS - 1:
+            est = [new[k]["s"] for k in good if new[k].get("s") is not None]
+            if est:
+                s = float(np.clip(np.median(est), 0.1, 9.0))
+        if rnd >= DENSE_ROUNDS - 1:
+            todo = [k for k in good if moved[k] > DENSE_SETTLED]
+            if not todo:
+                break
+    for k in dense:
+        if res[k].get("centre") is not None and moved.get(k, 0.0) > DENSE_CONVERGED:
+            # still moving in the last round: its start (or a neighbour's) was far off
+            out[k] = {"reason": "the dense-grid fit did not settle (a neighbour or the start was far off)"}
+        else:
+            out[k] = res[k]
+    return s
+
+
+def _dense_pass(grey, sign, k, st, s, noise):
+    """A dot whose neighbours leave no background ring (a dense grid): background and
+    contrast from a joint fit, and the centroid as in :func:`_band_pass`.
+
+    In the dot's cell (the pixels nearer to its edge than to any other blob's, up to the blur
+    margin), the image is modelled as a plane minus C times the blurred ellipses of the dot
+    and of its neighbours, v = a + b·x + c·y − C·(M_k + Σ M_j): linear in (a, b, c, C), fitted
+    by least squares, where the gaps between the dots (blurred, never at the background
+    level) and the dot's core pin down the plane and C. The neighbours' tails are then taken
+    out of the data, and the edge band of the dot inside its cell gives the centroid update
+    (the model stands in elsewhere). The plane's covariance goes into the quality: a gap of
+    a few pixels fits it worse than a ring, and the quality says so.
+    """
+    H, W = grey.shape
+    c = st.c[k].copy()
+    geo = st.cov[k].copy()
+    if _cut_by_border(c, geo, W, H):
+        return {"reason": "cut by the image border"}
+    sig = np.sqrt(max(s, 0.01))
+    margin = TAIL * sig + TAIL_PX
+    band = BAND * sig + BAND_PX
+    ev, evec = np.linalg.eigh(geo)
+    ev = np.maximum(ev, 0.25)
+    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
+    half = a_ax + margin + 1.0
+    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
+    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
+    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
+    dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
+    dx, dy = np.broadcast_arrays(dx, dy)
+    d_k = _edge_distance(dx, dy, q)
+    vals = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
+    d_other = np.full(d_k.shape, np.inf, np.float32)
+    m_other = np.zeros(d_k.shape)
+    for j in st.tree.query_ball_point(c, half + st.reach + margin):
+        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + st.major[j] + 1.0:
+            continue
+        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
+        if not st.is_dot[j]:
+            if np.any((dj <= margin) & (d_k <= margin)):
+                return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
+            continue
+        np.minimum(d_other, dj, out=d_other)
+        m_other += ndtr(-dj.astype(np.float64) / sig)
+    cell = (d_k <= margin) & (d_k <= d_other)
+    m_k = ndtr(-d_k.astype(np.float64) / sig)
+    # the fit: the cell's pixels, thinned evenly to RING_MAX·2
+    fy, fx = np.nonzero(cell)
+    if len(fx) < 30:
+        return {"reason": "no background visible around the dot"}
+    step = max(1, len(fx) // (2 * RING_MAX))
+    fy, fx = fy[::step], fx[::step]
+    px, py = dx[fy, fx].astype(np.float64), dy[fy, fx].astype(np.float64)
+    mm = m_k[fy, fx] + m_other[fy, fx]
+    v = vals[fy, fx]
+    # nuisance columns: the dot's model moved (x, y) and grown, so that a dot not yet where
+    # the model is cannot tilt or lift the plane (its edge signal is not background)
+    gx = q[0, 0] * px + q[0, 1] * py
+    gy = q[0, 1] * px + q[1, 1] * py
+    gn = np.maximum(np.hypot(gx, gy), 1e-12)
+    phi = np.exp(-0.5 * (d_k[fy, fx].astype(np.float64) / sig) ** 2) / (np.sqrt(2.0 * np.pi) * sig)
+    A = np.column_stack([np.ones(len(v)), px, py, -sign * mm, -sign * phi * gx / gn, -sign * phi * gy / gn,
+                         -sign * phi])
+    keep = np.ones(len(v), bool)
+    for _ in range(2):
+        sol, *_ = np.linalg.lstsq(A[keep], v[keep], rcond=None)
+        r = v - A @ sol
+        sd = max(float(np.sqrt(np.mean(r[keep] ** 2))), 1e-3)
+        keep = np.abs(r) <= max(4.0 * sd, 4.0 * noise, 1.0)
+        if np.count_nonzero(keep) < 0.9 * len(v):
+            return {"reason": "clutter in the dot's window (dense grid)"}
+    contrast = float(sol[3])
+    if not np.isfinite(contrast) or contrast <= 4.0 * sd:
+        return {"reason": "dot contrast too low"}
+    cov_fit = sd * sd * np.linalg.inv(A[keep].T @ A[keep])
+    bg_cov = cov_fit[:3, :3]
+    # the dot's deficit in its edge band (inside its cell and the image), neighbours taken out
+    in_band = (np.abs(d_k) <= band) & (d_k <= d_other)
+    by_, bx_ = np.nonzero(in_band)
+    bx, by = dx[by_, bx_].astype(np.float64), dy[by_, bx_].astype(np.float64)
+    plane = sol[0] + sol[1] * bx + sol[2] * by
+    w = sign * (plane - vals[by_, bx_]) - contrast * m_other[by_, bx_]
+    delta = w - contrast * m_k[by_, bx_]
+    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
+    total = m0 + float(delta.sum())
+    if not np.isfinite(total) or total <= 0:
+        return {"reason": "dot contrast too low"}
+    shift = np.array([(delta * bx).sum(), (delta * by).sum()]) / total
+    second = m0 * (geo + s * np.eye(2)) + np.array(
+        [[(delta * bx * bx).sum(), (delta * bx * by).sum()], [(delta * bx * by).sum(), (delta * by * by).sum()]])
+    mcov = second / total - np.outer(shift, shift)
+    area = total / contrast
+    s_dot = _blur_variance(mcov, area)
+    geo_new = mcov - s * np.eye(2)
+    ev2, evec2 = np.linalg.eigh(geo_new)
+    if ev2[0] <= 0.05:
+        return {"reason": "dot too small for the blur to measure its shape"}
+    ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
+    ang = (ang + 90.0) % 180.0 - 90.0
+    return {"centre": c + shift, "geo_cov": geo_new, "area": area, "contrast": contrast, "s": s_dot,
+            "quality": _quality(bx, by, total, sd, bg_cov), "clipped": False, "dense": True,
+            "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
+
+
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
 PASS1_MAX_LEVEL = 3
+CLIPPED_ITER = 6  # band passes for a dot whose edge band the border clips
 PROBE_DOTS = 12  # dots measured first, with a generous window, for a first blur estimate
 
 
@@ -165,8 +356,7 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ev = np.maximum(ev, 0.25)
     a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
     ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
-    if (c[0] - a_ax - margin < 0 or c[1] - a_ax - margin < 0
-            or c[0] + a_ax + margin > W - 1 or c[1] + a_ax + margin > H - 1):
+    if _cut_by_border(c, geo, W, H):
         return {"reason": "cut by the image border"}
     half = a_ax + margin + 2 * ring + 1.0
     x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
@@ -179,6 +369,9 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
         + (qf[1, 1] * dyr * dyr)[:, None]
     lo = max(1.0 - (band + 1.0) / b_ax, 0.0)
     hi = 1.0 + (margin + 2 * ring + 1.0) / b_ax
+    # a window that the border clips: band pixels outside the image take the model's value
+    ext = 2.0 * np.sqrt(np.maximum(np.diag(geo), 0.0)) + band
+    clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
     iy, ix = np.nonzero((r2 >= np.float32(lo * lo)) & (r2 <= np.float32(hi * hi)))
     dx, dy = dxr[ix], dyr[iy]
     d_k = _edge_distance(dx, dy, q)
@@ -191,14 +384,15 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
             continue
         dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
         if not st.is_dot[j] and np.any((dj <= margin) & in_band):
-            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+            return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
         if st.is_dot[j] and np.any((dj <= band) & in_band):
             return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
         d_other = dj if d_other is None else np.minimum(d_other, dj)
     ringm = _ring(d_k, d_other, margin, band, ring)
     if ringm is None:
         return {"reason": "no background visible around the dot"}
-    bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm], noise)
+    bg, resid_sd, bg_cov = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm],
+                                       noise)
     if bg is None:
         return {"reason": "clutter in the background ring around the dot"}
     bx, by = dx[in_band].astype(np.float64), dy[in_band].astype(np.float64)
@@ -229,9 +423,9 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     ev2 = np.maximum(ev2, 0.0)
     ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
     ang = (ang + 90.0) % 180.0 - 90.0
-    quality = max(resid_sd, 0.29) * np.sqrt(float((bx * bx + by * by).sum())) / total
+    quality = _quality(bx, by, total, resid_sd, bg_cov)
     return {"centre": c_new, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
-            "area_model_ratio": total / m0,
+            "area_model_ratio": total / m0, "clipped": clipped,
             "quality": quality, "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
 
 
@@ -293,12 +487,10 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     half = a_ax + margin + ring + 1.0
     x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
     y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
-    # pass 1 only needs the dot itself in frame (its margin is a guess); pass 2 checks the
-    # whole blurred dot
-    m1 = min(margin, 2.0)
-    if (c[0] - a_ax - m1 < 0 or c[1] - a_ax - m1 < 0
-            or c[0] + a_ax + m1 > W - 1 or c[1] + a_ax + m1 > H - 1):
-        return {"reason": "cut by the image border"}
+    # only a dot that is itself cut is dropped; a window that the border clips gives a
+    # rough start (its blur is not used), which pass 2 refines
+    ext = 2.0 * np.sqrt(np.maximum(np.diag(gcov), 0.0)) + margin
+    clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
     x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
     patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
     dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
@@ -313,7 +505,7 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
             continue
         dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
         if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= margin)):
-            return {"reason": "a blob that is not a grid dot overlaps the dot's window"}
+            return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
         d_other = dj if d_other is None else np.minimum(d_other, dj)
     if d_other is None:
         window = d_k <= margin
@@ -323,7 +515,7 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
         ringm = _ring(d_k, d_other, margin, band, ring)
     if ringm is None or np.count_nonzero(ringm) < 12:
         return {"reason": "no background visible around the dot"}
-    bg, resid_sd = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
+    bg, resid_sd, _ = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
     if bg is None:
         return {"reason": "clutter in the background ring around the dot"}
     wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
@@ -349,12 +541,22 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     mcov = np.array([[(w * ex * ex).sum(), (w * ex * ey).sum()],
                      [(w * ex * ey).sum(), (w * ey * ey).sum()]]) / total
     area = total / contrast
-    s_dot = _blur_variance(mcov, area)
+    s_dot = None if clipped else _blur_variance(mcov, area)
     geo = mcov - (s if s_dot is None else s_dot) * np.eye(2)
     if np.linalg.eigvalsh(geo)[0] <= 0.0:
         geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
     return {"centre": c + np.array([mx, my]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
-            "mcov": mcov}
+            "mcov": mcov, "clipped": clipped}
+
+
+BORDER_CLEAR = 1.0  # px: a dot whose edge comes closer than this to the image's edge is cut
+
+
+def _cut_by_border(c, geo, W, H, clear: float = BORDER_CLEAR) -> bool:
+    """The dot itself (its ellipse, second moments ``geo``) reaches within ``clear`` px of
+    the image's edge (−0.5 … W − 0.5 in pixel-centre coordinates)."""
+    ext = 2.0 * np.sqrt(np.maximum(np.diag(geo), 0.0)) + clear
+    return bool(c[0] - ext[0] < -0.5 or c[1] - ext[1] < -0.5 or c[0] + ext[0] > W - 0.5 or c[1] + ext[1] > H - 0.5)
 
 
 def _deficit(sign, bg, x, y, values):
@@ -423,6 +625,21 @@ def _clutter_in_window(wn, window, shape):
     return None
 
 
+def _quality(bx, by, total, resid_sd, bg_cov):
+    """Predicted 1-σ (radial) centre error: the image noise over the edge band's pixels
+    (bx, by: offsets from the centre), plus the error of the background plane fitted in the
+    ring (covariance ``bg_cov`` of its coefficients a, b, c), which shifts the centroid by
+    Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or reduced to the
+    gaps of a dense grid fits the plane worse, and says so here."""
+    q2 = max(resid_sd, 0.29) ** 2 * float((bx * bx + by * by).sum()) / (total * total)
+    if bg_cov is not None:
+        sx, sy = float(bx.sum()), float(by.sum())
+        sxx, sxy, syy = float((bx * bx).sum()), float((bx * by).sum()), float((by * by).sum())
+        J = np.array([[sx, sxx, sxy], [sy, sxy, syy]]) / total
+        q2 += float(np.trace(J @ bg_cov @ J.T))
+    return float(np.sqrt(q2))
+
+
 def _blur_variance(mcov, area):
     """Per-axis variance s with det(mcov − s·I) = (area/4π)² (smaller root), or None."""
     k2 = (area / (4.0 * np.pi)) ** 2
@@ -439,8 +656,8 @@ def _background(rx, ry, rv, noise):
     """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection (residuals
     beyond 4 robust σ, at least 4× the image noise, are refitted without).
 
-    Returns (coefficients, residual σ), or (None, 0) when more than a tenth of the ring is
-    not background (clutter).
+    Returns (coefficients, residual σ, covariance of the coefficients), or (None, 0, None)
+    when more than a tenth of the ring is not background (clutter).
     """
     if len(rv) > RING_MAX:  # thin the ring evenly
         step = int(np.ceil(len(rv) / RING_MAX))
@@ -455,14 +672,18 @@ def _background(rx, ry, rv, noise):
     n_keep = int(np.count_nonzero(keep))
     if n_keep < n:
         if n_keep < max(10, 0.9 * n):
-            return None, 0.0
+            return None, 0.0, None
         Ak = A[keep]
         sol = np.linalg.solve(Ak.T @ Ak, Ak.T @ rv[keep])
         r = rv - A @ sol
         keep = np.abs(r) <= lim
         if np.count_nonzero(keep) < max(10, 0.9 * n):
-            return None, 0.0
+            return None, 0.0, None
     rk = r[keep] if n_keep < n else r
     coef = np.zeros(3)
     coef[:len(sol)] = sol
-    return coef, max(float(np.sqrt(rk @ rk / len(rk))), 1e-3)
+    sd = max(float(np.sqrt(rk @ rk / len(rk))), 1e-3)
+    Au = A[keep] if n_keep < n else A
+    cov = np.zeros((3, 3))
+    cov[:len(sol), :len(sol)] = sd * sd * np.linalg.inv(Au.T @ Au)
+    return coef, sd, cov
