@@ -89,14 +89,15 @@ def test_same_optimum_as_scipy_least_squares():
 
     x0 = np.concatenate([cal.initial_params[free], np.concatenate([np.concatenate(q) for q in cal.initial_poses])])
     sol = least_squares(fun, x0, method="lm", x_scale="jac", xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=20000)
-    p_ls, _ = unpack(sol.x)
+    p_ls, poses_ls = unpack(sol.x)
     rms_ls = np.sqrt(np.mean(np.sum(sol.fun.reshape(-1, 2) ** 2, axis=1)))
     assert abs(rms_ls - cal.result.rms_px) < 1e-9
     for i in free:
         assert abs(p_ls[i] - cal.result.params[i]) < 1e-3 * cal.result.std[i], PARAM_NAMES[i]
-    # absolute: the two cameras put every point at the same pixel to 1e-5 px (measured 2.4e-6)
-    for v, q in zip(views, cal.result.poses):
-        moved = project(v.object, q[0], q[1], p_ls, SONY) - project(v.object, q[0], q[1], cal.result.params, SONY)
+    # absolute: the two solutions (each camera with its own poses) put every point at the same
+    # pixel to 1e-5 px (measured 4e-7)
+    for v, q, q_ls in zip(views, cal.result.poses, poses_ls):
+        moved = project(v.object, q_ls[:3], q_ls[3:], p_ls, SONY) - project(v.object, q[0], q[1], cal.result.params, SONY)
         assert np.abs(moved).max() < 1e-5
 
 
