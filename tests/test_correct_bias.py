@@ -169,6 +169,29 @@ def test_joint_mode(data):
     assert cam.raw["bias"]["mode"] == "joint"
     assert abs(f_err(cam.params)) < 1e-6
     assert abs(cam.params[2] - TRUTH[2]) < 1e-3
+    # bias.rim_samples: the joint mode fixes N at twice the rim samples at which the centroid
+    # converged (N/2 and N/4 agree to 1e-7 px on every view; N/4 and N/8 do not on some view,
+    # unless N/2 is the doubling's first step, 32 = 2 × its start of 16), checked here with
+    # explicit sample counts at the input camera
+    from heikkila_cli.model.circles import centroid_bias
+    from heikkila_cli.model.rotation import matrix_from_rvec
+
+    n = cam.raw["bias"]["rim_samples"]
+    assert isinstance(n, int) and n >= 64 and n & (n - 1) == 0  # 2 × (16 · 2^k)
+    obs, cam_in = load_observations(str(d / "obs.json")), load_camera(str(d / "camera.json"))
+    changes = {}
+    for k in (2, 4, 8):
+        offs = []
+        for v in obs.good_views:
+            rvec, t = cam_in.poses[v.name]
+            offs.append(centroid_bias(v.object, v.normal, obs.dot_radius_mm, matrix_from_rvec(rvec), t, cam_in.params,
+                                      cam_in.sensor, n_samples=n // k))
+        changes[k] = offs
+    worst = [np.max(np.abs(a - b)) for a, b in zip(changes[2], changes[4])]
+    coarser = [np.max(np.abs(a - b)) for a, b in zip(changes[4], changes[8])]
+    assert max(worst) <= 1e-7
+    assert n == 64 or max(coarser) > 1e-7
+    assert n <= 4096  # the doubling's limit
 
 
 def test_deterministic(data):
