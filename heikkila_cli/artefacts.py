@@ -213,12 +213,10 @@ def file_identity(path: str) -> tuple:
         return ("path", os.path.realpath(path))
 
 
-def check_output_path(path: str, what: str = "") -> None:
-    """Fail early (exit 2) when an output path cannot be written, before any work."""
-    p = check_path_name(path)
-    if p == "-" or p in _STREAMS:
-        return
-    label = f"{what}: " if what else ""
+def _output_target(p: str, label: str = "") -> tuple[str, os.stat_result | None]:
+    """The file an output path writes (symbolic links followed, all of them: the target is
+    replaced, never the link) and its stat, None when it does not exist yet; a directory is
+    refused (exit 2)."""
     real = os.path.realpath(p)
     try:
         st = os.stat(real)
@@ -228,6 +226,16 @@ def check_output_path(path: str, what: str = "") -> None:
         raise InputError(f"{label}cannot write: {exc.strerror or exc}", p) from None
     if st is not None and stat.S_ISDIR(st.st_mode):
         raise InputError(f"{label}is a directory, expected an output file name", p)
+    return real, st
+
+
+def check_output_path(path: str, what: str = "") -> None:
+    """Fail early (exit 2) when an output path cannot be written, before any work."""
+    p = check_path_name(path)
+    if p == "-" or p in _STREAMS:
+        return
+    label = f"{what}: " if what else ""
+    real, st = _output_target(p, label)
     if st is not None and not stat.S_ISREG(st.st_mode):
         if not os.access(real, os.W_OK):
             raise InputError(f"{label}not writable", p)
@@ -365,15 +373,7 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     if p == "-" or p in _STREAMS:
         _write_stream(_STREAMS.get(p, 1), data)
         return
-    real = os.path.realpath(p)  # follow symbolic links (all of them): replace the target
-    try:
-        st = os.stat(real)
-    except FileNotFoundError:
-        st = None
-    except OSError as exc:
-        raise InputError(f"cannot write: {exc.strerror or exc}", p) from None
-    if st is not None and stat.S_ISDIR(st.st_mode):
-        raise InputError("is a directory, cannot write an artefact there", p)
+    real, st = _output_target(p)
     if st is not None and not stat.S_ISREG(st.st_mode):
         try:  # a character device or FIFO: write into it, never replace it
             with open(real, "wb") as fh:
