@@ -242,20 +242,9 @@ def _dense_pass(grey, sign, k, st, s, noise):
     a few pixels fits it worse than a ring, and the quality says so.
     """
     H, W = grey.shape
-    c = st.c[k].copy()
-    geo = st.cov[k].copy()
-    if _cut_by_border(c, geo, W, H):
+    if _cut_by_border(st.c[k], st.cov[k], W, H):
         return {"reason": "cut by the image border"}
-    sig = np.sqrt(max(s, 0.01))
-    margin = TAIL * sig + TAIL_PX
-    band = BAND * sig + BAND_PX
-    ev, evec = np.linalg.eigh(geo)
-    ev = np.maximum(ev, 0.25)
-    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
-    half = a_ax + margin + 1.0
-    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
-    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
-    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    c, geo, sig, margin, band, a_ax, b_ax, ring, half, (x0, x1, y0, y1), q = _dot_window(st, k, s, grey.shape, 0)
     dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
     dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
     dx, dy = np.broadcast_arrays(dx, dy)
@@ -347,21 +336,9 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     only the band's pixels are visited.
     """
     H, W = grey.shape
-    c = st.c[k].copy()
-    geo = st.cov[k].copy()
-    sig = np.sqrt(max(s, 0.01))
-    margin = TAIL * sig + TAIL_PX
-    band = BAND * sig + BAND_PX
-    ev, evec = np.linalg.eigh(geo)
-    ev = np.maximum(ev, 0.25)
-    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
-    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
-    if _cut_by_border(c, geo, W, H):
+    if _cut_by_border(st.c[k], st.cov[k], W, H):
         return {"reason": "cut by the image border"}
-    half = a_ax + margin + 2 * ring + 1.0
-    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
-    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
-    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    c, geo, sig, margin, band, a_ax, b_ax, ring, half, (x0, x1, y0, y1), q = _dot_window(st, k, s, grey.shape, 2)
     dxr = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)
     dyr = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)
     qf = q.astype(np.float32)
@@ -475,28 +452,15 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     blur margin, shared with neighbouring dots along the line of equal edge distance), with
     the blur variance, geometric ellipse, contrast and area it implies."""
     H, W = grey.shape
-    c = st.c[k].copy()
-    gcov = st.cov[k]
-    sig = np.sqrt(max(s, 0.01))
-    margin = TAIL * sig + TAIL_PX
-    band = BAND * sig + BAND_PX
-    ev, evec = np.linalg.eigh(gcov)
-    ev = np.maximum(ev, 0.25)
-    a_ax = 2.0 * np.sqrt(ev[1])
-    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * 2.0 * np.sqrt(ev[0])))
-    half = a_ax + margin + ring + 1.0
-    x0, x1 = int(np.floor(c[0] - half)), int(np.ceil(c[0] + half))
-    y0, y1 = int(np.floor(c[1] - half)), int(np.ceil(c[1] + half))
+    c, gcov, sig, margin, band, a_ax, _, ring, half, (x0, x1, y0, y1), q = _dot_window(st, k, s, grey.shape, 1)
     # only a dot that is itself cut is dropped; a window that the border clips gives a
     # rough start (its blur is not used), which pass 2 refines
     ext = 2.0 * np.sqrt(np.maximum(np.diag(gcov), 0.0)) + margin
     clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
-    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W - 1), min(y1, H - 1)
     patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
     dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
     dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
     dx, dy = np.broadcast_arrays(dx, dy)
-    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
     d_k = _edge_distance(dx, dy, q)
     # other blobs whose blurred extent may reach this patch
     d_other = None
@@ -550,6 +514,29 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
 
 
 BORDER_CLEAR = 1.0  # px: a dot whose edge comes closer than this to the image's edge is cut
+
+
+def _dot_window(st, k, s, shape, rings: int):
+    """Dot ``k``'s window for a pass at blur variance ``s``: its centre and second-moment
+    matrix (copies), the blur σ, the tail margin and edge band (px), the ellipse's axes
+    a ≥ b, the background ring's width, the window's half size (axis + margin + ``rings``
+    ring widths + 1 px), its bounds (x0, x1, y0, y1) clipped to the image, and the quadratic
+    form q of the ellipse (x·q·x = 1 on its edge)."""
+    H, W = shape
+    c = st.c[k].copy()
+    geo = st.cov[k].copy()
+    sig = np.sqrt(max(s, 0.01))
+    margin = TAIL * sig + TAIL_PX
+    band = BAND * sig + BAND_PX
+    ev, evec = np.linalg.eigh(geo)
+    ev = np.maximum(ev, 0.25)
+    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
+    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
+    half = a_ax + margin + rings * ring + 1.0 if rings else a_ax + margin + 1.0
+    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
+    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
+    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
+    return c, geo, sig, margin, band, a_ax, b_ax, ring, half, (x0, x1, y0, y1), q
 
 
 def _cut_by_border(c, geo, W, H, clear: float = BORDER_CLEAR) -> bool:
