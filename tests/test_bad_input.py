@@ -12,7 +12,7 @@ import os
 import stat
 
 import pytest
-from cli_util import REPO, assert_clean_failure, run_cli, snapshot
+from cli_util import REPO, assert_clean_failure, run_cli
 
 SONY = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
@@ -22,16 +22,10 @@ TARGET = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
 PNG = os.path.join(REPO, "sample_data", "planar", "view_000.png")
 
 
-@pytest.fixture(scope="module")
-def good(tmp_path_factory):
-    """Valid artefacts of every kind, made once."""
-    d = tmp_path_factory.mktemp("good")
-    assert run_cli("import-points", "--camera", SONY, "--dot-radius", 3, CUBE, "-o", d / "obs.json", "-q").returncode == 0
-    assert run_cli("calibrate", d / "obs.json", "-o", d / "cam.json", "-q").returncode == 0
-    assert run_cli("fit-inverse", d / "cam.json", "-o", d / "inv.json", "-q").returncode == 0
-    assert run_cli("export", d / "cam.json", "--format", "opencv", "-o", d / "cv.yaml").returncode == 0
-    (d / "pts.csv").write_text("u,v\n100,200\n300.5,400.25\n")
-    return d
+@pytest.fixture
+def good(cube_artefacts):
+    """Valid artefacts of every kind (conftest), only read."""
+    return cube_artefacts
 
 
 class Link:

@@ -26,14 +26,10 @@ TARGET = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
 PLANAR = os.path.join(REPO, "sample_data", "planar")
 
 
-@pytest.fixture(scope="module")
-def arts(tmp_path_factory):
-    """One pipeline's artefacts (cube point table), made once and only read."""
-    d = tmp_path_factory.mktemp("arts")
-    assert run_cli("import-points", "--camera", SONY, "--dot-radius", 3, CUBE, "-o", d / "obs.json", "-q").returncode == 0
-    assert run_cli("calibrate", d / "obs.json", "-o", d / "cam.json", "-q").returncode == 0
-    assert run_cli("fit-inverse", d / "cam.json", "-o", d / "inv.json", "-q").returncode == 0
-    return d
+@pytest.fixture
+def arts(cube_artefacts):
+    """One pipeline's artefacts (cube point table; conftest), only read."""
+    return cube_artefacts
 
 
 # ---------------------------------------------------------------------------- the write path
@@ -216,6 +212,7 @@ def test_duplicate_stems_get_unique_names_that_calibrate_accepts(tmp_path):
     names = [v["name"] for v in json.loads(out.read_text())["views"]]
     assert len(set(names)) == len(names) == len(paths), names
     p2 = run_cli("detect", "--target", TARGET, "--camera", SONY, *paths, "-o", tmp_path / "obs2.json", "-q")
+    assert p2.returncode == 0, p2.stderr
     assert (tmp_path / "obs2.json").read_bytes() == out.read_bytes()  # deterministic
     p = run_cli("calibrate", out, "-o", tmp_path / "cam.json", "-q")
     assert p.returncode == 0, p.stderr
