@@ -500,11 +500,15 @@ def read_text(path: str | os.PathLike) -> str:
     """Read a UTF-8 text file (``-`` is stdin) with one-line errors; a byte-order mark is
     dropped."""
     p = str(path)
-    data = read_bytes(p)
+    return decode_text(read_bytes(p), p)
+
+
+def decode_text(data: bytes, path: str) -> str:
+    """The UTF-8 text of a file's bytes (a byte-order mark dropped); errors name ``path``."""
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputError(f"not UTF-8 text (byte {exc.start})", p) from None
+        raise InputError(f"not UTF-8 text (byte {exc.start})", path) from None
     return text[1:] if text.startswith("\ufeff") else text
 
 
@@ -710,7 +714,12 @@ FOCAL_MM = (1e-3, 1e5)
 
 def load_camera_config(path: str) -> Sensor:
     """Read a camera config YAML (``configs/cameras/*.yaml``); unknown keys are errors."""
-    data = load_data(path)
+    return sensor_from_config_file(path, read_text(path))
+
+
+def sensor_from_config_file(path: str, text: str) -> Sensor:
+    """A camera config's text (or a camera artefact's) → the sensor it describes."""
+    data = load_data(path, text)
     if isinstance(data, dict) and data.get("kind") == "heikkila/camera":
         return sensor_from_config(data.get("camera"), path, "camera")
     if isinstance(data, dict):
@@ -1029,7 +1038,10 @@ def _unit(normals: np.ndarray) -> np.ndarray:
 
 
 def load_observations(path: str) -> Observations:
-    text = read_text(path)
+    return observations_from_text(str(path), read_text(path))
+
+
+def observations_from_text(path: str, text: str) -> Observations:
     data = read_artefact(path, "heikkila/observations", text)
     bools = is_yaml_path(path) or "true" in text or "false" in text
     return observations_from_dict(data, str(path), bools)
@@ -1079,9 +1091,12 @@ class CameraArtefact:
 
 def load_camera(path: str) -> CameraArtefact:
     """Read a camera artefact (``kind: heikkila/camera``)."""
-    text = read_text(path)
+    return camera_from_text(str(path), read_text(path))
+
+
+def camera_from_text(path: str, text: str) -> CameraArtefact:
     data = read_artefact(path, "heikkila/camera", text)
-    return camera_from_dict(data, str(path))
+    return camera_from_dict(data, path)
 
 
 def camera_from_dict(data: dict, path: str) -> CameraArtefact:

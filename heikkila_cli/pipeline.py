@@ -42,43 +42,13 @@ from heikkila_cli import __version__
 from heikkila_cli.artefacts import atomic_write_text, load_data, sha256_file
 from heikkila_cli.errors import InputError
 
-STEP_KEYS = ("detect", "import_points", "calibrate", "cross_validate", "correct_bias", "fit_inverse", "undistort")
-STEP_OPTIONS: dict[str, dict[str, tuple]] = {
-    # option: (types, validator description)
-    "detect": {"jobs": (int,), "seeds": (str,)},
-    "import_points": {"origin": (int,), "dot_radius_mm": (int, float)},
-    "calibrate": {"fix": (list, str), "radial_terms": (int,), "reject_outliers": (int, float, type(None)), "max_iter": (int,), "board_warp": (bool,)},
-    "correct_bias": {"model": (str,), "mode": (str,), "iterations": (int,), "radius_mm": (int, float), "skip": (bool,), "max_iter": (int,)},
-    "cross_validate": {"splits": (int,), "seed": (int,)},
-    "fit_inverse": {"grid": (int,), "margin": (int, float), "refine": (bool,), "seed": (int,), "skip": (bool,)},
-    "undistort": {"points": (list,), "method": (str,)},
-}
-CHOICES = {
-    ("correct_bias", "model"): ("centroid", "ellipse"),
-    ("correct_bias", "mode"): ("recursive", "joint"),
-    ("undistort", "method"): ("inverse", "exact", "hybrid"),
-    ("import_points", "origin"): (0, 1),
-}
-# inclusive ranges of numeric options (the same as the command-line flags they become)
-RANGES = {
-    ("detect", "jobs"): (1, 1024),
-    ("import_points", "dot_radius_mm"): (1e-6, 1e4),
-    ("calibrate", "radial_terms"): (1, 3),
-    ("calibrate", "reject_outliers"): (2.0, 1e6),
-    ("calibrate", "max_iter"): (1, 100000),
-    ("correct_bias", "iterations"): (1, 20),
-    ("correct_bias", "max_iter"): (1, 100000),
-    ("cross_validate", "splits"): (0, 1000),
-    ("cross_validate", "seed"): (0, 2**63 - 1),
-    ("correct_bias", "radius_mm"): (1e-6, 1e4),
-    ("fit_inverse", "grid"): (3, 1000),
-    ("fit_inverse", "margin"): (0.0, 1.0),
-    ("fit_inverse", "seed"): (0, 2**63 - 1),
-}
+from heikkila_cli.names import IMAGE_EXTENSIONS
+from heikkila_cli.steps import options as step_options
+
+STEP_KEYS = ("detect", "import_points", "calibrate", "cross_validate", "correct_bias", "fit_inverse")
 CAMERA_KEYS = {"name", "camera", "target", "images", "image_list", "point_tables", "truth", *STEP_KEYS}
 TOP_KEYS = {"output_dir", "defaults", "cameras", "verify", "description", *CAMERA_KEYS}
 VERIFY_KEYS = {"parameter_sigma": 0.05, "residual_px": 0.001, "point_px": 0.001, "relative": 1e-6}
-IMAGE_EXTS = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
 
 
 @dataclass
@@ -115,56 +85,15 @@ def _resolve(base: str, p: str) -> str:
 
 
 def _check_step_options(path: str, where: str, step: str, opts) -> dict:
-    if opts is None:
-        return {}
-    if not isinstance(opts, dict):
-        _fail(path, where, "expected a mapping of options")
-    allowed = STEP_OPTIONS[step]
-    for key, value in opts.items():
-        if key not in allowed:
-            _fail(path, f"{where}.{key}", f"unknown option (allowed: {', '.join(sorted(allowed))})")
-        types = allowed[key]
-        if isinstance(value, bool) and bool not in types:
-            _fail(path, f"{where}.{key}", f"expected {'/'.join(t.__name__ for t in types)}, got a boolean")
-        if not isinstance(value, types):
-            _fail(path, f"{where}.{key}", f"expected {'/'.join(t.__name__ for t in types)}, got {type(value).__name__}")
-        choice = CHOICES.get((step, key))
-        if choice and value not in choice:
-            _fail(path, f"{where}.{key}", f"expected one of {', '.join(map(str, choice))}, got {value!r}")
-        if isinstance(value, (int, float)) and not isinstance(value, bool):
-            if value != value or value in (float("inf"), float("-inf")):
-                _fail(path, f"{where}.{key}", "not a finite number")
-            lim = RANGES.get((step, key))
-            if lim is not None and not (lim[0] <= value <= lim[1]):
-                _fail(path, f"{where}.{key}", f"{value!r} is out of range ({lim[0]:g} … {lim[1]:g})")
-        if (step, key) == ("calibrate", "fix"):
-            _check_fix(path, f"{where}.{key}", value)
-        if (step, key) == ("undistort", "points") and not all(isinstance(p, str) for p in value):
-            _fail(path, f"{where}.{key}", "expected a list of paths")
-    return dict(opts)
+    """A step's section of the config, checked against the step's options class."""
+    def fail(key, message):
+        _fail(path, f"{where}{key}", message)
 
-
-def _check_fix(path: str, key: str, value) -> None:
-    """``fix``: parameter names (or NAME=VALUE) that calibrate --fix accepts."""
-    import math
-
-    from heikkila_cli.cli.calibrate import _ALIASES
-
-    items = [value] if isinstance(value, str) else value
-    for item in items:
-        if not isinstance(item, str):
-            _fail(path, key, f"expected parameter names, got {item!r}")
-        for part in item.split(","):
-            name, _, val = part.strip().partition("=")
-            if name.strip() and name.strip() not in _ALIASES:
-                _fail(path, key, f"unknown parameter {name.strip()!r} (one of s_u, f_mm, u0, v0, k1, k2, k3, p1, p2)")
-            if val:
-                try:
-                    x = float(val)
-                except ValueError:
-                    _fail(path, key, f"{name}: not a number: {val!r}")
-                if not math.isfinite(x):
-                    _fail(path, key, f"{name}: not a finite number")
+    section = step_options.check_config_section(step_options.STEP_OPTIONS[step], opts, fail)
+    if "fix" in section:
+        value = section["fix"]
+        step_options.parse_fix([value] if isinstance(value, str) else value, f"{where}.fix", path)
+    return section
 
 
 def _string_list(path: str, key: str, value) -> list[str]:
@@ -180,7 +109,7 @@ def _expand_images(path: str, key: str, base: str, patterns: list[str]) -> list[
     for pat in patterns:
         full = _resolve(base, pat)
         if os.path.isdir(full):
-            matches = sorted(os.path.join(full, f) for f in os.listdir(full) if f.lower().endswith(IMAGE_EXTS))
+            matches = sorted(os.path.join(full, f) for f in os.listdir(full) if f.lower().endswith(IMAGE_EXTENSIONS))
         elif any(c in pat for c in "*?["):
             matches = sorted(glob.glob(full))
         else:
@@ -318,108 +247,148 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
 
 @dataclass
 class Step:
+    """One step of a camera's pipeline: the function that runs it (one of this module's
+    ``_run_*``), its input files by role, its output files, and its options."""
+
     name: str
-    args: list[str]  # subcommand and its arguments
-    inputs: list[str]
+    fn: Callable
+    inputs: dict[str, Any]  # role → path, list of paths, or None
     outputs: list[str]
-    options: dict
+    options: Any  # the step's options dataclass (heikkila_cli.steps.options)
+
+    @property
+    def input_paths(self) -> list[str]:
+        out: list[str] = []
+        for v in self.inputs.values():
+            out += v if isinstance(v, list) else ([v] if v else [])
+        return out
 
 
 def plan(job: CameraJob) -> list[Step]:
-    """The steps for one camera, in order, with their command lines."""
+    """The steps of one camera, in order."""
+    so = step_options
     d = job.out_dir
     o = job.options
     obs = os.path.join(d, "observations.json")
     steps: list[Step] = []
     if job.images:
-        args = ["detect", "--target", job.target, "--camera", job.camera, *job.images, "-o", obs, "-q"]
-        jobs = o["detect"].get("jobs")
-        if jobs:
-            args += ["--jobs", str(jobs)]
-        inputs = [job.target, job.camera, *job.images]
-        if o["detect"].get("seeds"):
-            args += ["--seeds", o["detect"]["seeds"]]
-            inputs.append(o["detect"]["seeds"])
-        steps.append(Step("detect", args, inputs, [obs], {}))
+        det = so.from_config(so.DetectOptions, o["detect"])
+        steps.append(Step("detect", _run_detect, {"target": job.target, "camera": job.camera, "images": job.images,
+                                                   "seeds": det.seeds}, [obs], det))
     else:
-        args = ["import-points", "--camera", job.camera, *job.point_tables, "-o", obs, "-q"]
-        ip = o["import_points"]
-        if "origin" in ip:
-            args += ["--origin", str(ip["origin"])]
-        if "dot_radius_mm" in ip:
-            args += ["--dot-radius", repr(float(ip["dot_radius_mm"]))]
-        steps.append(Step("import_points", args, [job.camera, *job.point_tables], [obs], ip))
-    cal = o["calibrate"]
+        ip = so.from_config(so.ImportPointsOptions, o["import_points"])
+        steps.append(Step("import_points", _run_import_points, {"camera": job.camera, "tables": job.point_tables},
+                          [obs], ip))
+    cal = so.from_config(so.CalibrateOptions, o["calibrate"])
     cam_lm = os.path.join(d, "camera_lm.json")
-    args = ["calibrate", obs, "-o", cam_lm, "-q"]
-    fix = cal.get("fix") or []
-    for f in [fix] if isinstance(fix, str) else fix:
-        args += ["--fix", str(f)]
-    if "radial_terms" in cal:
-        args += ["--radial-terms", str(cal["radial_terms"])]
-    if cal.get("reject_outliers") is not None:
-        args += ["--reject-outliers", repr(float(cal["reject_outliers"]))]
-    if "max_iter" in cal:
-        args += ["--max-iter", str(cal["max_iter"])]
-    if cal.get("board_warp"):
-        args.append("--board-warp")
-    steps.append(Step("calibrate", args, [obs], [cam_lm], cal))
+    steps.append(Step("calibrate", _run_calibrate, {"observations": obs}, [cam_lm], cal))
     if job.cross_validate:
-        cvo = o["cross_validate"]
-        cv = os.path.join(d, "cross_validation.json")
-        args = ["cross-validate", obs, "-o", cv, "-q"]
-        for key, flag in (("splits", "--splits"), ("seed", "--seed")):
-            if key in cvo:
-                args += [flag, str(cvo[key])]
-        for f in [fix] if isinstance(fix, str) else fix:
-            args += ["--fix", str(f)]
-        for key, flag in (("radial_terms", "--radial-terms"), ("max_iter", "--max-iter")):
-            if key in cal:
-                args += [flag, str(cal[key])]
-        if cal.get("board_warp"):
-            args.append("--board-warp")
-        steps.append(Step("cross_validate", args, [obs], [cv], cvo))
+        model = {k: getattr(cal, k) for k in so.MODEL_OPTIONS}
+        cvo = so.from_config(so.CrossValidateOptions, o["cross_validate"], **model)
+        steps.append(Step("cross_validate", _run_cross_validate, {"observations": obs},
+                          [os.path.join(d, "cross_validation.json")], cvo))
     camera = cam_lm
-    cb = o["correct_bias"]
-    if not cb.get("skip"):
+    cb = so.from_config(so.CorrectBiasOptions, o["correct_bias"])
+    if not cb.skip:
         cam_b = os.path.join(d, "camera.json")
-        obs_c = os.path.join(d, "observations_corrected.json")
-        args = ["correct-bias", obs, cam_lm, "-o", cam_b, "--corrected-observations", obs_c, "-q"]
-        for key, flag in (("model", "--model"), ("mode", "--mode"), ("iterations", "--iterations"), ("max_iter", "--max-iter")):
-            if key in cb:
-                args += [flag, str(cb[key])]
-        if "radius_mm" in cb:
-            args += ["--radius", repr(float(cb["radius_mm"]))]
-        steps.append(Step("correct_bias", args, [obs, cam_lm], [cam_b, obs_c], cb))
+        steps.append(Step("correct_bias", _run_correct_bias, {"observations": obs, "camera": cam_lm},
+                          [cam_b, os.path.join(d, "observations_corrected.json")], cb))
         camera = cam_b
-    fi = o["fit_inverse"]
-    if not fi.get("skip"):
-        inv = os.path.join(d, "inverse.json")
-        args = ["fit-inverse", camera, "-o", inv, "-q"]
-        for key, flag in (("grid", "--grid"), ("margin", "--margin"), ("seed", "--seed")):
-            if key in fi:
-                args += [flag, str(fi[key])]
-        if fi.get("refine"):
-            args.append("--refine")
-        steps.append(Step("fit_inverse", args, [camera], [inv], fi))
+    fi = so.from_config(so.FitInverseOptions, o["fit_inverse"])
+    if not fi.skip:
+        steps.append(Step("fit_inverse", _run_fit_inverse, {"camera": camera}, [os.path.join(d, "inverse.json")], fi))
     return steps
 
 
-def step_key(step: Step) -> str:
-    """Content hash of what a step's result depends on: tool version, command, inputs."""
-    h = hashlib.sha256()
-    args = list(step.args)
-    if "--jobs" in args:  # the number of worker processes does not change any output
-        i = args.index("--jobs")
-        del args[i : i + 2]
+# Each runs one step from its inputs' bytes (``read(path)``) and returns its artefacts in
+# the order of the step's outputs. ``images(path)`` gives an image's bytes when the caller
+# has them (a cluster's client shipped them), None to let detect read the file itself.
+
+
+def _run_detect(step: Step, read, images) -> list[dict]:
+    from heikkila_cli.cli.options import default_jobs
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps import detect
+
+    i = step.inputs
+    tsrc, csrc = Source(i["target"], read(i["target"])), Source(i["camera"], read(i["camera"]))
+    ssrc = Source(i["seeds"], read(i["seeds"])) if i["seeds"] else None
+    plan_ = detect.prepare(detect.load_target(tsrc), csrc.sensor(), i["images"], step.options, seeds=ssrc,
+                           inputs=[s.record() for s in (tsrc, csrc, ssrc) if s is not None], target_path=i["target"])
+    n = len(plan_.paths)
+    jobs = min(default_jobs(step.options.jobs), n)
+    if jobs <= 1 or any(images(p) is not None for p in plan_.paths):
+        results = [detect.measure(plan_, k, images(p)) for k, p in enumerate(plan_.paths)]
+    else:
+        from heikkila_cli.processes import process_pool
+
+        with process_pool(jobs) as pool:
+            results = [f.result() for f in [pool.submit(detect.measure, plan_, k) for k in range(n)]]
+    art = detect.assemble(plan_, results)
+    detect.check_found(art, step.outputs[0])
+    return [art]
+
+
+def _run_import_points(step: Step, read, images) -> list[dict]:
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps.import_points import import_points
+
+    i = step.inputs
+    tables = [Source(p, read(p)) for p in i["tables"]]
+    return [import_points(Source(i["camera"], read(i["camera"])), tables, step.options)]
+
+
+def _run_calibrate(step: Step, read, images) -> list[dict]:
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps.calibrate import calibrate
+
+    p = step.inputs["observations"]
+    return [calibrate(Source(p, read(p)), step.options)]
+
+
+def _run_cross_validate(step: Step, read, images) -> list[dict]:
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps.cross_validate import cross_validate
+
+    p = step.inputs["observations"]
+    return [cross_validate(Source(p, read(p)), step.options)]
+
+
+def _run_correct_bias(step: Step, read, images) -> list[dict]:
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps.correct_bias import correct_bias
+
+    o, c = step.inputs["observations"], step.inputs["camera"]
+    out = correct_bias(Source(o, read(o)), Source(c, read(c)), step.options, corrected=True)
+    return [out.camera, out.observations]
+
+
+def _run_fit_inverse(step: Step, read, images) -> list[dict]:
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps.fit_inverse import fit_inverse
+
+    p = step.inputs["camera"]
+    return [fit_inverse(Source(p, read(p)), step.options)]
+
+
+def step_key(step: Step, digest: Callable[[str], str | None]) -> str:
+    """Content hash of what a step's result depends on: tool version, step, options (those
+    that change the output), and its inputs by path and content (``digest(path)``)."""
     record = {
         "tool": __version__,
         "step": step.name,
-        # the command line with input paths replaced by their content hashes
-        "args": [("sha256:" + sha256_file(a)) if a in step.inputs and os.path.isfile(a) else a for a in args],
+        "options": step_options.cache_record(step.options),
+        "inputs": [[p, digest(p)] for p in step.input_paths],
+        "outputs": [os.path.basename(p) for p in step.outputs],
     }
-    h.update(json.dumps(record, sort_keys=True).encode())
-    return h.hexdigest()
+    return hashlib.sha256(json.dumps(record, sort_keys=True).encode()).hexdigest()
+
+
+def serialise(path: str, artefact: dict) -> bytes:
+    """An artefact's bytes as the write path writes them to ``path``."""
+    from heikkila_cli.artefacts import dumps, is_yaml_path
+
+    return dumps(artefact, yaml_format=is_yaml_path(path)).encode("utf-8")
 
 
 STATE_FILE = ".heikkila-state.json"
@@ -501,50 +470,155 @@ class CameraOutcome:
     exit_code: int = 0
 
 
-def run_camera(job: CameraJob, invoke: Callable[[list[str]], None], force: bool = False) -> CameraOutcome:
-    """Run (or reuse) each step of one camera. ``invoke(args)`` runs one subcommand and raises
-    on failure. Stops at the first failing step."""
+@dataclass
+class StepResult:
+    """What computing one step gave: its cache key, and either its outputs' bytes (ran),
+    nothing (cached: the stored outputs stand) or the error (failed)."""
+
+    name: str
+    key: str
+    status: str  # "ran" | "cached" | "failed"
+    outputs: dict[str, bytes] = field(default_factory=dict)
+    seconds: float = 0.0
+    error: Exception | None = None
+
+
+def compute_camera(job: CameraJob, state: dict, stored: dict[str, str], read: Callable[[str], bytes],
+                   images: Callable[[str], bytes | None] = lambda p: None, force: bool = False,
+                   on_result: Callable[[Step, StepResult], None] | None = None) -> list[StepResult]:
+    """Compute (or reuse) each step of one camera, in memory: ``state`` is the camera's step
+    cache, ``stored`` the sha256 of each of its artefacts that exists now, ``read(path)``
+    the bytes of any input. A step whose key and stored outputs match its cache entry is
+    ``cached``; the others run, each reading its predecessors' outputs from the bytes just
+    computed. Stops at the first failure. Nothing is written here (``on_result`` sees each
+    result as it comes: ``run`` writes it), so the same function runs on a cluster's worker
+    with the artefacts going back to the client."""
     import time
 
     from heikkila_cli.errors import HeikkilaError
 
+    fresh: dict[str, bytes] = {}
+
+    def data(path: str) -> bytes:
+        return fresh[path] if path in fresh else read(path)
+
+    digests: dict[str, str | None] = {}
+
+    def digest(path: str) -> str | None:
+        if path in fresh:
+            return hashlib.sha256(fresh[path]).hexdigest()
+        if path not in digests:
+            digests[path] = stored.get(path) or _digest_of(read, path)
+        return digests[path]
+
+    out: list[StepResult] = []
+    for step in plan(job):
+        key = step_key(step, digest)
+        prev = state.get(step.name)
+        if (not force and prev and prev.get("key") == key
+                and all(stored.get(p) is not None and stored.get(p) == prev["outputs"].get(os.path.basename(p))
+                        for p in step.outputs)):
+            result = StepResult(step.name, key, "cached")
+        else:
+            t0 = time.perf_counter()
+            try:
+                arts = step.fn(step, data, images)
+            except HeikkilaError as exc:
+                result = StepResult(step.name, key, "failed", seconds=time.perf_counter() - t0, error=exc)
+            else:
+                outputs = {p: serialise(p, a) for p, a in zip(step.outputs, arts) if a is not None}
+                fresh.update(outputs)
+                result = StepResult(step.name, key, "ran", outputs, time.perf_counter() - t0)
+        out.append(result)
+        if on_result is not None:
+            on_result(step, result)
+        if result.status == "failed":
+            break
+    return out
+
+
+def _digest_of(read, path: str) -> str | None:
+    """The sha256 of an input (None when it cannot be read: the step itself says why)."""
+    from heikkila_cli.errors import HeikkilaError
+
+    try:
+        return hashlib.sha256(read(path)).hexdigest()
+    except (HeikkilaError, OSError):
+        return None
+
+
+def stored_digests(job: CameraJob) -> dict[str, str]:
+    """The sha256 of each of a camera's artefacts that exists now."""
+    out = {}
+    for step in plan(job):
+        for p in step.outputs:
+            if os.path.isfile(p):
+                out[p] = sha256_file(p)
+    return out
+
+
+def read_input(path: str) -> bytes:
+    """A run's input read from disk (images by content for their cache key)."""
+    from heikkila_cli.artefacts import read_bytes
+
+    return read_bytes(path)
+
+
+def commit_result(job: CameraJob, state: dict, step: Step, result: StepResult, steps: list[Step],
+                  outcome: "CameraOutcome") -> None:
+    """Record one step's result in a camera's directory: write a ran step's artefacts
+    (through the one safe write path) and its cache entry; on failure remove what this step
+    and the later ones wrote before (it belongs to other inputs) and their entries."""
+    from heikkila_cli.artefacts import write_bytes
+
+    if result.status == "cached":
+        outcome.steps.append(StepOutcome(step.name, "cached"))
+        return
+    if result.status == "failed":
+        exc = result.error
+        outcome.steps.append(StepOutcome(step.name, "failed", result.seconds, str(exc)))
+        outcome.error = f"{step.name}: {exc}"
+        outcome.exit_code = getattr(exc, "exit_code", 1)
+        for later in steps[[s.name for s in steps].index(step.name):]:
+            state.pop(later.name, None)
+            for p in later.outputs:
+                try:
+                    os.unlink(p)
+                except FileNotFoundError:
+                    pass
+        _save_state(job.out_dir, state)
+        return
+    for p in step.outputs:
+        write_bytes(p, result.outputs[p])
+    state[step.name] = {"key": result.key,
+                        "outputs": {os.path.basename(p): hashlib.sha256(result.outputs[p]).hexdigest()
+                                    for p in step.outputs}}
+    _save_state(job.out_dir, state)
+    outcome.steps.append(StepOutcome(step.name, "ran", result.seconds))
+
+
+def prepare_dir(job: CameraJob) -> dict:
+    """The camera's directory made, stale temporaries swept; its step cache."""
     os.makedirs(job.out_dir, exist_ok=True)
     sweep_stale_temporaries(job.out_dir, [os.path.basename(p) for s in plan(job) for p in s.outputs] + [STATE_FILE])
-    state = _load_state(job.out_dir)
+    return _load_state(job.out_dir)
+
+
+def run_camera(job: CameraJob, force: bool = False,
+               notify: Callable[[Step, StepResult], None] | None = None) -> CameraOutcome:
+    """Run (or reuse) each step of one camera in this process, writing each step's
+    artefacts as soon as it has run (``notify`` sees each result after). Stops at the
+    first failing step."""
+    state = prepare_dir(job)
     outcome = CameraOutcome(job.name, job.out_dir)
     steps = plan(job)
-    for i, step in enumerate(steps):
-        key = step_key(step)
-        prev = state.get(step.name)
-        if (
-            not force
-            and prev
-            and prev.get("key") == key
-            and all(os.path.isfile(p) and sha256_file(p) == prev.get("outputs", {}).get(os.path.basename(p)) for p in step.outputs)
-        ):
-            outcome.steps.append(StepOutcome(step.name, "cached"))
-            continue
-        t0 = time.perf_counter()
-        try:
-            invoke(step.args)
-        except HeikkilaError as exc:
-            outcome.steps.append(StepOutcome(step.name, "failed", time.perf_counter() - t0, str(exc)))
-            outcome.error = f"{step.name}: {exc}"
-            outcome.exit_code = exc.exit_code
-            # what this step and the later ones wrote before belongs to other inputs: remove
-            # it, so that nothing presents an earlier result as this run's
-            for later in steps[i:]:
-                state.pop(later.name, None)
-                for p in later.outputs:
-                    try:
-                        os.unlink(p)
-                    except FileNotFoundError:
-                        pass
-            _save_state(job.out_dir, state)
-            return outcome
-        state[step.name] = {"key": key, "outputs": {os.path.basename(p): sha256_file(p) for p in step.outputs}}
-        _save_state(job.out_dir, state)
-        outcome.steps.append(StepOutcome(step.name, "ran", time.perf_counter() - t0))
+
+    def on_result(step: Step, result: StepResult) -> None:
+        commit_result(job, state, step, result, steps, outcome)
+        if notify is not None:
+            notify(step, result)
+
+    compute_camera(job, state, stored_digests(job), read_input, force=force, on_result=on_result)
     return outcome
 
 

@@ -153,7 +153,6 @@ def test_correct_bias_max_iter_option_and_pipeline_key(tmp_path):
     cfg = tmp_path / "cfg.yaml"
     cfg.write_text(yaml.safe_dump({"output_dir": str(tmp_path / "o"), "camera": str(camera), "point_tables": [str(table)],
                                    "correct_bias": {"max_iter": 50}, "calibrate": {"board_warp": True}}))
-    steps = {s.name: s.args for s in plan(load_pipeline_config(str(cfg)).cameras[0])}
-    cb = steps["correct_bias"]
-    assert cb[cb.index("--max-iter") + 1] == "50"
-    assert "--board-warp" in steps["calibrate"] and "cross_validate" not in steps
+    steps = {s.name: s.options for s in plan(load_pipeline_config(str(cfg)).cameras[0])}
+    assert steps["correct_bias"].max_iter == 50
+    assert steps["calibrate"].board_warp is True and "cross_validate" not in steps

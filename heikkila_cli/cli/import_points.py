@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import os
-
 import click
 
-from heikkila_cli.cli.options import FiniteFloat, check_files, output_option, quiet_option
+from heikkila_cli.cli.options import output_option, quiet_option
+from heikkila_cli.steps.options import ImportPointsOptions, click_options
 
 
 @click.command(
@@ -14,25 +13,17 @@ from heikkila_cli.cli.options import FiniteFloat, check_files, output_option, qu
     epilog="""\b
 Examples:
   heikkila import-points --camera configs/cameras/sony.yaml \\
-      --dot-radius 5 sample_data/cube/view.txt -o obs.json
+      --dot-radius-mm 5 sample_data/cube/view.txt -o obs.json
   heikkila import-points --camera cam.yaml --origin 1 data/*.csv -o obs.yaml
 """,
 )
 @click.option("--camera", "camera_path", required=True, metavar="CAMERA.yaml", help="Camera config (image and chip size).")
 @click.argument("tables", nargs=-1, required=True, metavar="TABLE...")
 @output_option
-@click.option(
-    "--origin",
-    type=click.Choice(["0", "1"]),
-    default="0",
-    show_default=True,
-    help="Pixel origin of the tables: 0 = centre of the top-left pixel is (0, 0) (OpenCV, ours); "
-    "1 = it is (1, 1) (Matlab). 1 subtracts one from u and v.",
-)
-@click.option("--dot-radius", type=FiniteFloat(min=0, max=1e4, min_open=True), default=None, metavar="MM", help="Radius of the circular control points (for step 3).")
+@click_options(ImportPointsOptions)
 @click.option("--name", "names", multiple=True, metavar="NAME", help="View name per table (default: the file name without extension).")
 @quiet_option
-def command(camera_path, tables, output, origin, dot_radius, names, quiet):
+def command(camera_path, tables, output, names, quiet, **options):
     """Read point tables (one file per view) into an observations artefact.
 
     Each row is X Y Z u v, or X Y Z u v nx ny nz with the surface normal at the point
@@ -40,39 +31,15 @@ def command(camera_path, tables, output, origin, dot_radius, names, quiet):
     and one header line is allowed. Point ids are the row numbers (0-based). A table whose
     points all have Z = 0 and no normal columns gets the normal (0, 0, 1).
     """
-    import numpy as np
-
-    from heikkila_cli.artefacts import Observations, View, input_record, load_camera_config, observations_to_dict, read_text, write_artefact
-    from heikkila_cli.errors import InputError
-    from heikkila_cli.pointtables import parse_point_table
+    from heikkila_cli.artefacts import check_files, write_artefact
+    from heikkila_cli.steps import Source
+    from heikkila_cli.steps.import_points import import_points
+    from heikkila_cli.steps.options import from_cli
 
     check_files([camera_path, *tables], [(output, "-o")])
-    sensor = load_camera_config(camera_path)
-    if names and len(names) != len(tables):
-        raise InputError(f"{len(names)} --name options for {len(tables)} tables")
-    views = []
-    inputs = [input_record(camera_path)]
-    seen = set()
-    for i, path in enumerate(tables):
-        text = read_text(path)
-        obj, img, normals = parse_point_table(text, path)
-        if origin == "1":
-            img = img - 1.0
-        name = names[i] if names else os.path.splitext(os.path.basename(path))[0]
-        if name in seen:
-            raise InputError(f"two views named {name!r} (use --name)", path)
-        seen.add(name)
-        info = {}
-        if normals is None and np.all(obj[:, 2] == 0.0):
-            normals = np.tile([0.0, 0.0, 1.0], (len(obj), 1))
-            info["normals"] = "assumed (0, 0, 1): planar table without normal columns"
-        rec = input_record(path)
-        inputs.append(rec)
-        views.append(View(name=name, ids=np.arange(len(obj)), object=obj, image=img, normal=normals, source=rec, info=info))
-    target = {"type": "point-table"}
-    if dot_radius is not None:
-        target["dot_radius_mm"] = float(dot_radius)
-    obs = Observations(sensor=sensor, target=target, views=views, inputs=inputs, info={"pixel_origin_of_source": int(origin)})
-    write_artefact(output, observations_to_dict(obs))
+    camera = Source.read(camera_path)
+    art = import_points(camera, [Source.read(t) for t in tables], from_cli(ImportPointsOptions, options), names)
+    write_artefact(output, art)
     if not quiet:
-        click.echo(f"{len(views)} views, {sum(v.n for v in views)} points → {output}", err=True)
+        n = sum(len(v["points"]["id"]) for v in art["views"])
+        click.echo(f"{len(art['views'])} views, {n} points → {output}", err=True)

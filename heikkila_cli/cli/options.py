@@ -115,7 +115,12 @@ class PlainConsole:
 
 
 class WarningsOnlyConsole(PlainConsole):
-    """What ``-q`` leaves of a summary: its warning lines, one line each."""
+    """What ``-q`` leaves of a summary: its warning lines, one line each (after ``prefix``,
+    e.g. the camera of a run)."""
+
+    def __init__(self, file=None, prefix: str = ""):
+        super().__init__(file)
+        self.prefix = prefix
 
     def print(self, *objects, **_):
         stream = self.file or sys.stderr
@@ -125,7 +130,7 @@ class WarningsOnlyConsole(PlainConsole):
             for line in self._lines(obj):
                 line = line.strip()
                 if line.startswith("warning:"):
-                    stream.write(f"heikkila: {line}\n")
+                    stream.write(f"heikkila: {self.prefix}{line}\n")
         stream.flush()
 
 

@@ -179,7 +179,7 @@ def load_run(d: str) -> Run:
     if present("camera.json"):
         run.camera = load_camera(run.file("camera.json"))
     if present("inverse.json"):
-        from heikkila_cli.cli.fit_inverse import load_inverse
+        from heikkila_cli.inverse_artefact import load_inverse
 
         run.inverse = load_inverse(run.file("inverse.json"))
     if present("summary.json"):

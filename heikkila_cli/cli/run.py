@@ -11,22 +11,21 @@ from heikkila_cli.cli.options import jobs_option, quiet_option, stderr_console
 DEFAULT_CONFIG = os.path.join("configs", "demo.yaml")
 
 
-def invoke_subcommand(args: list[str]) -> None:
-    """Run one subcommand in this process; errors surface as HeikkilaError."""
-    from heikkila_cli.cli.main import cli
-    from heikkila_cli.errors import InputError
-
-    try:
-        cli.main(args=args, prog_name="heikkila", standalone_mode=False)
-    except click.ClickException as exc:
-        raise InputError(f"heikkila {args[0]}: {exc.format_message()}") from None
-
-
 def _run_one(job, force):
     from heikkila_cli.pipeline import camera_summary, run_camera
 
-    outcome = run_camera(job, invoke_subcommand, force=force)
+    outcome = run_camera(job, force=force, notify=lambda step, result: print_warnings(job.name, result))
     return outcome, camera_summary(job)
+
+
+def print_warnings(camera: str, result) -> None:
+    """The warnings of a step's new artefacts (what its command prints with -q), each line
+    naming the camera."""
+    from heikkila_cli.cli.options import WarningsOnlyConsole
+    from heikkila_cli.cli.summary import print_step_warnings
+
+    if result.status == "ran":
+        print_step_warnings(WarningsOnlyConsole(prefix=f"camera {camera}: "), result.name, result.outputs)
 
 
 @click.command(

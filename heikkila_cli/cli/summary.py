@@ -135,3 +135,76 @@ def print_run_summary(console, summary: dict) -> None:
         console.print(n, soft_wrap=True)
     if summary.get("failed"):
         console.print(f"[red]{summary['failed']} of {len(summary['cameras'])} cameras failed[/]")
+
+
+def print_cross_validation(console, art: dict) -> None:
+    from rich.table import Table
+
+    t = Table(title=f"cross-validation: {len(art['splits'])} splits into halves", title_justify="left")
+    t.add_column("parameter")
+    t.add_column("RMS z", justify="right")
+    t.add_column("max |z|", justify="right")
+    t.add_column("σ reported", justify="right")
+    t.add_column("σ empirical", justify="right")
+    whole = art.get("whole_set") or {}
+    for n in list(art["z_rms"]):
+        zs = [abs(s["z"][n]) for s in art["splits"] if s["z"].get(n) is not None]
+        sr, se = (whole.get("std_reported") or {}).get(n), (whole.get("std_empirical") or {}).get(n)
+        t.add_row(n, f"{art['z_rms'][n]:.3g}" if art["z_rms"].get(n) is not None else "—", f"{max(zs):.3g}" if zs else "—",
+                  "—" if sr is None else f"{sr:.3g}", "—" if se is None else f"{se:.3g}")
+    console.print(t)
+    console.print(
+        f"σ-inflation factor {art['inflation']:.3g} (≈ 1 when the reported σ are honest); projection difference "
+        f"between halves: RMS {art['projection']['rms_px_median']:.3g} px (median over splits), max "
+        f"{art['projection']['max_px']:.3g} px",
+        soft_wrap=True,
+    )
+    for u in art.get("ill_determined") or []:
+        console.print(f"[yellow]warning:[/] ill-determined: {u['why']}; {u['advice']}", soft_wrap=True)
+    for f in art.get("failed") or []:
+        console.print(f"[yellow]warning:[/] split {f['split']} failed: {f['reason']}", soft_wrap=True)
+
+
+def print_inverse_summary(console, art: dict) -> None:
+    """One line: the inverse model's correction errors and the conditioning of eq 24."""
+    if console is None:
+        return
+    ev, fit = art["residuals"], art["fit"]
+    rp, rd, tp = ev["random_points"], ev["random_distorted_points"], ev["tie_points"]
+    rd_max = rd.get("max_px")
+    console.print(
+        f"inverse model: tie points max {tp['max_px']:.2e} px rms {tp['rms_px']:.2e}; "
+        f"{rp['n']} random points max {rp['max_px']:.2e} px rms {rp['rms_px']:.2e}; "
+        f"measured-image points max {float('nan') if rd_max is None else rd_max:.2e} px; "
+        f"cond(T) {fit['condition_number']:.3g} (scaled {fit['condition_number_scaled']:.3g})"
+    )
+
+
+def print_bias_summary(console, camera: dict) -> None:
+    """What step 3 changed: the corrections and f, then the camera summary."""
+    if console is None:
+        return
+    b = camera["bias"]
+    f1 = camera["intrinsics"]["f_mm"]
+    f0 = f1 - b["change_from_input"]["f_mm"]
+    console.print(
+        f"correct-bias ({b['model']}, {b['mode']}): corrections max {b['corrections']['max_px']:.4f} px, "
+        f"RMS {b['corrections']['rms_px']:.4f} px; f changed by {(f1 / f0 - 1) * 100:+.5f} %"
+    )
+    print_camera_summary(console, camera, title="correct-bias")
+
+
+def print_step_warnings(console, step: str, outputs: dict) -> None:
+    """The summaries (so, with a warnings-only console, the warnings) of a step's new
+    artefacts, given as {path: bytes}, as its command prints them."""
+    import json
+
+    arts = [json.loads(b) for p, b in outputs.items() if not p.endswith((".yaml", ".yml"))]
+    for art in arts:
+        kind = art.get("kind")
+        if kind == "heikkila/camera":
+            print_camera_summary(console, art)
+            if step == "calibrate":
+                print_outliers(console, art)
+        elif kind == "heikkila/cross-validation":
+            print_cross_validation(console, art)

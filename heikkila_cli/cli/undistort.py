@@ -212,7 +212,7 @@ def _points(camera, points_path, output, inverse_path, method, tol_px, jobs, qui
     extent = None
     inputs = [input_record(camera)]
     if inverse_path:
-        from heikkila_cli.cli.fit_inverse import check_same_camera, load_inverse, load_extent
+        from heikkila_cli.inverse_artefact import check_same_camera, load_inverse, load_extent
 
         model, inv_raw = load_inverse(inverse_path)
         extent = load_extent(inv_raw, inverse_path)

@@ -30,7 +30,6 @@ def command(config, against, quiet):
     Prints a table of the differences on stdout. Exit status 0 when everything reproduces,
     1 when something drifted (the table names it), 2 for bad input.
     """
-    from heikkila_cli.cli.run import invoke_subcommand
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.pipeline import compare_dirs, load_pipeline_config, run_camera
 
@@ -45,7 +44,7 @@ def command(config, against, quiet):
             if not os.path.isdir(stored):
                 raise InputError(f"no stored artefacts for camera {job.name!r}", stored)
             job.out_dir = os.path.join(scratch, job.name)
-            outcome = run_camera(job, invoke_subcommand, force=True)
+            outcome = run_camera(job, force=True)
             if outcome.error:
                 raise ComputationError(f"camera {job.name}: recomputation failed: {outcome.error}")
             diffs += compare_dirs(job.name, stored, job.out_dir, cfg.verify)

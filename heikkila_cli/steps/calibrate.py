@@ -1,0 +1,109 @@
+"""Steps 1–2: DLT (or homography) initialisation and Levenberg–Marquardt, as a function."""
+
+from __future__ import annotations
+
+from heikkila_cli.steps import Source, records
+from heikkila_cli.steps.options import CalibrateOptions, parse_fix
+
+
+def model_setup(opts, sensor, where: str = "--fix"):
+    """(fixed parameter set, fixed values) of calibrate's model options (``fix``,
+    ``radial_terms``), the values checked for physical sense."""
+    from heikkila_cli.model.estimate import fixed_set
+
+    fixes = parse_fix(opts.fix, where)
+    fixed = fixed_set(opts.radial_terms, fixes.keys())
+    values = {k: v for k, v in fixes.items() if v is not None}
+    if values:
+        import numpy as np
+
+        from heikkila_cli.artefacts import check_intrinsics
+        from heikkila_cli.model.camera import IDX, PARAM_NAMES
+
+        vec = np.zeros(len(PARAM_NAMES))
+        for k, v in values.items():
+            vec[IDX[k]] = v
+        check_intrinsics(vec, sensor, None, values.keys(), where=where)
+    return fixed, values
+
+
+def view_data(obs):
+    """The observations' usable views as the estimator takes them."""
+    from heikkila_cli.model.estimate import ViewData
+
+    return [ViewData(v.name, v.ids, v.object, v.image, v.normal) for v in obs.good_views]
+
+
+def calibrate(observations: Source, opts: CalibrateOptions = CalibrateOptions()) -> dict:
+    """The camera artefact (``heikkila/camera``, steps ``dlt``, ``lm``) of the observations."""
+    from heikkila_cli.artefacts import check_intrinsics, intrinsics_to_dict
+    from heikkila_cli.camera_report import build_camera_artefact
+    from heikkila_cli.errors import ComputationError, InputError
+    from heikkila_cli.model.dlt import DegenerateError
+    from heikkila_cli.model.estimate import MAX_ITER, calibrate as estimate, calibrate_rejecting_outliers
+    from heikkila_cli.model.warp import extent_of
+
+    obs = observations.observations()
+    views = view_data(obs)
+    if not views:
+        raise InputError("no view with observations (all views failed detection or are empty)", observations.path)
+    fixed, values = model_setup(opts, obs.sensor)
+    max_iter = MAX_ITER if opts.max_iter is None else opts.max_iter
+    rejected = []
+    try:
+        if opts.reject_outliers is None:
+            import numpy as np
+
+            extent = extent_of(np.concatenate([v.object for v in views])) if opts.board_warp else None
+            cal = estimate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter,
+                           board_warp=opts.board_warp, warp_extent=extent)
+        else:
+            cal, views, rejected = calibrate_rejecting_outliers(
+                views, obs.sensor, fixed=fixed, fixed_values=values, k=opts.reject_outliers, max_iter=max_iter,
+                board_warp=opts.board_warp,
+            )
+    except DegenerateError as exc:
+        raise InputError(str(exc), observations.path) from None
+    except ValueError as exc:
+        raise ComputationError(f"calibration failed: {exc}", observations.path) from None
+    res = cal.result
+    if not res.converged:
+        raise ComputationError(f"Levenberg–Marquardt did not converge in {res.iterations} iterations; try --max-iter",
+                               observations.path)
+    try:
+        check_intrinsics(res.params, obs.sensor, None)
+    except InputError as exc:
+        raise ComputationError(f"the estimate is not a physical camera ({exc.message}); the data do not "
+                               "determine it (too few views or tilts?)", observations.path) from None
+    return build_camera_artefact(
+        obs.sensor,
+        views,
+        res,
+        steps=["dlt", "lm"],
+        inputs=records(observations),
+        model={"radial_terms": opts.radial_terms, "tangential": not {"p1", "p2"} <= fixed},
+        initialisation={"method": cal.init_report.get("method"), "intrinsics": intrinsics_to_dict(cal.initial_params)},
+        target=obs.target,
+        skipped_views=[{"view": v.name, "reason": v.reason} for v in obs.views if not v.ok],
+        outliers=outlier_report(res, views, rejected, opts.reject_outliers),
+    )
+
+
+def outlier_report(res, views, rejected, reject_k) -> dict:
+    """Rejected points (with reject_outliers) and suspects: residual > 4σ̂ among those kept."""
+    import numpy as np
+
+    from heikkila_cli.model.estimate import robust_sigma
+
+    sigma = robust_sigma(res.residuals)
+    suspects = []
+    for v, r in zip(views, res.residuals):
+        norms = np.linalg.norm(r, axis=1)
+        for i in np.flatnonzero(norms > 4.0 * sigma):
+            suspects.append({"view": v.name, "id": int(v.ids[i]), "residual_px": float(norms[i])})
+    return {
+        "rule": None if reject_k is None else f"|residual| > {reject_k:g}·σ̂ (σ̂ = 1.4826·MAD), iterated",
+        "robust_sigma_px": sigma,
+        "rejected": [{"view": x.view, "id": x.id, "residual_px": x.residual_px, "round": x.round} for x in rejected],
+        "suspects": suspects,
+    }

@@ -1,0 +1,331 @@
+"""Each step's options, declared once.
+
+An options class is a frozen dataclass whose fields carry an :class:`Opt` (help text,
+default, type, range, choices). From it come both the command's click options
+(:func:`click_options`) and the validation of the step's section of a pipeline config
+(:func:`from_config`); a config key is the field's name and the flag is the same name with
+dashes (``radius_mm`` ↔ ``--radius-mm``). ``run`` builds the dataclass and hashes it for
+its cache (:func:`cache_record`).
+
+Plain Python and click only (no numpy): ``heikkila COMMAND --help`` builds its options
+from here without loading the numerical core.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+from heikkila_cli import names
+
+
+@dataclass(frozen=True)
+class Opt:
+    help: str
+    type: str = "str"  # "int" | "float" | "bool" | "str" | "path" | "choice" | "list"
+    lo: float | None = None  # inclusive range, exclusive where lo_open
+    hi: float | None = None
+    lo_open: bool = False
+    choices: tuple = ()
+    metavar: str | None = None
+    aliases: tuple[str, ...] = ()  # further flags (earlier names)
+    short: str | None = None
+    cli: bool = True  # a flag of the command
+    config: bool = True  # a key of the step's section of a pipeline config
+    cached: bool = True  # changes the output (part of run's cache key)
+    flag_value: Any = None  # value when the flag is given without one
+    show_default: bool = True
+    # "f_mm"-style keys that the config also accepts for this option (none yet)
+
+
+def opt(default, help: str, **kw):
+    """A dataclass field declaring one option."""
+    if isinstance(default, (list, tuple)) and kw.get("type") == "list":
+        return field(default=tuple(default), metadata={"opt": Opt(help, **kw)})
+    return field(default=default, metadata={"opt": Opt(help, **kw)})
+
+
+def spec(f: dataclasses.Field) -> Opt:
+    return f.metadata["opt"]
+
+
+def fields_of(cls) -> list[dataclasses.Field]:
+    return [f for f in dataclasses.fields(cls) if "opt" in f.metadata]
+
+
+def flag_of(f: dataclasses.Field) -> str:
+    return "--" + f.name.replace("_", "-")
+
+
+# ---------------------------------------------------------------------------- the options
+
+
+def _fix_help() -> str:
+    return ("Hold parameters fixed: at VALUE, or at the step-1 value (0 for distortion). "
+            f"NAME is one of {', '.join(names.ARTEFACT_KEYS)} (f for f_mm). Repeatable.")
+
+
+@dataclass(frozen=True)
+class DetectOptions:
+    jobs: int | None = opt(None, "Worker processes (default: all cores).", type="int", lo=1, hi=1024, metavar="N",
+                           short="-j", cached=False, show_default=False)
+    seeds: str | None = opt(None, "3-D targets: rough positions of ≥ 6 dots per image, a mapping image file name → "
+                                  "{id: [u, v]} (pixels).", type="path", metavar="SEEDS.yaml", show_default=False)
+    min_dots: int = opt(12, "Circle grids: a view in which the grid is not wholly visible (cut by the frame, partly "
+                            "hidden) counts when at least this many of its dots, on at least 3 rows and 3 columns, "
+                            "are measured.", type="int", lo=4, hi=1_000_000)
+
+
+@dataclass(frozen=True)
+class ImportPointsOptions:
+    origin: int = opt(0, "Pixel origin of the tables: 0 = centre of the top-left pixel is (0, 0) (OpenCV, ours); "
+                         "1 = it is (1, 1) (Matlab). 1 subtracts one from u and v.", type="choice", choices=(0, 1))
+    dot_radius_mm: float | None = opt(None, "Radius of the circular control points (for step 3).", type="float",
+                                      lo=0.0, hi=1e4, lo_open=True, metavar="MM", aliases=("--dot-radius",),
+                                      show_default=False)
+
+
+@dataclass(frozen=True)
+class CalibrateOptions:
+    fix: tuple[str, ...] = opt((), "", type="list", metavar="NAME[=VALUE][,…]", show_default=False)
+    radial_terms: int = opt(2, "Radial coefficients k1…k3 (the paper uses 2; k3 is our extension).", type="int",
+                            lo=1, hi=3)
+    reject_outliers: float | None = opt(
+        None, "Drop points whose residual exceeds K·σ (σ from the median absolute deviation; K = 4 when given "
+              "without a value), re-estimate, and repeat until none does. Dropped points are listed.",
+        type="float", lo=2.0, hi=1e6, metavar="[K]", flag_value=4.0, show_default=False)
+    max_iter: int | None = opt(None, "Levenberg–Marquardt iteration limit per start [default: 1000].", type="int",
+                               lo=1, hi=100000, metavar="N", show_default=False)
+    board_warp: bool = opt(False, "Also estimate the target's bow along its two axes (mm, with σ): a parabolic "
+                                  "deformation Z = b_x(1 − x_n²) + b_y(1 − y_n²) of a planar target. Recorded in the "
+                                  "artefact; correct-bias keeps it.", type="bool")
+
+
+# the options of calibrate that cross-validate shares (run takes them from calibrate's section)
+MODEL_OPTIONS = ("fix", "radial_terms", "max_iter", "board_warp")
+
+
+@dataclass(frozen=True)
+class CrossValidateOptions:
+    splits: int = opt(5, "Random splits into halves, besides the even/odd split.", type="int", lo=0, hi=1000,
+                      metavar="K")
+    seed: int = opt(0, "Seed of the random splits.", type="int", lo=0, hi=2**63 - 1)
+    fix: tuple[str, ...] = opt((), "As for calibrate.", type="list", metavar="NAME[=VALUE][,…]", config=False,
+                               show_default=False)
+    radial_terms: int = opt(2, "As for calibrate.", type="int", lo=1, hi=3, config=False)
+    max_iter: int | None = opt(None, "Levenberg–Marquardt iteration limit per start [default: 1000].", type="int",
+                               lo=1, hi=100000, metavar="N", config=False, show_default=False)
+    board_warp: bool = opt(False, "As for calibrate: also estimate the target's bow.", type="bool", config=False)
+
+
+@dataclass(frozen=True)
+class CorrectBiasOptions:
+    model: str = opt("centroid", "centroid: area centroid of the distorted image of each dot (what a centroid "
+                                 "detector measures; exact). ellipse: the paper's eqs 15–17 (undistorted image plane).",
+                     type="choice", choices=names.BIAS_MODELS)
+    mode: str = opt("recursive", "recursive: correct the observations with the current parameters, then re-estimate "
+                                 "(the paper). joint: estimate with the bias inside the observation model.",
+                    type="choice", choices=names.BIAS_MODES)
+    iterations: int = opt(1, "Correct-and-re-estimate cycles (recursive mode); the artefact records how much each "
+                             "later cycle changed the parameters.", type="int", lo=1, hi=20, metavar="N")
+    radius_mm: float | None = opt(None, "Dot radius in mm (default: the observations' target.dot_radius_mm).",
+                                  type="float", lo=0.0, hi=1e4, lo_open=True, metavar="MM", aliases=("--radius",),
+                                  show_default=False)
+    max_iter: int | None = opt(None, "Levenberg–Marquardt iteration limit of the re-estimation [default: 1000].",
+                               type="int", lo=1, hi=100000, metavar="N", show_default=False)
+    skip: bool = opt(False, "Leave step 3 out.", type="bool", cli=False)
+
+
+@dataclass(frozen=True)
+class FitInverseOptions:
+    grid: int = opt(40, "Tie points along each axis (grid × grid).", type="int", lo=3, hi=1000)
+    margin: float = opt(0.1, "Extension of the image area on each side, as a fraction of its width/height.",
+                        type="float", lo=0.0, hi=1.0)
+    cover: str = opt("image", "'image': grid over the corrected image area + margin (the paper); 'measured': widened "
+                              "to also cover the corrected image of the whole measured image (strong barrel "
+                              "distortion).", type="choice", choices=names.INVERSE_COVER)
+    refine: bool = opt(False, "Refine a1…a8 by nonlinear least squares on the true correction error.", type="bool")
+    seed: int = opt(0, "Seed of the random evaluation points.", type="int", lo=0, hi=2**63 - 1)
+    random_points: int = opt(2000, "Random points for the evaluation.", type="int", lo=1, hi=10_000_000)
+    skip: bool = opt(False, "Leave step 4 out.", type="bool", cli=False)
+
+
+# pipeline config section → options class
+STEP_OPTIONS: dict[str, type] = {
+    "detect": DetectOptions,
+    "import_points": ImportPointsOptions,
+    "calibrate": CalibrateOptions,
+    "cross_validate": CrossValidateOptions,
+    "correct_bias": CorrectBiasOptions,
+    "fit_inverse": FitInverseOptions,
+}
+
+
+# ---------------------------------------------------------------------------- click
+
+
+def _click_type(o: Opt):
+    import click
+
+    from heikkila_cli.cli.options import FiniteFloat
+
+    if o.type == "int":
+        return click.IntRange(None if o.lo is None else int(o.lo), None if o.hi is None else int(o.hi))
+    if o.type == "float":
+        return FiniteFloat(min=o.lo, max=o.hi, min_open=o.lo_open)
+    if o.type == "choice":
+        return click.Choice([str(c) for c in o.choices])
+    return None
+
+
+def click_options(cls, skip: tuple[str, ...] = ()):
+    """A decorator adding the command-line options of ``cls`` (fields with ``cli``)."""
+    import click
+
+    def decorate(fn):
+        for f in reversed(fields_of(cls)):
+            o = spec(f)
+            if not o.cli or f.name in skip:
+                continue
+            decls = [d for d in (o.short, flag_of(f), *o.aliases) if d] + [f.name]
+            help_text = _fix_help() if (f.name == "fix" and not o.help) else o.help
+            kw: dict[str, Any] = {"help": help_text, "metavar": o.metavar}
+            if o.type == "bool":
+                kw = {"help": help_text, "is_flag": True}
+            elif o.type == "list":
+                kw["multiple"] = True
+            else:
+                kw["type"] = _click_type(o)
+                default = f.default
+                kw["default"] = str(default) if (o.type == "choice" and default is not None) else default
+                kw["show_default"] = o.show_default and default is not None
+                if o.flag_value is not None:
+                    kw.update(is_flag=False, flag_value=o.flag_value)
+                if o.type == "choice" and not all(isinstance(c, str) for c in o.choices):
+                    kw["callback"] = _choice_back(o.choices)
+            fn = click.option(*decls, **kw)(fn)
+        return fn
+
+    return decorate
+
+
+def _choice_back(choices):
+    def convert(ctx, param, value):
+        return None if value is None else next(c for c in choices if str(c) == value)
+
+    return convert
+
+
+def from_cli(cls, params: dict):
+    """The options of ``cls`` from a command's parsed click parameters (fields absent from
+    the command take their defaults)."""
+    kw = {}
+    for f in fields_of(cls):
+        if f.name in params:
+            v = params[f.name]
+            kw[f.name] = tuple(v) if spec(f).type == "list" else v
+    return cls(**kw)
+
+
+# ---------------------------------------------------------------------------- pipeline configs
+
+
+_TYPES = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,), "path": (str,),
+          "list": (list, str), "choice": None}
+
+
+def config_keys(cls) -> list[str]:
+    return sorted(f.name for f in fields_of(cls) if spec(f).config)
+
+
+def check_config_section(cls, section, fail) -> dict:
+    """Validate a step's mapping of a pipeline config against ``cls``; ``fail(key, message)``
+    raises (the key relative to the section). Returns the mapping as given."""
+    if section is None:
+        return {}
+    if not isinstance(section, dict):
+        fail("", "expected a mapping of options")
+    by_name = {f.name: f for f in fields_of(cls) if spec(f).config}
+    for key, value in section.items():
+        f = by_name.get(key)
+        if f is None:
+            fail(f".{key}", f"unknown option (allowed: {', '.join(sorted(by_name))})")
+        o = spec(f)
+        types = _TYPES[o.type]
+        if o.type == "choice":
+            if isinstance(value, bool) or value not in o.choices:
+                fail(f".{key}", f"expected one of {', '.join(map(str, o.choices))}, got {value!r}")
+            continue
+        if f.default is None and value is None:
+            continue
+        tname = "/".join(t.__name__ for t in types)
+        if isinstance(value, bool) and bool not in types:
+            fail(f".{key}", f"expected {tname}, got a boolean")
+        if not isinstance(value, types):
+            fail(f".{key}", f"expected {tname}, got {type(value).__name__}")
+        if o.type in ("int", "float"):
+            if not math.isfinite(value):
+                fail(f".{key}", "not a finite number")
+            lo_bad = o.lo is not None and (value <= o.lo if o.lo_open else value < o.lo)
+            if lo_bad or (o.hi is not None and value > o.hi):
+                lo = f"{o.lo:g}" if o.lo is not None else "…"
+                fail(f".{key}", f"{value!r} is out of range ({'>' if o.lo_open else ''}{lo} … {o.hi:g})")
+        if o.type == "list":
+            items = [value] if isinstance(value, str) else value
+            if not all(isinstance(v, str) for v in items):
+                fail(f".{key}", "expected a list of strings")
+    return dict(section)
+
+
+def from_config(cls, section: dict, **overrides):
+    """The options from a validated config section (plus ``overrides``)."""
+    kw = {}
+    for f in fields_of(cls):
+        if f.name in section:
+            v = section[f.name]
+            if spec(f).type == "list":
+                v = (v,) if isinstance(v, str) else tuple(v)
+            elif spec(f).type == "float" and v is not None:
+                v = float(v)
+            kw[f.name] = v
+    kw.update(overrides)
+    return cls(**kw)
+
+
+def cache_record(opts) -> dict:
+    """What of the options changes a step's output (``run``'s cache key)."""
+    return {f.name: (list(v) if isinstance(v, tuple) else v)
+            for f in fields_of(type(opts)) if spec(f).cached for v in [getattr(opts, f.name)]}
+
+
+def parse_fix(items, where: str = "--fix", path: str | None = None) -> dict[str, float | None]:
+    """``fix`` items (``s_u=1``, ``p1,p2``) → {"s_u": 1.0, "p1": None, "p2": None}; None: keep
+    the initial value. Errors (exit 2) name ``where`` (the flag or the config key)."""
+    from heikkila_cli.errors import InputError
+
+    out: dict[str, float | None] = {}
+    for item in items:
+        if not isinstance(item, str):
+            raise InputError(f"{where}: expected parameter names, got {item!r}", path)
+        for part in item.split(","):
+            part = part.strip()
+            if not part:
+                continue
+            name, _, value = part.partition("=")
+            key = names.PARAM_ALIASES.get(name.strip())
+            if key is None:
+                raise InputError(f"{where}: unknown parameter {name.strip()!r} "
+                                 f"(one of {', '.join(names.ARTEFACT_KEYS)}; f for f_mm)", path)
+            if value:
+                try:
+                    v = float(value)
+                except ValueError:
+                    raise InputError(f"{where}: {name}: not a number: {value!r}", path) from None
+                if not math.isfinite(v):
+                    raise InputError(f"{where}: {name}: not a finite number", path)
+                out[key] = v
+            else:
+                out[key] = None
+    return out
