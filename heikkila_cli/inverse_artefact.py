@@ -43,12 +43,18 @@ def inverse_to_dict(fit, evaluation: dict, camera_input: dict, cam_raw: dict) ->
 
 def load_inverse(path: str):
     """Read an inverse-model artefact → (InverseModel, raw mapping)."""
+    from heikkila_cli.artefacts import read_text
+
+    return inverse_from_text(str(path), read_text(path))
+
+
+def inverse_from_text(path: str, text: str):
+    """An inverse-model artefact's text → (InverseModel, raw mapping)."""
     import numpy as np
 
-    from heikkila_cli.artefacts import Checker, intrinsics_from_dict, read_artefact, read_text, sensor_from_config
+    from heikkila_cli.artefacts import Checker, intrinsics_from_dict, read_artefact, sensor_from_config
     from heikkila_cli.model.inverse import InverseModel, N_COEFFS
 
-    text = read_text(path)
     data = read_artefact(path, KIND, text)
     c = Checker(str(path))
     sensor = sensor_from_config(c.get(data, "camera", "", dict), str(path), "camera")

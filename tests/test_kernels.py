@@ -56,7 +56,7 @@ def test_plain_table_fast_path_reads_and_writes_as_the_general_path(tmp_path):
     line-by-line path; both give the same numbers and the same output rows."""
     import numpy as np
 
-    from heikkila_cli.cli.undistort import _FastRows, format_point_table, read_point_table
+    from heikkila_cli.pointtables import _FastRows, format_uv_table as format_point_table, read_uv_table as read_point_table
 
     rng = np.random.default_rng(2)
     u, v = rng.uniform(-0.5, 767.5, 500), rng.uniform(-0.5, 575.5, 500)

@@ -329,3 +329,23 @@ def parse_fix(items, where: str = "--fix", path: str | None = None) -> dict[str,
             else:
                 out[key] = None
     return out
+
+
+INTERPOLATION = {"linear": "INTER_LINEAR", "cubic": "INTER_CUBIC", "lanczos": "INTER_LANCZOS4"}
+
+
+@dataclass(frozen=True)
+class UndistortOptions:
+    method: str | None = opt(None, "Points: eqs 21–22 (default with --inverse), Newton on the forward model (default "
+                                   "without), or both (inverse start, then Newton).", type="choice",
+                             choices=names.UNDISTORT_METHODS, show_default=False)
+    tol: float = opt(1e-10, "Newton: bound on each point's error, pixels.", type="float", lo=1e-14, hi=1.0)
+    interpolation: str = opt("linear", "Images: how output pixels are sampled.", type="choice",
+                             choices=tuple(INTERPOLATION))
+    keep: str = opt("same", "Images: 'same' = the camera's own pinhole pixels; 'all' = new camera matrix keeping "
+                            "every measured pixel; 'valid' = keeping only valid pixels.", type="choice",
+                    choices=("same", "all", "valid"))
+    alpha: float | None = opt(None, "Images: like OpenCV's alpha, 0 = --keep valid … 1 = --keep all.", type="float",
+                              lo=0.0, hi=1.0, show_default=False)
+    jobs: int | None = opt(None, "Worker threads (default: all cores).", type="int", lo=1, hi=1024, metavar="N",
+                           short="-j", cached=False, show_default=False)
