@@ -34,7 +34,7 @@ ARTEFACT_KEYS: tuple[str, ...] = tuple(artefact_key(n) for n in PARAM_NAMES)
 PARAM_ALIASES: dict[str, str] = {**{k: param_name(k) for k in ARTEFACT_KEYS}, "f": "f", "su": "s_u"}
 
 # Step 3: bias models and modes.
-BIAS_MODELS: tuple[str, ...] = ("centroid", "ellipse")
+BIAS_MODELS: list[str] = ["centroid", "ellipse"]  # and those registered (model.circles.register_bias_model)
 BIAS_MODES: tuple[str, ...] = ("recursive", "joint")
 
 # Step 4 and undistortion.

@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+import reference_circles
+
 from heikkila_cli.model import circles
 from heikkila_cli.model.camera import Sensor, project
 from heikkila_cli.model.rotation import matrix_from_euler, matrix_from_rvec
@@ -81,7 +83,7 @@ def test_eq15_16_agree_with_image_conic_random():
     assert len(C) > 2000
     for f in (4.0, 8.5, 25.0):
         ell, cen = circles.ellipse_centres(C, nrm, rho, R, t, f)
-        ell_ref, cen_ref = circles.conic_centres(C, nrm, rho, R, t, f)
+        ell_ref, cen_ref = reference_circles.conic_centres(C, nrm, rho, R, t, f)
         assert np.max(np.abs(cen - cen_ref)) < 1e-12
         assert np.max(np.abs(ell - ell_ref)) < 1e-12
         # the test is not vacuous: the bias is far above the tolerance
@@ -92,7 +94,7 @@ def test_eq15_16_agree_with_image_conic_planar_target():
     rng = np.random.default_rng(7)
     C, nrm, rho, R, t = random_dots(rng, 1000, planar=True)
     ell, cen = circles.ellipse_centres(C, nrm, rho, R, t, 8.5)
-    ell_ref, cen_ref = circles.conic_centres(C, nrm, rho, R, t, 8.5)
+    ell_ref, cen_ref = reference_circles.conic_centres(C, nrm, rho, R, t, 8.5)
     assert np.max(np.abs(ell - ell_ref)) < 1e-12
     assert np.max(np.abs(cen - cen_ref)) < 1e-12
 
@@ -103,7 +105,7 @@ def test_eq15_16_agree_with_image_conic_cube_faces():
         C, nrm, R, t = cube_faces(rng)
         rho = rng.uniform(1.0, 10.0)
         ell, cen = circles.ellipse_centres(C, nrm, rho, R, t, 8.5)
-        ell_ref, cen_ref = circles.conic_centres(C, nrm, rho, R, t, 8.5)
+        ell_ref, cen_ref = reference_circles.conic_centres(C, nrm, rho, R, t, 8.5)
         assert np.max(np.abs(ell - ell_ref)) < 1e-12
         assert np.max(np.abs(cen - cen_ref)) < 1e-12
         assert np.min(np.linalg.norm(ell - cen, axis=1)) > 1e-6  # every face is oblique
@@ -139,7 +141,7 @@ def test_eq14_coefficients_describe_the_rim():
     C, nrm, rho, R, t = random_dots(rng, 200)
     f = 8.5
     a, al, be, ga = circles.cone_frame(C, nrm, rho, R, t)
-    A, B, Cq, D, E, F = circles.eq14_conic(*circles.conic_coefficients(a, al, be, ga, f))
+    A, B, Cq, D, E, F = reference_circles.eq14_conic(*circles.conic_coefficients(a, al, be, ga, f))
     e1, e2 = circles.plane_basis(nrm)
     th = rng.uniform(0, 2 * np.pi, (len(C), 1))
     rim = C + rho[:, None] * (np.cos(th) * e1 + np.sin(th) * e2)
@@ -157,7 +159,7 @@ def test_eq14_coefficients_describe_the_rim():
 def test_ellipse_bias_eq17_scales_by_du_su_and_dv():
     rng = np.random.default_rng(2)
     C, nrm, rho, R, t = random_dots(rng, 100)
-    ell, cen = circles.conic_centres(C, nrm, rho, R, t, PARAMS[1])
+    ell, cen = reference_circles.conic_centres(C, nrm, rho, R, t, PARAMS[1])
     got = circles.ellipse_bias(C, nrm, rho, R, t, PARAMS, SONY)
     np.testing.assert_allclose(got[:, 0], SONY.Du * PARAMS[0] * (ell - cen)[:, 0], atol=1e-10)
     np.testing.assert_allclose(got[:, 1], SONY.Dv * (ell - cen)[:, 1], atol=1e-10)
@@ -173,7 +175,7 @@ def test_centroid_matches_dense_polygon_with_distortion():
     strong[4] = -8e-3  # ≈ −11 % at the corner
     for params in (PARAMS, strong):
         got, n_used = circles.centroid_bias(C, nrm, rho, R, t, params, SONY, return_samples=True)
-        ref = circles.polygon_centroid_bias(C, nrm, rho, R, t, params, SONY, n_vertices=40000)
+        ref = reference_circles.polygon_centroid_bias(C, nrm, rho, R, t, params, SONY, n_vertices=40000)
         assert np.max(np.abs(got - ref)) < 1e-6
         assert n_used <= 256
         # distortion matters: the exact model differs from the paper's here
@@ -212,7 +214,7 @@ def test_centroid_of_a_3d_target():
     rng = np.random.default_rng(19)
     C, nrm, R, t = cube_faces(rng)
     got = circles.centroid_bias(C, nrm, 8.0, R, t, PARAMS, SONY)
-    ref = circles.polygon_centroid_bias(C, nrm, 8.0, R, t, PARAMS, SONY, n_vertices=40000)
+    ref = reference_circles.polygon_centroid_bias(C, nrm, 8.0, R, t, PARAMS, SONY, n_vertices=40000)
     assert np.max(np.abs(got - ref)) < 1e-6
     assert np.min(np.linalg.norm(got, axis=1)) > 1e-4
 
@@ -220,7 +222,7 @@ def test_centroid_of_a_3d_target():
 # ---------------------------------------------------------------------------- special cases
 
 
-@pytest.mark.parametrize("model", circles.MODELS)
+@pytest.mark.parametrize("model", list(circles.BIAS_MODELS))
 def test_zero_bias_for_fronto_parallel_dots_without_distortion(model):
     rng = np.random.default_rng(23)
     # target plane parallel to the image plane, rotated about the optical axis only
@@ -237,7 +239,7 @@ def test_zero_bias_for_fronto_parallel_dots_without_distortion(model):
         assert np.max(np.abs(dist)) > 0.005
 
 
-@pytest.mark.parametrize("model", circles.MODELS)
+@pytest.mark.parametrize("model", list(circles.BIAS_MODELS))
 def test_bias_vanishes_as_radius_goes_to_zero(model):
     rng = np.random.default_rng(29)
     C, nrm, _, R, t = random_dots(rng, 200)
@@ -266,7 +268,7 @@ def test_bias_views_matches_per_view_calls():
         obj = np.column_stack([rng.uniform(-100, 100, (10 + i, 2)), np.zeros(10 + i)])
         views.append(V(obj, np.tile([0.0, 0.0, 1.0], (len(obj), 1))))
         poses.append((matrix_from_euler(0.3 * i + 0.2, -0.2, 0.1), np.array([0.0, 0.0, 600.0 + 50 * i])))
-    for model in circles.MODELS:
+    for model in list(circles.BIAS_MODELS):
         together = circles.bias_views(model, views, poses, 5.0, PARAMS, SONY)
         for v, (R, t), got in zip(views, poses, together):
             np.testing.assert_allclose(got, circles.bias(model, v.object, v.normal, 5.0, R, t, PARAMS, SONY),

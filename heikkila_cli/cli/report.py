@@ -7,6 +7,7 @@ from dataclasses import dataclass, field
 
 import click
 
+from heikkila_cli import names
 from heikkila_cli.cli.options import quiet_option, stderr_console
 
 PLOTS_HINT = 'pip install ".[plots]" in the repository (see README)'
@@ -374,7 +375,7 @@ def build_report(run: Run, plots) -> Report:
 def _recompute_bias(run: Run, bias: dict, rd):
     """Step-3 offsets from the model when observations_corrected.json is absent."""
     model, radius = bias.get("model"), bias.get("radius_mm")
-    if model not in ("centroid", "ellipse") or not isinstance(radius, (int, float)):
+    if model not in names.BIAS_MODELS or not isinstance(radius, (int, float)):
         return [], ""
     # recursive with one cycle evaluates Δ with the step-2 camera; otherwise the final one is closest
     src = run.camera_lm if (bias.get("mode") == "recursive" and bias.get("iterations") == 1

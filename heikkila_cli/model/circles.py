@@ -17,8 +17,9 @@ in pixels, are implemented; eq 17's correction is then U' = U − Δ.
     exponentially with the number of samples, which is doubled until two successive
     results agree to ``tol`` pixels.
 
-Also here, as an independent check of eqs 15–16 (ERRATA.md): the image conic
-Q' = H⁻ᵀ·diag(1, 1, −ρ²)·H⁻¹ with H = diag(f, f, 1)·[R·e1, R·e2, R·C + t].
+Other models can be registered (:func:`register_bias_model`); step 3 resolves the model's
+name once to its :class:`BiasModel`. Independent reference implementations (the image conic,
+a polygon centroid) that the tests check these against live in ``tests/reference_circles.py``.
 
 Conventions: rotation R maps target to camera coordinates, x_c = R·X + t (eq 1). Pose
 arguments ``R`` may be one (3, 3) matrix or one per point (N, 3, 3), ``t`` (3,) or (N, 3);
@@ -28,13 +29,13 @@ arguments ``R`` may be one (3, 3) matrix or one per point (N, 3, 3), ``t`` (3,) 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 from heikkila_cli.model.camera import IDX, Sensor, distort, distort_jacobian, metric_to_pixels
 from heikkila_cli.model.rotation import matrix_from_rvec
 
-MODELS = ("centroid", "ellipse")
 
 
 # ---------------------------------------------------------------------------- helpers
@@ -123,19 +124,6 @@ def conic_coefficients(a, alpha, beta, gamma, f):
     return k, l, m, n, p, q, r, s, t
 
 
-def eq14_conic(k, l, m, n, p, q, r, s, t):  # noqa: E741
-    """Eq 14 as the six coefficients (A, B, C, D, E, F) of
-    A·ũ² + 2B·ũṽ + C·ṽ² + 2D·ũ + 2E·ṽ + F = 0, each (N,)."""
-    return (
-        n * n + k * k - r * r,
-        k * l + n * p - r * s,
-        l * l + p * p - s * s,
-        k * m + n * q - r * t,
-        l * m + p * q - s * t,  # ERRATA: the printed term lacks its y
-        m * m + q * q - t * t,
-    )
-
-
 def ellipse_centre_eq15(k, l, m, n, p, q, r, s, t):  # noqa: E741
     """Eq 15 (with ERRATA's tp − qs): the ellipse centre (ũ_c, ṽ_c) in mm, (N, 2)."""
     kp_nl = k * p - n * l
@@ -168,42 +156,6 @@ def ellipse_bias(centres, normals, radius, R, t, params, sensor: Sensor) -> np.n
     uc, u0 = ellipse_centres(centres, normals, radius, R, t, params[IDX["f"]])
     d = uc - u0
     return np.stack([sensor.Du * params[IDX["s_u"]] * d[:, 0], sensor.Dv * d[:, 1]], axis=-1)
-
-
-# ---------------------------------------------------------------------------- the image conic (ERRATA)
-
-
-def homographies(centres, normals, R, t, f) -> np.ndarray:
-    """H = diag(f, f, 1)·[R·e1, R·e2, R·C + t] for each dot, (N, 3, 3): the map from
-    (a, b, 1) in the dot's plane (C + a·e1 + b·e2) to homogeneous (ũ, ṽ, 1)."""
-    C = np.asarray(centres, dtype=float).reshape(-1, 3)
-    nrm = np.asarray(normals, dtype=float)
-    nrm = np.broadcast_to(nrm, C.shape) if nrm.ndim == 1 else nrm.reshape(C.shape)
-    R, t = _broadcast_pose(R, t, len(C))
-    e1, e2 = plane_basis(nrm)
-    cols = np.stack(
-        [np.einsum("nij,nj->ni", R, e1), np.einsum("nij,nj->ni", R, e2), np.einsum("nij,nj->ni", R, C) + t],
-        axis=2,
-    )
-    return np.array([f, f, 1.0])[None, :, None] * cols
-
-
-def conic_centres(centres, normals, radius, R, t, f):
-    """Ellipse centre and projected circle centre, each (N, 2) mm, from the image conic
-    Q' = H⁻ᵀ·diag(1, 1, −ρ²)·H⁻¹ (an implementation independent of eqs 11–16)."""
-    C = np.asarray(centres, dtype=float).reshape(-1, 3)
-    rho = np.broadcast_to(np.asarray(radius, dtype=float), (len(C),))
-    H = homographies(C, normals, R, t, f)
-    Hi = np.linalg.inv(H)
-    D = np.zeros((len(C), 3, 3))
-    D[:, 0, 0] = 1.0
-    D[:, 1, 1] = 1.0
-    D[:, 2, 2] = -(rho**2)
-    Q = np.einsum("nji,njk,nkl->nil", Hi, D, Hi)
-    # centre of the conic xᵀQx = 0: Q[:2, :2]·c = −Q[:2, 2]
-    centre = np.linalg.solve(Q[:, :2, :2], -Q[:, :2, 2][..., None])[..., 0]
-    h0 = H[:, :, 2]
-    return centre, h0[:, :2] / h0[:, 2:3]
 
 
 # ---------------------------------------------------------------------------- exact: area centroid
@@ -299,37 +251,68 @@ def centroid_bias(
     return (cur, n) if return_samples else cur
 
 
-def polygon_centroid_bias(centres, normals, radius, R, t, params, sensor: Sensor, n_vertices: int = 20000):
-    """Reference: the centroid of the polygon through ``n_vertices`` projected rim points
-    (shoelace formula, error O(1/N²)), minus the projected centre. For tests and checks."""
-    params = np.asarray(params, dtype=float)
-    C, nrm, rho, R, t = _inputs(centres, normals, radius, R, t)
-    e1, e2 = plane_basis(nrm)
-    origin = _project_centres(C, R, t, params, sensor)
-    theta = 2.0 * np.pi * np.arange(n_vertices) / n_vertices
-    uv, _ = _rim_pixels(C, e1, e2, rho, R, t, params, sensor, theta)
-    p = uv - origin[:, None, :]
-    q = np.roll(p, -1, axis=1)
-    cross = p[..., 0] * q[..., 1] - q[..., 0] * p[..., 1]
-    a6 = 3.0 * np.sum(cross, axis=1)
-    cx = np.sum((p[..., 0] + q[..., 0]) * cross, axis=1) / a6
-    cy = np.sum((p[..., 1] + q[..., 1]) * cross, axis=1) / a6
-    return np.stack([cx, cy], axis=-1)
+# ---------------------------------------------------------------------------- the models
 
 
-# ---------------------------------------------------------------------------- dispatch
+@dataclass(frozen=True)
+class BiasModel:
+    """A model of the offset Δ of a dot's measured centre.
+
+    ``offsets(centres, normals, radius, R, t, params, sensor, n_samples)`` → (N, 2) px, the
+    arguments as in the module's conventions; ``n_samples`` None lets a model that
+    integrates numerically choose its own accuracy. ``samples(...)`` (same arguments,
+    without ``n_samples``) → the sample count such a model converged at: joint mode, which
+    differentiates Δ numerically, fixes it at twice that. None for closed-form models."""
+
+    name: str
+    offsets: Callable
+    samples: Callable | None = None
 
 
-def bias(model: str, centres, normals, radius, R, t, params, sensor: Sensor, **kw) -> np.ndarray:
-    """Offsets (N, 2) in pixels for ``model`` in ``MODELS``."""
-    if model == "centroid":
-        return centroid_bias(centres, normals, radius, R, t, params, sensor, **kw)
-    if model == "ellipse":
-        return ellipse_bias(centres, normals, radius, R, t, params, sensor)
-    raise ValueError(f"unknown bias model {model!r} (expected one of {', '.join(MODELS)})")
+def _centroid(C, N, radius, R, t, params, sensor, n_samples=None):
+    return centroid_bias(C, N, radius, R, t, params, sensor, n_samples=n_samples)
 
 
-def bias_views(model: str, views, poses, radius, params, sensor: Sensor, **kw) -> list[np.ndarray]:
+def _centroid_samples(C, N, radius, R, t, params, sensor):
+    return centroid_bias(C, N, radius, R, t, params, sensor, return_samples=True)[1]
+
+
+def _ellipse(C, N, radius, R, t, params, sensor, n_samples=None):
+    return ellipse_bias(C, N, radius, R, t, params, sensor)
+
+
+BIAS_MODELS: dict[str, BiasModel] = {}
+
+
+def register_bias_model(model: BiasModel) -> BiasModel:
+    """Make a model available by its name to step 3 (``correct-bias --model``, configs)."""
+    from heikkila_cli import names
+
+    BIAS_MODELS[model.name] = model
+    if model.name not in names.BIAS_MODELS:
+        names.BIAS_MODELS.append(model.name)
+    return model
+
+
+register_bias_model(BiasModel("centroid", _centroid, _centroid_samples))
+register_bias_model(BiasModel("ellipse", _ellipse))
+
+
+def bias_model(model: "str | BiasModel") -> BiasModel:
+    """The model of a name (or the model itself); ValueError for an unknown name."""
+    if isinstance(model, BiasModel):
+        return model
+    if model not in BIAS_MODELS:
+        raise ValueError(f"unknown bias model {model!r} (expected one of {', '.join(BIAS_MODELS)})")
+    return BIAS_MODELS[model]
+
+
+def bias(model: "str | BiasModel", centres, normals, radius, R, t, params, sensor: Sensor, n_samples=None) -> np.ndarray:
+    """Offsets (N, 2) in pixels of a bias model."""
+    return bias_model(model).offsets(centres, normals, radius, R, t, params, sensor, n_samples)
+
+
+def bias_views(model, views, poses, radius, params, sensor: Sensor, n_samples=None) -> list[np.ndarray]:
     """Offsets for several views at once, evaluated in one vectorised call.
 
     ``views``: objects with ``object`` (N_i, 3) and ``normal`` (N_i, 3); ``poses``: list of
@@ -342,7 +325,7 @@ def bias_views(model: str, views, poses, radius, params, sensor: Sensor, **kw) -
     nrm = np.concatenate([np.asarray(v.normal, float).reshape(-1, 3) for v in views])
     R = np.concatenate([np.broadcast_to(np.asarray(p[0], float), (c, 3, 3)) for p, c in zip(poses, counts)])
     t = np.concatenate([np.broadcast_to(np.asarray(p[1], float), (c, 3)) for p, c in zip(poses, counts)])
-    out = bias(model, C, nrm, radius, R, t, params, sensor, **kw)
+    out = bias(model, C, nrm, radius, R, t, params, sensor, n_samples)
     return np.split(out, np.cumsum(counts)[:-1])
 
 
@@ -382,7 +365,8 @@ def _with_image(view, image):
     return replace(view, image=np.asarray(image, float))
 
 
-def _correct_bias_warped(views, sensor, params0, poses0, radii, model, iterations, fixed, max_iter, board_warp):
+def _correct_bias_warped(views, sensor, params0, poses0, radii, model: BiasModel, iterations, fixed, max_iter,
+                         board_warp):
     """Recursive step 3 on a bowed target: Δ at the dots of the bowed surface."""
     from heikkila_cli.model import warp
     from heikkila_cli.model.estimate import refine
@@ -397,13 +381,13 @@ def _correct_bias_warped(views, sensor, params0, poses0, radii, model, iteration
         for v, rad, (rvec, t) in zip(views, radii, poses):
             X = warp.warped_points(v.object, b, extent)
             N = warp.warped_normals(v.object, v.normal, b, extent)
-            offs.append(bias(model, X, N, rad, matrix_from_rvec(rvec), t, params, sensor))
+            offs.append(model.offsets(X, N, rad, matrix_from_rvec(rvec), t, params, sensor, None))
         corrected = [_with_image(v, v.image - o) for v, o in zip(views, offs)]
         result = refine(corrected, sensor, params, poses, fixed=fixed, max_iter=max_iter, board_warp=True,
                         warp0=b, warp_extent=extent)
         cycles.append(BiasIteration(offs, result))
         params, poses, b = result.params, result.poses, result.warp
-    return BiasCorrection(model, "recursive", cycles[-1].offsets, corrected, cycles[-1].result, cycles)
+    return BiasCorrection(model.name, "recursive", cycles[-1].offsets, corrected, cycles[-1].result, cycles)
 
 
 def correct_bias(
@@ -413,7 +397,7 @@ def correct_bias(
     poses0,
     radius,
     *,
-    model: str = "centroid",
+    model: "str | BiasModel" = "centroid",
     mode: str = "recursive",
     iterations: int = 1,
     fixed=frozenset(),
@@ -439,8 +423,7 @@ def correct_bias(
     """
     from heikkila_cli.model.estimate import refine
 
-    if model not in MODELS:
-        raise ValueError(f"unknown bias model {model!r}")
+    model = bias_model(model)
     if mode not in ("recursive", "joint"):
         raise ValueError(f"unknown mode {mode!r}")
     if iterations < 1:
@@ -460,29 +443,26 @@ def correct_bias(
     def offsets_for(p, ps, n_samples=None):
         out = []
         for v, rad, (rvec, t) in zip(views, radii, ps):
-            kw = {"n_samples": n_samples} if model == "centroid" and n_samples else {}
-            out.append(bias(model, v.object, v.normal, rad, matrix_from_rvec(rvec), t, p, sensor, **kw))
+            out.append(model.offsets(v.object, v.normal, rad, matrix_from_rvec(rvec), t, p, sensor, n_samples or None))
         return out
 
     if mode == "joint":
         n_samples = None
-        if model == "centroid":
+        if model.samples is not None:
             # fix N once (twice the converged count) so the numerical derivatives are smooth
             n_samples = 0
             for v, rad, (rvec, t) in zip(views, radii, poses):
-                _, n = centroid_bias(v.object, v.normal, rad, matrix_from_rvec(rvec), t, params, sensor,
-                                     return_samples=True)
+                n = model.samples(v.object, v.normal, rad, matrix_from_rvec(rvec), t, params, sensor)
                 n_samples = max(n_samples, 2 * n)
 
         def offset_fn(k, p, rvec, t):
-            kw = {"n_samples": n_samples} if model == "centroid" else {}
-            return bias(model, views[k].object, views[k].normal, radii[k], matrix_from_rvec(rvec), t, p, sensor,
-                        **kw)
+            return model.offsets(views[k].object, views[k].normal, radii[k], matrix_from_rvec(rvec), t, p, sensor,
+                                 n_samples)
 
         result = refine(views, sensor, params, poses, fixed=fixed, offset_fn=offset_fn, max_iter=max_iter)
         offs = offsets_for(result.params, result.poses, n_samples)
         corrected = [_with_image(v, v.image - o) for v, o in zip(views, offs)]
-        return BiasCorrection(model, mode, offs, corrected, result, [BiasIteration(offs, result)], n_samples)
+        return BiasCorrection(model.name, mode, offs, corrected, result, [BiasIteration(offs, result)], n_samples)
 
     cycles: list[BiasIteration] = []
     for _ in range(iterations):
@@ -491,4 +471,4 @@ def correct_bias(
         result = refine(corrected, sensor, params, poses, fixed=fixed, max_iter=max_iter)
         cycles.append(BiasIteration(offs, result))
         params, poses = result.params, result.poses
-    return BiasCorrection(model, mode, cycles[-1].offsets, corrected, cycles[-1].result, cycles)
+    return BiasCorrection(model.name, mode, cycles[-1].offsets, corrected, cycles[-1].result, cycles)

@@ -176,7 +176,7 @@ def _bias_section(bc, used, rad, iterations, params_in) -> dict:
         "corrections": {"max_px": float(norms.max()), "rms_px": float(np.sqrt(np.mean(norms**2))), "per_view": per_view},
         "change_from_input": intrinsics_to_dict(bc.result.params - np.asarray(params_in)),
     }
-    if bc.model == "centroid" and bc.n_samples:
+    if bc.n_samples:
         section["rim_samples"] = int(bc.n_samples)
     if len(bc.iterations) > 1:
         changes = []

@@ -16,7 +16,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable, Sequence
 
 from heikkila_cli import names
 
@@ -28,7 +28,7 @@ class Opt:
     lo: float | None = None  # inclusive range, exclusive where lo_open
     hi: float | None = None
     lo_open: bool = False
-    choices: tuple = ()
+    choices: "tuple | Callable[[], Sequence]" = ()  # or a function giving them (registries)
     metavar: str | None = None
     aliases: tuple[str, ...] = ()  # further flags (earlier names)
     short: str | None = None
@@ -49,6 +49,10 @@ def opt(default, help: str, **kw):
 
 def spec(f: dataclasses.Field) -> Opt:
     return f.metadata["opt"]
+
+
+def choices_of(o: Opt) -> tuple:
+    return tuple(o.choices()) if callable(o.choices) else tuple(o.choices)
 
 
 def fields_of(cls) -> list[dataclasses.Field]:
@@ -124,7 +128,7 @@ class CrossValidateOptions:
 class CorrectBiasOptions:
     model: str = opt("centroid", "centroid: area centroid of the distorted image of each dot (what a centroid "
                                  "detector measures; exact). ellipse: the paper's eqs 15–17 (undistorted image plane).",
-                     type="choice", choices=names.BIAS_MODELS)
+                     type="choice", choices=lambda: tuple(names.BIAS_MODELS))
     mode: str = opt("recursive", "recursive: correct the observations with the current parameters, then re-estimate "
                                  "(the paper). joint: estimate with the bias inside the observation model.",
                     type="choice", choices=names.BIAS_MODES)
@@ -176,7 +180,7 @@ def _click_type(o: Opt):
     if o.type == "float":
         return FiniteFloat(min=o.lo, max=o.hi, min_open=o.lo_open)
     if o.type == "choice":
-        return click.Choice([str(c) for c in o.choices])
+        return click.Choice([str(c) for c in choices_of(o)])
     return None
 
 
@@ -203,8 +207,8 @@ def click_options(cls, skip: tuple[str, ...] = ()):
                 kw["show_default"] = o.show_default and default is not None
                 if o.flag_value is not None:
                     kw.update(is_flag=False, flag_value=o.flag_value)
-                if o.type == "choice" and not all(isinstance(c, str) for c in o.choices):
-                    kw["callback"] = _choice_back(o.choices)
+                if o.type == "choice" and not all(isinstance(c, str) for c in choices_of(o)):
+                    kw["callback"] = _choice_back(choices_of(o))
             fn = click.option(*decls, **kw)(fn)
         return fn
 
@@ -255,8 +259,8 @@ def check_config_section(cls, section, fail) -> dict:
         o = spec(f)
         types = _TYPES[o.type]
         if o.type == "choice":
-            if isinstance(value, bool) or value not in o.choices:
-                fail(f".{key}", f"expected one of {', '.join(map(str, o.choices))}, got {value!r}")
+            if isinstance(value, bool) or value not in choices_of(o):
+                fail(f".{key}", f"expected one of {', '.join(map(str, choices_of(o)))}, got {value!r}")
             continue
         if f.default is None and value is None:
             continue
