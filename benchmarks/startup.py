@@ -131,7 +131,7 @@ def images(n=8, repeat=3) -> list[dict]:
     import cv2
     import numpy as np
 
-    from heikkila_cli.cli.export import opencv_parameters
+    from heikkila_cli.opencv import opencv_parameters
     from heikkila_cli.model.camera import Sensor
     from heikkila_cli.model.remap import remap_tables, same_camera
 

@@ -29,7 +29,7 @@ sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."
 
 import cv2  # noqa: E402
 
-from heikkila_cli.cli.export import opencv_parameters  # noqa: E402
+from heikkila_cli.opencv import opencv_parameters  # noqa: E402
 from heikkila_cli.model import inverse as inv  # noqa: E402
 from heikkila_cli.model.camera import IDX, Sensor  # noqa: E402
 

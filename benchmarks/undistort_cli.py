@@ -55,7 +55,7 @@ def _run(args) -> float:
 
 
 def measure(n: int = 1_000_000, repeat: int = 3, seed: int = 1) -> list[dict]:
-    from heikkila_cli.cli.export import opencv_parameters
+    from heikkila_cli.opencv import opencv_parameters
 
     with tempfile.TemporaryDirectory() as d:
         rng = np.random.default_rng(seed)

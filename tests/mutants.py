@@ -127,7 +127,7 @@ MUTANTS = [
       ["tests/test_export.py::test_import_round_trip_with_camera_config", "tests/test_undistort.py::test_points_observations_artefact",
        "tests/test_fields.py"]),
     M("opencv_p1_p2", "OpenCV export with p1 and p2 exchanged",
-      [("cli/export.py", 'p[IDX["p1"]] * f, p[IDX["p2"]] * f,', 'p[IDX["p2"]] * f, p[IDX["p1"]] * f,', 1)],
+      [("opencv.py", 'p[IDX["p1"]] * f, p[IDX["p2"]] * f,', 'p[IDX["p2"]] * f, p[IDX["p1"]] * f,', 1)],
       ["tests/test_export.py::test_opencv_export_reprojects_exactly", "tests/test_export.py::test_opencv_matrix_entries",
        "tests/test_undistort.py::test_images_match_cv2_undistort_with_exported_parameters"]),
     M("remap_shift", "image remap grid shifted by +0.1 px",
