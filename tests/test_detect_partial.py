@@ -284,7 +284,7 @@ def test_correct_bias_takes_each_markers_own_radius():
     predicted bias (area centroid − projected centre) is the rendered one."""
     from types import SimpleNamespace
 
-    from heikkila_cli.cli.correct_bias import _view_radii
+    from heikkila_cli.steps.correct_bias import _view_radii
     from heikkila_cli.model import circles
     from heikkila_cli.model.rotation import matrix_from_rvec
 
