@@ -10,7 +10,7 @@ import pytest
 from cli_util import REPO, assert_clean_failure, run_cli
 from synthetic import SONY, TABLE1, planar_views, write_table
 
-from heikkila_cli import report_data as rd
+from heikkila_cli.report import data as rd
 from heikkila_cli.model.camera import IDX
 from heikkila_cli.model.inverse import InverseModel, fit_inverse
 
@@ -147,7 +147,7 @@ def test_bias_from_observations_is_u_minus_u_corrected():
 
 
 def test_value_formatting_follows_sigma():
-    from heikkila_cli.cli.report import fmt_plain, fmt_pm
+    from heikkila_cli.report.markdown import fmt_plain, fmt_pm
 
     assert fmt_pm(8.342729, 0.0014) == "8.3427 ± 0.0014"
     assert fmt_pm(305.7624, 0.4015) == "305.76 ± 0.40"

@@ -1,4 +1,4 @@
-"""The figures of ``heikkila report``: thin matplotlib drawing over :mod:`heikkila_cli.report_data`.
+"""The figures of ``heikkila report``: thin matplotlib drawing over :mod:`heikkila_cli.report.data`.
 
 Importing this module imports matplotlib (the optional extra ``heikkila-cli[plots]``).
 No pyplot: each figure is a :class:`matplotlib.figure.Figure` on its own Agg canvas, drawn
@@ -20,7 +20,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from heikkila_cli.report_data import nice_length
+from heikkila_cli.report.data import nice_length
 
 DPI = 100
 PANEL_IN = 3.4  # width of one image panel, inches
@@ -87,7 +87,7 @@ def _key(q, length: float) -> None:
 @_styled
 def view_vectors(views, sensor, scale: float, title: str, what: str = "residual") -> list[bytes]:
     """Vectors at the control points, one panel per view (pages of ``MAX_PANELS``), all
-    drawn ``scale`` times their length, with a key. ``views``: ``report_data.ViewVectors``."""
+    drawn ``scale`` times their length, with a key. ``views``: ``report.data.ViewVectors``."""
     pages = []
     key_len = nice_length(scale, 0.08 * sensor.width)
     aspect = sensor.height / sensor.width
@@ -157,7 +157,7 @@ def histograms_uv(values, title: str, xlabel: str, before=None, labels=("after",
 @_styled
 def distortion(field, fine, sensor, scale: float, principal_point) -> bytes:
     """Distortion vectors (``field``, drawn ×``scale``) over contour lines of its
-    magnitude (``fine``, a denser :class:`report_data.Field`)."""
+    magnitude (``fine``, a denser :class:`report.data.Field`)."""
     fig = _figure(8.0, 8.0 * sensor.height / sensor.width + 0.8)
     ax = fig.subplots()
     _image_axes(ax, sensor)
@@ -191,7 +191,7 @@ def _contour_levels(top: float, n: int = 8) -> list[float]:
 @_styled
 def inverse_residual(grid, sensor, tie_stats: dict | None = None) -> bytes:
     """The paper's Fig. 3 over the measured image: the correction error magnitude of the
-    inverse model against exact undistortion (``report_data.InverseGrid``)."""
+    inverse model against exact undistortion (``report.data.InverseGrid``)."""
     fig = _figure(8.0, 8.0 * sensor.height / sensor.width + 0.6)
     ax = fig.subplots()
     mag = np.where(grid.converged, grid.magnitude, np.nan)
@@ -216,7 +216,7 @@ def inverse_residual(grid, sensor, tie_stats: dict | None = None) -> bytes:
 @_styled
 def coverage(views, sensor, cov) -> bytes:
     """All views' control points over the image frame, one colour per view, with the
-    cells of ``cov`` (``report_data.Coverage``) that no point falls in shaded."""
+    cells of ``cov`` (``report.data.Coverage``) that no point falls in shaded."""
     fig = _figure(8.8, 8.0 * sensor.height / sensor.width + 0.6)
     ax = fig.subplots()
     w, h = sensor.width, sensor.height
