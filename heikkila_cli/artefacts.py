@@ -28,6 +28,7 @@ import yaml
 from heikkila_cli import __version__
 from heikkila_cli.errors import InputError
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
+from heikkila_cli.names import artefact_key
 
 SCHEMA_VERSION = 2  # 2: per-view point columns (observations; camera residuals); 1 is still read
 FLOAT_DIGITS = 15  # significant digits written for every float
@@ -760,7 +761,7 @@ def check_intrinsics(vec, sensor: Sensor, path: str | None, names: Iterable[str]
         x = float(v[IDX[n]])
         lo, hi = limits[n]
         if not (math.isfinite(x) and lo <= x <= hi):
-            key = "f_mm" if n == "f" else n
+            key = artefact_key(n)
             label = f"{where}.{key}" if where else key
             msg = f"{label}: {x:g} is outside the physically sane range {lo:.3g} … {hi:.3g}"
             if n.startswith(("k", "p")):
@@ -1057,7 +1058,7 @@ def intrinsics_from_dict(d: dict, path: str, where: str = "intrinsics") -> np.nd
         c.fail(where, "expected a mapping")
     vec = np.zeros(len(PARAM_NAMES))
     for i, name in enumerate(PARAM_NAMES):
-        key = "f_mm" if name == "f" else name
+        key = artefact_key(name)
         if key not in d or d[key] is None:
             if name == "k3":
                 continue
@@ -1067,7 +1068,7 @@ def intrinsics_from_dict(d: dict, path: str, where: str = "intrinsics") -> np.nd
 
 
 def intrinsics_to_dict(vec) -> dict:
-    return {("f_mm" if n == "f" else n): float(vec[i]) for i, n in enumerate(PARAM_NAMES)}
+    return {artefact_key(n): float(vec[i]) for i, n in enumerate(PARAM_NAMES)}
 
 
 # ---------------------------------------------------------------------------- camera
@@ -1144,7 +1145,7 @@ def camera_to_dict(
     if std is not None:
         out["std"] = {k: (None if v is None or not np.isfinite(v) else float(v))
                       for k, v in intrinsics_to_dict(std).items()}
-    out["fixed"] = [("f_mm" if n == "f" else n) for n in PARAM_NAMES if n in set(fixed)]
+    out["fixed"] = [artefact_key(n) for n in PARAM_NAMES if n in set(fixed)]
     ext = []
     for i, (name, rvec, t) in enumerate(poses or []):
         R = matrix_from_rvec(rvec)

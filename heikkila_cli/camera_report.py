@@ -11,6 +11,7 @@ import numpy as np
 
 from heikkila_cli.artefacts import camera_to_dict
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
+from heikkila_cli.names import artefact_key
 from heikkila_cli.model.estimate import LMResult, ViewData, ill_determined, undetermined
 
 
@@ -60,14 +61,14 @@ def solver_report(result: LMResult, sensor: Sensor | None = None) -> dict:
         "message": result.message,
         "sigma0_px": result.sigma0_px,
         "dof": result.dof,
-        "free_parameters": [("f_mm" if n == "f" else n) for n in result.free],
+        "free_parameters": [artefact_key(n) for n in result.free],
         "condition_number": result.condition,
         "distortion_sigma_px_max": result.distortion_sigma_px,
         "undetermined": [
-            dict(u, parameters=[("f_mm" if p == "f" else p) for p in u["parameters"]]) for u in undetermined(result)
+            dict(u, parameters=[artefact_key(p) for p in u["parameters"]]) for u in undetermined(result)
         ],
         "high_correlations": [
-            {"a": ("f_mm" if a == "f" else a), "b": ("f_mm" if b == "f" else b), "r": r}
+            {"a": artefact_key(a), "b": artefact_key(b), "r": r}
             for a, b, r in result.correlations
         ],
     }

@@ -7,8 +7,9 @@ import os
 import click
 
 from heikkila_cli.cli.options import FiniteFloat, default_jobs, jobs_option, progress_bar, quiet_option
+from heikkila_cli.names import ARTEFACT_KEYS
 
-_INTR_KEYS = ("s_u", "f_mm", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
+_INTR_KEYS = ARTEFACT_KEYS
 
 
 def _float_range(text: str, option: str, lo: float, hi: float) -> tuple[float, float]:

@@ -8,6 +8,7 @@ import tempfile
 import click
 
 from heikkila_cli.cli.options import quiet_option
+from heikkila_cli.names import ARTEFACT_KEYS
 
 
 @click.command(
@@ -78,4 +79,4 @@ def command(config, against, quiet):
     console.print(f"reproduces: {n} values in {sum(1 for d in diffs if d.item == 'all fields')} artefacts within tolerance")
 
 
-_PARAMS = {"f_mm", "s_u", "u0", "v0", "k1", "k2", "k3", "p1", "p2"}
+_PARAMS = set(ARTEFACT_KEYS)

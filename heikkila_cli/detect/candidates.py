@@ -43,10 +43,6 @@ class Candidates:
     def n(self) -> int:
         return int(len(self.area))
 
-    def subset(self, mask) -> "Candidates":
-        return Candidates(self.centre[mask], self.cov[mask], self.area[mask], self.radius[mask],
-                          self.cut[mask], self.noise)
-
 
 def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_levels: int = 8,
                     first_level: int = 0) -> Candidates:

@@ -7,7 +7,6 @@ Modules: ``camera`` (eqs 1–6 and Jacobians), ``rotation`` (eq 1), ``dlt`` (ste
 from heikkila_cli.model.camera import (  # noqa: F401
     PARAM_NAMES,
     Intrinsics,
-    Pose,
     Sensor,
     distort,
     pixels_to_metric,

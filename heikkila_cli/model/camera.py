@@ -18,7 +18,7 @@ k3 is an extension beyond the paper (which uses k1, k2); it is fixed at 0 unless
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -85,26 +85,6 @@ class Intrinsics:
 
     def as_dict(self) -> dict[str, float]:
         return {n: float(getattr(self, n)) for n in PARAM_NAMES}
-
-
-@dataclass
-class Pose:
-    """Extrinsics of one view: x_c = R·X + t, with R from a rotation vector."""
-
-    rvec: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    t: np.ndarray = field(default_factory=lambda: np.zeros(3))
-
-    @property
-    def R(self) -> np.ndarray:  # noqa: N802
-        return matrix_from_rvec(self.rvec)
-
-    def as_vector(self) -> np.ndarray:
-        return np.concatenate([np.asarray(self.rvec, float), np.asarray(self.t, float)])
-
-    @classmethod
-    def from_vector(cls, vec) -> "Pose":
-        vec = np.asarray(vec, dtype=float).reshape(6)
-        return cls(rvec=vec[:3].copy(), t=vec[3:].copy())
 
 
 def distort(ut: np.ndarray, vt: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

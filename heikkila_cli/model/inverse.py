@@ -103,10 +103,6 @@ class InverseModel:
     params: np.ndarray
     sensor: Sensor
 
-    def correct_metric(self, ud, vd):
-        """Eqs 21–22: distorted (ũ', ṽ') mm → corrected (ũ, ṽ) mm (arrays of any shape)."""
-        return apply_inverse(self.a, ud, vd)
-
     def correct_pixels(self, u, v):
         """Distorted pixels → corrected (pinhole) pixels, through eqs 22, 21 and 3."""
         ud, vd = pixels_to_metric(u, v, self.params, self.sensor)
@@ -407,10 +403,6 @@ class Undistorted:
     vt: np.ndarray
     converged: np.ndarray
     iterations: np.ndarray
-
-    @property
-    def n_failed(self) -> int:
-        return int(np.count_nonzero(~self.converged))
 
 
 def second_derivative_bound(coeffs, r: float) -> float:
