@@ -47,6 +47,7 @@ which points into the board; the sign of a normal does not matter to the camera 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Protocol
 
 import numpy as np
 
@@ -59,6 +60,34 @@ _KEYS = {"name", "type", "rows", "cols", "spacing_mm", "dot_radius_mm", "polarit
 MARKER_MIN_RATIO = 1.3  # a marker's radius differs from the other dots' by at least this factor
 
 
+class Target(Protocol):
+    """What every target type provides (:class:`CircleGrid`, :class:`PointTarget`,
+    :class:`MultiGrid`); a new type is one such class plus its config parser in
+    :func:`target_from_dict`.
+
+    ``is_3d``: the control points are not coplanar (one view calibrates); ``needs_seeds``:
+    detection needs rough positions of some dots (``--seeds``); ``identify(cand, …)``
+    assigns the dot candidates of one image (``detect.candidates.Candidates``) to the
+    target's points, returning a match whose ``index`` gives, per target point, its
+    candidate (−1: not seen) or None with a ``reason``."""
+
+    type: str
+    polarity: str
+    dot_radius_mm: float
+    is_3d: bool
+    needs_seeds: bool
+
+    def ids(self) -> np.ndarray: ...
+
+    def object_points(self) -> np.ndarray: ...
+
+    def normals(self) -> np.ndarray: ...
+
+    def as_dict(self) -> dict: ...
+
+    def identify(self, cand, *, seeds=None, sensor=None, min_dots=None): ...
+
+
 @dataclass(frozen=True)
 class CircleGrid:
     type: str
@@ -69,6 +98,16 @@ class CircleGrid:
     polarity: str = "dark-on-light"
     name: str = ""
     markers: tuple = ()  # ((id, radius_mm), …) sorted by id: dots whose radius differs
+    is_3d = False
+    needs_seeds = False
+
+    def identify(self, cand, *, seeds=None, sensor=None, min_dots=None):
+        """The lattice of dots in the candidates (:func:`heikkila_cli.detect.grid.identify`)."""
+        from heikkila_cli.detect.grid import identify
+
+        if seeds:
+            raise ValueError("seeds apply to 3-D targets (points-3d, multi-grid); a circle grid is identified without")
+        return identify(cand.centre, cand.radius, cand.cut, self, min_dots)
 
     @property
     def n_points(self) -> int:
@@ -229,6 +268,16 @@ class PointTarget:
     name: str = ""
     type: str = "points-3d"
     one_sided: bool = True  # a dot seen from behind (normal away from the camera) is invisible
+    is_3d = True
+    needs_seeds = True
+
+    def identify(self, cand, *, seeds=None, sensor=None, min_dots=None):
+        """From ≥ 6 seeds: DLT, prediction, nearest dots, repeated until stable."""
+        from heikkila_cli.detect.spatial import SpatialMatch, identify_seeded
+
+        if not seeds:
+            return SpatialMatch(None, "a points-3d target needs seeds (≥ 6 dots named by id and position)")
+        return identify_seeded(cand.centre, self, seeds, sensor)
 
     @property
     def n_points(self) -> int:
@@ -287,6 +336,16 @@ class MultiGrid:
     name: str = ""
     type: str = "multi-grid"
     one_sided: bool = True
+    is_3d = True
+    needs_seeds = False
+
+    def identify(self, cand, *, seeds=None, sensor=None, min_dots=None):
+        """From seeds as a points-3d target, or without them grid by grid."""
+        from heikkila_cli.detect.spatial import identify_multigrid, identify_seeded
+
+        if seeds:
+            return identify_seeded(cand.centre, self, seeds, sensor)
+        return identify_multigrid(cand.centre, cand.radius, cand.cut, cand.cov, self, sensor)
 
     @property
     def n_points(self) -> int:
@@ -477,7 +536,7 @@ def _multigrid_from_dict(d: dict, path: str) -> MultiGrid:
 
 def is_3d(target) -> bool:
     """True for the 3-D target types (points-3d, multi-grid)."""
-    return getattr(target, "type", None) in TYPES_3D
+    return bool(getattr(target, "is_3d", False))
 
 
 def planar_symmetries(points: np.ndarray, mirrors: bool = True, tol: float = 1e-6) -> list[np.ndarray]:

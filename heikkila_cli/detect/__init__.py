@@ -26,7 +26,7 @@ from heikkila_cli.detect.candidates import Candidates, find_candidates
 from heikkila_cli.detect.centroid import DotMeasurement, measure_dots
 from heikkila_cli.detect.grid import MIN_DOTS, MIN_LINES, complete_partial, identify, unseen_dots
 from heikkila_cli.detect.image import to_grey
-from heikkila_cli.targets import CircleGrid, is_3d
+from heikkila_cli.targets import Target
 
 __all__ = ["Detection", "detect_target", "to_grey", "find_candidates", "identify", "measure_dots"]
 
@@ -77,7 +77,7 @@ def _clutter(cand: Candidates, idx: np.ndarray) -> np.ndarray:
     return np.asarray(keep, dtype=int)
 
 
-def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0.5, seeds: dict | None = None,
+def detect_target(image: np.ndarray, target: Target, min_fraction: float = 0.5, seeds: dict | None = None,
                   sensor=None, min_dots: int | None = MIN_DOTS) -> Detection:
     """Find ``target`` in ``image`` and measure its dots.
 
@@ -96,18 +96,16 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     identification was verified and at least ``min_fraction`` of the identified dots (and
     at least 6, not coplanar) could be measured.
     """
-    if is_3d(target):
+    if target.is_3d:
         return _detect_3d(image, target, min_fraction, seeds, sensor)
-    if seeds:
-        raise ValueError("seeds apply to 3-D targets (points-3d, multi-grid); a circle grid is identified without")
     grey = to_grey(image, keep_uint8=True)
     # coarse levels first (cheap); the full-resolution level only when they do not suffice
     # (or find only part of the grid)
     cand = find_candidates(grey, target.polarity, first_level=1)
-    match = identify(cand.centre, cand.radius, cand.cut, target, min_dots)
+    match = target.identify(cand, seeds=seeds, min_dots=min_dots)
     if match.index is None or match.partial:
         cand0 = find_candidates(grey, target.polarity, first_level=0)
-        match0 = identify(cand0.centre, cand0.radius, cand0.cut, target, min_dots)
+        match0 = target.identify(cand0, min_dots=min_dots)
         # a partial view: the full-resolution level unless it identifies fewer dots (a coarse
         # level may merge a marker with its neighbour where the gap is a pixel or two)
         if match.index is None or (match0.index is not None and np.count_nonzero(match0.index >= 0)
@@ -149,7 +147,6 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
 
 
 def _detect_3d(image, target, min_fraction, seeds, sensor) -> Detection:
-    from heikkila_cli.detect.spatial import SpatialMatch, identify_multigrid, identify_seeded
     from heikkila_cli.model.camera import Sensor
     from heikkila_cli.model.dlt import point_set_shape
 
@@ -160,12 +157,7 @@ def _detect_3d(image, target, min_fraction, seeds, sensor) -> Detection:
     # coarse levels first; the full-resolution level when the identification asks for it
     for level in (1, 0):
         cand = find_candidates(grey, target.polarity, first_level=level)
-        if seeds:
-            match = identify_seeded(cand.centre, target, seeds, sensor)
-        elif getattr(target, "type", None) == "multi-grid":
-            match = identify_multigrid(cand.centre, cand.radius, cand.cut, cand.cov, target, sensor)
-        else:
-            match = SpatialMatch(None, "a points-3d target needs seeds (≥ 6 dots named by id and position)")
+        match = target.identify(cand, seeds=seeds, sensor=sensor)
         if match.index is not None or not match.retry:
             break
     info = {"method": match.method}

@@ -61,7 +61,7 @@ def prepare(target, sensor, paths: list[str], opts: DetectOptions = DetectOption
         for p, s in zip(paths, per_image):
             if s is not None:
                 check_seeds(s, target, f"{os.path.basename(p)}: ", seeds.path)
-    if getattr(target, "type", "") == "points-3d" and all(s is None for s in per_image):
+    if target.needs_seeds and all(s is None for s in per_image):
         raise InputError("a points-3d target needs seeds: give --seeds FILE or --seed ID:U,V", target_path)
     return DetectPlan(target, sensor, list(paths), view_names(paths), per_image, opts.min_dots, overlays, list(inputs))
 
@@ -108,7 +108,7 @@ def measure(plan: DetectPlan, i: int, data: bytes | None = None) -> dict:
     from heikkila_cli.detect import detect_target, to_grey
 
     try:
-        if getattr(target, "type", "") in ("points-3d", "multi-grid"):
+        if target.is_3d:
             det = detect_target(img, target, seeds=plan.seeds[i], sensor=plan.sensor)
         else:
             det = detect_target(img, target, **({} if plan.min_dots is None else {"min_dots": plan.min_dots}))
