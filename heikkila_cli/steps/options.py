@@ -353,3 +353,57 @@ class UndistortOptions:
                               lo=0.0, hi=1.0, show_default=False)
     jobs: int | None = opt(None, "Worker threads (default: all cores).", type="int", lo=1, hi=1024, metavar="N",
                            short="-j", cached=False, show_default=False)
+
+
+def _param_help(name: str) -> str:
+    return {"s_u": "Aspect ratio s_u (default 1).", "f": "Focal length in mm (default: nominal_focal_mm).",
+            "u0": "Principal point u0 in pixels (default: image centre).",
+            "v0": "Principal point v0 in pixels (default: image centre)."}.get(
+        name, f"{'Radial' if name in names.RADIAL_TERMS else 'Tangential'} distortion {name} "
+              f"({names.PARAM_UNITS[name]}, default 0).")
+
+
+@dataclass(frozen=True)
+class SynthOptions:
+    s_u: float | None = opt(None, _param_help("s_u"), type="float", show_default=False)
+    f_mm: float | None = opt(None, _param_help("f"), type="float", show_default=False)
+    u0: float | None = opt(None, _param_help("u0"), type="float", show_default=False)
+    v0: float | None = opt(None, _param_help("v0"), type="float", show_default=False)
+    k1: float | None = opt(None, _param_help("k1"), type="float", show_default=False)
+    k2: float | None = opt(None, _param_help("k2"), type="float", show_default=False)
+    k3: float | None = opt(None, _param_help("k3"), type="float", show_default=False)
+    p1: float | None = opt(None, _param_help("p1"), type="float", show_default=False)
+    p2: float | None = opt(None, _param_help("p2"), type="float", show_default=False)
+    views: int = opt(12, "Number of generated views.", type="int", lo=1, hi=10000)
+    seed: int = opt(0, "Random seed for poses, illumination direction and noise.", type="int", lo=0, hi=2**63 - 1)
+    tilt_min: float = opt(0.0, "Smallest tilt of the target to the optical axis (degrees).", type="float", lo=0,
+                          hi=85)
+    tilt_max: float | None = opt(None, "Largest tilt (degrees); tilts are spread evenly between min and max. Default "
+                                       "60 for a circle grid; 10 for a 3-D target, where the tilt is that of the line of "
+                                       "sight from the mean of the faces' outward normals.", type="float", lo=0, hi=85,
+                                 show_default=False)
+    max_incidence: float = opt(75.0, "3-D targets: every dot must face the camera, the angle between its outward "
+                                     "normal and its line of sight below this (degrees); poses that break it are "
+                                     "redrawn.", type="float", lo=10, hi=89)
+    roll_max: float = opt(30.0, "Largest in-plane rotation (degrees, either way).", type="float", lo=0, hi=180)
+    fill: str = opt("0.7", "Fraction of the image the target's projection spans (tighter axis), 0.05-0.98; MIN:MAX "
+                           "spreads it over the views (varied dot sizes).", metavar="F|MIN:MAX")
+    blur: str = opt("0.8", "Gaussian optical blur σ in pixels (0: none); MIN:MAX spreads it over the views.",
+                    metavar="SIGMA|MIN:MAX")
+    blur_model: str = opt("optical", "optical: PSF before pixel integration (exact, as a lens); discrete: "
+                                     "cv2.GaussianBlur of the pixel image.", type="choice",
+                          choices=("optical", "discrete"))
+    noise: float = opt(2.0, "Additive Gaussian noise σ in 8-bit grey levels.", type="float", lo=0, hi=1000)
+    illumination: float = opt(0.0, "Uneven illumination: relative gain change across the image (0.4: 0.8…1.2), "
+                                   "direction drawn per view.", type="float", lo=0, hi=1.9)
+    background: float | None = opt(None, "Background grey level (8-bit units; default 200 dark-on-light, 40 "
+                                         "light-on-dark).", type="float", lo=0, hi=255, show_default=False)
+    foreground: float | None = opt(None, "Dot grey level (8-bit units; default 40 dark-on-light, 200 light-on-dark).",
+                                   type="float", lo=0, hi=255, show_default=False)
+    bit_depth: int = opt(8, "PNG bit depth; 16-bit scales the grey levels by 257.", type="choice", choices=(8, 16))
+    supersample: int = opt(8, "Sub-cells per pixel side for pixels cut by a dot edge.", type="int", lo=2, hi=64)
+    board_warp: str | None = opt(None, "Bow the planar target (mm): Z = BX·(1 − x_n²) + BY·(1 − y_n²) over the board "
+                                       "(see calibrate --board-warp); each dot moves onto the surface and takes its "
+                                       "normal.", metavar="BX,BY", show_default=False)
+    jobs: int | None = opt(None, "Worker processes (default: all cores).", type="int", lo=1, hi=1024, metavar="N",
+                           short="-j", cached=False, show_default=False)
