@@ -151,85 +151,100 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
     else:
         entries = [{k: v for k, v in data.items() if k in CAMERA_KEYS}]
         prefix = None
-    jobs = []
-    names = set()
+    jobs: list[CameraJob] = []
     for i, entry in enumerate(entries):
         where = f"{prefix}[{i}]" if prefix else ""
-        pre = f"{where}." if where else ""
-        if not isinstance(entry, dict):
-            _fail(path, where or "cameras", "expected a mapping")
-        unknown = sorted(set(entry) - CAMERA_KEYS)
-        if unknown:
-            _fail(path, f"{pre}{unknown[0]}", "unknown key")
         default_name = os.path.splitext(os.path.basename(path))[0] if not prefix else None
-        name = entry.get("name", default_name)
-        if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
-            _fail(path, f"{pre}name", "missing or not a simple name")
-        if name in names:
-            _fail(path, f"{pre}name", f"duplicate camera name {name!r}")
-        names.add(name)
-        cam = entry.get("camera")
-        if not isinstance(cam, str):
-            _fail(path, f"{pre}camera", "missing (path of a camera config)")
-        cam = _resolve(base, cam)
-        if not os.path.isfile(cam):
-            _fail(path, f"{pre}camera", f"no such file {cam}")
-        from heikkila_cli.artefacts import load_camera_config
-
-        load_camera_config(cam)  # up front: a bad camera config stops the run before any work
-        sources = [k for k in ("images", "image_list", "point_tables") if k in entry]
-        if len(sources) != 1:
-            _fail(path, f"{pre}images", "give exactly one of images, image_list, point_tables")
-        images: list[str] = []
-        tables: list[str] = []
-        if "images" in entry:
-            images = _expand_images(path, f"{pre}images", base, _string_list(path, f"{pre}images", entry["images"]))
-        elif "image_list" in entry:
-            lf = _resolve(base, _string_list(path, f"{pre}image_list", entry["image_list"])[0])
-            if not os.path.isfile(lf):
-                _fail(path, f"{pre}image_list", f"no such file {lf}")
-            from heikkila_cli.artefacts import read_text
-
-            lines = [l.strip() for l in read_text(lf).splitlines() if l.strip() and not l.startswith("#")]
-            images = [_resolve(os.path.dirname(lf), l) for l in lines]
-            if not images:
-                _fail(path, f"{pre}image_list", "lists no image")
-        else:
-            tables = _expand_images(path, f"{pre}point_tables", base, _string_list(path, f"{pre}point_tables", entry["point_tables"]))
-        target = entry.get("target")
-        if images:
-            if not isinstance(target, str):
-                _fail(path, f"{pre}target", "missing (path of a target config; needed to detect images)")
-        if target is not None:
-            if not isinstance(target, str):
-                _fail(path, f"{pre}target", "expected a path")
-            target = _resolve(base, target)
-            if not os.path.isfile(target):
-                _fail(path, f"{pre}target", f"no such file {target}")
-            from heikkila_cli.targets import target_from_dict
-
-            target_from_dict(load_data(target), target)
-        truth = entry.get("truth")
-        if truth is not None:
-            if not isinstance(truth, str):
-                _fail(path, f"{pre}truth", "expected a path")
-            truth = _resolve(base, truth)
-        options = {}
-        for step in STEP_KEYS:
-            merged = dict(_check_step_options(path, f"defaults.{step}", step, defaults.get(step)))
-            merged.update(_check_step_options(path, f"{pre}{step}", step, entry.get(step)))
-            options[step] = merged
-        if options["detect"].get("seeds"):
-            seeds = _resolve(base, options["detect"]["seeds"])
-            if not os.path.isfile(seeds):
-                _fail(path, f"{pre}detect.seeds", f"no such file {seeds}")
-            options["detect"]["seeds"] = seeds
-        cv_on = "cross_validate" in entry or "cross_validate" in defaults
-        jobs.append(CameraJob(name, cam, target, images, tables, truth, options, "", cv_on))
+        job = _camera_job(path, base, entry, where, default_name, defaults)
+        if any(j.name == job.name for j in jobs):
+            _fail(path, f"{where + '.' if where else ''}name", f"duplicate camera name {job.name!r}")
+        jobs.append(job)
     out_root = _resolve(os.getcwd(), output_dir) if output_dir is not None else _resolve(base, out_dir)
     for j in jobs:
         j.out_dir = out_root if len(jobs) == 1 and prefix is None else os.path.join(out_root, j.name)
-    ver = data.get("verify") or {}
+    return PipelineConfig(path, out_root, jobs, _verify_tolerances(path, data.get("verify")))
+
+
+def _camera_job(path: str, base: str, entry, where: str, default_name: str | None, defaults: dict) -> CameraJob:
+    """One camera of a config (``where``: its key, e.g. ``cameras[2]``), checked up front:
+    its camera and target configs parse, its inputs exist, its step options validate."""
+    pre = f"{where}." if where else ""
+    if not isinstance(entry, dict):
+        _fail(path, where or "cameras", "expected a mapping")
+    unknown = sorted(set(entry) - CAMERA_KEYS)
+    if unknown:
+        _fail(path, f"{pre}{unknown[0]}", "unknown key")
+    name = entry.get("name", default_name)
+    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
+        _fail(path, f"{pre}name", "missing or not a simple name")
+    cam = _config_file(path, base, entry, pre, "camera", "missing (path of a camera config)")
+    from heikkila_cli.artefacts import load_camera_config
+
+    load_camera_config(cam)  # up front: a bad camera config stops the run before any work
+    images, tables = _camera_inputs(path, base, entry, pre)
+    target = None
+    if images or entry.get("target") is not None:
+        target = _config_file(path, base, entry, pre, "target",
+                              "missing (path of a target config; needed to detect images)")
+        from heikkila_cli.targets import target_from_dict
+
+        target_from_dict(load_data(target), target)
+    truth = entry.get("truth")
+    if truth is not None:
+        if not isinstance(truth, str):
+            _fail(path, f"{pre}truth", "expected a path")
+        truth = _resolve(base, truth)
+    options = {}
+    for step in STEP_KEYS:
+        merged = dict(_check_step_options(path, f"defaults.{step}", step, defaults.get(step)))
+        merged.update(_check_step_options(path, f"{pre}{step}", step, entry.get(step)))
+        options[step] = merged
+    if options["detect"].get("seeds"):
+        seeds = _resolve(base, options["detect"]["seeds"])
+        if not os.path.isfile(seeds):
+            _fail(path, f"{pre}detect.seeds", f"no such file {seeds}")
+        options["detect"]["seeds"] = seeds
+    cv_on = "cross_validate" in entry or "cross_validate" in defaults
+    return CameraJob(name, cam, target, images, tables, truth, options, "", cv_on)
+
+
+def _config_file(path: str, base: str, entry: dict, pre: str, key: str, missing: str) -> str:
+    """The path of a camera's camera or target config, resolved; it must exist."""
+    value = entry.get(key)
+    if value is None:
+        _fail(path, f"{pre}{key}", missing)
+    if not isinstance(value, str):
+        _fail(path, f"{pre}{key}", "expected a path" if key == "target" else missing)
+    full = _resolve(base, value)
+    if not os.path.isfile(full):
+        _fail(path, f"{pre}{key}", f"no such file {full}")
+    return full
+
+
+def _camera_inputs(path: str, base: str, entry: dict, pre: str) -> tuple[list[str], list[str]]:
+    """(images, point tables) of a camera: exactly one of images, image_list, point_tables."""
+    sources = [k for k in ("images", "image_list", "point_tables") if k in entry]
+    if len(sources) != 1:
+        _fail(path, f"{pre}images", "give exactly one of images, image_list, point_tables")
+    if "images" in entry:
+        return _expand_images(path, f"{pre}images", base, _string_list(path, f"{pre}images", entry["images"])), []
+    if "point_tables" in entry:
+        key = f"{pre}point_tables"
+        return [], _expand_images(path, key, base, _string_list(path, key, entry["point_tables"]))
+    lf = _resolve(base, _string_list(path, f"{pre}image_list", entry["image_list"])[0])
+    if not os.path.isfile(lf):
+        _fail(path, f"{pre}image_list", f"no such file {lf}")
+    from heikkila_cli.artefacts import read_text
+
+    lines = [line.strip() for line in read_text(lf).splitlines() if line.strip() and not line.startswith("#")]
+    images = [_resolve(os.path.dirname(lf), line) for line in lines]
+    if not images:
+        _fail(path, f"{pre}image_list", "lists no image")
+    return images, []
+
+
+def _verify_tolerances(path: str, ver) -> dict[str, float]:
+    ver = ver or {}
     if not isinstance(ver, dict):
         _fail(path, "verify", "expected a mapping of tolerances")
     tol = dict(VERIFY_KEYS)
@@ -239,7 +254,7 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not v >= 0:
             _fail(path, f"verify.{k}", "expected a non-negative number")
         tol[k] = float(v)
-    return PipelineConfig(path, out_root, jobs, tol)
+    return tol
 
 
 # ---------------------------------------------------------------------------- execution
