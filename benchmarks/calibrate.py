@@ -72,7 +72,7 @@ def per_call(n_views: int, repeat: int) -> dict:
 def whole_process(n_views: int, repeat: int) -> list[dict]:
     from heikkila_cli.artefacts import (Observations, View, dumps, load_observations, observations_to_dict,
                                         write_artefact)
-    from heikkila_cli.camera_report import build_camera_artefact
+    from heikkila_cli.camera_artefact import build_camera_artefact
     from heikkila_cli.model.estimate import ViewData
 
     views, _ = planar_views(TABLE1, n_views=n_views, noise=0.05, seed=1)

@@ -89,7 +89,7 @@ MUTANTS = [
       [("model/estimate.py", "res = -e.reshape(-1, 2)", "res = e.reshape(-1, 2)", 1)],
       ["tests/test_fields.py", "tests/test_calibrate_cli.py::test_reject_outliers_option"]),
     M("rms_per_coordinate", "rms_px over coordinates instead of over points (√2 small)",
-      [("camera_report.py", '"rms_px": float(np.sqrt(np.mean(norms**2))),', '"rms_px": float(np.sqrt(np.mean(allr**2))),', 1)],
+      [("camera_artefact.py", '"rms_px": float(np.sqrt(np.mean(norms**2))),', '"rms_px": float(np.sqrt(np.mean(allr**2))),', 1)],
       ["tests/test_fields.py", "tests/test_correct_bias.py::test_acceptance_planar_grid",
        "tests/test_correct_bias.py::test_acceptance_3d_corner_single_view"]),
     M("bias_sign", "step 3 applies U + Δ instead of U − Δ",

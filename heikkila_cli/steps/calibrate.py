@@ -37,7 +37,7 @@ def view_data(obs):
 def calibrate(observations: Source, opts: CalibrateOptions = CalibrateOptions()) -> dict:
     """The camera artefact (``heikkila/camera``, steps ``dlt``, ``lm``) of the observations."""
     from heikkila_cli.artefacts import check_intrinsics, intrinsics_to_dict
-    from heikkila_cli.camera_report import build_camera_artefact
+    from heikkila_cli.camera_artefact import build_camera_artefact
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model.dlt import DegenerateError
     from heikkila_cli.model.estimate import MAX_ITER, calibrate as estimate, calibrate_rejecting_outliers

@@ -20,7 +20,7 @@ def correct_bias(observations: Source, camera: Source, opts: CorrectBiasOptions 
     """The camera artefact re-estimated from the observations with each point's bias Δ
     removed (steps gain ``bias``), and with ``corrected`` the observations U' = U − Δ."""
     from heikkila_cli.artefacts import observations_to_dict
-    from heikkila_cli.camera_report import build_camera_artefact
+    from heikkila_cli.camera_artefact import build_camera_artefact
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model import circles
     from heikkila_cli.model.estimate import MAX_ITER
