@@ -190,6 +190,22 @@ class ViewVectors:
     vectors: np.ndarray
 
 
+def _at_points(views: Sequence, values_of) -> list[ViewVectors]:
+    """Per view, the vectors ``values_of(view)`` gives ({point id: vector}, or None) at the
+    positions of the view's points that have one; views without any are left out."""
+    out = []
+    for v in views:
+        vals = values_of(v)
+        if not vals:
+            continue
+        keep = [(i, int(pid)) for i, pid in enumerate(np.asarray(v.ids)) if int(pid) in vals]
+        if keep:
+            out.append(ViewVectors(v.name, np.array([pid for _, pid in keep]),
+                                   np.array([v.image[i] for i, _ in keep], float),
+                                   np.array([vals[pid] for _, pid in keep], float)))
+    return out
+
+
 def residual_vectors(points: Iterable[dict], views: Sequence) -> list[ViewVectors]:
     """Residuals of a camera artefact (``residuals.points``: {view, id, residual}) at the
     positions of the matching observed points (``views``: objects with ``name``, ``ids``,
@@ -200,22 +216,7 @@ def residual_vectors(points: Iterable[dict], views: Sequence) -> list[ViewVector
     by_view: dict[str, dict[int, tuple[float, float]]] = {}
     for p in point_records(points):
         by_view.setdefault(str(p["view"]), {})[int(p["id"])] = tuple(p["residual"])
-    out = []
-    for v in views:
-        res = by_view.get(v.name)
-        if not res:
-            continue
-        ids, pos, vec = [], [], []
-        for i, pid in enumerate(np.asarray(v.ids)):
-            r = res.get(int(pid))
-            if r is None:
-                continue
-            ids.append(int(pid))
-            pos.append(v.image[i])
-            vec.append(r)
-        if ids:
-            out.append(ViewVectors(v.name, np.array(ids), np.array(pos, float), np.array(vec, float)))
-    return out
+    return _at_points(views, lambda v: by_view.get(v.name))
 
 
 def bias_from_observations(original: Sequence, corrected: Sequence) -> list[ViewVectors]:
@@ -223,23 +224,16 @@ def bias_from_observations(original: Sequence, corrected: Sequence) -> list[View
     the corrected observations (matched by view name and point id), at the original
     positions. Views with no point in common are left out."""
     cmap = {v.name: v for v in corrected}
-    out = []
-    for v in original:
+
+    def deltas(v):
         c = cmap.get(v.name)
-        if c is None or not len(v.ids):
-            continue
-        index = {int(pid): i for i, pid in enumerate(np.asarray(c.ids))}
-        ids, pos, vec = [], [], []
-        for i, pid in enumerate(np.asarray(v.ids)):
-            j = index.get(int(pid))
-            if j is None:
-                continue
-            ids.append(int(pid))
-            pos.append(v.image[i])
-            vec.append(np.asarray(v.image[i], float) - np.asarray(c.image[j], float))
-        if ids:
-            out.append(ViewVectors(v.name, np.array(ids), np.array(pos, float), np.array(vec, float)))
-    return out
+        if c is None:
+            return None
+        at = {int(pid): np.asarray(c.image[j], float) for j, pid in enumerate(np.asarray(c.ids))}
+        return {int(pid): np.asarray(v.image[i], float) - at[int(pid)]
+                for i, pid in enumerate(np.asarray(v.ids)) if int(pid) in at}
+
+    return _at_points(original, deltas)
 
 
 def bias_from_model(model: str, views: Sequence, poses: Sequence, radius, params, sensor: Sensor) -> list[ViewVectors]:
