@@ -38,7 +38,6 @@ def test_canonical_rounds_to_15_significant_digits():
     for x in [0.1 + 0.2, 1 / 3, math.pi * 1e-300, 2.0 ** 0.5 * 1e300, 123456789.123456789, -7.0e-5 / 3]:
         got = A.canonical(x)
         assert got == g15(x) and type(got) is float
-        assert len(("%.17g" % got).rstrip("0").replace("-", "").replace(".", "").split("e")[0].lstrip("0")) <= 17
     assert A.canonical(0.1 + 0.2) == 0.3  # 0.30000000000000004 → 0.3: the 16th digit is dropped
     assert A.canonical(1.0000000000000002) == 1.0
 
@@ -47,8 +46,7 @@ def test_canonical_non_finite_and_negative_zero():
     assert A.canonical([math.nan, math.inf, -math.inf, np.float32("nan")]) == [None, None, None, None]
     z = A.canonical(-0.0)
     assert z == 0.0 and math.copysign(1.0, z) == 1.0
-    z = A.canonical(-1e-320)  # rounds to a (negative) zero in 15 digits? no: subnormal, kept
-    assert z == g15(-1e-320)
+    assert A.canonical(-1e-320) == g15(-1e-320) < 0  # a subnormal is a number, not a zero
     assert math.copysign(1.0, A.canonical(np.float64(-0.0))) == 1.0
 
 
@@ -306,8 +304,9 @@ def test_schema1_per_point_mappings_are_read():
     # the same data in schema 2 (columns) reads the same
     d = json.loads(SCHEMA1)
     d["schema_version"] = 2
-    d["views"][0]["points"] = {"id": [4, 9], "object": [[0, 0, 15], [15, 0, 15]], "image": [[100.5, 200.25], [120, 201]],
-                               "normal": [[0, 2, 0], [0, 1, 0]], "sigma_px": [0.1, None]}
+    d["views"][0]["points"] = {"id": [4, 9], "object": [[0, 0, 15], [15, 0, 15]],
+                               "image": [[100.5, 200.25], [120, 201]], "normal": [[0, 2, 0], [0, 1, 0]],
+                               "sigma_px": [0.1, None]}
     w = A.observations_from_text("o.json", json.dumps(d)).views[0]
     for k in ("ids", "object", "image", "normal"):
         assert np.array_equal(getattr(w, k), getattr(v, k))
@@ -398,7 +397,8 @@ def test_camera_reader_errors():
     for edit, msg in [(lambda g: g["intrinsics"].pop("u0"), "intrinsics.u0: missing"),
                       (lambda g: g["intrinsics"].update(f_mm=-1.0), "intrinsics.f_mm: expected a positive number"),
                       (lambda g: g["intrinsics"].update(k1=50.0), "intrinsics.k1: 50 is outside the physically sane"),
-                      (lambda g: g.update(extrinsics=[{"view": "a", "rvec": [0, 0]}]), "extrinsics[0].rvec: expected 3"),
+                      (lambda g: g.update(extrinsics=[{"view": "a", "rvec": [0, 0]}]),
+                       "extrinsics[0].rvec: expected 3"),
                       (lambda g: g.update(extrinsics=[{"rvec": [0, 0, 0]}]), "extrinsics[0].view: missing")]:
         g = json.loads(A.dumps(d))
         edit(g)

@@ -126,9 +126,8 @@ def test_paths_are_relative_to_the_config_file_and_outputs_per_camera(tmp_path, 
     assert (j.name, j.camera, j.point_tables, j.out_dir) == ("c", "sub/cam.yaml", ["sub/t.csv"], "runs")
     assert cfg.output_dir == "runs" and not j.images and j.target is None
     assert cfg.verify == {"parameter_sigma": 0.05, "residual_px": 0.001, "point_px": 0.001, "relative": 1e-6}
-    cfg = P.load_pipeline_config(_config(sub, {"output_dir": "../runs", "verify": {"point_px": 0.5},
-                                               "cameras": [{"name": "left", "camera": "cam.yaml", "point_tables": "t.csv"},
-                                                           {"name": "right", "camera": "cam.yaml", "point_tables": "t.csv"}]}))
+    two = [{"name": n, "camera": "cam.yaml", "point_tables": "t.csv"} for n in ("left", "right")]
+    cfg = P.load_pipeline_config(_config(sub, {"output_dir": "../runs", "verify": {"point_px": 0.5}, "cameras": two}))
     assert [j.out_dir for j in cfg.cameras] == ["runs/left", "runs/right"]
     assert cfg.verify["point_px"] == 0.5
     # an output directory given to the loader is relative to the working directory
@@ -420,7 +419,7 @@ def test_run_camera_writes_caches_and_cleans_up_after_a_failure(tmp_path):
     # the failed step's and the later steps' artefacts (made from other inputs) are gone
     assert sorted(f for f in os.listdir(out) if not f.startswith(".")) == ["observations.json"]
     assert sorted(json.loads((out / P.STATE_FILE).read_text())) == ["import_points"]
-    assert json.loads((out / "observations.json").read_text())["views"][0]["points"]["id"].__len__() == 64
+    assert len(json.loads((out / "observations.json").read_text())["views"][0]["points"]["id"]) == 64
 
     table.write_bytes(open(CUBE, "rb").read())  # back to the good table: everything runs again
     o = P.run_camera(job)

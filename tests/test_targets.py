@@ -185,10 +185,6 @@ def test_points_3d():
 # ------------------------------------------------------------------------- symmetries
 
 
-def _image(points, sigma):
-    return points[sigma]
-
-
 @pytest.mark.parametrize("rows,cols,asym,mirrors,n", [
     (3, 3, False, True, 8),    # square: the whole dihedral group D4
     (3, 3, False, False, 4),   # rotations by 0, 90, 180, 270
