@@ -132,28 +132,30 @@ def _solve(A, B, C, g_i, g_e, lam, d_i=None, d_e=None):
     """Damped step via the Schur complement on the intrinsics.
 
     Solves (JᵀJ + λ·D)·δ = −Jᵀe with D = diag(d_i, d_e) (Marquardt's scaling: the running
-    maximum of diag(JᵀJ), as MINPACK does, when given; diag(JᵀJ) itself otherwise).
+    maximum of diag(JᵀJ), as MINPACK does, when given; diag(JᵀJ) itself otherwise). The
+    per-view 6 × 6 blocks are eliminated in one compiled loop
+    (:func:`heikkila_cli.model.kernels.schur_step`), the reduced system on the intrinsics
+    is solved with its diagonal scaled to one.
     """
-    m = A.shape[0]
+    from heikkila_cli.model import kernels
+
+    m, V = A.shape[0], C.shape[0]
     if d_i is None:
-        d_i = np.diag(A)
+        d_i = np.diag(A).copy()
     if d_e is None:
-        d_e = np.diagonal(C, axis1=1, axis2=2)
-    Ad = A + lam * np.diag(d_i)
-    idx = np.arange(6)
-    Cd = C.copy()
-    Cd[:, idx, idx] += lam * d_e
-    Cinv = np.linalg.inv(Cd)
-    CinvBt = np.einsum("vij,vkj->vik", Cinv, B)  # C⁻¹ Bᵀ  (V, 6, m)
-    Cinv_g = np.einsum("vij,vj->vi", Cinv, g_e)
+        d_e = np.diagonal(C, axis1=1, axis2=2).copy()
+    S, rhs = np.empty((m, m)), np.empty(m)
+    CinvBt, Cinv_g = np.empty((V, 6, m)), np.empty((V, 6))
+    if not kernels.schur_step(A, B, C, g_i, g_e, float(lam), np.ascontiguousarray(d_i), np.ascontiguousarray(d_e),
+                              S, rhs, CinvBt, Cinv_g):
+        raise np.linalg.LinAlgError("a view's damped pose block is not positive definite")
     if m:
-        S = Ad - np.einsum("vik,vkj->ij", B, CinvBt)
-        rhs = -g_i + np.einsum("vik,vk->i", B, Cinv_g)
         d = np.sqrt(np.maximum(np.diag(S), 1e-300))
         di = np.linalg.solve(S / np.outer(d, d), rhs / d) / d
     else:
         di = np.zeros(0)
-    de = -Cinv_g - np.einsum("vij,j->vi", CinvBt, di)
+    de = np.empty((V, 6))
+    kernels.schur_back(CinvBt, Cinv_g, di, de)
     if not (np.all(np.isfinite(di)) and np.all(np.isfinite(de))):
         raise np.linalg.LinAlgError("non-finite step")
     return di, de
@@ -169,10 +171,9 @@ ROUNDING = 1e-14  # a predicted relative decrease below this is rounding
 @dataclass
 class LMStop:
     params: np.ndarray
-    poses: list
+    poses: np.ndarray  # (V, 6): rvec, t
     e: np.ndarray
-    j_i: np.ndarray
-    j_e: np.ndarray
+    blocks: tuple  # A, B, C, g_i, g_e of the undamped normal equations at the minimum
     cost: float
     iterations: int  # accepted steps (Jacobian evaluations after the first)
     evaluations: int  # cost evaluations, rejected trial steps included
@@ -181,11 +182,13 @@ class LMStop:
     reason: str  # "gradient", "cost", "step", "rounding", "max_iter", "stalled"
 
 
-def lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, max_iter=MAX_ITER,
+def lm_minimise(system, params, poses, free_idx, e, blocks, cost, max_iter=MAX_ITER,
                 ftol=FTOL, xtol=XTOL, gtol=GTOL) -> LMStop:
     """Levenberg–Marquardt iterations with Nielsen's damping update and MINPACK's scaling.
 
-    ``evaluate(params, poses, want_jac) -> (e (M, 2), J_i, J_e, z)``. The damping matrix is
+    ``system(params, poses (V, 6), want_jac) -> (e (M, 2), blocks, in_front)``: the residuals,
+    with ``want_jac`` the blocks (A, B, C, g_i, g_e) of JᵀJ and Jᵀe (else None), and whether
+    every point is in front of its camera. The damping matrix is
     the running maximum of diag(JᵀJ) (invariant to the parameters' units); λ is updated from
     the gain ratio ρ = actual / predicted decrease (Nielsen 1999: λ·max(1/3, 1 − (2ρ − 1)³)
     after a success, λ·ν with ν doubling after each failure), which neither stalls with a
@@ -200,7 +203,7 @@ def lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, ma
     and otherwise (not converged) after ``max_iter`` accepted steps or when the damping
     overflows while the gradient is still far from zero.
     """
-    A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+    A, B, C, g_i, g_e = blocks
     D_i = np.maximum(np.diag(A).copy(), 1e-300)
     D_e = np.maximum(np.diagonal(C, axis1=1, axis2=2).copy(), 1e-300)
     lam, nu = 1e-3, 2.0
@@ -234,20 +237,20 @@ def lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, ma
             break
         p_new = params.copy()
         p_new[free_idx] += di
-        ps_new = [(r + de[k, :3], t + de[k, 3:]) for k, (r, t) in enumerate(poses)]
-        e_new, _, _, z_new = evaluate(p_new, ps_new, False)
+        ps_new = poses + de
+        e_new, _, in_front = system(p_new, ps_new, False)
         evals += 1
-        ok = bool(np.all(z_new > 0) and np.all(np.isfinite(e_new)))
+        ok = bool(in_front and np.all(np.isfinite(e_new)))
         cost_new = float(np.sum(e_new * e_new)) if ok else np.inf
         rho = (cost - cost_new) / pred
         if ok and rho > 0:
             actual = (cost - cost_new) / max(cost, 1e-300)
             scaled = np.sqrt(np.sum(dd * step * step))
-            x_ref = np.concatenate([params[free_idx], np.concatenate([np.concatenate(p) for p in poses])])
+            x_ref = np.concatenate([params[free_idx], poses.ravel()])
             x_scaled = np.sqrt(np.sum(dd * x_ref * x_ref))
             params, poses, cost = p_new, ps_new, cost_new
-            e, j_i, j_e, _ = evaluate(params, poses, True)
-            A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+            e, blocks, _ = system(params, poses, True)
+            A, B, C, g_i, g_e = blocks
             D_i = np.maximum(D_i, np.diag(A))
             D_e = np.maximum(D_e, np.diagonal(C, axis1=1, axis2=2))
             it += 1
@@ -272,7 +275,7 @@ def lm_minimise(evaluate, params, poses, free_idx, starts, e, j_i, j_e, cost, ma
         "max_iter": f"maximum number of iterations ({max_iter}) reached",
         "stalled": "stalled: no step lowers the cost although the gradient is not zero",
     }
-    return LMStop(params, poses, e, j_i, j_e, cost, it, evals, converged, messages[reason], reason)
+    return LMStop(params, poses, e, (A, B, C, g_i, g_e), cost, it, evals, converged, messages[reason], reason)
 
 
 def warped_projection(X, W_basis, view_of, p_ext, poses, sensor: Sensor, free_idx, want_jac=True):
@@ -353,29 +356,60 @@ def refine(
         extent = np.asarray(warp_extent, float) if warp_extent is not None else _warp.extent_of(X_all)
         W_basis = _warp.basis(X_all, extent)
 
-    def evaluate(p, ps, want_jac):
-        if not n_warp:
-            pred, j_i, j_e, z = batched_projection(X_all, view_of, p, ps, sensor, free_idx, want_jac)
-        else:
-            pred, j_i, j_e, z = warped_projection(X_all, W_basis, view_of, p, ps, sensor, free_idx, want_jac)
-        if offset_fn is not None:
-            o, oi, oe = _offsets(views, p, ps, offset_fn, free_idx, want_jac)
-            pred = pred + o
-            if want_jac:
-                j_i = j_i + oi
-                j_e = j_e + oe
-        return pred - obs, j_i, j_e, z
+    pose_list = lambda P: [(P[k, :3], P[k, 3:]) for k in range(len(P))]  # noqa: E731
 
-    e, j_i, j_e, z = evaluate(params, poses, True)
-    if np.any(z <= 0):
+    if not n_warp and offset_fn is None:  # one compiled pass: residuals and normal equations
+        from heikkila_cli.model import kernels
+
+        X_c = np.ascontiguousarray(X_all, dtype=float)
+        obs_c = np.ascontiguousarray(obs, dtype=float)
+        bounds = np.append(starts, n_pts).astype(np.int64)
+        free_c = np.asarray(free_idx, dtype=np.int64)
+        Du, Dv = float(sensor.Du), float(sensor.Dv)
+        m_free, V = len(free_idx), len(views)
+
+        def system(p, P, want_jac):
+            e = np.empty((n_pts, 2))
+            if want_jac:
+                blocks = (np.zeros((m_free, m_free)), np.empty((V, m_free, 6)), np.empty((V, 6, 6)),
+                          np.zeros(m_free), np.empty((V, 6)))
+            else:
+                blocks = (np.zeros((m_free, m_free)), np.empty((0, m_free, 6)), np.empty((0, 6, 6)),
+                          np.zeros(m_free), np.empty((0, 6)))
+            z_min = kernels.lm_blocks(X_c, obs_c, bounds, P, np.ascontiguousarray(p[:N_INTRINSICS]), Du, Dv,
+                                      free_c, bool(want_jac), e, *blocks)
+            return e, (blocks if want_jac else None), bool(z_min > 0)
+    else:
+        def evaluate(p, ps, want_jac):
+            if not n_warp:
+                pred, j_i, j_e, z = batched_projection(X_all, view_of, p, ps, sensor, free_idx, want_jac)
+            else:
+                pred, j_i, j_e, z = warped_projection(X_all, W_basis, view_of, p, ps, sensor, free_idx, want_jac)
+            if offset_fn is not None:
+                o, oi, oe = _offsets(views, p, ps, offset_fn, free_idx, want_jac)
+                pred = pred + o
+                if want_jac:
+                    j_i = j_i + oi
+                    j_e = j_e + oe
+            return pred - obs, j_i, j_e, z
+
+        def system(p, P, want_jac):
+            e, j_i, j_e, z = evaluate(p, pose_list(P), want_jac)
+            blocks = _normal_equations(e, j_i, j_e, starts) if want_jac else None
+            return e, blocks, bool(np.all(z > 0))
+
+    P0 = np.array([np.concatenate([r, t]) for r, t in poses]).reshape(-1, 6)
+    e, blocks, in_front = system(params, P0, True)
+    if not in_front:
         raise ValueError("initial estimate puts target points behind the camera")
     cost = float(np.sum(e * e))
-    stop = lm_minimise(evaluate, params, poses, free_lm, starts, e, j_i, j_e, cost, max_iter, ftol, xtol, gtol)
-    params, poses, e, j_i, j_e, cost = stop.params, stop.poses, stop.e, stop.j_i, stop.j_e, stop.cost
+    stop = lm_minimise(system, params, P0, free_lm, e, blocks, cost, max_iter, ftol, xtol, gtol)
+    params, e, cost = stop.params, stop.e, stop.cost
+    poses = [(r.copy(), t.copy()) for r, t in pose_list(stop.poses)]
     it, converged, message = stop.iterations, stop.converged, stop.message
 
     # covariance from the undamped normal equations
-    A, B, C, g_i, g_e = _normal_equations(e.reshape(-1, 2), j_i, j_e, starts)
+    A, B, C, g_i, g_e = stop.blocks
     sigma2 = cost / dof
     m = len(free_lm)
     std = np.full(n_all, np.nan)
@@ -410,21 +444,24 @@ def refine(
         else:
             Sinv = np.zeros((0, 0))
         pose_names = ("rvec_x", "rvec_y", "rvec_z", "t_x", "t_y", "t_z")
-        best = {names_all[i]: (0.0, "") for i in free_lm}
-        for k in range(len(views)):
-            Ck = Cinv[k] + (CinvBt[k] @ Sinv @ CinvBt[k].T if m else 0.0)
-            sd_k = np.sqrt(np.maximum(np.diag(Ck), 1e-300))
-            pose_std.append(np.sqrt(np.maximum(np.diag(sigma2 * Ck), 0.0)))
-            if m:
-                # cov(intrinsics, pose_k) / σ² = −S⁻¹·B_k·C_k⁻¹
-                cross = -(Sinv @ CinvBt[k].T)
-                sd_i = np.sqrt(np.maximum(np.diag(Sinv), 1e-300))
-                r = np.abs(cross / np.outer(sd_i, sd_k))
-                for a in range(m):
-                    j = int(np.argmax(r[a]))
-                    if r[a, j] > best[names_all[free_lm[a]]][0]:
-                        best[names_all[free_lm[a]]] = (float(r[a, j]), f"{views[k].name}.{pose_names[j]}")
-        pose_corr = best
+        Ck = Cinv + (np.einsum("vik,kl,vjl->vij", CinvBt, Sinv, CinvBt, optimize=True) if m else 0.0)
+        diag_k = np.diagonal(Ck, axis1=1, axis2=2)
+        pose_std = list(np.sqrt(np.maximum(sigma2 * diag_k, 0.0)))
+        if m:
+            # cov(intrinsics, pose_k) / σ² = −S⁻¹·B_k·C_k⁻¹; per intrinsic the largest |correlation|
+            # over all views' pose parameters, the first in view order on ties
+            sd_k = np.sqrt(np.maximum(diag_k, 1e-300))  # (V, 6)
+            sd_i = np.sqrt(np.maximum(np.diag(Sinv), 1e-300))  # (m,)
+            r = np.abs(np.einsum("ij,vkj->vik", Sinv, CinvBt)) / (sd_i[None, :, None] * sd_k[:, None, :])
+            r = np.where(np.isnan(r), -np.inf, r).transpose(1, 0, 2).reshape(m, -1)
+            flat = np.argmax(r, axis=1)
+            for a in range(m):
+                name = names_all[free_lm[a]]
+                value = r[a, flat[a]]
+                pose_corr[name] = ((float(value), f"{views[flat[a] // 6].name}.{pose_names[flat[a] % 6]}")
+                                   if value > 0 else (0.0, ""))
+        else:
+            pose_corr = {}
     except np.linalg.LinAlgError:
         pose_std = [np.full(6, np.nan) for _ in views]
         condition = float("inf")

@@ -253,3 +253,195 @@ def normal_blocks(e, j_i, j_e, starts, A, B, C, g_i, g_e):
         B[v] = G[:m, m:m + 6]
         C[v] = G[m:m + 6, m:m + 6]
         g_e[v] = G[m:m + 6, m + 6]
+
+
+@_kernel
+def _rotation(w0, w1, w2, R, Jl):
+    """Rodrigues' rotation matrix R and the left Jacobian Jl of SO(3) of w, row-major (9,),
+    with the series of :func:`heikkila_cli.model.rotation.matrices_from_rvecs` and
+    :func:`~heikkila_cli.model.rotation.left_jacobians` at small angles."""
+    t2 = w0 * w0 + w1 * w1 + w2 * w2
+    t = math.sqrt(t2)
+    if t < 1e-8:
+        a, b = 1.0, 0.5
+    else:
+        a, b = math.sin(t) / t, (1.0 - math.cos(t)) / t2
+    if t < 1e-5:
+        c, d = 0.5 - t2 / 24.0, 1.0 / 6.0 - t2 / 120.0
+    else:
+        c, d = (1.0 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+    # [w]× and [w]×² (symmetric: w wᵀ − |w|² I)
+    k = (0.0, -w2, w1, w2, 0.0, -w0, -w1, w0, 0.0)
+    ww = (w0 * w0 - t2, w0 * w1, w0 * w2, w1 * w0, w1 * w1 - t2, w1 * w2, w2 * w0, w2 * w1, w2 * w2 - t2)
+    for i in range(9):
+        eye = 1.0 if i % 4 == 0 else 0.0
+        R[i] = eye + a * k[i] + b * ww[i]
+        Jl[i] = eye + c * k[i] + d * ww[i]
+
+
+@_kernel
+def lm_blocks(X, obs, starts, P, params, Du, Dv, free_idx, want_jac, e, A, B, C, g_i, g_e):
+    """Residuals e = model − observed (M, 2) of eqs 1–6 at the poses P (V, 6: rvec, t) and,
+    with ``want_jac``, the blocks of JᵀJ and Jᵀe for Levenberg–Marquardt without storing J:
+    per view (points ``starts[v]`` … ``starts[v + 1]``) the Gram matrix of the rows
+    [J_i J_e e] is summed point by point; A (m, m) and g_i (m,) add the views' parts in
+    view order, B (V, m, 6), C (V, 6, 6), g_e (V, 6) are each view's own. A, g_i start at
+    zero. Returns the smallest depth z (a point behind the camera makes it ≤ 0)."""
+    s_u, f, u0, v0, k1, k2, k3, p1, p2 = (params[0], params[1], params[2], params[3], params[4], params[5],
+                                          params[6], params[7], params[8])
+    su, sv = Du * s_u, Dv
+    m = free_idx.size
+    w = m + 7
+    full = np.zeros((2, 9))
+    full[0, 2] = 1.0
+    full[1, 3] = 1.0
+    row = np.empty((2, w))
+    G = np.empty((w, w))
+    R = np.empty(9)
+    Jl = np.empty(9)
+    z_min = np.inf
+    for v in range(starts.size - 1):
+        _rotation(P[v, 0], P[v, 1], P[v, 2], R, Jl)
+        t0, t1, t2 = P[v, 3], P[v, 4], P[v, 5]
+        if want_jac:
+            G[:, :] = 0.0
+        for n in range(starts[v], starts[v + 1]):
+            X0, X1, X2 = X[n, 0], X[n, 1], X[n, 2]
+            rx0 = R[0] * X0 + R[1] * X1 + R[2] * X2
+            rx1 = R[3] * X0 + R[4] * X1 + R[5] * X2
+            rx2 = R[6] * X0 + R[7] * X1 + R[8] * X2
+            zz = rx2 + t2
+            z_min = min(z_min, zz)
+            iz = 1.0 / zz
+            xz, yz = (rx0 + t0) * iz, (rx1 + t1) * iz
+            ut, vt = f * xz, f * yz
+            r2 = ut * ut + vt * vt
+            radial = r2 * (k1 + r2 * (k2 + r2 * k3))
+            ud = ut * (1.0 + radial) + 2.0 * p1 * ut * vt + p2 * (r2 + 2.0 * ut * ut)
+            vd = vt * (1.0 + radial) + p1 * (r2 + 2.0 * vt * vt) + 2.0 * p2 * ut * vt
+            e0 = su * ud + u0 - obs[n, 0]
+            e1 = sv * vd + v0 - obs[n, 1]
+            e[n, 0] = e0
+            e[n, 1] = e1
+            if not want_jac:
+                continue
+            g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
+            d00 = 1.0 + radial + g * ut * ut + 2.0 * p1 * vt + 6.0 * p2 * ut
+            d01 = g * ut * vt + 2.0 * p1 * ut + 2.0 * p2 * vt
+            d11 = 1.0 + radial + g * vt * vt + 6.0 * p1 * vt + 2.0 * p2 * ut
+            full[0, 0] = Du * ud
+            full[0, 1] = su * (d00 * xz + d01 * yz)
+            full[1, 1] = sv * (d01 * xz + d11 * yz)
+            r4 = r2 * r2
+            uv2 = 2.0 * ut * vt
+            full[0, 4], full[1, 4] = su * ut * r2, sv * vt * r2
+            full[0, 5], full[1, 5] = su * ut * r4, sv * vt * r4
+            full[0, 6], full[1, 6] = su * ut * (r4 * r2), sv * vt * (r4 * r2)
+            full[0, 7], full[1, 7] = su * uv2, sv * (r2 + 2.0 * vt * vt)
+            full[0, 8], full[1, 8] = su * (r2 + 2.0 * ut * ut), sv * uv2
+            for c in range(m):
+                row[0, c] = full[0, free_idx[c]]
+                row[1, c] = full[1, free_idx[c]]
+            fz = f * iz
+            c00, c01, c02 = su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz
+            c10, c11, c12 = sv * d01 * fz, sv * d11 * fz, -sv * (d01 * ut + d11 * vt) * iz
+            for i in range(3):
+                a0, a1, a2 = Jl[i], Jl[3 + i], Jl[6 + i]
+                q0 = a1 * rx2 - a2 * rx1
+                q1 = a2 * rx0 - a0 * rx2
+                q2 = a0 * rx1 - a1 * rx0
+                row[0, m + i] = c00 * q0 + c01 * q1 + c02 * q2
+                row[1, m + i] = c10 * q0 + c11 * q1 + c12 * q2
+            row[0, m + 3], row[0, m + 4], row[0, m + 5], row[0, m + 6] = c00, c01, c02, e0
+            row[1, m + 3], row[1, m + 4], row[1, m + 5], row[1, m + 6] = c10, c11, c12, e1
+            for a in range(w):
+                ra0, ra1 = row[0, a], row[1, a]
+                for b in range(a, w):
+                    G[a, b] += ra0 * row[0, b] + ra1 * row[1, b]
+        if not want_jac:
+            continue
+        for a in range(w):
+            for b in range(a):
+                G[a, b] = G[b, a]
+        for a in range(m):
+            for b in range(m):
+                A[a, b] += G[a, b]
+            g_i[a] += G[a, w - 1]
+            for b in range(6):
+                B[v, a, b] = G[a, m + b]
+        for a in range(6):
+            for b in range(6):
+                C[v, a, b] = G[m + a, m + b]
+            g_e[v, a] = G[m + a, w - 1]
+    return z_min
+
+
+@_kernel
+def schur_step(A, B, C, g_i, g_e, lam, d_i, d_e, S, rhs, CinvBt, Cinv_g):
+    """The damped Gauss–Newton step through the Schur complement on the intrinsics, the
+    per-view part: with C_v' = C_v + λ·diag(d_e[v]) (Cholesky, in place of an inverse),
+    S = A + λ·diag(d_i) − Σ_v B_v·C_v'⁻¹·B_vᵀ and rhs = −g_i + Σ_v B_v·C_v'⁻¹·g_e[v], summed
+    in view order, and C_v'⁻¹·B_vᵀ, C_v'⁻¹·g_e[v] kept for the back substitution
+    (:func:`schur_back`). Returns False when a C_v' is not positive definite."""
+    m = A.shape[0]
+    V = C.shape[0]
+    L = np.empty((6, 6))
+    y = np.empty(6)
+    for a in range(m):
+        for b in range(m):
+            S[a, b] = A[a, b]
+        S[a, a] += lam * d_i[a]
+        rhs[a] = -g_i[a]
+    for v in range(V):
+        # Cholesky of C_v'
+        for i in range(6):
+            for j in range(i + 1):
+                s = C[v, i, j] + (lam * d_e[v, i] if i == j else 0.0)
+                for k in range(j):
+                    s -= L[i, k] * L[j, k]
+                if i == j:
+                    if not s > 0.0:
+                        return False
+                    L[i, i] = math.sqrt(s)
+                else:
+                    L[i, j] = s / L[j, j]
+        # solve C_v' x = y for y = the columns of B_vᵀ and g_e[v]
+        for c in range(m + 1):
+            for i in range(6):
+                s = B[v, c, i] if c < m else g_e[v, i]
+                for k in range(i):
+                    s -= L[i, k] * y[k]
+                y[i] = s / L[i, i]
+            for i in range(5, -1, -1):
+                s = y[i]
+                for k in range(i + 1, 6):
+                    s -= L[k, i] * y[k]
+                y[i] = s / L[i, i]
+            for i in range(6):
+                if c < m:
+                    CinvBt[v, i, c] = y[i]
+                else:
+                    Cinv_g[v, i] = y[i]
+        for a in range(m):
+            for b in range(m):
+                s = 0.0
+                for i in range(6):
+                    s += B[v, a, i] * CinvBt[v, i, b]
+                S[a, b] -= s
+            s = 0.0
+            for i in range(6):
+                s += B[v, a, i] * Cinv_g[v, i]
+            rhs[a] += s
+    return True
+
+
+@_kernel
+def schur_back(CinvBt, Cinv_g, di, de):
+    """δ_e[v] = −C_v'⁻¹·g_e[v] − C_v'⁻¹·B_vᵀ·δ_i (after :func:`schur_step`)."""
+    m = di.size
+    for v in range(Cinv_g.shape[0]):
+        for i in range(6):
+            s = -Cinv_g[v, i]
+            for c in range(m):
+                s -= CinvBt[v, i, c] * di[c]
+            de[v, i] = s
