@@ -224,17 +224,23 @@ def zhang_intrinsics(homographies: list[np.ndarray]) -> tuple[float, float, floa
 
 def pose_from_homography(H: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """R (3, 3), t (3,) of a plane z = 0 from its homography and the camera matrix K."""
-    G = np.linalg.solve(K, H)
-    lam = 1.0 / np.linalg.norm(G[:, 0])
-    lam2 = 1.0 / np.linalg.norm(G[:, 1])
-    lam = 0.5 * (lam + lam2)
-    if G[2, 2] * lam < 0:  # the plane origin must be in front of the camera
-        lam = -lam
-    r1, r2, t = G[:, 0] * lam, G[:, 1] * lam, G[:, 2] * lam
-    R = np.stack([r1, r2, np.cross(r1, r2)], axis=1)
-    u, _, vt = np.linalg.svd(R)
+    R, t = poses_from_homographies(np.asarray(H, float)[None], K)
+    return R[0], t[0]
+
+
+def poses_from_homographies(Hs: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R (V, 3, 3), t (V, 3) of planes z = 0 from their homographies (V, 3, 3) and K:
+    K⁻¹·H = λ·[r1 r2 t] with λ the mean of 1/|column 1| and 1/|column 2|, the sign that puts
+    the plane's origin in front, and R the nearest rotation to [r1 r2 r1 × r2] (SVD)."""
+    G = np.linalg.solve(K[None], Hs)
+    lam = 0.5 * (1.0 / np.linalg.norm(G[:, :, 0], axis=1) + 1.0 / np.linalg.norm(G[:, :, 1], axis=1))
+    lam = np.where(G[:, 2, 2] * lam < 0, -lam, lam)  # the plane origin must be in front of the camera
+    r1, r2, t = G[:, :, 0] * lam[:, None], G[:, :, 1] * lam[:, None], G[:, :, 2] * lam[:, None]
+    r3 = np.stack([r1[:, 1] * r2[:, 2] - r1[:, 2] * r2[:, 1], r1[:, 2] * r2[:, 0] - r1[:, 0] * r2[:, 2],
+                   r1[:, 0] * r2[:, 1] - r1[:, 1] * r2[:, 0]], axis=1)
+    u, _, vt = np.linalg.svd(np.stack([r1, r2, r3], axis=2))
     R = u @ vt
-    if np.linalg.det(R) < 0:
+    if np.any(np.linalg.det(R) < 0):
         raise DegenerateError("the image points are mirrored relative to the target (left-handed projection)")
     return R, t
 
@@ -278,7 +284,7 @@ def initialise(
     support an estimate.
     """
     fixed_values = dict(fixed_values or {})
-    shapes = [point_set_shape(X) for X in views_object]
+    shapes = _shapes(views_object)
     for i, (s, X) in enumerate(zip(shapes, views_object)):
         if len(X) < 4:
             raise DegenerateError(f"view {i}: {len(X)} points, at least 4 are needed")
@@ -340,20 +346,36 @@ def initialise(
     for name, value in fixed_values.items():
         params[IDX[name]] = value
     K = camera_matrix(params, sensor)
-    poses = []
-    for i, (X, uv, s) in enumerate(zip(views_object, views_image, shapes)):
-        if s.rank == 3:
-            # pose with the common K: A·diag… ≈ K[R|t] ⇒ [R|t] ∝ K⁻¹A
-            A = dlt(X, uv)
-            G = np.linalg.solve(K, A)
-            scale = np.cbrt(np.linalg.det(G[:, :3]))
-            G = G / scale
-            u, _, vt = np.linalg.svd(G[:, :3])
-            R = u @ vt
-            t = G[:, 3]
-        else:
-            H = homographies[i] if i in homographies else _plane_homography(X, uv, s)
-            Rp, tp = pose_from_homography(H, K)
-            R, t = pose_in_target_frame(Rp, tp, s)
-        poses.append((rvec_from_matrix(R), t))
+    poses: list = [None] * len(views_object)
+    for i in spatial:
+        # pose with the common K: A·diag… ≈ K[R|t] ⇒ [R|t] ∝ K⁻¹A
+        A = dlt(views_object[i], views_image[i])
+        G = np.linalg.solve(K, A)
+        scale = np.cbrt(np.linalg.det(G[:, :3]))
+        G = G / scale
+        u, _, vt = np.linalg.svd(G[:, :3])
+        poses[i] = (rvec_from_matrix(u @ vt), G[:, 3])
+    if planar:
+        Hs = np.stack([homographies[i] if i in homographies
+                       else _plane_homography(views_object[i], views_image[i], shapes[i]) for i in planar])
+        Rp, tp = poses_from_homographies(Hs, K)
+        E = np.stack([shapes[i].basis for i in planar])
+        o = np.stack([shapes[i].origin for i in planar])
+        R = Rp @ E.transpose(0, 2, 1)  # the target frame's pose (pose_in_target_frame)
+        t = tp - np.einsum("vij,vj->vi", R, o)
+        for k, i in enumerate(planar):
+            poses[i] = (rvec_from_matrix(R[k]), t[k])
     return params, poses, report
+
+
+def _shapes(views_object: list[np.ndarray]) -> list[PointSetShape]:
+    """:func:`point_set_shape` of each view, computed once for views with the same points."""
+    seen: dict[tuple, PointSetShape] = {}
+    out = []
+    for X in views_object:
+        X = np.ascontiguousarray(X, dtype=float)
+        key = (X.shape, X.tobytes())
+        if key not in seen:
+            seen[key] = point_set_shape(X)
+        out.append(seen[key])
+    return out
