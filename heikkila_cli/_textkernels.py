@@ -261,3 +261,176 @@ def json_list(text, offsets, width, out):
         j += 1
     out[j] = 93
     return j + 1
+
+
+@_kernel
+def _json_number(buf, i):
+    """End of the JSON number (RFC 8259 grammar) starting at ``i`` and whether it is an
+    integer literal; end −1 when there is none."""
+    n = buf.size
+    if i < n and buf[i] == 45:
+        i += 1
+    if i >= n or not 48 <= buf[i] <= 57:
+        return -1, False
+    if buf[i] == 48:
+        i += 1
+    else:
+        while i < n and 48 <= buf[i] <= 57:
+            i += 1
+    integer = True
+    if i < n and buf[i] == 46:
+        integer = False
+        i += 1
+        if i >= n or not 48 <= buf[i] <= 57:
+            return -1, False
+        while i < n and 48 <= buf[i] <= 57:
+            i += 1
+    if i < n and (buf[i] == 101 or buf[i] == 69):
+        integer = False
+        i += 1
+        if i < n and (buf[i] == 43 or buf[i] == 45):
+            i += 1
+        if i >= n or not 48 <= buf[i] <= 57:
+            return -1, False
+        while i < n and 48 <= buf[i] <= 57:
+            i += 1
+    return i, integer
+
+
+@_kernel
+def _ws(buf, i):
+    while i < buf.size and (buf[i] == 32 or buf[i] == 10 or buf[i] == 13 or buf[i] == 9):
+        i += 1
+    return i
+
+
+@_kernel
+def _numeric_array(buf, i, tokens, is_int, k0):
+    """The JSON array at ``i`` when it holds only numbers (one level) or only rows of
+    numbers of one width (two levels): (end, rows, width, tokens used) with rows 0 for one
+    level, end −1 otherwise. Token spans go to ``tokens[k0:]``."""
+    n = buf.size
+    k = k0
+    j = _ws(buf, i + 1)
+    if j < n and buf[j] == 91:  # rows
+        rows, width = 0, -1
+        while True:
+            j = _ws(buf, j + 1)
+            count = 0
+            while True:
+                e, integer = _json_number(buf, j)
+                if e < 0 or k >= tokens.shape[0]:
+                    return -1, 0, 0, 0
+                tokens[k, 0], tokens[k, 1], is_int[k] = j, e, integer
+                k += 1
+                count += 1
+                j = _ws(buf, e)
+                if j < n and buf[j] == 44:
+                    j = _ws(buf, j + 1)
+                    continue
+                if j < n and buf[j] == 93:
+                    break
+                return -1, 0, 0, 0
+            if width < 0:
+                width = count
+            elif count != width:
+                return -1, 0, 0, 0
+            rows += 1
+            j = _ws(buf, j + 1)
+            if j < n and buf[j] == 44:
+                j = _ws(buf, j + 1)
+                if j < n and buf[j] == 91:
+                    continue
+                return -1, 0, 0, 0
+            if j < n and buf[j] == 93:
+                return j + 1, rows, width, k - k0
+            return -1, 0, 0, 0
+    while True:
+        e, integer = _json_number(buf, j)
+        if e < 0 or k >= tokens.shape[0]:
+            return -1, 0, 0, 0
+        tokens[k, 0], tokens[k, 1], is_int[k] = j, e, integer
+        k += 1
+        j = _ws(buf, e)
+        if j < n and buf[j] == 44:
+            j = _ws(buf, j + 1)
+            continue
+        if j < n and buf[j] == 93:
+            return j + 1, 0, 0, k - k0
+        return -1, 0, 0, 0
+
+
+@_kernel
+def numeric_arrays(buf, min_tokens, arrays, tokens, is_int):
+    """The JSON arrays of ``buf`` (outside strings) that hold at least ``min_tokens``
+    numbers, one level or rows of one width: ``arrays[a]`` = (start, end, rows (0: one
+    level), width, first token, tokens); token spans in ``tokens`` (start, end), with
+    ``is_int`` whether each is an integer literal. Returns the number of arrays, −1 when
+    the tables are too small. Nothing here checks the rest of the JSON."""
+    n = buf.size
+    a = 0
+    k = 0
+    i = 0
+    in_str = False
+    while i < n:
+        c = buf[i]
+        if in_str:
+            if c == 92:
+                i += 2
+                continue
+            if c == 34:
+                in_str = False
+            i += 1
+            continue
+        if c == 34:
+            in_str = True
+            i += 1
+            continue
+        if c == 91:
+            end, rows, width, used = _numeric_array(buf, i, tokens, is_int, k)
+            if end > 0 and used >= min_tokens:
+                if a >= arrays.shape[0]:
+                    return -1
+                arrays[a, 0], arrays[a, 1], arrays[a, 2], arrays[a, 3] = i, end, rows, width
+                arrays[a, 4], arrays[a, 5] = k, used
+                a += 1
+                k += used
+                i = end
+                continue
+        i += 1
+    return a
+
+
+@_kernel
+def json_lists(text, offsets, first, count, width, out, bounds):
+    """Many arrays' values (:func:`format_g15`'s output, array a being values ``first[a]`` …
+    ``first[a] + count[a] − 1``) as JSON lists, flat (``width[a]`` 0) or of rows of
+    ``width[a]``, one after the other into ``out``; array a at ``bounds[a]`` …
+    ``bounds[a + 1]``."""
+    j = 0
+    for a in range(first.size):
+        bounds[a] = j
+        out[j] = 91
+        j += 1
+        w = width[a]
+        for q in range(count[a]):
+            r = first[a] + q
+            if w and q % w == 0:
+                if q:
+                    out[j] = 93
+                    out[j + 1] = 44
+                    j += 2
+                out[j] = 91
+                j += 1
+            elif q:
+                out[j] = 44
+                j += 1
+            for i in range(offsets[r], offsets[r + 1] - 1):
+                out[j] = text[i]
+                j += 1
+        if w and count[a]:
+            out[j] = 93
+            j += 1
+        out[j] = 93
+        j += 1
+    bounds[first.size] = j

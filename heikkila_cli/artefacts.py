@@ -85,16 +85,27 @@ def canonical(obj: Any, _packed: list | None = None) -> Any:
     """Plain, deterministic Python data: numpy → lists/floats, floats rounded to 15 digits.
 
     Non-finite floats become ``None`` (artefacts never hold NaN or inf).  With ``_packed``
-    (a list, :func:`dumps`), numeric numpy arrays of one or two dimensions are formatted
-    at once as compact JSON text appended to it, and replaced by a placeholder.
+    (a list, :func:`dumps`), numeric numpy arrays of one or two dimensions are appended to
+    it and replaced by a placeholder; :func:`dumps` formats them all at once as compact
+    JSON text.
     """
+    t = type(obj)  # the common types first, then their subclasses below
+    if t is float:
+        if not math.isfinite(obj):
+            return None
+        x = float(format(obj, f".{FLOAT_DIGITS}g"))
+        return 0.0 if x == 0.0 else x
+    if t is str or obj is None:
+        return obj
+    if t is dict:
+        return {k if type(k) is str else str(k): canonical(v, _packed) for k, v in obj.items()}
     if isinstance(obj, dict):
         return {str(k): canonical(v, _packed) for k, v in obj.items()}
     if isinstance(obj, (list, tuple)):
         return [canonical(v, _packed) for v in obj]
     if isinstance(obj, np.ndarray):
         if _packed is not None and obj.ndim in (1, 2) and obj.dtype.kind in "fiu":
-            _packed.append(_array_json(obj))
+            _packed.append(obj if obj.ndim == 1 or obj.shape[1] > 0 or obj.shape[0] == 0 else _array_json(obj))
             return f"\x00{len(_packed) - 1}\x00"
         return canonical(obj.tolist())
     if isinstance(obj, (bool, np.bool_)):
@@ -125,6 +136,11 @@ def dumps(obj: Any, yaml_format: bool = False) -> str:
     packed: list[str] = []
     text = orjson.dumps(canonical(obj, packed), option=orjson.OPT_INDENT_2).decode("utf-8") + "\n"
     if packed:  # numeric arrays: compact, one line each
+        from heikkila_cli.numtext import json_lists
+
+        arrays = [a for a in packed if not isinstance(a, str)]
+        texts = iter(json_lists(arrays))
+        packed = [a if isinstance(a, str) else next(texts) for a in packed]
         text = _PACKED.sub(lambda m: packed[int(m.group(1))], text)
     return text
 
@@ -584,10 +600,13 @@ def _reject_constant(name: str):
     raise ValueError(f"{name} is not allowed in an artefact")
 
 
-def read_artefact(path: str | os.PathLike, kind: str | tuple[str, ...], text: str | None = None) -> dict:
-    """Load an artefact and check its kind and schema version."""
+def read_artefact(path: str | os.PathLike, kind: str | tuple[str, ...], text: str | None = None,
+                  data: Any = None) -> dict:
+    """Load an artefact (or take ``data``, already parsed from it) and check its kind and
+    schema version."""
     p = str(path)
-    data = load_data(p, text)
+    if data is None:
+        data = load_data(p, text)
     kinds = (kind,) if isinstance(kind, str) else tuple(kind)
     if not isinstance(data, dict):
         raise InputError(f"expected a {kinds[0]} artefact (a mapping), got {type(data).__name__}", p)
@@ -898,9 +917,10 @@ def observations_from_dict(data: dict, path: str, bools: bool = True) -> Observa
         columns = _point_columns(c, pts, f"{where}.points", bools) if isinstance(pts, dict) else (
             _point_rows(c, pts, where))
         ids, obj, img, normals, extra = columns
-        if len(np.unique(ids)) != len(ids):
-            k = int(np.flatnonzero(np.diff(np.sort(ids)) == 0)[0])
-            c.fail(f"{where}.points", f"duplicate point id {int(np.sort(ids)[k])}")
+        sorted_ids = np.sort(ids)
+        same = sorted_ids[1:] == sorted_ids[:-1]
+        if same.any():
+            c.fail(f"{where}.points", f"duplicate point id {int(sorted_ids[int(np.argmax(same))])}")
         views.append(
             View(
                 name=name,
@@ -951,7 +971,13 @@ def _number_column(c: Checker, values, key: str, n: int, width: int = 0, bools: 
 
 
 def _point_columns(c: Checker, pts: dict, where: str, bools: bool = True):
-    """Schema 2: a view's points as columns."""
+    """Schema 2: a view's points as columns (arrays already parsed by
+    :func:`load_observations` when they are plain, else lists)."""
+    if any(isinstance(v, _Column) for v in pts.values()):
+        found = _parsed_point_columns(pts)
+        if found is not None:
+            return found
+        pts = {k: (v.tolist() if isinstance(v, _Column) else v) for k, v in pts.items()}
     raw_ids = c.get(pts, "id", where, list, required=False, default=[])
     if not set(map(type, raw_ids)) <= {int}:
         k = next(k for k, i in enumerate(raw_ids) if isinstance(i, bool) or not isinstance(i, int))
@@ -980,6 +1006,128 @@ def _point_columns(c: Checker, pts: dict, where: str, bools: bool = True):
             c.fail(f"{where}.{k}", f"expected a list of {n} values")
         extra[k] = _extra_array(vals)
     return ids, obj, img, normals, extra
+
+
+class _Column:
+    """A numeric array of an artefact's JSON text, parsed at C speed
+    (:func:`_json_with_columns`): ``values`` (N,) or (N, k) floats, ``exact_int`` whether
+    every number is an integer literal below 2⁵³, ``plain`` whether every value is finite
+    and at most 1e12 in magnitude (:meth:`Checker.number`'s test), ``text`` the JSON text."""
+
+    __slots__ = ("values", "exact_int", "plain", "_raw", "_span")
+
+    def __init__(self, values: np.ndarray, exact_int: bool, plain: bool, raw: bytes, span: tuple[int, int]):
+        self.values, self.exact_int, self.plain, self._raw, self._span = values, exact_int, plain, raw, span
+
+    @property
+    def text(self) -> str:
+        return self._raw[self._span[0]:self._span[1]].decode("ascii")
+
+    def tolist(self) -> list:
+        """The array as the JSON parser gives it (ints and floats as written)."""
+        return json.loads(self.text)
+
+
+def _parsed_point_columns(pts: dict):
+    """:func:`_point_columns` of parsed arrays that need no element checks, else None (the
+    caller checks the lists and names what is wrong)."""
+    if not set(pts) <= _POINT_KEYS or not all(isinstance(pts.get(k), _Column) for k in ("id", "object", "image")):
+        return None
+    ids, obj, img, nrm = (pts.get(k) for k in ("id", "object", "image", "normal"))
+    n = len(ids.values)
+    if not (ids.exact_int and ids.values.ndim == 1 and obj.values.shape == (n, 3) and img.values.shape == (n, 2)):
+        return None
+    if nrm is not None and not (isinstance(nrm, _Column) and nrm.values.shape == (n, 3)):
+        return None
+    if not (obj.plain and img.plain and (nrm is None or nrm.plain)):
+        return None
+    normals = None
+    if nrm is not None:
+        norm = np.sqrt(np.sum(nrm.values * nrm.values, axis=1))
+        if (norm < 1e-9).any():
+            return None
+        normals = nrm.values / norm[:, None]
+    return ids.values.astype(np.int64), obj.values, img.values, normals, {}
+
+
+COLUMN_MIN_NUMBERS = 16  # shorter arrays are left to the JSON parser
+
+
+def _json_with_columns(text: str, path: str):
+    """The artefact's JSON with its long numeric arrays (one level, or rows of one width)
+    parsed by a compiled scan instead of one Python object per number: views' point
+    columns become :class:`_Column`, every other such array the list the JSON parser
+    gives. None when this does not apply or the text is not valid JSON (the caller
+    parses it the ordinary way, which names the error). Duplicate keys and constants
+    are refused as :func:`load_data` does."""
+    from heikkila_cli._textkernels import numeric_arrays, parse_floats
+
+    if "\\u0000" in text:  # the placeholders below could be confused with the file's strings
+        return None
+    raw = text.encode("utf-8")
+    buf = np.frombuffer(raw, dtype=np.uint8)
+    arrays = np.empty((len(raw) // (2 * COLUMN_MIN_NUMBERS) + 1, 6), dtype=np.int64)
+    tokens = np.empty((len(raw) // 2 + 1, 2), dtype=np.int64)
+    is_int = np.empty(len(raw) // 2 + 1, dtype=np.bool_)
+    n_arr = numeric_arrays(buf, COLUMN_MIN_NUMBERS, arrays, tokens, is_int)
+    if n_arr <= 0:
+        return None
+    arrays = arrays[:n_arr]
+    n_tok = int(arrays[-1, 4] + arrays[-1, 5])
+    tokens, is_int = tokens[:n_tok], is_int[:n_tok]
+    values, exact = np.empty(n_tok), np.empty(n_tok, dtype=np.bool_)
+    parse_floats(buf, tokens, values, exact)
+    for k in np.flatnonzero(~exact).tolist():
+        values[k] = float(raw[tokens[k, 0]:tokens[k, 1]])
+    first = arrays[:, 4]
+    exact_int = np.logical_and.reduceat(is_int & exact, first)
+    plain = np.logical_and.reduceat(np.abs(values) <= 1e12, first)  # False for NaN and ±inf
+    pieces, prev = [], 0
+    for a, (start, end, _, _, _, _) in enumerate(arrays.tolist()):
+        pieces.append(raw[prev:start])
+        pieces.append(b'"\\u0000%d"' % a)
+        prev = end
+    pieces.append(raw[prev:])
+    try:
+        data = json.loads(b"".join(pieces).decode("utf-8"), parse_constant=_reject_constant,
+                          object_pairs_hook=_no_duplicate_keys)
+    except (ValueError, RecursionError):
+        return None
+    bounds = arrays.tolist()
+
+    def column(ref: str) -> _Column:
+        a = int(ref[1:])
+        start, end, rows, width, first, used = bounds[a]
+        v = values[first:first + used]
+        return _Column(v.reshape(rows, width) if rows else v, bool(exact_int[a]), bool(plain[a]), raw, (start, end))
+
+    def restore(obj):
+        if isinstance(obj, dict):
+            return {k: restore(v) for k, v in obj.items()}
+        if isinstance(obj, list):
+            return [restore(v) for v in obj]
+        if isinstance(obj, str) and obj[:1] == "\x00":
+            return column(obj).tolist()
+        return obj
+
+    if not isinstance(data, dict):
+        return restore(data)
+    out = {}
+    for key, value in data.items():
+        if key != "views" or not isinstance(value, list):
+            out[key] = restore(value)
+            continue
+        views = []
+        for rv in value:
+            if isinstance(rv, dict) and isinstance(rv.get("points"), dict):
+                rv = {k: (v if k == "points" else restore(v)) for k, v in rv.items()}
+                rv["points"] = {k: (column(v) if k in _POINT_KEYS and isinstance(v, str) and v[:1] == "\x00"
+                                    else restore(v)) for k, v in rv["points"].items()}
+                views.append(rv)
+            else:
+                views.append(restore(rv))
+        out[key] = views
+    return out
 
 
 def _extra_array(vals: list) -> np.ndarray:
@@ -1030,7 +1178,8 @@ def _unit(normals: np.ndarray) -> np.ndarray:
 
 def load_observations(path: str) -> Observations:
     text = read_text(path)
-    data = read_artefact(path, "heikkila/observations", text)
+    data = None if is_yaml_path(path) else _json_with_columns(text, str(path))
+    data = read_artefact(path, "heikkila/observations", text, data)
     bools = is_yaml_path(path) or "true" in text or "false" in text
     return observations_from_dict(data, str(path), bools)
 
@@ -1120,7 +1269,7 @@ def camera_to_dict(
     (rvec, t) or None. Extra keyword sections (``residuals``, ``solver``, ``bias`` …) are
     written as given, after the standard keys.
     """
-    from heikkila_cli.model.rotation import euler_from_matrix, matrix_from_rvec
+    from heikkila_cli.model.rotation import eulers_from_matrices, matrices_from_rvecs
 
     out = header("heikkila/camera", inputs)
     out["camera"] = sensor_to_config(sensor)
@@ -1131,15 +1280,20 @@ def camera_to_dict(
                       for k, v in intrinsics_to_dict(std).items()}
     out["fixed"] = [("f_mm" if n == "f" else n) for n in PARAM_NAMES if n in set(fixed)]
     ext = []
-    for i, (name, rvec, t) in enumerate(poses or []):
-        R = matrix_from_rvec(rvec)
-        angles = np.degrees(euler_from_matrix(R))
+    poses = list(poses or [])
+    if poses:  # all views at once
+        W = np.array([np.asarray(r, float).reshape(3) for _, r, _ in poses])
+        T = np.array([np.asarray(t, float).reshape(3) for _, _, t in poses])
+        R = matrices_from_rvecs(W)
+        angles = np.degrees(eulers_from_matrices(R))
+        centres = -np.einsum("vji,vj->vi", R, T)
+    for i, (name, _, _) in enumerate(poses):
         e = {
             "view": name,
-            "position": np.asarray(t, float),
-            "angles_deg": angles,
-            "rvec": np.asarray(rvec, float),
-            "camera_centre_mm": -R.T @ np.asarray(t, float),
+            "position": T[i],
+            "angles_deg": angles[i],
+            "rvec": W[i],
+            "camera_centre_mm": centres[i],
         }
         if pose_std is not None and pose_std[i] is not None:
             e["std"] = {"rvec": pose_std[i][:3], "position": pose_std[i][3:]}

@@ -19,19 +19,16 @@ def residual_statistics(views: Sequence[ViewData], residuals: Sequence[np.ndarra
     the worst points, and every point's residual (per view: its ids and residuals as columns)."""
     allr = np.concatenate(residuals)
     norms = np.linalg.norm(allr, axis=1)
-    per_view = []
-    points = []
-    for v, r in zip(views, residuals):
-        nv = np.linalg.norm(r, axis=1)
-        per_view.append(
-            {
-                "view": v.name,
-                "n_points": int(v.n),
-                "rms_px": float(np.sqrt(np.mean(nv**2))),
-                "max_px": float(nv.max()),
-            }
-        )
-        points.append({"view": v.name, "id": np.asarray(v.ids, dtype=np.int64), "residual": np.asarray(r, float)})
+    counts = np.array([len(r) for r in residuals])
+    if counts.min(initial=1) < 1:
+        raise ValueError("a view without points has no residual statistics")
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.intp)
+    rms_v = np.sqrt(np.add.reduceat(norms * norms, starts) / counts).tolist() if len(counts) else []
+    max_v = np.maximum.reduceat(norms, starts).tolist() if len(counts) else []
+    per_view = [{"view": v.name, "n_points": int(v.n), "rms_px": rms_v[k], "max_px": max_v[k]}
+                for k, v in enumerate(views)]
+    points = [{"view": v.name, "id": np.asarray(v.ids, dtype=np.int64), "residual": np.asarray(r, float)}
+              for v, r in zip(views, residuals)]
     order = np.argsort(-norms, kind="stable")[:worst]
     names = np.repeat(np.arange(len(views)), [v.n for v in views])
     all_ids = np.concatenate([np.asarray(v.ids, dtype=np.int64) for v in views])

@@ -58,6 +58,61 @@ def json_list(x: np.ndarray, width: int = 0) -> str | None:
     return out[:kernel(text, offsets, width, out)].tobytes().decode("ascii")
 
 
+def json_lists(arrays: list[np.ndarray]) -> list[str]:
+    """Numeric arrays (N,) or (N, k ≥ 1) as compact JSON lists, all formatted in one
+    compiled pass: integers as they are, floats ``%.15g`` with ``-0`` as ``0``, non-finite
+    values as null; the same text as one :func:`json_list` (or ``str`` of each integer)
+    per array."""
+    from heikkila_cli._textkernels import format_g15 as fmt
+    from heikkila_cli._textkernels import json_lists as kernel
+
+    if not arrays:
+        return []
+    flat = [np.asarray(a).ravel() for a in arrays]
+    count = np.array([f.size for f in flat], dtype=np.int64)
+    first = np.zeros(len(flat), dtype=np.int64)
+    np.cumsum(count[:-1], out=first[1:])
+    width = np.array([a.shape[1] if a.ndim == 2 else 0 for a in arrays], dtype=np.int64)
+    x = np.concatenate(flat).astype(float) if count.sum() else np.zeros(0)
+    integer = np.repeat(np.array([f.dtype.kind in "iu" for f in flat]), count)
+    a = np.abs(x)
+    # left to Python: magnitudes outside the compiled formatting's [1e-8, 1e15), with a
+    # margin at the ends (where log10 rounds across the power of ten), and so integers it
+    # would have to round
+    other = np.isfinite(x) & (x != 0) & ((a < 1.000001e-8) | (a >= 9.99999e14))
+    other_idx = np.flatnonzero(other)
+    xs = np.where(other, 0.0, x)
+    text = np.empty(x.size * 25 + 30, dtype=np.uint8)
+    offsets = np.empty(x.size + 1, dtype=np.int64)
+    if not fmt(xs, np.frombuffer(b"null", dtype=np.uint8), text, offsets):
+        raise AssertionError("format_g15 refused a value in its range")
+    if other_idx.size:  # splice in Python's text for those values
+        pieces, prev = [], 0
+        lengths = np.diff(offsets)
+        for i in other_idx.tolist():
+            pieces.append(text[offsets[prev]:offsets[i]].tobytes())
+            v = flat_value(flat, first, i)
+            pieces.append((str(int(v)) if integer[i] else "%.15g" % (float(v) + 0.0)).encode("ascii") + b"\n")
+            prev = i + 1
+        pieces.append(text[offsets[prev]:offsets[-1]].tobytes())
+        text = np.frombuffer(b"".join(pieces), dtype=np.uint8)
+        lengths[other_idx] = [len(p) for p in pieces[1::2]]
+        offsets = np.zeros(x.size + 1, dtype=np.int64)
+        np.cumsum(lengths, out=offsets[1:])
+    out = np.empty(int(offsets[-1]) + 2 * x.size + 4 * len(flat) + 2, dtype=np.uint8)
+    bounds = np.empty(len(flat) + 1, dtype=np.int64)
+    kernel(text, offsets, first, count, width, out, bounds)
+    joined = out[:bounds[-1]].tobytes().decode("ascii")
+    b = bounds.tolist()
+    return [joined[b[k]:b[k + 1]] for k in range(len(flat))]
+
+
+def flat_value(flat: list[np.ndarray], first: np.ndarray, i: int):
+    """Value i of the arrays ``flat`` laid end to end (``first``: where each starts)."""
+    k = int(np.searchsorted(first, i, side="right")) - 1
+    return flat[k][i - int(first[k])].item()
+
+
 def _format_compiled(x: np.ndarray, nan: str):
     """(bytes, offsets) of :func:`heikkila_cli._textkernels.format_g15`, or None."""
     from heikkila_cli._textkernels import format_g15 as kernel

@@ -38,6 +38,16 @@ def euler_from_matrix(m: np.ndarray) -> tuple[float, float, float]:
     return omega, phi, kappa
 
 
+def eulers_from_matrices(m: np.ndarray) -> np.ndarray:
+    """:func:`euler_from_matrix` of each of the matrices (V, 3, 3) → (V, 3): ω, φ, κ."""
+    m = np.asarray(m, dtype=float).reshape(-1, 3, 3)
+    phi = np.arcsin(np.clip(-m[:, 2, 0], -1.0, 1.0))
+    regular = np.abs(m[:, 2, 0]) < 1.0 - 1e-12
+    omega = np.where(regular, np.arctan2(m[:, 2, 1], m[:, 2, 2]), np.arctan2(-m[:, 1, 2], m[:, 1, 1]))
+    kappa = np.where(regular, np.arctan2(m[:, 1, 0], m[:, 0, 0]), 0.0)
+    return np.stack([omega, phi, kappa], axis=1)
+
+
 def skew(w: np.ndarray) -> np.ndarray:
     """The cross-product matrix [w]× of a 3-vector."""
     return np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
