@@ -30,25 +30,39 @@ import time
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 
 KERNEL_PROBE = """
-import time
+import os, sys, time
 t0 = time.perf_counter()
 import numpy as np
 t1 = time.perf_counter()
 import numba
 t2 = time.perf_counter()
+sys.path.insert(0, os.environ["HEIKKILA_PROBE_DIR"])
+import trivial_kernel
+trivial_kernel.add_one(1.0)  # numba's own first-call set-up, with a one-line kernel
+t3 = time.perf_counter()
 from heikkila_cli.model import inverse as inv
-from heikkila_cli.model.camera import Sensor, batched_projection
-from heikkila_cli.model.estimate import _normal_equations
+from heikkila_cli.model.camera import Sensor
+from heikkila_cli.model.estimate import ViewData, refine
 s = Sensor((768, 576), (6.2031, 4.6515), 8.5, "sony")
 p = np.array([1.0039, 8.3431, 367.6093, 305.8503, -3.186e-3, 4.755e-5, 0.0, -3.275e-5, -1.565e-5])
-t3 = time.perf_counter()
-inv.undistort_pixels(np.ones(3), np.ones(3), p, s, "hybrid", inv.InverseModel(np.zeros(8), p, s))
 t4 = time.perf_counter()
-X = np.c_[np.ones((4, 2)), np.zeros(4)]
-pred, ji, je, z = batched_projection(X, np.zeros(4, int), p, [(np.zeros(3), np.array([0, 0, 500.0]))], s)
-_normal_equations(pred, ji, je, np.array([0]))
+inv.undistort_pixels(np.ones(3), np.ones(3), p, s, "hybrid", inv.InverseModel(np.zeros(8), p, s))
 t5 = time.perf_counter()
-print(t1 - t0, t2 - t1, t4 - t3, t5 - t4)
+X = np.c_[np.mgrid[0:3, 0:3].reshape(2, -1).T * 20.0, np.zeros(9)]
+uv = X[:, :2] * 0.9 + 300.0
+refine([ViewData("a", np.arange(9), X, uv)], s, p, [(np.zeros(3), np.array([0, 0, 500.0]))], fixed={"k3"},
+       max_iter=1)
+t6 = time.perf_counter()
+print(t1 - t0, t2 - t1, t3 - t2, t5 - t4, t6 - t5)
+"""
+
+TRIVIAL_KERNEL = """
+import numba
+
+
+@numba.njit(cache=True)
+def add_one(x):
+    return x + 1.0
 """
 
 
@@ -78,20 +92,27 @@ def _cold_warm(args, repeat, cwd=None) -> tuple[float, float]:
 
 
 def kernels(repeat) -> list[dict]:
+    """numba's own first-call set-up (a one-line cached kernel), then the first call of our
+    undistortion and of LM's kernels (residuals + normal equations, Schur step), in fresh
+    processes; cold with an empty cache, warm with the cache the cold run left."""
     out = {"cold": [], "warm": []}
     for _ in range(repeat):
         cache = tempfile.mkdtemp(prefix="heikkila-bench-numba-")
         try:
+            with open(os.path.join(cache, "trivial_kernel.py"), "w") as fh:
+                fh.write(TRIVIAL_KERNEL)
+            env = dict(_env(cache), HEIKKILA_PROBE_DIR=cache)
             for k in ("cold", "warm"):
-                p = subprocess.run([sys.executable, "-c", KERNEL_PROBE], check=True, env=_env(cache),
+                p = subprocess.run([sys.executable, "-c", KERNEL_PROBE], check=True, env=env,
                                    capture_output=True, text=True)
                 out[k].append([float(x) for x in p.stdout.split()])
         finally:
             shutil.rmtree(cache, ignore_errors=True)
     med = {k: [statistics.median(c) for c in zip(*v)] for k, v in out.items()}
-    return [{"work": f"kernels in a fresh process, {k}: first call of undistort / of projection + normal "
-                     "equations", "ours_s": med[k][2] + med[k][3], "opencv_s": None,
-             "note": f"{med[k][2]:.2f} + {med[k][3]:.2f} s; import numpy {med[k][0]:.2f} s, numba {med[k][1]:.2f} s"}
+    return [{"work": f"kernels in a fresh process, {k}: numba's set-up, first call of undistort / of LM's kernels",
+             "ours_s": med[k][2] + med[k][3] + med[k][4], "opencv_s": None,
+             "note": f"{med[k][2]:.2f} (numba's first call, a one-line kernel) + {med[k][3]:.2f} + {med[k][4]:.2f} s; "
+                     f"import numpy {med[k][0]:.2f} s, numba {med[k][1]:.2f} s"}
             for k in ("cold", "warm")]
 
 
