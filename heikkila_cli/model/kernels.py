@@ -71,10 +71,15 @@ def _inverse_point(a, x, y):
 @_kernel
 def _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2):
     """Newton from (xu, xv) to F(x) = (bu, bv) until certified: (x, converged, iterations)."""
+    return _newton_on(bu, bv, xu, xv, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0, c, mb, s_max, tol_px, max_iter, r_fold2)
+
+
+@_kernel
+def _newton_on(bu, bv, xu, xv, m00, m01, m11, jn, d, have_j, it, c, mb, s_max, tol_px, max_iter, r_fold2):
+    """:func:`_newton` continued after ``it`` iterations: the kept J⁻¹ (m00, m01, m11), its
+    norm jn, the distance d from where it was taken, and whether to keep it."""
     k1, k2, k3, p1, p2 = c[0], c[1], c[2], c[3], c[4]
-    m00 = m01 = m11 = jn = d = 0.0
-    have_j = ok = False
-    it = 0
+    ok = False
     while it < max_iter and not ok:
         it += 1
         x2, y2, xy = xu * xu, xv * xv, xu * xv
@@ -143,6 +148,9 @@ def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2
     """
     su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
     isu, isv = 1.0 / su, 1.0 / sv
+    if method == 2 and max_iter >= 1:
+        _hybrid(pu, pv, affine, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, conv, iters)
+        return
     for i in range(pu.size):
         bu, bv = (pu[i] - cu) * isu, (pv[i] - cv) * isv
         xu, xv = bu, bv
@@ -157,6 +165,91 @@ def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2
                 xu, xv = bu, bv
         xu, xv, ok, it = _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2)
         ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, it) if ok else (np.nan, np.nan, False, it)
+
+
+TILE = 256  # points per tile of the hybrid method's two passes
+
+
+@_kernel
+def _hybrid(pu, pv, affine, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, conv, iters):
+    """:func:`undistort`'s method 2 in tiles of two passes, with the same arithmetic and so
+    the same results: the first Newton iteration from the inverse model's answer for every
+    point of the tile, without branches (most points are certified by it), then
+    :func:`_newton_on` for the others, from the state the first left (from the start where
+    it halved a step or failed)."""
+    su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
+    isu, isv = 1.0 / su, 1.0 / sv
+    k1, k2, k3, p1, p2 = c[0], c[1], c[2], c[3], c[4]
+    a0, a1, a2, a3, a4, a5, a6, a7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    mb0, mb1, mb2, mb3 = mb[0], mb[1], mb[2], mb[3]
+    state = np.empty((TILE, 10))
+    status = np.empty(TILE, dtype=np.int8)  # 0 certified, 1 continue, 2 from the start
+    for t0 in range(0, pu.size, TILE):
+        t1 = min(t0 + TILE, pu.size)
+        for i in range(t0, t1):
+            bu = (pu[i] - cu) * isu
+            bv = (pv[i] - cv) * isv
+            # the inverse model (eqs 21–22), as _inverse_point
+            r2b = bu * bu + bv * bv
+            ig = 1.0 / ((a4 * r2b + a5 * bu + a6 * bv + a7) * r2b + 1.0)
+            radb = (a1 * r2b + a0) * r2b + 1.0
+            iu = (bu * radb + a3 * (r2b + 2.0 * bu * bu) + 2.0 * a2 * bu * bv) * ig
+            iv = (bv * radb + a2 * (r2b + 2.0 * bv * bv) + 2.0 * a3 * bu * bv) * ig
+            good = (abs(iu) < np.inf) & (abs(iv) < np.inf) & (iu * iu + iv * iv <= r_fold2)
+            xu = iu if good else bu
+            xv = iv if good else bv
+            # _newton_on's first iteration
+            x2, y2, xy = xu * xu, xv * xv, xu * xv
+            r2 = x2 + y2
+            rad = r2 * (k1 + r2 * (k2 + r2 * k3))
+            ru = xu * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
+            rv = xv * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
+            g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
+            j00 = 1.0 + rad + g * x2 + 2.0 * p1 * xv + 6.0 * p2 * xu
+            j11 = 1.0 + rad + g * y2 + 6.0 * p1 * xv + 2.0 * p2 * xu
+            j01 = g * xy + 2.0 * p1 * xu + 2.0 * p2 * xv
+            det = j00 * j11 - j01 * j01
+            idet = 1.0 / det
+            m00, m11, m01 = j11 * idet, j00 * idet, -j01 * idet
+            am00, am11 = abs(m00), abs(m11)
+            jn = (am00 if am00 > am11 else am11) + abs(m01)
+            du = m00 * ru + m01 * rv
+            dv = m01 * ru + m11 * rv
+            nu, nv = xu - du, xv - dv
+            inside = nu * nu + nv * nv <= r_fold2
+            step = math.sqrt(du * du + dv * dv)
+            rb = math.sqrt(r2) + 0.0 + 1.05 * step
+            s = rb * rb
+            q = jn * (rb * (mb0 + s * (mb1 + s * mb2)) + mb3)
+            h = 0.0 + 0.525 * step
+            fine = (det > 0.0) & inside & (step < np.inf)
+            ok = fine & (q * h <= 0.045) & (s_max * 1.05 * q * h * step <= tol_px) & (abs(nu) < np.inf) & (
+                abs(nv) < np.inf)
+            ou[i] = su * nu + cu
+            ov[i] = sv * nv + cv
+            conv[i] = ok
+            iters[i] = 1
+            k = i - t0
+            status[k] = 0 if ok else (1 if fine else 2)
+            state[k, 0], state[k, 1], state[k, 2], state[k, 3] = bu, bv, nu, nv
+            state[k, 4], state[k, 5], state[k, 6], state[k, 7] = m00, m01, m11, jn
+            state[k, 8], state[k, 9] = step, q * (step + step)
+        for i in range(t0, t1):
+            k = i - t0
+            if status[k] == 0:
+                continue
+            bu, bv = state[k, 0], state[k, 1]
+            if status[k] == 1:
+                xu, xv, ok, it = _newton_on(bu, bv, state[k, 2], state[k, 3], state[k, 4], state[k, 5], state[k, 6],
+                                            state[k, 7], state[k, 8], state[k, 9] <= CHORD_RATE, 1, c, mb, s_max,
+                                            tol_px, max_iter, r_fold2)
+            else:
+                xu, xv = _inverse_point(a, bu, bv)
+                if not (math.isfinite(xu) and math.isfinite(xv)) or xu * xu + xv * xv > r_fold2:
+                    xu, xv = bu, bv
+                xu, xv, ok, it = _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2)
+            ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, it) if ok else (
+                np.nan, np.nan, False, it)
 
 
 # ---------------------------------------------------------------------------- step 2
