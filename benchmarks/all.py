@@ -10,7 +10,7 @@ and the date first, and a Markdown table (the README's speed tables come from it
 The accuracy benchmarks (``bias.py``, ``real.py``) print their own tables; ``--accuracy``
 runs them after this one.
 
-Run: python benchmarks/all.py [--quick] [--accuracy]
+Run: python benchmarks/all.py [--quick] [--accuracy] [--skip detect]
 """
 
 from __future__ import annotations
@@ -70,6 +70,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats and smaller sets (a smoke run)")
     ap.add_argument("--accuracy", action="store_true", help="also run bias.py and real.py")
+    ap.add_argument("--skip", action="append", default=[], metavar="GROUP",
+                    help="leave out a group (undistort points, undistort CLI, calibrate, detect, start-up); repeatable")
     args = ap.parse_args()
     rep = 1 if args.quick else 3
     import calibrate
@@ -89,6 +91,8 @@ def main() -> None:
     ]
     rows = []
     for name, fn in groups:
+        if name in args.skip:
+            continue
         print(f"running {name} …", file=sys.stderr, flush=True)
         try:
             with contextlib.redirect_stdout(sys.stderr):  # the scripts' own tables: details
