@@ -22,9 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from heikkila_cli import names
 from heikkila_cli.model.rotation import left_jacobians, matrices_from_rvecs, matrix_from_rvec
 
-PARAM_NAMES: tuple[str, ...] = ("s_u", "f", "u0", "v0", "k1", "k2", "k3", "p1", "p2")
+PARAM_NAMES: tuple[str, ...] = names.PARAM_NAMES  # s_u, f, u0, v0, k1, k2, k3, p1, p2
 N_INTRINSICS = len(PARAM_NAMES)
 IDX = {name: i for i, name in enumerate(PARAM_NAMES)}
 
@@ -87,13 +88,18 @@ class Intrinsics:
         return {n: float(getattr(self, n)) for n in PARAM_NAMES}
 
 
+def pixel_scale(params: np.ndarray, sensor: Sensor) -> tuple[float, float]:
+    """(D_u·s_u, D_v): pixels per mm of the metric image plane along u and v (eq 6)."""
+    return float(sensor.Du * params[IDX["s_u"]]), float(sensor.Dv)
+
+
 def distort(ut: np.ndarray, vt: np.ndarray, params: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Add radial (eq 4) and tangential (eq 5) distortion in the metric image plane.
 
     ``ut``, ``vt``: undistorted (ũ, ṽ) in mm, any matching shapes; ``params``: intrinsic
     vector. Returns the distorted metric coordinates (same shapes).
     """
-    k1, k2, k3, p1, p2 = (params[IDX[n]] for n in ("k1", "k2", "k3", "p1", "p2"))
+    k1, k2, k3, p1, p2 = (params[IDX[n]] for n in names.DISTORTION_TERMS)
     r2 = ut * ut + vt * vt
     radial = r2 * (k1 + r2 * (k2 + r2 * k3))
     ud = ut * (1.0 + radial) + 2.0 * p1 * ut * vt + p2 * (r2 + 2.0 * ut * ut)
@@ -103,7 +109,7 @@ def distort(ut: np.ndarray, vt: np.ndarray, params: np.ndarray) -> tuple[np.ndar
 
 def distort_jacobian(ut: np.ndarray, vt: np.ndarray, params: np.ndarray) -> np.ndarray:
     """∂(distorted)/∂(ũ, ṽ) of eqs 4–5. Returns (..., 2, 2)."""
-    k1, k2, k3, p1, p2 = (params[IDX[n]] for n in ("k1", "k2", "k3", "p1", "p2"))
+    k1, k2, k3, p1, p2 = (params[IDX[n]] for n in names.DISTORTION_TERMS)
     r2 = ut * ut + vt * vt
     radial = r2 * (k1 + r2 * (k2 + r2 * k3))
     g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)  # d(radial)/d(r²)·2

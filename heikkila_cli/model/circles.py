@@ -33,7 +33,7 @@ from typing import Callable
 
 import numpy as np
 
-from heikkila_cli.model.camera import IDX, Sensor, distort, distort_jacobian, metric_to_pixels
+from heikkila_cli.model.camera import IDX, Sensor, distort, distort_jacobian, metric_to_pixels, pixel_scale
 from heikkila_cli.model.rotation import matrix_from_rvec
 
 
@@ -155,7 +155,8 @@ def ellipse_bias(centres, normals, radius, R, t, params, sensor: Sensor) -> np.n
     params = np.asarray(params, dtype=float)
     uc, u0 = ellipse_centres(centres, normals, radius, R, t, params[IDX["f"]])
     d = uc - u0
-    return np.stack([sensor.Du * params[IDX["s_u"]] * d[:, 0], sensor.Dv * d[:, 1]], axis=-1)
+    su, sv = pixel_scale(params, sensor)
+    return np.stack([su * d[:, 0], sv * d[:, 1]], axis=-1)
 
 
 # ---------------------------------------------------------------------------- exact: area centroid
@@ -180,8 +181,8 @@ def _rim_pixels(C, e1, e2, rho, R, t, params, sensor, theta):
     dud = jd[..., 0, 0] * dut + jd[..., 0, 1] * dvt
     dvd = jd[..., 1, 0] * dut + jd[..., 1, 1] * dvt
     u, v = metric_to_pixels(ud, vd, params, sensor)
-    scale_u = sensor.Du * params[IDX["s_u"]]
-    return np.stack([u, v], axis=-1), np.stack([scale_u * dud, sensor.Dv * dvd], axis=-1)
+    scale_u, scale_v = pixel_scale(params, sensor)
+    return np.stack([u, v], axis=-1), np.stack([scale_u * dud, scale_v * dvd], axis=-1)
 
 
 def _centroid_offsets(C, e1, e2, rho, R, t, params, sensor, n_samples: int, origin):

@@ -26,6 +26,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, batched_projection
+from heikkila_cli.names import DISTORTION_TERMS
 from heikkila_cli.model.rotation import matrices_from_rvecs
 
 OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -513,7 +514,7 @@ def distortion_field_sigma(params: np.ndarray, cov: np.ndarray, sensor: Sensor, 
     f = params[IDX["f"]]
     X = np.c_[ut / f, vt / f, np.ones(ut.size)]
     _, j_intr, _ = projection_jacobian(X, np.zeros(3), np.zeros(3), params, sensor)
-    idx = [IDX[n] for n in ("k1", "k2", "k3", "p1", "p2")]
+    idx = [IDX[n] for n in DISTORTION_TERMS]
     J = j_intr[:, :, idx]
     var = np.einsum("nki,ij,nkj->nk", J, cov[np.ix_(idx, idx)], J)
     return float(np.sqrt(np.maximum(var.sum(axis=1), 0.0)).max())
@@ -544,7 +545,7 @@ def undetermined(result: LMResult) -> list[dict]:
             "advice": "add views tilted by 20–60°, or fix f (--fix f=VALUE)",
         })
     if result.distortion_sigma_px > DISTORTION_SIGMA_WARN:
-        named = [n for n in ("k1", "k2", "k3", "p1", "p2") if n in result.free]
+        named = [n for n in DISTORTION_TERMS if n in result.free]
         out.append({
             "parameters": named,
             "why": f"the distortion is uncertain by up to {result.distortion_sigma_px:.3g} px (1σ) in parts of the "

@@ -36,7 +36,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from heikkila_cli.model import kernels
-from heikkila_cli.model.camera import IDX, Sensor, distort, pixels_to_metric
+from heikkila_cli.model.camera import IDX, Sensor, distort, pixel_scale, pixels_to_metric
+from heikkila_cli.names import DISTORTION_TERMS
 
 N_COEFFS = 8
 COEFF_NAMES = tuple(f"a{i}" for i in range(1, N_COEFFS + 1))
@@ -51,11 +52,6 @@ METHODS = ("inverse", "exact", "hybrid")
 # ---------------------------------------------------------------------------- helpers
 
 
-def pixel_scale(params: np.ndarray, sensor: Sensor) -> tuple[float, float]:
-    """(D_u·s_u, D_v): pixels per mm of the metric image plane along u and v."""
-    return float(sensor.Du * params[IDX["s_u"]]), float(sensor.Dv)
-
-
 def metric_to_corrected_pixels(ut, vt, params: np.ndarray, sensor: Sensor):
     """Eq 3: corrected metric (ũ, ṽ) → corrected (pinhole) pixels."""
     su, sv = pixel_scale(params, sensor)
@@ -63,7 +59,7 @@ def metric_to_corrected_pixels(ut, vt, params: np.ndarray, sensor: Sensor):
 
 
 def _distortion_coeffs(params: np.ndarray) -> tuple[float, float, float, float, float]:
-    return tuple(float(params[IDX[n]]) for n in ("k1", "k2", "k3", "p1", "p2"))  # type: ignore
+    return tuple(float(params[IDX[n]]) for n in DISTORTION_TERMS)  # type: ignore
 
 
 def radial_fold_radius(params: np.ndarray) -> float:

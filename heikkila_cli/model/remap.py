@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from heikkila_cli.model.camera import IDX, Sensor, distort, metric_to_pixels
+from heikkila_cli.model.camera import IDX, Sensor, distort, metric_to_pixels, pixel_scale
 from heikkila_cli.model.inverse import image_area_px, rectangle_outline, undistort_pixels
 
 
@@ -36,7 +36,7 @@ class OutputCamera:
 def same_camera(params, sensor: Sensor) -> OutputCamera:
     """The camera's own pinhole pixels, same image size."""
     p = np.asarray(params, float)
-    return OutputCamera(tuple(sensor.image_size), sensor.Du * p[IDX["s_u"]], sensor.Dv,
+    return OutputCamera(tuple(sensor.image_size), *pixel_scale(p, sensor),
                         float(p[IDX["u0"]]), float(p[IDX["v0"]]))
 
 

@@ -10,7 +10,7 @@ def fit_inverse(camera: Source, opts: FitInverseOptions = FitInverseOptions()) -
     """The ``heikkila/inverse-model`` artefact of a camera artefact."""
     from heikkila_cli.errors import ComputationError
     from heikkila_cli.inverse_artefact import inverse_to_dict
-    from heikkila_cli.model.inverse import pixel_scale
+    from heikkila_cli.model.camera import pixel_scale
     from heikkila_cli.model.inverse import evaluate, fit_inverse as fit, fold_inside_image
 
     cam = camera.camera()
