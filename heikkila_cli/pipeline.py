@@ -303,9 +303,11 @@ def plan(job: CameraJob) -> list[Step]:
 # Each runs one step from its inputs' bytes (``read(path)``) and returns its artefacts in
 # the order of the step's outputs. ``images(path)`` gives an image's bytes when the caller
 # has them (a cluster's client shipped them), None to let detect read the file itself.
+# Detect alone also takes ``measure_all(plan, images) -> [per-image result]``: how its
+# images are measured when the caller spreads them itself (a cluster: one task per image).
 
 
-def _run_detect(step: Step, read, images) -> list[dict]:
+def _run_detect(step: Step, read, images, measure_all=None) -> list[dict]:
     from heikkila_cli.cli.options import default_jobs
     from heikkila_cli.steps import Source
     from heikkila_cli.steps import detect
@@ -317,7 +319,9 @@ def _run_detect(step: Step, read, images) -> list[dict]:
                            inputs=[s.record() for s in (tsrc, csrc, ssrc) if s is not None], target_path=i["target"])
     n = len(plan_.paths)
     jobs = min(default_jobs(step.options.jobs), n)
-    if jobs <= 1 or any(images(p) is not None for p in plan_.paths):
+    if measure_all is not None:
+        results = list(measure_all(plan_, images))
+    elif jobs <= 1 or any(images(p) is not None for p in plan_.paths):
         results = [detect.measure(plan_, k, images(p)) for k, p in enumerate(plan_.paths)]
     else:
         from heikkila_cli.processes import process_pool
@@ -485,14 +489,16 @@ class StepResult:
 
 def compute_camera(job: CameraJob, state: dict, stored: dict[str, str], read: Callable[[str], bytes],
                    images: Callable[[str], bytes | None] = lambda p: None, force: bool = False,
-                   on_result: Callable[[Step, StepResult], None] | None = None) -> list[StepResult]:
+                   on_result: Callable[[Step, StepResult], None] | None = None,
+                   measure_all: Callable | None = None) -> list[StepResult]:
     """Compute (or reuse) each step of one camera, in memory: ``state`` is the camera's step
     cache, ``stored`` the sha256 of each of its artefacts that exists now, ``read(path)``
     the bytes of any input. A step whose key and stored outputs match its cache entry is
     ``cached``; the others run, each reading its predecessors' outputs from the bytes just
     computed. Stops at the first failure. Nothing is written here (``on_result`` sees each
     result as it comes: ``run`` writes it), so the same function runs on a cluster's worker
-    with the artefacts going back to the client."""
+    with the artefacts going back to the client; there ``measure_all(plan, images)`` spreads
+    detect's images (see :func:`_run_detect`)."""
     import time
 
     from heikkila_cli.errors import HeikkilaError
@@ -522,7 +528,8 @@ def compute_camera(job: CameraJob, state: dict, stored: dict[str, str], read: Ca
         else:
             t0 = time.perf_counter()
             try:
-                arts = step.fn(step, data, images)
+                extra = {"measure_all": measure_all} if measure_all is not None and step.fn is _run_detect else {}
+                arts = step.fn(step, data, images, **extra)
             except HeikkilaError as exc:
                 result = StepResult(step.name, key, "failed", seconds=time.perf_counter() - t0, error=exc)
             else:

@@ -35,6 +35,8 @@ Examples:
   heikkila run                         # configs/demo.yaml on sample_data/
   heikkila run configs/demo.yaml --force
   heikkila run batch.yaml --jobs 4     # several cameras in parallel
+  heikkila run batch.yaml --cluster local:4
+  heikkila run batch.yaml --scheduler tcp://10.0.0.5:8786 --ship-inputs
 """,
 )
 @click.argument("config", required=False, metavar="[CONFIG.yaml]")
@@ -42,8 +44,14 @@ Examples:
 @click.option("--output-dir", "output_dir", default=None, metavar="DIR", help="Write here instead of the config's output_dir.")
 @click.option("--strict", is_flag=True, help="Exit 1 when a camera is ill-determined (see its advice), not only when one failed.")
 @jobs_option
+@click.option("--scheduler", default=None, metavar="tcp://HOST:PORT",
+              help="Run the cameras on this running Dask scheduler's workers (needs heikkila-cli[dask]).")
+@click.option("--cluster", "local_cluster", default=None, metavar="local:N",
+              help="Run the cameras on a Dask cluster of N worker processes started on this machine.")
+@click.option("--ship-inputs", is_flag=True,
+              help="With --scheduler/--cluster: send the inputs' bytes to the workers (default: they read the paths).")
 @quiet_option
-def command(config, force, output_dir, jobs, quiet, strict):
+def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inputs, quiet, strict):
     """Run detect (or import-points) → calibrate → correct-bias → fit-inverse for every
     camera of a pipeline config, writing all artefacts, summary.json and a summary table.
 
@@ -60,6 +68,11 @@ def command(config, force, output_dir, jobs, quiet, strict):
     `cross_validate:` key in the config — halves that differ by more than 3× their σ) has
     the status `ill-determined` with advice, in the table, summary.json and the report;
     with --strict that makes the exit status 1.
+
+    With --scheduler or --cluster each camera's pipeline, and within it detect per image,
+    runs as a task on a Dask cluster; the artefacts come back and are written here, byte
+    for byte those of a local run. Workers read the inputs by path (a shared file system,
+    the same paths as here) unless --ship-inputs.
     """
     from heikkila_cli import quality
     from heikkila_cli.artefacts import dumps, atomic_write_text, header
@@ -71,6 +84,21 @@ def command(config, force, output_dir, jobs, quiet, strict):
         config = DEFAULT_CONFIG
         if not os.path.isfile(config):
             raise InputError("no config given and configs/demo.yaml not found here (run from the repository root)")
+    if scheduler and local_cluster:
+        raise InputError("give --scheduler or --cluster, not both")
+    if (scheduler or local_cluster) and jobs:
+        raise InputError("--jobs applies to a local run; on a cluster the workers are the parallelism")
+    if ship_inputs and not (scheduler or local_cluster):
+        raise InputError("--ship-inputs applies with --scheduler or --cluster")
+    n_local = None
+    if local_cluster:
+        from heikkila_cli.cluster import parse_cluster
+
+        n_local = parse_cluster(local_cluster)
+    if scheduler or local_cluster:
+        from heikkila_cli.cluster import _distributed
+
+        _distributed()  # the extra is installed: before anything else
     cfg = load_pipeline_config(config, output_dir)
     check_run_files(cfg)
     try:
@@ -82,7 +110,9 @@ def command(config, force, output_dir, jobs, quiet, strict):
     sweep_stale_temporaries(cfg.output_dir, ["summary.json"])
     n_workers = min(default_jobs(jobs), len(cfg.cameras))
     results = []
-    if n_workers <= 1:
+    if scheduler or local_cluster:
+        results = _run_on_cluster(cfg, force, scheduler, n_local, ship_inputs, quiet)
+    elif n_workers <= 1:
         for job in cfg.cameras:
             results.append(_run_one(job, force))
     else:
@@ -118,6 +148,62 @@ def command(config, force, output_dir, jobs, quiet, strict):
             if c["status"] == quality.ILL:
                 click.echo(f"heikkila: camera {c['name']} is ill-determined (--strict): {c['ill_determined'][0]['why']}", err=True)
         raise SystemExit(1)
+
+
+def _run_on_cluster(cfg, force, scheduler, n_local, ship, quiet):
+    """The cameras on a Dask cluster, one progress line per finished camera (with a bar
+    on a terminal)."""
+    import contextlib
+    import sys
+
+    from heikkila_cli import cluster
+
+    client = cluster.connect(scheduler, n_local)
+    try:
+        cluster.check_workers(client)
+        n = len(cfg.cameras)
+        with contextlib.ExitStack() as stack:
+            say, advance = _camera_progress(stack, n, quiet, sys.stderr.isatty())
+            done = [0]
+
+            def on_camera(c):
+                done[0] += 1
+                o = c.outcome
+                where = f"on worker {c.worker}" if c.worker is not None else "on no worker"
+                if o.error:
+                    line = f"camera {o.name}: failed {where}: {o.error}"
+                else:
+                    ran = sum(1 for s in o.steps if s.status == "ran")
+                    line = (f"camera {o.name}: done {where} ({ran} of {len(o.steps)} steps ran, "
+                            f"{c.seconds:.2f} s) [{done[0]}/{n}]")
+                say(line)
+                advance()
+
+            return cluster.run_cameras(client, cfg.cameras, force=force, ship=ship,
+                                       notify=lambda job, step, result: print_warnings(job.name, result),
+                                       on_camera=on_camera)
+    finally:
+        cluster.close(client)
+
+
+def _camera_progress(stack, total, quiet, tty):
+    """``say(line)`` and ``advance()``: plain lines on stderr, above a rich bar on a
+    terminal; nothing with -q."""
+    if quiet:
+        return (lambda line: None), (lambda: None)
+    if not tty:
+        def say(line):
+            click.echo(line, err=True)
+
+        return say, (lambda: None)
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+
+    prog = stack.enter_context(Progress(TextColumn("cameras"), BarColumn(), MofNCompleteColumn(),
+                                        TimeRemainingColumn(), console=Console(stderr=True, highlight=False),
+                                        transient=True))
+    task = prog.add_task("cameras", total=total)
+    return (lambda line: prog.console.print(line, markup=False)), (lambda: prog.advance(task))
 
 
 def check_run_files(cfg) -> None:
