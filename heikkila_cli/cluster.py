@@ -235,8 +235,9 @@ def _ship(client, job, stored: dict) -> dict:
             data[p] = read_input(p)
         except HeikkilaError as exc:
             out[p] = StepError(str(exc), exc.exit_code)
-    if data:
-        out.update(client.scatter(data, hash=True))
+    if data:  # straight to the workers (not through the scheduler) unless the client says otherwise
+        direct = True if client.direct_to_workers is None else client.direct_to_workers
+        out.update(client.scatter(data, hash=True, direct=direct))
     return out
 
 

@@ -101,7 +101,7 @@ class Cluster:
             time.sleep(0.1)
 
     def worker_names(self) -> set:
-        return {w["name"] for w in self.client.scheduler_info(n_workers=-1)["workers"].values()}
+        return {w["name"] for w in self.client.scheduler_info()["workers"].values()}
 
     def close(self):
         self.client.close()
@@ -228,7 +228,7 @@ def test_worker_killed_mid_batch(batch, cluster, reference):
         victim = _processing_camera(cluster.client)
         time.sleep(0.01)
     assert victim is not None, "no camera was ever seen on a worker"
-    name = cluster.client.scheduler_info(n_workers=-1)["workers"][victim]["name"]
+    name = cluster.client.scheduler_info()["workers"][victim]["name"]
     cluster.procs[name].send_signal(signal.SIGKILL)
     try:
         _, err = proc.communicate(timeout=60)
@@ -284,4 +284,19 @@ def test_missing_distributed_is_one_line_exit_2(tmp_path, batch):
     assert proc.stderr.strip().splitlines() == [
         "heikkila: error: --scheduler/--cluster need the optional package 'distributed': "
         "pip install 'heikkila-cli[dask]'"]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("flags, fragment", [
+    (["--scheduler", "tcp://127.0.0.1:1", "--cluster", "local:2"], "give --scheduler or --cluster, not both"),
+    (["--ship-inputs"], "--ship-inputs applies with --scheduler or --cluster"),
+    (["--cluster", "local:2", "--jobs", "2"], "--jobs applies to a local run"),
+    (["--cluster", "local:0"], "--cluster: expected local:N"),
+    (["--cluster", "remote:2"], "--cluster: expected local:N"),
+])
+def test_cluster_flags_checked_before_any_work(tmp_path, batch, flags, fragment):
+    proc = run_cli("run", batch[1], "--output-dir", str(tmp_path / "out"), *flags)
+    assert proc.returncode == 2, proc.stderr
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("heikkila: error: ") and fragment in lines[0], proc.stderr
     assert not (tmp_path / "out").exists()
