@@ -21,6 +21,7 @@ error, so it is not retried: the camera fails once, named, and the others go on.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import os
 import signal
@@ -76,39 +77,35 @@ def _distributed():
     return distributed
 
 
-def connect(scheduler: str | None = None, local: int | None = None):
+@contextlib.contextmanager
+def session(scheduler: str | None = None, local: int | None = None):
     """A client of a running scheduler, or of a new LocalCluster of ``local`` worker
     processes (one thread each: the pipeline is CPU-bound Python) on the loopback
-    interface. Closing the client closes a cluster it started."""
+    interface, closed (with the cluster it started) on leaving."""
     import logging
 
     distributed = _distributed()
+    cluster = None
     if local is not None:
         cluster = distributed.LocalCluster(n_workers=local, threads_per_worker=1, processes=True,
                                            host="127.0.0.1", dashboard_address=None,
                                            silence_logs=logging.ERROR)
         client = distributed.Client(cluster)
-        _own_cluster[id(client)] = cluster
-        return client
+    else:
+        try:
+            client = distributed.Client(scheduler, timeout="10s")
+        except (OSError, TimeoutError) as exc:
+            raise InputError(f"--scheduler: cannot connect to {scheduler}: {exc}") from None
+        except ValueError as exc:
+            raise InputError(f"--scheduler: {exc} (expected tcp://HOST:PORT)") from None
     try:
-        client = distributed.Client(scheduler, timeout="10s")
-    except (OSError, TimeoutError) as exc:
-        raise InputError(f"--scheduler: cannot connect to {scheduler}: {exc}") from None
-    except ValueError as exc:
-        raise InputError(f"--scheduler: {exc} (expected tcp://HOST:PORT)") from None
-    return client
-
-
-_own_cluster: dict = {}
-
-
-def close(client) -> None:
-    cluster = _own_cluster.pop(id(client), None)
-    try:
-        client.close(timeout=CANCEL_TIMEOUT_S)
+        yield client
     finally:
-        if cluster is not None:
-            cluster.close(timeout=CANCEL_TIMEOUT_S)
+        try:
+            client.close(timeout=CANCEL_TIMEOUT_S)
+        finally:
+            if cluster is not None:
+                cluster.close(timeout=CANCEL_TIMEOUT_S)
 
 
 def check_workers(client) -> None:

@@ -147,7 +147,10 @@ def reference(batch):
 
 @pytest.fixture(scope="module")
 def on_scheduler(batch, cluster, reference):
-    return _run(batch, "--scheduler", cluster.address)
+    cluster.client.get_task_stream()  # the scheduler records tasks from now on
+    t0 = time.time()
+    proc, files = _run(batch, "--scheduler", cluster.address)
+    return proc, files, cluster.client.get_task_stream(start=t0)
 
 
 def _assert_identical(files, reference):
@@ -164,13 +167,23 @@ def _assert_fails_alone(proc):
 
 
 def test_scheduler_batch_identical_to_local(on_scheduler, reference):
-    proc, files = on_scheduler
+    proc, files, _ = on_scheduler
     _assert_identical(files, reference)
     _assert_fails_alone(proc)
 
 
+def test_detect_spreads_one_task_per_image(on_scheduler):
+    """The camera of three images and the one of two broken images: one task per image
+    (besides each camera's own task), on the cluster's workers."""
+    _, _, stream = on_scheduler
+    keys = [str(t["key"]) for t in stream]
+    assert sum("heikkila-camera-" in k for k in keys) == len(CAMERAS), keys
+    images = [t for t in stream if "heikkila-image-" in str(t["key"])]
+    assert len(images) == 3 + 2, keys
+
+
 def test_one_progress_line_per_camera_with_its_worker(on_scheduler):
-    proc, _ = on_scheduler
+    proc, *_ = on_scheduler
     for name in CAMERAS:
         lines = [l for l in proc.stderr.splitlines() if l.startswith(f"camera {name}: ")]
         assert len(lines) == 1, (name, proc.stderr)

@@ -158,32 +158,28 @@ def _run_on_cluster(cfg, force, scheduler, n_local, ship, quiet):
 
     from heikkila_cli import cluster
 
-    client = cluster.connect(scheduler, n_local)
-    try:
+    n = len(cfg.cameras)
+    with cluster.session(scheduler, n_local) as client, contextlib.ExitStack() as stack:
         cluster.check_workers(client)
-        n = len(cfg.cameras)
-        with contextlib.ExitStack() as stack:
-            say, advance = _camera_progress(stack, n, quiet, sys.stderr.isatty())
-            done = [0]
+        say, advance = _camera_progress(stack, n, quiet, sys.stderr.isatty())
+        done = [0]
 
-            def on_camera(c):
-                done[0] += 1
-                o = c.outcome
-                where = f"on worker {c.worker}" if c.worker is not None else "on no worker"
-                if o.error:
-                    line = f"camera {o.name}: failed {where}: {o.error}"
-                else:
-                    ran = sum(1 for s in o.steps if s.status == "ran")
-                    line = (f"camera {o.name}: done {where} ({ran} of {len(o.steps)} steps ran, "
-                            f"{c.seconds:.2f} s) [{done[0]}/{n}]")
-                say(line)
-                advance()
+        def on_camera(c):
+            done[0] += 1
+            o = c.outcome
+            where = f"on worker {c.worker}" if c.worker is not None else "on no worker"
+            if o.error:
+                line = f"camera {o.name}: failed {where} [{done[0]}/{n}]: {o.error}"
+            else:
+                ran = sum(1 for s in o.steps if s.status == "ran")
+                line = (f"camera {o.name}: done {where} ({ran} of {len(o.steps)} steps ran, "
+                        f"{c.seconds:.2f} s) [{done[0]}/{n}]")
+            say(line)
+            advance()
 
-            return cluster.run_cameras(client, cfg.cameras, force=force, ship=ship,
-                                       notify=lambda job, step, result: print_warnings(job.name, result),
-                                       on_camera=on_camera)
-    finally:
-        cluster.close(client)
+        return cluster.run_cameras(client, cfg.cameras, force=force, ship=ship,
+                                   notify=lambda job, step, result: print_warnings(job.name, result),
+                                   on_camera=on_camera)
 
 
 def _camera_progress(stack, total, quiet, tty):
