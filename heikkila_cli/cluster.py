@@ -26,7 +26,6 @@ import dataclasses
 import os
 import signal
 import threading
-import time
 import uuid
 from dataclasses import dataclass
 from typing import Callable

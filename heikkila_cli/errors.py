@@ -16,6 +16,10 @@ class HeikkilaError(Exception):
         self.message = message
         self.path = path
 
+    def __reduce__(self):
+        # across a process boundary (a pool's or a cluster's worker) keep the path too
+        return (type(self), (self.message, self.path))
+
     def __str__(self) -> str:
         text = f"{self.path}: {self.message}" if self.path else self.message
         # a file name that is not UTF-8 (surrogate escapes) is shown as \xNN
