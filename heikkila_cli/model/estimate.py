@@ -293,6 +293,87 @@ def warped_projection(X, W_basis, view_of, p_ext, poses, sensor: Sensor, free_id
     return pred, j_i, j_e, z
 
 
+@dataclass
+class CovarianceReport:
+    """What the undamped normal equations at the optimum say of the estimate."""
+
+    sigma2: float  # σ̂² = cost / degrees of freedom (px²)
+    std: np.ndarray  # (n,) one-σ of every parameter (NaN where fixed)
+    cov: np.ndarray  # (n, n)
+    pose_std: list  # per view (6,): rvec, t
+    correlations: list  # (a, b, r) of intrinsics with |r| > 0.99
+    pose_correlation: dict  # intrinsic → (largest |r| with a pose parameter, which)
+    weakest_direction: dict  # intrinsic → its weight in the least determined combination
+    condition: float  # of the column-normalised Schur complement
+
+
+def covariance_report(blocks, cost: float, dof: int, free_lm: list[int], names_all: Sequence[str],
+                      view_names: Sequence[str]) -> CovarianceReport:
+    """σ, covariance and correlations from the normal-equation blocks (A, B, C, …) at the
+    optimum: the pose blocks eliminated (Schur complement S = A − Σ B C⁻¹ Bᵀ), S⁻¹ for the
+    intrinsics, C⁻¹ + C⁻¹BᵀS⁻¹BC⁻¹ per view for the poses, all scaled by σ̂²."""
+    A, B, C, g_i, g_e = blocks
+    n_all = len(names_all)
+    sigma2 = cost / dof
+    m = len(free_lm)
+    std = np.full(n_all, np.nan)
+    cov = np.zeros((n_all, n_all))
+    pose_std: list[np.ndarray] = []
+    correlations: list[tuple[str, str, float]] = []
+    pose_corr: dict[str, tuple[float, str]] = {}
+    weakest: dict[str, float] = {}
+    condition = float("nan")
+    np_err = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # σ of 0 or ∞ on singular problems
+    np_err.__enter__()
+    try:
+        Cinv = np.linalg.inv(C)
+        CinvBt = np.einsum("vij,vkj->vik", Cinv, B)
+        if m:
+            S = A - np.einsum("vik,vkj->ij", B, CinvBt)
+            d = np.sqrt(np.maximum(np.diag(S), 1e-300))
+            Sn = S / np.outer(d, d)
+            condition = float(np.linalg.cond(Sn))
+            w_eig, v_eig = np.linalg.eigh(Sn)
+            weakest = {names_all[free_lm[a]]: float(v_eig[a, 0]) for a in range(m)}
+            Sinv = np.linalg.inv(Sn) / np.outer(d, d)
+            cov_free = sigma2 * Sinv
+            cov[np.ix_(free_lm, free_lm)] = cov_free
+            std[free_lm] = np.sqrt(np.maximum(np.diag(cov_free), 0.0))
+            sd = np.sqrt(np.maximum(np.diag(cov_free), 1e-300))
+            corr = cov_free / np.outer(sd, sd)
+            for a in range(m):
+                for b in range(a + 1, m):
+                    if abs(corr[a, b]) > 0.99:
+                        correlations.append((names_all[free_lm[a]], names_all[free_lm[b]], float(corr[a, b])))
+        else:
+            Sinv = np.zeros((0, 0))
+        pose_names = ("rvec_x", "rvec_y", "rvec_z", "t_x", "t_y", "t_z")
+        Ck = Cinv + (np.einsum("vik,kl,vjl->vij", CinvBt, Sinv, CinvBt, optimize=True) if m else 0.0)
+        diag_k = np.diagonal(Ck, axis1=1, axis2=2)
+        pose_std = list(np.sqrt(np.maximum(sigma2 * diag_k, 0.0)))
+        if m:
+            # cov(intrinsics, pose_k) / σ² = −S⁻¹·B_k·C_k⁻¹; per intrinsic the largest |correlation|
+            # over all views' pose parameters, the first in view order on ties
+            sd_k = np.sqrt(np.maximum(diag_k, 1e-300))  # (V, 6)
+            sd_i = np.sqrt(np.maximum(np.diag(Sinv), 1e-300))  # (m,)
+            r = np.abs(np.einsum("ij,vkj->vik", Sinv, CinvBt)) / (sd_i[None, :, None] * sd_k[:, None, :])
+            r = np.where(np.isnan(r), -np.inf, r).transpose(1, 0, 2).reshape(m, -1)
+            flat = np.argmax(r, axis=1)
+            for a in range(m):
+                name = names_all[free_lm[a]]
+                value = r[a, flat[a]]
+                pose_corr[name] = ((float(value), f"{view_names[flat[a] // 6]}.{pose_names[flat[a] % 6]}")
+                                   if value > 0 else (0.0, ""))
+        else:
+            pose_corr = {}
+    except np.linalg.LinAlgError:
+        pose_std = [np.full(6, np.nan) for _ in view_names]
+        condition = float("inf")
+    finally:
+        np_err.__exit__(None, None, None)
+    return CovarianceReport(sigma2, std, cov, pose_std, correlations, pose_corr, weakest, condition)
+
+
 def refine(
     views: Sequence[ViewData],
     sensor: Sensor,
@@ -409,65 +490,10 @@ def refine(
     poses = [(r.copy(), t.copy()) for r, t in pose_list(stop.poses)]
     it, converged, message = stop.iterations, stop.converged, stop.message
 
-    # covariance from the undamped normal equations
-    A, B, C, g_i, g_e = stop.blocks
-    sigma2 = cost / dof
-    m = len(free_lm)
-    std = np.full(n_all, np.nan)
-    cov = np.zeros((n_all, n_all))
-    pose_std: list[np.ndarray] = []
-    correlations: list[tuple[str, str, float]] = []
-    pose_corr: dict[str, tuple[float, str]] = {}
-    weakest: dict[str, float] = {}
-    condition = float("nan")
-    np_err = np.errstate(over="ignore", invalid="ignore", divide="ignore")  # σ of 0 or ∞ on singular problems
-    np_err.__enter__()
-    try:
-        Cinv = np.linalg.inv(C)
-        CinvBt = np.einsum("vij,vkj->vik", Cinv, B)
-        if m:
-            S = A - np.einsum("vik,vkj->ij", B, CinvBt)
-            d = np.sqrt(np.maximum(np.diag(S), 1e-300))
-            Sn = S / np.outer(d, d)
-            condition = float(np.linalg.cond(Sn))
-            w_eig, v_eig = np.linalg.eigh(Sn)
-            weakest = {names_all[free_lm[a]]: float(v_eig[a, 0]) for a in range(m)}
-            Sinv = np.linalg.inv(Sn) / np.outer(d, d)
-            cov_free = sigma2 * Sinv
-            cov[np.ix_(free_lm, free_lm)] = cov_free
-            std[free_lm] = np.sqrt(np.maximum(np.diag(cov_free), 0.0))
-            sd = np.sqrt(np.maximum(np.diag(cov_free), 1e-300))
-            corr = cov_free / np.outer(sd, sd)
-            for a in range(m):
-                for b in range(a + 1, m):
-                    if abs(corr[a, b]) > 0.99:
-                        correlations.append((names_all[free_lm[a]], names_all[free_lm[b]], float(corr[a, b])))
-        else:
-            Sinv = np.zeros((0, 0))
-        pose_names = ("rvec_x", "rvec_y", "rvec_z", "t_x", "t_y", "t_z")
-        Ck = Cinv + (np.einsum("vik,kl,vjl->vij", CinvBt, Sinv, CinvBt, optimize=True) if m else 0.0)
-        diag_k = np.diagonal(Ck, axis1=1, axis2=2)
-        pose_std = list(np.sqrt(np.maximum(sigma2 * diag_k, 0.0)))
-        if m:
-            # cov(intrinsics, pose_k) / σ² = −S⁻¹·B_k·C_k⁻¹; per intrinsic the largest |correlation|
-            # over all views' pose parameters, the first in view order on ties
-            sd_k = np.sqrt(np.maximum(diag_k, 1e-300))  # (V, 6)
-            sd_i = np.sqrt(np.maximum(np.diag(Sinv), 1e-300))  # (m,)
-            r = np.abs(np.einsum("ij,vkj->vik", Sinv, CinvBt)) / (sd_i[None, :, None] * sd_k[:, None, :])
-            r = np.where(np.isnan(r), -np.inf, r).transpose(1, 0, 2).reshape(m, -1)
-            flat = np.argmax(r, axis=1)
-            for a in range(m):
-                name = names_all[free_lm[a]]
-                value = r[a, flat[a]]
-                pose_corr[name] = ((float(value), f"{views[flat[a] // 6].name}.{pose_names[flat[a] % 6]}")
-                                   if value > 0 else (0.0, ""))
-        else:
-            pose_corr = {}
-    except np.linalg.LinAlgError:
-        pose_std = [np.full(6, np.nan) for _ in views]
-        condition = float("inf")
-    finally:
-        np_err.__exit__(None, None, None)
+    rep = covariance_report(stop.blocks, cost, dof, free_lm, names_all, [v.name for v in views])
+    sigma2, std, cov, pose_std = rep.sigma2, rep.std, rep.cov, rep.pose_std
+    correlations, pose_corr, weakest, condition = rep.correlations, rep.pose_correlation, rep.weakest_direction, \
+        rep.condition
     res = -e.reshape(-1, 2)
     residuals = [res[s : s + c] for s, c in zip(starts, counts)]
     rms = float(np.sqrt(np.mean(np.sum(res * res, axis=1))))
