@@ -163,6 +163,30 @@ def test_b_partial_views_with_the_marker_are_identified_within_0_01_px(partial_m
     assert _rms(errs) <= 0.01, _rms(errs)
 
 
+def test_b_a_grid_seen_nearly_edge_on_in_the_image_corner_is_identified():
+    """A 60° tilt with the grid slid to the bottom of a wide-angle view: the rows are seen
+    ~84° off the target's normal, dots 7–10 times longer than thick, rows 5–8 times closer
+    than columns. Every dot must be a candidate and the lattice must grow row by row
+    (a tolerance in pixels of the long step reaches the next row)."""
+    sensor = Sensor((1280, 960), (1280.0, 960.0), None, "sxga")
+    params = np.array([1.0, 1000.0, 643.1, 478.2, -1.2e-7, 0.0, 0.0, 0.0, 0.0])
+    pose = (np.array([1.02174956, 0.17452366, -0.35472749]), np.array([-48.0735209, 66.11997722, 151.85046002]))
+    o = synth.RenderOptions(blur_sigma=1.05, noise_sigma=2.0, supersample=2)
+    r = synth.render_view(synth.dots_from_target(MARKED), *pose, params, sensor, o, seed=7)
+    det = detect_target(r.image, MARKED)
+    assert det.found and det.info.get("partial"), det.reason
+    e = _errors(det, r.truth)
+    assert e.max() < 1.0  # zero wrong labels (rows are ≥ 15 px apart)
+    # the dots' own measurement noise is what it is (semi-minor axes down to 2 px): the
+    # errors against the truth match the predicted σ ("quality"), and the well-measured dots
+    # (σ ≤ 0.03 px) are within 0.03 px RMS
+    assert det.area.size >= 40
+    z = e / det.quality
+    assert np.sqrt(np.mean(z * z)) < 1.5
+    good = det.quality <= 0.03
+    assert np.count_nonzero(good) >= 15 and np.sqrt(np.mean(e[good] ** 2)) < 0.03
+
+
 # ---------------------------------------------------------------------------- (d) partial, marker hidden
 
 

@@ -58,11 +58,20 @@ class Detection:
     info: dict = field(default_factory=dict)  # 3-D targets: how the identification went
 
 
+CLUTTER_MAX_ASPECT = 6.0  # axis ratio beyond which a blob that is not a grid dot is ignored
+
+
 def _clutter(cand: Candidates, idx: np.ndarray) -> np.ndarray:
     """Candidates that are not grid dots, less segmentation artefacts: a blob whose ellipse
     holds the centres of two or more grid dots is several dots merged at a coarse pyramid
-    level, not an object in front of the target, and must not veto those dots."""
+    level, not an object in front of the target, and must not veto those dots; nor does a
+    blob more elongated than ``CLUTTER_MAX_ASPECT`` (a seam or streak between dots: such
+    blobs are candidates only for grids seen nearly edge on, where they are the grid's own
+    dots)."""
     others = np.setdiff1d(np.arange(cand.n), idx)
+    if len(others):
+        ev = np.linalg.eigvalsh(cand.cov[others])
+        others = others[ev[:, 1] <= CLUTTER_MAX_ASPECT ** 2 * np.maximum(ev[:, 0], 1e-12)]
     keep = []
     dots = cand.centre[idx]
     for o in others:
@@ -104,10 +113,10 @@ def detect_target(image: np.ndarray, target: CircleGrid, min_fraction: float = 0
     # coarse levels first (cheap); the full-resolution level only when they do not suffice
     # (or find only part of the grid)
     cand = find_candidates(grey, target.polarity, first_level=1)
-    match = identify(cand.centre, cand.radius, cand.cut, target, min_dots)
+    match = identify(cand.centre, cand.radius, cand.cut, target, min_dots, cand.cov)
     if match.index is None or match.partial:
         cand0 = find_candidates(grey, target.polarity, first_level=0)
-        match0 = identify(cand0.centre, cand0.radius, cand0.cut, target, min_dots)
+        match0 = identify(cand0.centre, cand0.radius, cand0.cut, target, min_dots, cand0.cov)
         # a partial view: the full-resolution level unless it identifies fewer dots (a coarse
         # level may merge a marker with its neighbour where the gap is a pixel or two)
         if match.index is None or (match0.index is not None and np.count_nonzero(match0.index >= 0)

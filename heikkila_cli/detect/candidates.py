@@ -20,6 +20,7 @@ from heikkila_cli.detect.image import noise_sigma
 BOX = 41  # local-mean window, level pixels
 MIN_AREA = 7  # level pixels
 MIN_LEVEL_SIZE = 24  # smallest pyramid level (pixels along its short side)
+MAX_ASPECT = 12.0  # longest / shortest axis of a candidate (a circle seen ~85° off its normal)
 
 
 @dataclass
@@ -118,7 +119,7 @@ def _components(mask: np.ndarray, scale: int) -> list:
         half_tr = 0.5 * (cxx + cyy)
         disc = np.sqrt(max(half_tr * half_tr - det, 0.0))
         aspect2 = (half_tr + disc) / max(half_tr - disc, 1e-9)
-        if not (0.8 <= ratio <= 1.12 and aspect2 <= 36.0):
+        if not (0.8 <= ratio <= 1.12 and aspect2 <= MAX_ASPECT * MAX_ASPECT):
             continue
         cut = sx == 0 or sy == 0 or sx + sw == W or sy + sh == H
         # to full-resolution pixels: level pixel k sits at full pixel scale·k (pyrDown)

@@ -30,6 +30,8 @@ from scipy.spatial import cKDTree
 from heikkila_cli.targets import CircleGrid
 
 MAX_SEEDS = 25
+SEED_NEIGHBOURS = 24  # nearest candidates searched for a seed's two steps (a foreshortened grid's long step
+# lies beyond the first few rows along its short one)
 TOL = 0.3  # acceptance radius, fraction of the local spacing
 SIZE_RATIO = 1.7  # neighbouring dots differ in size by less than this
 SHAPE_TOL = 1.2  # 3-D targets: neighbouring dots' normalised second moments differ by less than this
@@ -38,7 +40,8 @@ SHAPE_TOL = 1.2  # 3-D targets: neighbouring dots' normalised second moments dif
 MIN_DOTS = 12  # a partial view counts with at least this many dots …
 MIN_LINES = 3  # … on at least this many rows and columns of the grid
 MARKER_TOL = 1.3  # a dot is of a size class when its radius is within this factor of the class
-MAX_ANISOTROPY = 4.0  # target → image affine map: singular values differ by at most this (tilt ≲ 75°)
+MAX_ANISOTROPY = 4.0  # target → image affine map: singular values differ by at most this (tilt ≲ 75°),
+# unless the dots themselves are more foreshortened
 
 
 @dataclass
@@ -80,7 +83,7 @@ _DIRS = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
 
 
 def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: CircleGrid,
-             min_dots: int | None = MIN_DOTS) -> GridMatch:
+             min_dots: int | None = MIN_DOTS, cov: np.ndarray | None = None) -> GridMatch:
     """Assign candidates (centres (M, 2), radii (M,), border-cut flags (M,)) to target ids.
 
     The whole grid is looked for first. When no lattice of dots holds it, a lattice of at
@@ -90,7 +93,8 @@ def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: Ci
 
     Marker dots (``target.markers``) are accepted at their own size and must land on their
     ids (see :func:`_size_classes`); that fixes a symmetric grid's rotation and places
-    partial views.
+    partial views. ``cov`` (M, 2, 2): the candidates' second moments; the dots' shapes say
+    how foreshortened the view is, which bounds the placements of a partial view.
     """
     m = len(centre)
     n = target.n_points
@@ -120,7 +124,8 @@ def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: Ci
             "target not found: the lattice of dots does not contain the whole grid"
         partial = False
         if isinstance(result, str) and not result.startswith("ambiguous") and min_dots is not None:
-            result = _place_partial(lat, centre, t, basis, target, classes, need)
+            result = _place_partial(lat, centre, t, basis, target, classes, need,
+                                    _max_anisotropy(lat, cut, cov))
             partial = True
         if isinstance(result, str):
             if result.startswith("ambiguous") and not partial:
@@ -190,7 +195,7 @@ def _seeds(centre, radius, tree):
     Yields (index, v1, v2): the two shortest independent steps to neighbours that have an
     opposite neighbour too, i.e. a reduced local basis of the image lattice.
     """
-    k = min(len(centre), 9)
+    k = min(len(centre), SEED_NEIGHBOURS + 1)
     dist, idx = tree.query(centre, k=k)
     mid = np.median(centre, axis=0)
     order = np.lexsort((np.arange(len(centre)), np.hypot(*(centre - mid).T)))
@@ -227,6 +232,11 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
     """Lattice coordinates → candidate index, grown breadth-first from the seed.
 
     Positions are handled as Python complex numbers (u + i·v): this loop is scalar work.
+    A candidate is taken for lattice point q when its offset from the prediction, in units
+    of the local lattice steps (the image steps of the two lattice axes at the reference
+    neighbour), is within ``TOL`` on each axis: in a foreshortened grid the rows may be five
+    or ten times closer than the columns, and a tolerance in pixels of the long step would
+    reach the next row.
     ``shape`` (M, 2, 2): optional normalised second moments (Σ/√det Σ) of the candidates; a
     candidate is then taken only when its shape differs from its reference neighbour's by
     less than ``shape_tol`` (Frobenius norm), which keeps a lattice on one face of a 3-D
@@ -241,21 +251,25 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
     used = {int(seed)}
     queue = deque(_DIRS[:4])
     zs, w1, w2 = z[seed], complex(*v1), complex(*v2)
+    steps = {(0, 0): (w1, w2)}  # local image steps of the lattice axes at each assigned point
     first = {(1, 0): zs + w1, (-1, 0): zs - w1, (0, 1): zs + w2, (0, -1): zs - w2}
     while queue:
         q = queue.popleft()
         if q in lat:
             continue
-        pred, ref = _predict(q, lat, z)
+        pred, rk = _predict(q, lat, z)
         if pred is None:
             if q not in first:
                 continue
-            pred, ref = first[q], seed
-        step = abs(pred - z[ref])
-        if not step > 0:
+            pred, rk = first[q], (0, 0)
+        ref = lat[rk]
+        e1, e2 = steps[rk]
+        det = e1.real * e2.imag - e1.imag * e2.real
+        if not abs(det) > 0:
             continue
+        reach = TOL * (abs(e1) + abs(e2))  # covers |α|, |β| ≤ TOL
         best, best_d = None, np.inf
-        for c in tree.query_ball_point((pred.real, pred.imag), TOL * step):
+        for c in tree.query_ball_point((pred.real, pred.imag), reach):
             if c in used:
                 continue
             ratio = rad[c] / rad[ref]
@@ -264,13 +278,19 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
                 continue
             if shape is not None and np.linalg.norm(shape[c] - shape[ref]) > shape_tol:
                 continue
-            d = abs(z[c] - pred)
-            if d < best_d:
-                best, best_d = c, d
+            d = z[c] - pred  # = α·e1 + β·e2
+            al = (d.real * e2.imag - d.imag * e2.real) / det
+            be = (e1.real * d.imag - e1.imag * d.real) / det
+            if abs(al) > TOL or abs(be) > TOL:
+                continue
+            dd = al * al + be * be
+            if dd < best_d:
+                best, best_d = c, dd
         if best is None:
             continue
         lat[q] = int(best)
         used.add(int(best))
+        steps[q] = _local_steps(q, lat, z, steps[rk])
         for d in _DIRS:
             nq = (q[0] + d[0], q[1] + d[1])
             if nq not in lat:
@@ -278,15 +298,31 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
     return lat
 
 
+def _local_steps(q, lat, z, fallback):
+    """Image steps of the two lattice axes at q: from q's assigned neighbours along each axis
+    where there are any, else ``fallback`` (the reference neighbour's)."""
+    out = []
+    for axis, (da, db) in enumerate(((1, 0), (0, 1))):
+        fwd, bwd = lat.get((q[0] + da, q[1] + db)), lat.get((q[0] - da, q[1] - db))
+        if fwd is not None:
+            out.append(z[fwd] - z[lat[q]])
+        elif bwd is not None:
+            out.append(z[lat[q]] - z[bwd])
+        else:
+            out.append(fallback[axis])
+    return tuple(out)
+
+
 def _predict(q, lat, z):
     """Predicted image position (complex) of lattice point q from its assigned neighbours:
     quadratic (three points) or linear (two) extrapolation along lattice lines, else
-    parallelogram completion."""
+    parallelogram completion; with the lattice key of the reference neighbour."""
     preds = []
     ref = None
     qa, qb = q
     for da, db in _DIRS:
-        a1 = lat.get((qa - da, qb - db))
+        k1 = (qa - da, qb - db)
+        a1 = lat.get(k1)
         if a1 is None:
             continue
         a2 = lat.get((qa - 2 * da, qb - 2 * db))
@@ -296,15 +332,16 @@ def _predict(q, lat, z):
         p1, p2 = z[a1], z[a2]
         preds.append(3 * p1 - 3 * p2 + z[a3] if a3 is not None else 2 * p1 - p2)
         if ref is None or (da == 0 or db == 0):
-            ref = a1
+            ref = k1
     if not preds:
         for (d1a, d1b), (d2a, d2b) in (((1, 0), (0, 1)), ((1, 0), (0, -1)), ((-1, 0), (0, 1)), ((-1, 0), (0, -1))):
-            a = lat.get((qa - d1a, qb - d1b))
+            ka = (qa - d1a, qb - d1b)
+            a = lat.get(ka)
             b = lat.get((qa - d2a, qb - d2b))
             c = lat.get((qa - d1a - d2a, qb - d1b - d2b))
             if a is not None and b is not None and c is not None:
                 preds.append(z[a] + z[b] - z[c])
-                ref = a
+                ref = ka
     if not preds:
         return None, None
     return sum(preds) / len(preds), ref
@@ -344,12 +381,28 @@ def _place(lat: dict, centre, t, basis, target: CircleGrid, classes: dict | None
     return _choose(solutions, centre, target)
 
 
-def _place_partial(lat: dict, centre, t, basis, target: CircleGrid, classes: dict, need: int):
+def _max_anisotropy(lat: dict, cut, cov) -> float:
+    """The largest anisotropy a placement of the lattice may imply: ``MAX_ANISOTROPY``, or
+    more where the lattice's whole dots are themselves that foreshortened (1.5 × the median
+    of their axis ratios: a circle seen through the target → image map has its
+    singular-value ratio locally)."""
+    if cov is None:
+        return MAX_ANISOTROPY
+    vals = np.array([c for c in lat.values() if not cut[c]], dtype=int)
+    if not len(vals):
+        return MAX_ANISOTROPY
+    ev = np.linalg.eigvalsh(np.asarray(cov, float)[vals])
+    aspect = np.sqrt(ev[:, 1] / np.maximum(ev[:, 0], 1e-12))
+    return max(MAX_ANISOTROPY, 1.5 * float(np.median(aspect)))
+
+
+def _place_partial(lat: dict, centre, t, basis, target: CircleGrid, classes: dict, need: int,
+                   max_anisotropy: float = MAX_ANISOTROPY):
     """A lattice that is part of the grid: candidate index per target id (−1 for ids not in
     the lattice), or a reason string.
 
     Every placement g = A·t + c of the target's lattice (A unimodular and not mirrored, the
-    target → image map it implies no more anisotropic than ``MAX_ANISOTROPY``) that covers
+    target → image map it implies no more anisotropic than ``max_anisotropy``) that covers
     the whole grown lattice G ⊆ A·T + c, and puts every marker-sized dot on a marker id of
     that size and no plain dot on a marker id, is a possible identification. Placements that
     differ by a symmetry of the target (markers included) give the same calibration and
@@ -366,7 +419,7 @@ def _place_partial(lat: dict, centre, t, basis, target: CircleGrid, classes: dic
         if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
             continue  # mirrored
         sv = np.linalg.svd(E @ A @ binv, compute_uv=False)
-        if not sv[1] > 0 or sv[0] / sv[1] > MAX_ANISOTROPY:
+        if not sv[1] > 0 or sv[0] / sv[1] > max_anisotropy:
             continue
         at = t @ A.T  # (N, 2) the target's lattice points under A
         tlo = at.min(axis=0)
