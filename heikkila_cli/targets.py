@@ -107,7 +107,7 @@ class CircleGrid:
 
         if seeds:
             raise ValueError("seeds apply to 3-D targets (points-3d, multi-grid); a circle grid is identified without")
-        return identify(cand.centre, cand.radius, cand.cut, self, min_dots)
+        return identify(cand.centre, cand.radius, cand.cut, self, min_dots, cand.cov)
 
     @property
     def n_points(self) -> int:
