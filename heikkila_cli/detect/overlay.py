@@ -42,7 +42,7 @@ def draw_overlay(grey: np.ndarray, detection, target) -> np.ndarray:
                     cv2.ellipse(img, centre, grown, float(e[2]), 0, 360, MARKER, 2 * thick)
             cv2.drawMarker(img, centre, MEASURED, cv2.MARKER_CROSS, int(6 * scale), thick)
             cv2.putText(img, str(int(i)), (centre[0] + int(4 * scale), centre[1] - int(4 * scale)),
-                        cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, DROPPED, thick, cv2.LINE_AA)
+                        cv2.FONT_HERSHEY_SIMPLEX, 0.35 * scale, MEASURED, thick, cv2.LINE_AA)
     dropped_at = getattr(detection, "dropped_at", None)
     if dropped_at is None and cand is not None and detection.dropped and getattr(detection, "index", None) is not None:
         dropped_at = [cand.centre[detection.index[i]] for i, _ in detection.dropped]
