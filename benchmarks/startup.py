@@ -121,6 +121,13 @@ def commands(repeat, demo=True) -> list[dict]:
     rows = []
     t = statistics.median(_time([py, "-m", "heikkila_cli", "--help"], tempfile.gettempdir()) for _ in range(repeat))
     rows.append({"work": "heikkila --help", "ours_s": t, "opencv_s": None, "note": "numpy and numba not imported"})
+    from heikkila_cli.cli.main import COMMANDS
+
+    each = {name: statistics.median(_time([py, "-m", "heikkila_cli", name, "--help"], tempfile.gettempdir())
+                                    for _ in range(repeat)) for name in COMMANDS}
+    slowest = max(each, key=each.get)
+    rows.append({"work": "heikkila COMMAND --help, the slowest command", "ours_s": each[slowest], "opencv_s": None,
+                 "note": f"{slowest}; fastest {min(each.values()) * 1e3:.0f} ms ({len(each)} commands)"})
     with tempfile.TemporaryDirectory() as d:
         cam_cfg = os.path.join(REPO, "configs", "cameras", "sony.yaml")
         table = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
