@@ -236,34 +236,6 @@ def format_g15(x, nan, out, offsets):
 
 
 @_kernel
-def json_list(text, offsets, width, out):
-    """The values of :func:`format_g15`'s output as a JSON list, flat (``width`` 0) or of
-    rows of ``width`` values, into ``out``; returns the length used."""
-    n = offsets.size - 1
-    out[0] = 91
-    j = 1
-    for r in range(n):
-        if width and r % width == 0:
-            if r:
-                out[j] = 93
-                out[j + 1] = 44
-                j += 2
-            out[j] = 91
-            j += 1
-        elif r:
-            out[j] = 44
-            j += 1
-        for i in range(offsets[r], offsets[r + 1] - 1):
-            out[j] = text[i]
-            j += 1
-    if width and n:
-        out[j] = 93
-        j += 1
-    out[j] = 93
-    return j + 1
-
-
-@_kernel
 def _json_number(buf, i):
     """End of the JSON number (RFC 8259 grammar) starting at ``i`` and whether it is an
     integer literal; end −1 when there is none."""
@@ -310,45 +282,37 @@ def _numeric_array(buf, i, tokens, is_int, k0):
     numbers of one width (two levels): (end, rows, width, tokens used) with rows 0 for one
     level, end −1 otherwise. Token spans go to ``tokens[k0:]``."""
     n = buf.size
-    k = k0
     j = _ws(buf, i + 1)
-    if j < n and buf[j] == 91:  # rows
-        rows, width = 0, -1
-        while True:
-            j = _ws(buf, j + 1)
-            count = 0
-            while True:
-                e, integer = _json_number(buf, j)
-                if e < 0 or k >= tokens.shape[0]:
-                    return -1, 0, 0, 0
-                tokens[k, 0], tokens[k, 1], is_int[k] = j, e, integer
-                k += 1
-                count += 1
-                j = _ws(buf, e)
-                if j < n and buf[j] == 44:
-                    j = _ws(buf, j + 1)
-                    continue
-                if j < n and buf[j] == 93:
-                    break
-                return -1, 0, 0, 0
-            if width < 0:
-                width = count
-            elif count != width:
-                return -1, 0, 0, 0
-            rows += 1
-            j = _ws(buf, j + 1)
-            if j < n and buf[j] == 44:
-                j = _ws(buf, j + 1)
-                if j < n and buf[j] == 91:
-                    continue
-                return -1, 0, 0, 0
-            if j < n and buf[j] == 93:
-                return j + 1, rows, width, k - k0
+    if not (j < n and buf[j] == 91):  # one level
+        j, k = _number_row(buf, j, tokens, is_int, k0)
+        return (j + 1, 0, 0, k - k0) if j >= 0 else (-1, 0, 0, 0)
+    rows, width, k = 0, -1, k0
+    while True:
+        j, k_end = _number_row(buf, _ws(buf, j + 1), tokens, is_int, k)
+        if j < 0 or (width >= 0 and k_end - k != width):
             return -1, 0, 0, 0
+        width, k = k_end - k, k_end
+        rows += 1
+        j = _ws(buf, j + 1)
+        if j < n and buf[j] == 44:
+            j = _ws(buf, j + 1)
+            if j < n and buf[j] == 91:
+                continue
+            return -1, 0, 0, 0
+        if j < n and buf[j] == 93:
+            return j + 1, rows, width, k - k0
+        return -1, 0, 0, 0
+
+
+@_kernel
+def _number_row(buf, j, tokens, is_int, k):
+    """Numbers separated by commas from ``j`` up to a closing bracket, their spans into
+    ``tokens[k:]``: (the bracket's position, the next free token) or (−1, k)."""
+    n = buf.size
     while True:
         e, integer = _json_number(buf, j)
         if e < 0 or k >= tokens.shape[0]:
-            return -1, 0, 0, 0
+            return -1, k
         tokens[k, 0], tokens[k, 1], is_int[k] = j, e, integer
         k += 1
         j = _ws(buf, e)
@@ -356,8 +320,8 @@ def _numeric_array(buf, i, tokens, is_int, k0):
             j = _ws(buf, j + 1)
             continue
         if j < n and buf[j] == 93:
-            return j + 1, 0, 0, k - k0
-        return -1, 0, 0, 0
+            return j, k
+        return -1, k
 
 
 @_kernel

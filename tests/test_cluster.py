@@ -226,7 +226,8 @@ def _processing_camera(client) -> str | None:
     return None
 
 
-def test_worker_killed_mid_batch(batch, cluster, reference):
+def _start_run(batch, cluster, stdout):
+    """``heikkila run`` of the batch on the cluster, started in the background: (process, out dir)."""
     d, cfg = batch
     out = os.path.join(d, "out")
     shutil.rmtree(out, ignore_errors=True)
@@ -234,7 +235,12 @@ def test_worker_killed_mid_batch(batch, cluster, reference):
     env.pop("HEIKKILA_DEBUG", None)
     proc = subprocess.Popen([sys.executable, "-m", "heikkila_cli", "run", cfg, "--output-dir", out,
                              "--scheduler", cluster.address], cwd=REPO, env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=stdout, stderr=subprocess.PIPE, text=True)
+    return proc, out
+
+
+def test_worker_killed_mid_batch(batch, cluster, reference):
+    proc, out = _start_run(batch, cluster, subprocess.PIPE)
     victim = None
     deadline = time.monotonic() + 30
     while victim is None and proc.poll() is None and time.monotonic() < deadline:
@@ -253,14 +259,7 @@ def test_worker_killed_mid_batch(batch, cluster, reference):
 
 
 def test_ctrl_c_cancels_and_leaves_no_partial_artefact(batch, cluster, reference):
-    d, cfg = batch
-    out = os.path.join(d, "out")
-    shutil.rmtree(out, ignore_errors=True)
-    env = dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
-    env.pop("HEIKKILA_DEBUG", None)
-    proc = subprocess.Popen([sys.executable, "-m", "heikkila_cli", "run", cfg, "--output-dir", out,
-                             "--scheduler", cluster.address], cwd=REPO, env=env,
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    proc, out = _start_run(batch, cluster, subprocess.DEVNULL)
     for line in proc.stderr:  # the first camera is back
         if line.startswith("camera ") and " done on worker " in line:
             break

@@ -256,6 +256,40 @@ def _hybrid(pu, pv, affine, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, 
 
 
 @_kernel
+def _distort_point(ut, vt, k1, k2, k3, p1, p2):
+    """Eqs 4–5 at one point: (r², the radial factor, distorted ũ, ṽ)."""
+    r2 = ut * ut + vt * vt
+    radial = r2 * (k1 + r2 * (k2 + r2 * k3))
+    ud = ut * (1.0 + radial) + 2.0 * p1 * ut * vt + p2 * (r2 + 2.0 * ut * ut)
+    vd = vt * (1.0 + radial) + p1 * (r2 + 2.0 * vt * vt) + 2.0 * p2 * ut * vt
+    return r2, radial, ud, vd
+
+
+@_kernel
+def _point_jacobian(full, ut, vt, xz, yz, iz, r2, radial, ud, f, k1, k2, k3, p1, p2, su, sv, Du):
+    """At one point: ``full`` (2, 9) ← d(u, v)/d(all intrinsics) (its u0, v0 entries set
+    once by the caller); returns d(u, v)/d(x, y, z) of the camera point as (c00, c01, c02,
+    c10, c11, c12) = diag(su, sv)·J_d·d(ũ, ṽ)/d(x, y, z)."""
+    g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
+    d00 = 1.0 + radial + g * ut * ut + 2.0 * p1 * vt + 6.0 * p2 * ut
+    d01 = g * ut * vt + 2.0 * p1 * ut + 2.0 * p2 * vt
+    d11 = 1.0 + radial + g * vt * vt + 6.0 * p1 * vt + 2.0 * p2 * ut
+    full[0, 0] = Du * ud
+    full[0, 1] = su * (d00 * xz + d01 * yz)
+    full[1, 1] = sv * (d01 * xz + d11 * yz)
+    r4 = r2 * r2
+    uv2 = 2.0 * ut * vt
+    full[0, 4], full[1, 4] = su * ut * r2, sv * vt * r2
+    full[0, 5], full[1, 5] = su * ut * r4, sv * vt * r4
+    full[0, 6], full[1, 6] = su * ut * (r4 * r2), sv * vt * (r4 * r2)
+    full[0, 7], full[1, 7] = su * uv2, sv * (r2 + 2.0 * vt * vt)
+    full[0, 8], full[1, 8] = su * (r2 + 2.0 * ut * ut), sv * uv2
+    fz = f * iz
+    return (su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz,
+            sv * d01 * fz, sv * d11 * fz, -sv * (d01 * ut + d11 * vt) * iz)
+
+
+@_kernel
 def projection(X, view_of, R, Jl, T, params, Du, Dv, free_idx, want_jac, pred, j_i, j_e, z):
     """Eqs 1–6 at every point, and the Jacobian wrt the free intrinsics and the point's pose.
 
@@ -280,36 +314,18 @@ def projection(X, view_of, R, Jl, T, params, Du, Dv, free_idx, want_jac, pred, j
         iz = 1.0 / zz
         xz, yz = (rx0 + T[k, 0]) * iz, (rx1 + T[k, 1]) * iz
         ut, vt = f * xz, f * yz
-        r2 = ut * ut + vt * vt
-        radial = r2 * (k1 + r2 * (k2 + r2 * k3))
-        ud = ut * (1.0 + radial) + 2.0 * p1 * ut * vt + p2 * (r2 + 2.0 * ut * ut)
-        vd = vt * (1.0 + radial) + p1 * (r2 + 2.0 * vt * vt) + 2.0 * p2 * ut * vt
+        r2, radial, ud, vd = _distort_point(ut, vt, k1, k2, k3, p1, p2)
         pred[n, 0] = su * ud + u0
         pred[n, 1] = sv * vd + v0
         z[n] = zz
         if not want_jac:
             continue
-        g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
-        d00 = 1.0 + radial + g * ut * ut + 2.0 * p1 * vt + 6.0 * p2 * ut
-        d01 = g * ut * vt + 2.0 * p1 * ut + 2.0 * p2 * vt
-        d11 = 1.0 + radial + g * vt * vt + 6.0 * p1 * vt + 2.0 * p2 * ut
-        full[0, 0] = Du * ud
-        full[0, 1] = su * (d00 * xz + d01 * yz)
-        full[1, 1] = sv * (d01 * xz + d11 * yz)
-        r4 = r2 * r2
-        uv2 = 2.0 * ut * vt
-        full[0, 4], full[1, 4] = su * ut * r2, sv * vt * r2
-        full[0, 5], full[1, 5] = su * ut * r4, sv * vt * r4
-        full[0, 6], full[1, 6] = su * ut * (r4 * r2), sv * vt * (r4 * r2)
-        full[0, 7], full[1, 7] = su * uv2, sv * (r2 + 2.0 * vt * vt)
-        full[0, 8], full[1, 8] = su * (r2 + 2.0 * ut * ut), sv * uv2
+        c00, c01, c02, c10, c11, c12 = _point_jacobian(full, ut, vt, xz, yz, iz, r2, radial, ud, f, k1, k2, k3,
+                                                       p1, p2, su, sv, Du)
         for c in range(free_idx.size):
             j_i[n, 0, c] = full[0, free_idx[c]]
             j_i[n, 1, c] = full[1, free_idx[c]]
-        # d(u, v)/d(x, y, z) = diag(su, sv)·J_d·d(ũ, ṽ)/d(x, y, z); ∂(R·X)/∂w_i = (J_l·e_i) × (R·X)
-        fz = f * iz
-        c00, c01, c02 = su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz
-        c10, c11, c12 = sv * d01 * fz, sv * d11 * fz, -sv * (d01 * ut + d11 * vt) * iz
+        # ∂(R·X)/∂w_i = (J_l·e_i) × (R·X)
         for i in range(3):
             a0, a1, a2 = Jl[k, i], Jl[k, 3 + i], Jl[k, 6 + i]
             e0 = a1 * rx2 - a2 * rx1
@@ -408,36 +424,18 @@ def lm_blocks(X, obs, starts, P, params, Du, Dv, free_idx, want_jac, e, A, B, C,
             iz = 1.0 / zz
             xz, yz = (rx0 + t0) * iz, (rx1 + t1) * iz
             ut, vt = f * xz, f * yz
-            r2 = ut * ut + vt * vt
-            radial = r2 * (k1 + r2 * (k2 + r2 * k3))
-            ud = ut * (1.0 + radial) + 2.0 * p1 * ut * vt + p2 * (r2 + 2.0 * ut * ut)
-            vd = vt * (1.0 + radial) + p1 * (r2 + 2.0 * vt * vt) + 2.0 * p2 * ut * vt
+            r2, radial, ud, vd = _distort_point(ut, vt, k1, k2, k3, p1, p2)
             e0 = su * ud + u0 - obs[n, 0]
             e1 = sv * vd + v0 - obs[n, 1]
             e[n, 0] = e0
             e[n, 1] = e1
             if not want_jac:
                 continue
-            g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
-            d00 = 1.0 + radial + g * ut * ut + 2.0 * p1 * vt + 6.0 * p2 * ut
-            d01 = g * ut * vt + 2.0 * p1 * ut + 2.0 * p2 * vt
-            d11 = 1.0 + radial + g * vt * vt + 6.0 * p1 * vt + 2.0 * p2 * ut
-            full[0, 0] = Du * ud
-            full[0, 1] = su * (d00 * xz + d01 * yz)
-            full[1, 1] = sv * (d01 * xz + d11 * yz)
-            r4 = r2 * r2
-            uv2 = 2.0 * ut * vt
-            full[0, 4], full[1, 4] = su * ut * r2, sv * vt * r2
-            full[0, 5], full[1, 5] = su * ut * r4, sv * vt * r4
-            full[0, 6], full[1, 6] = su * ut * (r4 * r2), sv * vt * (r4 * r2)
-            full[0, 7], full[1, 7] = su * uv2, sv * (r2 + 2.0 * vt * vt)
-            full[0, 8], full[1, 8] = su * (r2 + 2.0 * ut * ut), sv * uv2
+            c00, c01, c02, c10, c11, c12 = _point_jacobian(full, ut, vt, xz, yz, iz, r2, radial, ud, f, k1, k2,
+                                                           k3, p1, p2, su, sv, Du)
             for c in range(m):
                 row[0, c] = full[0, free_idx[c]]
                 row[1, c] = full[1, free_idx[c]]
-            fz = f * iz
-            c00, c01, c02 = su * d00 * fz, su * d01 * fz, -su * (d00 * ut + d01 * vt) * iz
-            c10, c11, c12 = sv * d01 * fz, sv * d11 * fz, -sv * (d01 * ut + d11 * vt) * iz
             for i in range(3):
                 a0, a1, a2 = Jl[i], Jl[3 + i], Jl[6 + i]
                 q0 = a1 * rx2 - a2 * rx1
