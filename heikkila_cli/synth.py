@@ -871,6 +871,17 @@ def _place_in_frame(dots: Dots, R, centre, params, sensor: Sensor, fill_k: float
     return None
 
 
+def _view_angles(rng, k: int, n_views: int, tilt_range_deg, phase: float, roll_range_deg):
+    """View k's (tilt, tilt direction, roll), radians: tilts stratified over the range,
+    directions spread round the circle by the golden ratio (plus jitter), rolls uniform."""
+    lo, hi = tilt_range_deg
+    tilt = np.radians(lo + (hi - lo) * (k + rng.uniform()) / n_views) if n_views > 1 else np.radians(
+        rng.uniform(lo, hi))
+    direction = phase + 2 * np.pi * (k * 0.618034 % 1.0) + rng.normal(0, 0.2)
+    roll = np.radians(rng.uniform(*roll_range_deg))
+    return tilt, direction, roll
+
+
 def generate_poses(
     sensor: Sensor,
     params,
@@ -905,17 +916,13 @@ def generate_poses(
     else:
         R0 = _axis_angle(axis, np.arccos(np.clip(normal @ z, -1.0, 1.0)))
     extent_mm = np.ptp(dots.centres @ R0.T, axis=0)[:2].max() + 2 * dots.radii.max()
-    lo, hi = tilt_range_deg
     phase = rng.uniform(0, 2 * np.pi)
     fills = np.broadcast_to(np.asarray(fill, float), (n_views,))
     poses = []
     for k in range(n_views):
         fill_k = float(fills[k])
         for _attempt in range(50):
-            tilt = np.radians(lo + (hi - lo) * (k + rng.uniform()) / n_views) if n_views > 1 else np.radians(
-                rng.uniform(lo, hi))
-            direction = phase + 2 * np.pi * (k * 0.618034 % 1.0) + rng.normal(0, 0.2)
-            roll = np.radians(rng.uniform(*roll_range_deg))
+            tilt, direction, roll = _view_angles(rng, k, n_views, tilt_range_deg, phase, roll_range_deg)
             tilt_axis = np.array([np.cos(direction), np.sin(direction), 0.0])
             R = _axis_angle(tilt_axis, tilt) @ _axis_angle(z, roll) @ R0
             t = _place_in_frame(dots, R, centre, params, sensor, fill_k, margin_px, rng, extent_mm)
@@ -1080,17 +1087,13 @@ def generate_poses_3d(
     e2 = np.cross(base, e1)
     min_cos = np.cos(np.radians(max_incidence_deg))
     f_px = params[IDX["f"]] * sensor.Du * params[IDX["s_u"]]
-    lo, hi = tilt_range_deg
     phase = rng.uniform(0, 2 * np.pi)
     fills = np.broadcast_to(np.asarray(fill, float), (n_views,))
     poses = []
     for k in range(n_views):
         fill_k = float(fills[k])
         for _attempt in range(max_attempts):
-            tilt = np.radians(lo + (hi - lo) * (k + rng.uniform()) / n_views) if n_views > 1 else np.radians(
-                rng.uniform(lo, hi))
-            direction = phase + 2 * np.pi * (k * 0.618034 % 1.0) + rng.normal(0, 0.2)
-            roll = np.radians(rng.uniform(*roll_range_deg))
+            tilt, direction, roll = _view_angles(rng, k, n_views, tilt_range_deg, phase, roll_range_deg)
             across = np.cos(direction) * e1 + np.sin(direction) * e2
             view_dir = np.cos(tilt) * base + np.sin(tilt) * across  # from the target toward the camera
             if np.min(normals @ view_dir) <= min_cos:
