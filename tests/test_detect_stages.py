@@ -218,10 +218,15 @@ def test_candidates_find_the_dots_of_their_polarity(as_uint8):
 
 def test_candidates_skip_lines_and_noise():
     """A long dark line and a noise-only image give no candidates."""
+    from heikkila_cli.detect.candidates import MAX_ASPECT
+
     rng = np.random.default_rng(4)
-    img = np.full((200, 200), 150.0) + rng.normal(0, 2.0, (200, 200))
+    img = np.full((200, 600), 150.0) + rng.normal(0, 2.0, (200, 600))
     assert find_candidates(img.astype(np.float32)).n == 0
-    img[100:103, 20:180] -= 90.0  # 160 × 3 px bar: far from an ellipse's fill
+    # a 560 × 3 px bar: more elongated than any dot seen edge on that candidates admit
+    # (MAX_ASPECT, even after the coarse levels' blur widens it)
+    assert 560 / 16 > MAX_ASPECT
+    img[100:103, 20:580] -= 90.0
     assert find_candidates(img.astype(np.float32)).n == 0
 
 
