@@ -323,7 +323,7 @@ def plan(job: CameraJob) -> list[Step]:
 
 
 def _run_detect(step: Step, read, images, measure_all=None) -> list[dict]:
-    from heikkila_cli.cli.options import default_jobs
+    from heikkila_cli.processes import default_jobs
     from heikkila_cli.steps import Source
     from heikkila_cli.steps import detect
 
@@ -332,17 +332,10 @@ def _run_detect(step: Step, read, images, measure_all=None) -> list[dict]:
     ssrc = Source(i["seeds"], read(i["seeds"])) if i["seeds"] else None
     plan_ = detect.prepare(detect.load_target(tsrc), csrc.sensor(), i["images"], step.options, seeds=ssrc,
                            inputs=[s.record() for s in (tsrc, csrc, ssrc) if s is not None], target_path=i["target"])
-    n = len(plan_.paths)
-    jobs = min(default_jobs(step.options.jobs), n)
     if measure_all is not None:
         results = list(measure_all(plan_, images))
-    elif jobs <= 1 or any(images(p) is not None for p in plan_.paths):
-        results = [detect.measure(plan_, k, images(p)) for k, p in enumerate(plan_.paths)]
     else:
-        from heikkila_cli.processes import process_pool
-
-        with process_pool(jobs) as pool:
-            results = [f.result() for f in [pool.submit(detect.measure, plan_, k) for k in range(n)]]
+        results = detect.measure_all(plan_, default_jobs(step.options.jobs), images)
     art = detect.assemble(plan_, results)
     detect.check_found(art, step.outputs[0])
     return [art]

@@ -21,6 +21,12 @@ import threading
 import time
 
 WATCH_INTERVAL_S = 0.2
+
+
+def default_jobs(jobs: int | None) -> int:
+    """Worker processes for ``--jobs`` (None: one per core)."""
+    return jobs if jobs else max(1, os.cpu_count() or 1)
+
 CHILD_GRACE_S = 5.0
 
 

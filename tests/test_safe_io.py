@@ -501,3 +501,23 @@ def test_progress_without_a_terminal_is_a_line_every_few_seconds(monkeypatch, ca
         for _ in range(4):
             advance()
     assert capsys.readouterr().err == ""
+
+
+def test_detect_overlay_never_replaces_an_input_image(tmp_path):
+    """--debug-dir writes NAME.detect.png per view: an input image of that name in the same
+    directory is refused (exit 2 naming it), not overwritten; a symlink to it likewise."""
+    src = os.path.join(REPO, "sample_data", "planar")
+    shutil.copy(os.path.join(src, "view_001.png"), tmp_path / "view_001.png")
+    shutil.copy(os.path.join(src, "view_000.png"), tmp_path / "view_001.detect.png")
+    before = (tmp_path / "view_001.detect.png").read_bytes()
+    args = ["detect", "--target", f"{REPO}/configs/targets/circles_11x8.yaml", "--camera",
+            f"{REPO}/configs/cameras/sony.yaml", tmp_path / "view_001.png", tmp_path / "view_001.detect.png",
+            "--debug-dir", tmp_path, "-o", tmp_path / "obs.json"]
+    assert_clean_failure(run_cli(*args), 2, "view_001.detect.png", "overwrite the input")
+    assert (tmp_path / "view_001.detect.png").read_bytes() == before and not (tmp_path / "obs.json").exists()
+    dbg = tmp_path / "dbg"
+    dbg.mkdir()
+    os.symlink(tmp_path / "view_001.png", dbg / "view_001.detect.png")  # the overlay path is a link to an input
+    args[args.index("--debug-dir") + 1] = dbg
+    assert_clean_failure(run_cli(*args), 2, "overwrite the input")
+    assert (tmp_path / "view_001.png").read_bytes() == open(os.path.join(src, "view_001.png"), "rb").read()

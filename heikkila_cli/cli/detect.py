@@ -123,7 +123,8 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
           cube.png -o obs_cube.json                          # unseeded: grid by grid
     """
     from heikkila_cli import artefacts
-    from heikkila_cli.cli.options import default_jobs, progress_bar, stderr_console
+    from heikkila_cli.cli.options import progress_bar, stderr_console
+    from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import InputError
     from heikkila_cli.steps import Source
     from heikkila_cli.steps import detect as step
@@ -135,7 +136,8 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
     target, sensor = step.load_target(tsrc), csrc.sensor()
     paths = expand_inputs(images)
     artefacts.check_regular_inputs(paths)
-    artefacts.check_files([target_path, camera_path, opts.seeds, *paths], [(output, "-o")])
+    inputs = [target_path, camera_path, opts.seeds, *paths]
+    artefacts.check_files(inputs, [(output, "-o")])
     ssrc = Source.read(opts.seeds) if opts.seeds is not None else None
     seed_map = parse_seed_options(seed_items, target) if seed_items else None
     plan = step.prepare(target, sensor, paths, opts, seeds=ssrc, seed_map=seed_map, overlays=debug_dir is not None,
@@ -147,11 +149,14 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
             os.makedirs(debug_dir, exist_ok=True)
         except OSError as exc:
             raise InputError(f"cannot create: {exc.strerror or exc}", debug_dir) from None
-    results = measure_all(plan, default_jobs(opts.jobs), progress_bar, quiet)
-    if debug_dir is not None:
-        for r in results:
-            if "overlay_png" in r:
-                artefacts.write_bytes(os.path.join(debug_dir, f"{r['name']}.detect.png"), r.pop("overlay_png"))
+    # the overlays are outputs too: none may replace an input (an image named NAME.detect.png)
+    overlays = [os.path.join(debug_dir, f"{n}.detect.png") for n in plan.names] if debug_dir is not None else []
+    artefacts.check_files(inputs, [(output, "-o"), *overlays])
+    with progress_bar("detect", len(plan.paths), quiet) as advance:
+        results = step.measure_all(plan, default_jobs(opts.jobs), advance=advance)
+    for path, r in zip(overlays, results):
+        if "overlay_png" in r:
+            artefacts.write_bytes(path, r.pop("overlay_png"))
     art = step.assemble(plan, results)
     artefacts.write_artefact(output, art)
     console = stderr_console(quiet)
@@ -162,23 +167,3 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
         console.print(f"detect: target found in {found} of {len(art['views'])} images → {output}")
     step.check_found(art, output)
 
-
-def measure_all(plan, jobs: int, progress_bar, quiet: bool) -> list[dict]:
-    """Every image of the plan measured, in order, by ``jobs`` worker processes."""
-    from heikkila_cli.steps.detect import measure
-
-    n_jobs = min(jobs, len(plan.paths))
-    results = []
-    with progress_bar("detect", len(plan.paths), quiet) as advance:
-        if n_jobs <= 1:
-            for i in range(len(plan.paths)):
-                results.append(measure(plan, i))
-                advance()
-        else:
-            from heikkila_cli.processes import process_pool
-
-            with process_pool(n_jobs) as pool:
-                for f in [pool.submit(measure, plan, i) for i in range(len(plan.paths))]:
-                    results.append(f.result())
-                    advance()
-    return results

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import sys
 from contextlib import contextmanager
 
@@ -27,8 +26,6 @@ jobs_option = click.option(
 )
 
 
-def default_jobs(jobs: int | None) -> int:
-    return jobs if jobs else max(1, os.cpu_count() or 1)
 
 
 class FiniteFloat(click.ParamType):

@@ -76,7 +76,7 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
     """
     from heikkila_cli import quality
     from heikkila_cli.artefacts import dumps, atomic_write_text, header
-    from heikkila_cli.cli.options import default_jobs
+    from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import InputError
     from heikkila_cli.pipeline import load_pipeline_config
 

@@ -86,7 +86,8 @@ def command(camera_path, target_path, intr_path, poses_path, outdir, force, quie
 
 def _render_all(tasks, jobs, quiet):
     """Each view rendered (in worker processes with several jobs), yielded in order."""
-    from heikkila_cli.cli.options import default_jobs, progress_bar
+    from heikkila_cli.cli.options import progress_bar
+    from heikkila_cli.processes import default_jobs
     from heikkila_cli.steps.synth import render
 
     jobs = min(default_jobs(jobs), len(tasks))

@@ -2,8 +2,8 @@
 
 :func:`prepare` checks the inputs once and returns a :class:`DetectPlan`; :func:`measure`
 detects the target in one image of it (the work unit a process pool or a cluster's worker
-runs: plain data in and out); :func:`assemble` turns the per-image results into the
-observations artefact. :func:`detect` does all three in this process.
+runs: plain data in and out), :func:`measure_all` every image of it; :func:`assemble` turns
+the per-image results into the observations artefact.
 """
 
 from __future__ import annotations
@@ -66,10 +66,25 @@ def prepare(target, sensor, paths: list[str], opts: DetectOptions = DetectOption
     return DetectPlan(target, sensor, list(paths), view_names(paths), per_image, opts.min_dots, overlays, list(inputs))
 
 
-def detect(plan: DetectPlan, mapper=map) -> dict:
-    """The observations artefact; ``mapper(fn, indices)`` runs :func:`measure` (``map``, a
-    pool's or a cluster's)."""
-    return assemble(plan, list(mapper(lambda i: measure(plan, i), range(len(plan.paths)))))
+def measure_all(plan: DetectPlan, jobs: int = 1, images=lambda path: None, advance=lambda: None) -> list[dict]:
+    """:func:`measure` of every image of the plan, in order: in this process, or by ``jobs``
+    worker processes when they read the files themselves (``images(path)`` gives the bytes
+    a caller already has, None otherwise); ``advance()`` after each image."""
+    n = len(plan.paths)
+    shipped = [images(p) for p in plan.paths]
+    results = []
+    if min(jobs, n) <= 1 or any(d is not None for d in shipped):
+        for k in range(n):
+            results.append(measure(plan, k, shipped[k]))
+            advance()
+        return results
+    from heikkila_cli.processes import process_pool
+
+    with process_pool(min(jobs, n)) as pool:
+        for f in [pool.submit(measure, plan, k) for k in range(n)]:
+            results.append(f.result())
+            advance()
+    return results
 
 
 def measure(plan: DetectPlan, i: int, data: bytes | None = None) -> dict:
