@@ -104,7 +104,7 @@ def _images(camera, image_files, out_dir, summary, opts, quiet):
     if os.path.exists(out_dir) and not os.path.isdir(out_dir):
         raise InputError("exists and is not a directory", out_dir)
     cam = Source.read(camera)
-    cam.camera()  # a bad camera artefact is reported before the images are looked at
+    parsed = cam.camera()  # a bad camera artefact is reported before the images are looked at
     outputs = _image_outputs(image_files, out_dir)
     if not os.path.isdir(out_dir):
         try:  # like --debug-dir and report -o
@@ -112,10 +112,11 @@ def _images(camera, image_files, out_dir, summary, opts, quiet):
         except OSError as exc:
             raise InputError(f"cannot create: {exc.strerror or exc}", out_dir) from None
     check_files([camera, *image_files], [*outputs, (summary, "--summary")])
-    maps = image_maps(cam, opts)  # once per camera
-    _correct_all(image_files, outputs, maps, opts.jobs, quiet)
+    maps = image_maps(parsed, opts, camera)  # once per camera
+    digests = _correct_all(image_files, outputs, maps, opts.jobs, quiet)
     if summary:
-        write_artefact(summary, images_summary(cam, maps, opts, [input_record(s) for s in image_files], outputs))
+        records = [input_record(s, d) for s, d in zip(image_files, digests)]  # of the bytes corrected
+        write_artefact(summary, images_summary(cam, maps, opts, records, outputs))
     if not quiet:
         click.echo(f"undistort: {len(outputs)} image(s) → {out_dir}", err=True)
 
@@ -142,15 +143,19 @@ def _image_outputs(image_files, out_dir) -> list[str]:
     return outputs
 
 
-def _correct_all(image_files, outputs, maps, jobs, quiet) -> None:
+def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
     """Correct every image in threads, each written to a temporary file; all are renamed
-    into place only when every one succeeded (nothing half-done on failure)."""
+    into place only when every one succeeded (nothing half-done on failure). Returns the
+    sha256 of each image as read."""
     from concurrent.futures import ThreadPoolExecutor
 
     import cv2
 
-    from heikkila_cli.artefacts import commit_temporary, temporary_name, unregister_temporary
-    from heikkila_cli.cli.options import default_jobs, progress_bar
+    import numpy as np
+
+    from heikkila_cli.artefacts import commit_temporary, read_bytes, sha256_bytes, temporary_name, unregister_temporary
+    from heikkila_cli.cli.options import progress_bar
+    from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import HeikkilaError, InputError
     from heikkila_cli.steps.undistort import undistort_image
 
@@ -158,7 +163,11 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> None:
 
     def work(i):
         src, dst = image_files[i], outputs[i]
-        img = cv2.imread(src, cv2.IMREAD_UNCHANGED)
+        try:
+            data = read_bytes(src)
+        except HeikkilaError as exc:
+            return exc
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
         if img is None:
             return InputError("cannot read the image (not an image file or unsupported format)", src)
         try:
@@ -169,7 +178,7 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> None:
         if not cv2.imwrite(tmp, res):
             return InputError("cannot write the corrected image", dst)
         tmp_paths.append(tmp)
-        return tmp
+        return tmp, sha256_bytes(data)
 
     results: list = [None] * len(image_files)
     try:
@@ -181,7 +190,7 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> None:
         errors = [r for r in results if isinstance(r, Exception)]
         if errors:
             raise errors[0]
-        for tmp, dst in zip(results, outputs):
+        for (tmp, _), dst in zip(results, outputs):
             commit_temporary(tmp, dst)
         tmp_paths.clear()
     finally:
@@ -191,3 +200,4 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> None:
                 os.unlink(t)
             except OSError:
                 pass
+    return [digest for _, digest in results]

@@ -8,7 +8,6 @@ matrix K.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 
 from heikkila_cli.steps import Source
@@ -65,7 +64,9 @@ def undistort_points(camera: Source, points: Source, opts: UndistortOptions = Un
         fit = fit_inverse(cam.params, cam.sensor)  # default grid, deterministic
         model, extent = fit.model, fit.grid.extent_px
         fitted_here = True
-    workers = min(opts.jobs or os.cpu_count() or 1, 8)
+    from heikkila_cli.processes import default_jobs
+
+    workers = min(default_jobs(opts.jobs), 8)
     uc, vc, ok, _ = undistort_pixels(u, v, cam.params, cam.sensor, method, model, tol_px=opts.tol, workers=workers)
     n_outside = 0
     if method == "inverse" and extent is not None and len(u):
@@ -121,15 +122,17 @@ class ImageMaps:
     interpolation: int  # cv2 flag
     size: tuple[int, int]
     alpha: float | None
+    f_mm: float  # the camera's focal length (the output camera matrix's scale)
 
 
-def image_maps(camera: Source, opts: UndistortOptions = UndistortOptions()) -> ImageMaps:
+def image_maps(cam, opts: UndistortOptions = UndistortOptions(), path: str | None = None) -> ImageMaps:
+    """The tables of a camera artefact (``artefacts.CameraArtefact``; ``path`` for errors)."""
     import cv2
 
     from heikkila_cli.errors import ComputationError
+    from heikkila_cli.model.camera import IDX
     from heikkila_cli.model.remap import new_camera, remap_tables, same_camera
 
-    cam = camera.camera()
     alpha = opts.alpha
     if alpha is None and opts.keep != "same":
         alpha = 1.0 if opts.keep == "all" else 0.0
@@ -137,10 +140,10 @@ def image_maps(camera: Source, opts: UndistortOptions = UndistortOptions()) -> I
         out_cam, n_bad = (same_camera(cam.params, cam.sensor), 0) if alpha is None else \
             new_camera(cam.params, cam.sensor, alpha)
     except ValueError as exc:
-        raise ComputationError(f"cannot build the output camera: {exc}", camera.path) from None
+        raise ComputationError(f"cannot build the output camera: {exc}", path) from None
     map_x, map_y = remap_tables(cam.params, cam.sensor, out_cam)
     return ImageMaps(map_x, map_y, out_cam, n_bad, getattr(cv2, INTERPOLATION[opts.interpolation]),
-                     tuple(cam.sensor.image_size), alpha)
+                     tuple(cam.sensor.image_size), alpha, float(cam.params[IDX["f"]]))
 
 
 def undistort_image(img, maps: ImageMaps, path: str):
@@ -159,9 +162,7 @@ def images_summary(camera: Source, maps: ImageMaps, opts: UndistortOptions, imag
                    outputs: list[str]) -> dict:
     """The ``heikkila/summary`` artefact of an images run: the output camera and the files."""
     from heikkila_cli.artefacts import header
-    from heikkila_cli.model.camera import IDX
 
-    cam = camera.camera()
     out_cam = maps.out_cam
     out = header("heikkila/summary", [camera.record()])
     out["undistort"] = {
@@ -171,7 +172,7 @@ def images_summary(camera: Source, maps: ImageMaps, opts: UndistortOptions, imag
         "alpha": maps.alpha,
         "output_camera": {
             "image_size": list(out_cam.size),
-            "camera_matrix": out_cam.camera_matrix(float(cam.params[IDX["f"]])),
+            "camera_matrix": out_cam.camera_matrix(maps.f_mm),
             "pixels_per_mm": [out_cam.a_u, out_cam.a_v],
             "centre_px": [out_cam.c_u, out_cam.c_v],
             "distortion_coefficients": [0.0, 0.0, 0.0, 0.0, 0.0],
