@@ -52,10 +52,8 @@ def command(observations, camera, output, corrected_out, quiet, **options):
     from heikkila_cli.steps.options import from_cli
 
     check_files([observations, camera], [(output, "-o"), (corrected_out, "--corrected-observations")])
-    opts = from_cli(CorrectBiasOptions, options)
-    if opts.mode == "joint" and opts.iterations != 1:
-        raise click.UsageError("--iterations applies to --mode recursive only (joint mode is one estimation)")
-    out = correct_bias(Source.read(observations), Source.read(camera), opts, corrected=corrected_out is not None)
+    out = correct_bias(Source.read(observations), Source.read(camera), from_cli(CorrectBiasOptions, options),
+                       corrected=corrected_out is not None)
     write_artefact(output, out.camera)
     if out.observations is not None:
         write_artefact(corrected_out, out.observations)
