@@ -119,21 +119,42 @@ def test_homography_of_a_plane_is_k_r1_r2_t():
     H = dlt.homography(X[:, :2], pinhole(X, R, t))
     truth = K @ np.stack([R[:, 0], R[:, 1], t], axis=1)
     truth /= truth[2, 2]
-    # cv2.findHomography stops its refinement at about 1e-5 px on exact data: ample for an
-    # initial estimate, which LM refines; a wrong convention would be off by pixels
+    # the normalised DLT is exact on exact data (to rounding, ~1e-12 px here); a wrong
+    # convention or normalisation would be off by pixels
     Xh = np.hstack([X[:, :2], np.ones((len(X), 1))])
     reproj = Xh @ H.T
-    assert np.max(np.abs(reproj[:, :2] / reproj[:, 2:] - pinhole(X, R, t))) < 1e-4
-    assert np.max(np.abs(H - truth) / np.abs(truth).max()) < 1e-8
+    assert np.max(np.abs(reproj[:, :2] / reproj[:, 2:] - pinhole(X, R, t))) < 1e-9
+    assert np.max(np.abs(H - truth) / np.abs(truth).max()) < 1e-12
+
+
+def test_homographies_of_views_with_different_point_counts_in_one_batch():
+    """The batch pads short views with zero rows: each view's H must still be K·[r1 r2 t] of
+    its own pose, whatever the other views hold (a padding or masking slip mixes them)."""
+    views = planar_views(4)
+    rng = np.random.default_rng(5)
+    keep = [np.sort(rng.choice(len(views[0][0]), size=m, replace=False)) for m in (88, 5, 40, 17)]
+    Hs = dlt.homographies([X[k, :2] for (X, _, _), k in zip(views, keep)],
+                          [pinhole(X[k], R, t) for (X, R, t), k in zip(views, keep)])
+    for H, (X, R, t) in zip(Hs, views):
+        truth = K @ np.stack([R[:, 0], R[:, 1], t], axis=1)
+        assert np.max(np.abs(H - truth / truth[2, 2]) / np.abs(truth / truth[2, 2]).max()) < 1e-11
+
+
+def test_homography_needs_four_points_not_on_a_line():
+    with pytest.raises(dlt.DegenerateError, match="at least 4"):
+        dlt.homography(np.zeros((3, 2)), np.zeros((3, 2)))
+    x = np.linspace(0, 1, 6)
+    line = np.stack([x, 2 * x], axis=1)
+    with pytest.raises(dlt.DegenerateError, match="collinear"):
+        dlt.homography(line, line * 3 + 1)
 
 
 def test_planar_focal_lengths_and_poses_from_homographies():
     views = planar_views(4)
     Hs = [dlt.homography(X[:, :2], pinhole(X, R, t)) for X, R, t in views]
     fx, fy = dlt.planar_focal_lengths(Hs, U0, V0)
-    # limited by findHomography's 1e-5 px (see above)
-    assert fx == pytest.approx(K[0, 0], rel=1e-6)
-    assert fy == pytest.approx(K[1, 1], rel=1e-6)
+    assert fx == pytest.approx(K[0, 0], rel=1e-9)
+    assert fy == pytest.approx(K[1, 1], rel=1e-9)
     for H, (X, R, t) in zip(Hs, views):
         R2, t2 = dlt.pose_from_homography(H, K)
         assert np.max(np.abs(R2 - R)) < 1e-6

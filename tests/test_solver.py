@@ -12,7 +12,7 @@ from solver_scenes import LONG_SENSOR, LONG_TRUTH, long_lens_views, scipy_minimu
 from synthetic import SONY, TABLE1, planar_views
 
 from heikkila_cli.model.camera import IDX
-from heikkila_cli.model.dlt import _plane_homography, point_set_shape, zhang_intrinsics
+from heikkila_cli.model.dlt import _plane_homographies, point_set_shape, zhang_intrinsics
 from heikkila_cli.model.estimate import calibrate, refine
 
 FREE = [i for i in range(9) if i != IDX["k3"]]
@@ -27,7 +27,8 @@ def test_zhang_closed_form_is_exact_on_a_pinhole_camera():
     truth[4:] = 0.0
     truth[IDX["u0"]] += 20.0  # off-centre: the closed form must find it, not assume it
     views, _ = planar_views(truth, n_views=4)
-    Hs = [_plane_homography(v.object, v.image, point_set_shape(v.object)) for v in views]
+    Hs = _plane_homographies([v.object for v in views], [v.image for v in views],
+                             [point_set_shape(v.object) for v in views], range(len(views)))
     fx, fy, u0, v0 = zhang_intrinsics(Hs)
     f, s_u = truth[IDX["f"]], truth[IDX["s_u"]]
     assert fx == pytest.approx(f * SONY.Du * s_u, rel=1e-7)

@@ -139,22 +139,54 @@ def decompose_dlt(A: np.ndarray, sensor: Sensor) -> tuple[np.ndarray, np.ndarray
 
 
 def homography(plane_xy: np.ndarray, image_points: np.ndarray) -> np.ndarray:
-    """Least-squares homography mapping plane (x, y) to pixels, (3, 3) with H[2, 2] = 1.
+    """Least-squares homography mapping plane (x, y) to pixels, (3, 3) with H[2, 2] = 1
+    (:func:`homographies` of one view)."""
+    return homographies([plane_xy], [image_points])[0]
 
-    OpenCV's ``findHomography`` (method 0: normalised DLT refined by Levenberg–Marquardt on
-    the reprojection error) does the work.
-    """
-    import cv2
 
-    xy = np.asarray(plane_xy, dtype=np.float64)
-    uv = np.asarray(image_points, dtype=np.float64)
-    n = xy.shape[0]
-    if n < 4:
-        raise DegenerateError(f"a homography needs at least 4 points, got {n}")
-    H, _ = cv2.findHomography(xy.reshape(-1, 1, 2), uv.reshape(-1, 1, 2), 0)
-    if H is None or not np.all(np.isfinite(H)) or abs(np.linalg.det(H)) < 1e-300:
+def homographies(planes_xy: list[np.ndarray], images: list[np.ndarray]) -> np.ndarray:
+    """Homographies (V, 3, 3), H[2, 2] = 1, mapping each view's plane (x, y) to its pixels:
+    Hartley's normalised DLT (both point sets moved to their centroid and scaled to a mean
+    distance of √2, H the right singular vector of the smallest singular value), all views
+    in one batched SVD (views with fewer points are padded with zero rows, which leave the
+    singular vectors unchanged). The algebraic least squares: on exact data it is exact, with
+    noise it is the start that step 2 refines."""
+    counts = np.array([len(p) for p in planes_xy], dtype=np.intp)
+    if len(counts) == 0:
+        return np.zeros((0, 3, 3))
+    if counts.min() < 4:
+        raise DegenerateError(f"a homography needs at least 4 points, got {int(counts.min())}")
+    V, n = len(counts), int(counts.max())
+    valid = np.arange(n)[None, :] < counts[:, None]
+    P, Q = np.zeros((V, n, 2)), np.zeros((V, n, 2))
+    P[valid] = np.concatenate([np.asarray(p, dtype=np.float64).reshape(-1, 2) for p in planes_xy])
+    Q[valid] = np.concatenate([np.asarray(q, dtype=np.float64).reshape(-1, 2) for q in images])
+
+    def normalise(X):
+        c = X.sum(axis=1) / counts[:, None]
+        d = np.where(valid, np.linalg.norm(X - c[:, None, :], axis=2), 0.0).sum(axis=1) / counts
+        s = np.sqrt(2.0) / np.maximum(d, 1e-300)
+        T = np.zeros((V, 3, 3))
+        T[:, 0, 0] = T[:, 1, 1] = s
+        T[:, :2, 2] = -s[:, None] * c
+        T[:, 2, 2] = 1.0
+        return np.where(valid[:, :, None], (X - c[:, None, :]) * s[:, None, None], 0.0), T
+
+    (x, Tp), (u, Tq) = normalise(P), normalise(Q)
+    one = valid.astype(np.float64)
+    zero = np.zeros_like(one)
+    xs, ys, us, vs = x[..., 0], x[..., 1], u[..., 0], u[..., 1]
+    rows_u = np.stack([xs, ys, one, zero, zero, zero, -us * xs, -us * ys, -us], axis=2)
+    rows_v = np.stack([zero, zero, zero, xs, ys, one, -vs * xs, -vs * ys, -vs], axis=2)
+    A = np.concatenate([rows_u, rows_v], axis=1)
+    _, sv, vt = np.linalg.svd(A, full_matrices=False)
+    if np.any(sv[:, -2] <= 1e-10 * sv[:, 0]):
         raise DegenerateError("the points do not determine a homography (collinear?)")
-    return H / H[2, 2]
+    Hn = vt[:, -1, :].reshape(V, 3, 3)
+    H = np.linalg.solve(Tq, Hn @ Tp)
+    if not np.all(np.isfinite(H)) or np.any(np.abs(H[:, 2, 2]) < 1e-300):
+        raise DegenerateError("the points do not determine a homography (collinear?)")
+    return H / H[:, 2:3, 2:3]
 
 
 def planar_focal_lengths(homographies: list[np.ndarray], u0: float, v0: float) -> tuple[float, float]:
@@ -163,18 +195,14 @@ def planar_focal_lengths(homographies: list[np.ndarray], u0: float, v0: float) -
     With K⁻¹·H = [r1 r2 t]·λ, r1·r2 = 0 and |r1| = |r2| give two equations per view that are
     linear in (1/fx², 1/fy²).
     """
-    rows, rhs = [], []
     C = np.array([[1.0, 0.0, -u0], [0.0, 1.0, -v0], [0.0, 0.0, 1.0]])
-    for H in homographies:
-        G = C @ H  # moves the principal point to the origin
-        h1, h2 = G[:, 0], G[:, 1]
-        # h1ᵀ ω h2 = 0 and h1ᵀ ω h1 = h2ᵀ ω h2 with ω = diag(a, b, 1), a = 1/fx², b = 1/fy²
-        rows.append([h1[0] * h2[0], h1[1] * h2[1]])
-        rhs.append(-h1[2] * h2[2])
-        rows.append([h1[0] ** 2 - h2[0] ** 2, h1[1] ** 2 - h2[1] ** 2])
-        rhs.append(-(h1[2] ** 2 - h2[2] ** 2))
-    A = np.asarray(rows)
-    b = np.asarray(rhs)
+    G = C @ np.asarray(homographies, dtype=np.float64).reshape(-1, 3, 3)  # principal point at the origin
+    h1, h2 = G[:, :, 0], G[:, :, 1]
+    # h1ᵀ ω h2 = 0 and h1ᵀ ω h1 = h2ᵀ ω h2 with ω = diag(a, b, 1), a = 1/fx², b = 1/fy²
+    rows = np.stack([h1[:, :2] * h2[:, :2], h1[:, :2] ** 2 - h2[:, :2] ** 2], axis=1)
+    rhs = np.stack([-h1[:, 2] * h2[:, 2], -(h1[:, 2] ** 2 - h2[:, 2] ** 2)], axis=1)
+    A = rows.reshape(-1, 2)
+    b = rhs.reshape(-1)
     scale = np.linalg.norm(A, axis=0)
     scale[scale == 0] = 1.0
     sol, *_ = np.linalg.lstsq(A / scale, b, rcond=None)
@@ -245,9 +273,11 @@ def poses_from_homographies(Hs: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, 
     return R, t
 
 
-def _plane_homography(X, uv, shape: PointSetShape) -> np.ndarray:
-    """Homography of a coplanar view, with the target points expressed in their plane's frame."""
-    return homography((X - shape.origin) @ shape.basis[:, :2], uv)
+def _plane_homographies(views_object, views_image, shapes, which) -> np.ndarray:
+    """Homographies of the coplanar views ``which``, with the target points expressed in
+    their plane's frame."""
+    return homographies([(views_object[i] - shapes[i].origin) @ shapes[i].basis[:, :2] for i in which],
+                        [views_image[i] for i in which])
 
 
 def camera_matrix(params: np.ndarray, sensor: Sensor) -> np.ndarray:
@@ -295,7 +325,7 @@ def initialise(
     report: dict = {"spatial_views": len(spatial), "planar_views": len(planar)}
     params = np.zeros(N_INTRINSICS)
     dlt_results = {}
-    homographies: dict[int, np.ndarray] = {}
+    Hs = _plane_homographies(views_object, views_image, shapes, planar) if planar else None
     for i in spatial:
         if len(views_object[i]) < 6:
             raise DegenerateError(f"view {i}: a 3-D view needs at least 6 points, got {len(views_object[i])}")
@@ -313,7 +343,6 @@ def initialise(
             )
         u0 = fixed_values.get("u0", (sensor.width - 1) / 2.0)
         v0 = fixed_values.get("v0", (sensor.height - 1) / 2.0)
-        Hs = [homographies.setdefault(i, _plane_homography(views_object[i], views_image[i], shapes[i])) for i in planar]
         if method == "zhang":
             fx, fy, zu, zv = zhang_intrinsics(Hs)
             u0 = fixed_values.get("u0", zu)
@@ -356,8 +385,6 @@ def initialise(
         u, _, vt = np.linalg.svd(G[:, :3])
         poses[i] = (rvec_from_matrix(u @ vt), G[:, 3])
     if planar:
-        Hs = np.stack([homographies[i] if i in homographies
-                       else _plane_homography(views_object[i], views_image[i], shapes[i]) for i in planar])
         Rp, tp = poses_from_homographies(Hs, K)
         E = np.stack([shapes[i].basis for i in planar])
         o = np.stack([shapes[i].origin for i in planar])
