@@ -40,15 +40,9 @@ def _kernel(fn):
 @_kernel
 def inverse_model(a, ud, vd, ut, vt):
     """Eqs 21–22 over flat arrays: distorted (ud, vd) → corrected (ut, vt), mm, in place."""
-    a1, a2, a3, a4, a5, a6, a7, a8 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
+    at = (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7])
     for i in range(ud.size):
-        x, y = ud[i], vd[i]
-        r2 = x * x + y * y
-        g = (a5 * r2 + a6 * x + a7 * y + a8) * r2 + 1.0
-        rad = (a2 * r2 + a1) * r2 + 1.0
-        ig = 1.0 / g
-        ut[i] = (x * rad + a4 * (r2 + 2.0 * x * x) + 2.0 * a3 * x * y) * ig
-        vt[i] = (y * rad + a3 * (r2 + 2.0 * y * y) + 2.0 * a4 * x * y) * ig
+        ut[i], vt[i] = _inverse_point(at, ud[i], vd[i])
 
 
 def bound_coeffs(k1, k2, k3, p1, p2):
@@ -60,9 +54,10 @@ def bound_coeffs(k1, k2, k3, p1, p2):
 
 @_kernel
 def _inverse_point(a, x, y):
-    """Eqs 21–22 at one point."""
+    """Eqs 21–22 at one point, ``a`` the tuple a1…a8 (a division by G = 0 gives ±inf/NaN,
+    as numpy's, not an exception: the loops calling this compile to SIMD code)."""
     r2 = x * x + y * y
-    ig = 1.0 / ((a[4] * r2 + a[5] * x + a[6] * y + a[7]) * r2 + 1.0)
+    ig = np.divide(1.0, (a[4] * r2 + a[5] * x + a[6] * y + a[7]) * r2 + 1.0)
     rad = (a[1] * r2 + a[0]) * r2 + 1.0
     return ((x * rad + a[3] * (r2 + 2.0 * x * x) + 2.0 * a[2] * x * y) * ig,
             (y * rad + a[2] * (r2 + 2.0 * y * y) + 2.0 * a[3] * x * y) * ig)
@@ -71,14 +66,10 @@ def _inverse_point(a, x, y):
 @_kernel
 def _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2):
     """Newton from (xu, xv) to F(x) = (bu, bv) until certified: (x, converged, iterations)."""
-    return _newton_on(bu, bv, xu, xv, 0.0, 0.0, 0.0, 0.0, 0.0, False, 0, c, mb, s_max, tol_px, max_iter, r_fold2)
-
-
-@_kernel
-def _newton_on(bu, bv, xu, xv, m00, m01, m11, jn, d, have_j, it, c, mb, s_max, tol_px, max_iter, r_fold2):
-    """:func:`_newton` continued after ``it`` iterations: the kept J⁻¹ (m00, m01, m11), its
-    norm jn, the distance d from where it was taken, and whether to keep it."""
     k1, k2, k3, p1, p2 = c[0], c[1], c[2], c[3], c[4]
+    m00 = m01 = m11 = jn = d = 0.0
+    have_j = False
+    it = 0
     ok = False
     while it < max_iter and not ok:
         it += 1
@@ -145,111 +136,111 @@ def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2
     over), a step is not finite, it runs out of iterations, or it ends beyond the radial
     fold (|x|² > r_fold2); a step that would cross the fold is halved until it does not and
     certifies nothing.
+
+    Method 2 runs :func:`_two_steps` over all points first (most are certified by it), then
+    this Newton, from the start, for the points it left.
     """
     su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
-    isu, isv = 1.0 / su, 1.0 / sv
-    if method == 2 and max_iter >= 1:
-        _hybrid(pu, pv, affine, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, conv, iters)
+    at = (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7])
+    if method == 0:
+        _inverse_only(pu, pv, affine, at, ou, ov, conv, iters)
         return
+    if method == 2 and max_iter >= 2:
+        _two_steps(pu, pv, affine, at, c, mb, s_max, tol_px, r_fold2, ou, ov, conv, iters)
+    else:
+        conv[:] = False
+    isu, isv = 1.0 / su, 1.0 / sv
     for i in range(pu.size):
+        if conv[i]:
+            continue
         bu, bv = (pu[i] - cu) * isu, (pv[i] - cv) * isv
         xu, xv = bu, bv
-        if method != 1:
-            xu, xv = _inverse_point(a, bu, bv)
-            finite = math.isfinite(xu) and math.isfinite(xv)
-            if method == 0:
-                ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, 0) if finite else (
-                    np.nan, np.nan, False, 0)
-                continue
-            if not finite or xu * xu + xv * xv > r_fold2:  # start from the distorted point instead
-                xu, xv = bu, bv
+        if method == 2:
+            xu, xv = _inverse_point(at, bu, bv)
+            if not (math.isfinite(xu) and math.isfinite(xv)) or xu * xu + xv * xv > r_fold2:
+                xu, xv = bu, bv  # start from the distorted point instead
         xu, xv, ok, it = _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2)
         ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, it) if ok else (np.nan, np.nan, False, it)
 
 
-TILE = 256  # points per tile of the hybrid method's two passes
+@_kernel
+def _inverse_only(pu, pv, affine, at, ou, ov, conv, iters):
+    """:func:`undistort`'s method 0: eqs 21–22, NaN where not finite."""
+    su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
+    isu, isv = 1.0 / su, 1.0 / sv
+    for i in range(pu.size):
+        xu, xv = _inverse_point(at, (pu[i] - cu) * isu, (pv[i] - cv) * isv)
+        finite = (abs(xu) < np.inf) & (abs(xv) < np.inf)
+        ou[i] = su * xu + cu if finite else np.nan
+        ov[i] = sv * xv + cv if finite else np.nan
+        conv[i] = finite
+        iters[i] = 0
 
 
 @_kernel
-def _hybrid(pu, pv, affine, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, conv, iters):
-    """:func:`undistort`'s method 2 in tiles of two passes, with the same arithmetic and so
-    the same results: the first Newton iteration from the inverse model's answer for every
-    point of the tile, without branches (most points are certified by it), then
-    :func:`_newton_on` for the others, from the state the first left (from the start where
-    it halved a step or failed)."""
+def _two_steps(pu, pv, affine, at, c, mb, s_max, tol_px, r_fold2, ou, ov, conv, iters):
+    """The hybrid method's common case, without branches (it compiles to SIMD code): from
+    the inverse model's answer (the distorted point where it is not finite or beyond the
+    fold) a Newton step, then a chord step (the same J⁻¹), each certified as in
+    :func:`_newton`.  (ou, ov) ← the second iterate where it is certified (iters 2), else the
+    first (iters 1); conv is False where neither is, and (ou, ov) meaningless there."""
     su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
     isu, isv = 1.0 / su, 1.0 / sv
     k1, k2, k3, p1, p2 = c[0], c[1], c[2], c[3], c[4]
-    a0, a1, a2, a3, a4, a5, a6, a7 = a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7]
     mb0, mb1, mb2, mb3 = mb[0], mb[1], mb[2], mb[3]
-    state = np.empty((TILE, 10))
-    status = np.empty(TILE, dtype=np.int8)  # 0 certified, 1 continue, 2 from the start
-    for t0 in range(0, pu.size, TILE):
-        t1 = min(t0 + TILE, pu.size)
-        for i in range(t0, t1):
-            bu = (pu[i] - cu) * isu
-            bv = (pv[i] - cv) * isv
-            # the inverse model (eqs 21–22), as _inverse_point
-            r2b = bu * bu + bv * bv
-            ig = 1.0 / ((a4 * r2b + a5 * bu + a6 * bv + a7) * r2b + 1.0)
-            radb = (a1 * r2b + a0) * r2b + 1.0
-            iu = (bu * radb + a3 * (r2b + 2.0 * bu * bu) + 2.0 * a2 * bu * bv) * ig
-            iv = (bv * radb + a2 * (r2b + 2.0 * bv * bv) + 2.0 * a3 * bu * bv) * ig
-            good = (abs(iu) < np.inf) & (abs(iv) < np.inf) & (iu * iu + iv * iv <= r_fold2)
-            xu = iu if good else bu
-            xv = iv if good else bv
-            # _newton_on's first iteration
-            x2, y2, xy = xu * xu, xv * xv, xu * xv
-            r2 = x2 + y2
-            rad = r2 * (k1 + r2 * (k2 + r2 * k3))
-            ru = xu * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
-            rv = xv * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
-            g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
-            j00 = 1.0 + rad + g * x2 + 2.0 * p1 * xv + 6.0 * p2 * xu
-            j11 = 1.0 + rad + g * y2 + 6.0 * p1 * xv + 2.0 * p2 * xu
-            j01 = g * xy + 2.0 * p1 * xu + 2.0 * p2 * xv
-            det = j00 * j11 - j01 * j01
-            idet = 1.0 / det
-            m00, m11, m01 = j11 * idet, j00 * idet, -j01 * idet
-            am00, am11 = abs(m00), abs(m11)
-            jn = (am00 if am00 > am11 else am11) + abs(m01)
-            du = m00 * ru + m01 * rv
-            dv = m01 * ru + m11 * rv
-            nu, nv = xu - du, xv - dv
-            inside = nu * nu + nv * nv <= r_fold2
-            step = math.sqrt(du * du + dv * dv)
-            rb = math.sqrt(r2) + 0.0 + 1.05 * step
-            s = rb * rb
-            q = jn * (rb * (mb0 + s * (mb1 + s * mb2)) + mb3)
-            h = 0.0 + 0.525 * step
-            fine = (det > 0.0) & inside & (step < np.inf)
-            ok = fine & (q * h <= 0.045) & (s_max * 1.05 * q * h * step <= tol_px) & (abs(nu) < np.inf) & (
-                abs(nv) < np.inf)
-            ou[i] = su * nu + cu
-            ov[i] = sv * nv + cv
-            conv[i] = ok
-            iters[i] = 1
-            k = i - t0
-            status[k] = 0 if ok else (1 if fine else 2)
-            state[k, 0], state[k, 1], state[k, 2], state[k, 3] = bu, bv, nu, nv
-            state[k, 4], state[k, 5], state[k, 6], state[k, 7] = m00, m01, m11, jn
-            state[k, 8], state[k, 9] = step, q * (step + step)
-        for i in range(t0, t1):
-            k = i - t0
-            if status[k] == 0:
-                continue
-            bu, bv = state[k, 0], state[k, 1]
-            if status[k] == 1:
-                xu, xv, ok, it = _newton_on(bu, bv, state[k, 2], state[k, 3], state[k, 4], state[k, 5], state[k, 6],
-                                            state[k, 7], state[k, 8], state[k, 9] <= CHORD_RATE, 1, c, mb, s_max,
-                                            tol_px, max_iter, r_fold2)
-            else:
-                xu, xv = _inverse_point(a, bu, bv)
-                if not (math.isfinite(xu) and math.isfinite(xv)) or xu * xu + xv * xv > r_fold2:
-                    xu, xv = bu, bv
-                xu, xv, ok, it = _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2)
-            ou[i], ov[i], conv[i], iters[i] = (su * xu + cu, sv * xv + cv, True, it) if ok else (
-                np.nan, np.nan, False, it)
+    for i in range(pu.size):
+        bu = (pu[i] - cu) * isu
+        bv = (pv[i] - cv) * isv
+        iu, iv = _inverse_point(at, bu, bv)
+        good = (abs(iu) < np.inf) & (abs(iv) < np.inf) & (iu * iu + iv * iv <= r_fold2)
+        xu = iu if good else bu
+        xv = iv if good else bv
+        # Newton step: F and J at x0 = (xu, xv)
+        x2, y2, xy = xu * xu, xv * xv, xu * xv
+        r2 = x2 + y2
+        rad = r2 * (k1 + r2 * (k2 + r2 * k3))
+        ru = xu * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
+        rv = xv * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
+        g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
+        j00 = 1.0 + rad + g * x2 + 2.0 * p1 * xv + 6.0 * p2 * xu
+        j11 = 1.0 + rad + g * y2 + 6.0 * p1 * xv + 2.0 * p2 * xu
+        j01 = g * xy + 2.0 * p1 * xu + 2.0 * p2 * xv
+        det = j00 * j11 - j01 * j01
+        idet = np.divide(1.0, det)
+        m00, m11, m01 = j11 * idet, j00 * idet, -j01 * idet
+        am00, am11 = abs(m00), abs(m11)
+        jn = (am00 if am00 > am11 else am11) + abs(m01)
+        du = m00 * ru + m01 * rv
+        dv = m01 * ru + m11 * rv
+        xu1, xv1 = xu - du, xv - dv
+        s1 = math.sqrt(du * du + dv * dv)
+        rb = math.sqrt(r2) + 1.05 * s1
+        s = rb * rb
+        q = jn * (rb * (mb0 + s * (mb1 + s * mb2)) + mb3)
+        h = 0.525 * s1
+        inside1 = (abs(xu1) < np.inf) & (abs(xv1) < np.inf) & (xu1 * xu1 + xv1 * xv1 <= r_fold2)
+        ok1 = (det > 0.0) & inside1 & (s1 < np.inf) & (q * h <= 0.045) & (s_max * 1.05 * q * h * s1 <= tol_px)
+        # chord step: F at x1, the same J⁻¹ (taken at distance d = s1)
+        x2, y2, xy = xu1 * xu1, xv1 * xv1, xu1 * xv1
+        r2 = x2 + y2
+        rad = r2 * (k1 + r2 * (k2 + r2 * k3))
+        ru = xu1 * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
+        rv = xv1 * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
+        du = m00 * ru + m01 * rv
+        dv = m01 * ru + m11 * rv
+        xu2, xv2 = xu1 - du, xv1 - dv
+        s2 = math.sqrt(du * du + dv * dv)
+        rb = math.sqrt(r2) + s1 + 1.05 * s2
+        s = rb * rb
+        q = jn * (rb * (mb0 + s * (mb1 + s * mb2)) + mb3)
+        h = s1 + 0.525 * s2
+        ok2 = (det > 0.0) & inside1 & (s1 < np.inf) & (abs(xu2) < np.inf) & (abs(xv2) < np.inf) & (
+            xu2 * xu2 + xv2 * xv2 <= r_fold2) & (s2 < np.inf) & (
+            q * h <= 0.045) & (s_max * 1.05 * q * h * s2 <= tol_px)
+        ou[i] = su * (xu2 if ok2 else xu1) + cu
+        ov[i] = sv * (xv2 if ok2 else xv1) + cv
+        conv[i] = ok1 | ok2
+        iters[i] = 2 if ok2 else 1
 
 
 # ---------------------------------------------------------------------------- step 2
