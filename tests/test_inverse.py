@@ -231,12 +231,75 @@ def test_shapes_and_chunks():
         uc, vc, ok, _ = inv.undistort_pixels(u, v, TABLE1, SONY, method, model)
         assert uc.shape == u.shape and ok.shape == u.shape
         one = inv.undistort_pixels(u[0, :5], v[0, :5], TABLE1, SONY, method, model)
-        # a block's certificate uses block-wide bounds: other points may change the
-        # iteration count, never the answer beyond the tolerance
-        np.testing.assert_allclose(one[0], uc[0, :5], rtol=0, atol=2e-10)
-        np.testing.assert_allclose(one[1], vc[0, :5], rtol=0, atol=2e-10)
+        # each point's answer depends on that point alone, not on the others in its block
+        np.testing.assert_array_equal(one[0], uc[0, :5])
+        np.testing.assert_array_equal(one[1], vc[0, :5])
         two = inv.undistort_pixels(u, v, TABLE1, SONY, method, model, workers=2)
         np.testing.assert_array_equal(two[0], uc)
+
+
+def measured_truth_pairs(params, n=40000, seed=11, margin=0.3):
+    """As :func:`truth_pairs`, but the rays cover the corrected image area widened by
+    ``margin`` on each side and only those whose distorted pixel lies in the (measured)
+    image area are kept: every measured position, the corners included, which under
+    strong barrel distortion correct to points beyond the corrected image area."""
+    rng = np.random.default_rng(seed)
+    w, h = SONY.width, SONY.height
+    u = rng.uniform(-0.5 - margin * w, w - 0.5 + margin * w, n)
+    v = rng.uniform(-0.5 - margin * h, h - 0.5 + margin * h, n)
+    f = params[IDX["f"]]
+    x = (u - params[IDX["u0"]]) / (SONY.Du * params[IDX["s_u"]]) / f
+    y = (v - params[IDX["v0"]]) / SONY.Dv / f
+    z = rng.uniform(300.0, 3000.0, n)
+    xc = np.stack([x * z, y * z, z], axis=1)
+    dist = project_camera_points(xc, params, SONY)
+    corr = project_undistorted(xc, np.zeros(3), np.zeros(3), params, SONY)
+    keep = (dist[:, 0] >= -0.5) & (dist[:, 0] <= w - 0.5) & (dist[:, 1] >= -0.5) & (dist[:, 1] <= h - 0.5)
+    return dist[keep], corr[keep]
+
+
+@pytest.mark.parametrize("factor", [1.0, 3.0])
+def test_hybrid_every_measured_point_within_its_tolerance(factor):
+    """Over the whole measured image, corners included: every point converges and lies
+    within tol_px of the 3-D truth (+ 1e-12 px, ~3× the truth's own rounding, ~3e-13 px).
+    On the strong camera some points need more than the two steps of the common path
+    (they go through the general Newton): both paths are checked."""
+    p = strong(factor)
+    model = inv.fit_inverse(p, SONY).model
+    dist, corr = measured_truth_pairs(p)
+    assert dist.shape[0] > 15000
+    for tol in (1e-7, 1e-10):
+        uc, vc, ok, it = inv.undistort_pixels(dist[:, 0], dist[:, 1], p, SONY, "hybrid", model, tol_px=tol)
+        assert ok.all()
+        err = np.hypot(uc - corr[:, 0], vc - corr[:, 1])
+        assert err.max() <= tol + 1e-12, (tol, err.max())
+    if factor == 3.0:
+        assert (it <= 2).mean() > 0.9 and (it >= 3).any()
+
+
+def test_inverse_model_dividing_by_zero_is_nan_and_hybrid_still_certified():
+    """An inverse model whose G (eq 22) is 0 at the measured point: the inverse method gives
+    NaN (not an exception, not a number), the hybrid starts from the distorted point instead
+    and is certified; the reference is scipy's root finder on camera.distort."""
+    from scipy.optimize import root
+
+    from heikkila_cli.model.camera import distort, pixel_scale
+
+    p = strong(3.0)
+    a = np.zeros(8)
+    a[7] = -1.0  # G = 1 + a8·r² = 0 at r = 1 mm
+    model = inv.InverseModel(a, p, SONY)
+    ud, vd = np.array([1.0, 0.6, -2.0]), np.array([0.0, 0.8, 1.5])  # r = 1, 1, 2.5 mm
+    res = inv.undistort_metric(ud, vd, p, SONY, "inverse", model)
+    assert not res.converged[:2].any() and np.isnan(res.ut[:2]).all() and np.isnan(res.vt[:2]).all()
+    assert res.converged[2] and np.isfinite(res.ut[2])
+    hyb = inv.undistort_metric(ud, vd, p, SONY, "hybrid", model)
+    assert hyb.converged.all()
+    s_max = max(pixel_scale(p, SONY))
+    for i in range(3):
+        sol = root(lambda x: np.array(distort(x[0], x[1], p)) - [ud[i], vd[i]], [ud[i], vd[i]], tol=1e-15)
+        assert sol.success
+        assert s_max * np.hypot(hyb.ut[i] - sol.x[0], hyb.vt[i] - sol.x[1]) <= 1e-10 + 1e-12
 
 
 def test_zero_distortion_is_identity():
