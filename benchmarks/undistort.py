@@ -4,7 +4,9 @@ On the same N (default 1 000 000) uniform random measured pixels over the whole 
 for the Table 1 "sony" camera and for a strong-distortion one (k1 at 3×):
 
 * ``inverse``: eqs 21–22 (40 × 40 tie grid, eq 24);
-* ``hybrid``: inverse model start, then certified Newton to 1e-10 px (also with 2 threads);
+* ``hybrid``: inverse model start, then certified Newton to 1e-10 px (also with 2 threads):
+  a Newton and a chord step for every point in one SIMD pass, the general Newton for the
+  few points these do not certify;
 * ``cv2 default``: ``cv2.undistortPoints(pts, K, d, P=K)`` with its default criteria
   (5 fixed-point iterations, no convergence check);
 * ``cv2 20 it``: the same with ``criteria=(COUNT, 20, 0)``.
@@ -102,6 +104,9 @@ def run(name, params, n, repeat, seed):
     for k, (t, mx, rms, nn) in rows.items():
         ratio = base_max / mx if mx > 0 else np.inf
         print(f"{k:<20}{t:>10.1f}{t / base_t:>11.2f}{mx:>13.3e}{rms:>13.3e}{ratio:>13.3g}{nn:>6}")
+    _, _, ok, it = inv.undistort_pixels(u, v, params, SONY, "hybrid", model)
+    print(f"hybrid: {int(ok.sum())} of {n} certified to 1e-10 px; points per Newton iteration count "
+          f"{dict(enumerate(np.bincount(it).tolist()))}")
     return rows
 
 
