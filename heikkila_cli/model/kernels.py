@@ -118,8 +118,9 @@ def _newton(bu, bv, xu, xv, c, mb, s_max, tol_px, max_iter, r_fold2):
 
 @_kernel
 def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2, ou, ov, conv, iters):
-    """Distorted → corrected points, one at a time; ``method`` 0 inverse model (eqs 21–22),
-    1 Newton from the distorted point, 2 Newton from the inverse model's answer.
+    """Distorted → corrected points, each on its own (its answer does not depend on the
+    others); ``method`` 0 inverse model (eqs 21–22), 1 Newton from the distorted point, 2
+    Newton from the inverse model's answer.
 
     ``affine`` (s_u, o_u, s_v, o_v): the inputs are (pu, pv) = (s_u·ũ' + o_u, s_v·ṽ' + o_v)
     and the outputs (ou, ov) = (s_u·ũ + o_u, s_v·ṽ + o_v), (ũ, ṽ) in mm: pixels with eqs 22
@@ -132,13 +133,15 @@ def undistort(pu, pv, affine, method, a, c, mb, s_max, tol_px, max_iter, r_fold2
     |x| + d + 1.05·|δ|: x₁ − x* = J₀⁻¹·(J₀ − J̄)(x − x*) with |J₀ − J̄| ≤ M·(d + |x − x*|/2),
     and |x − x*| ≤ 1.05·|δ| while ‖J₀⁻¹‖·M·(d + 0.525·|δ|) ≤ 0.045, so |x₁ − x*| ≤
     1.05·‖J₀⁻¹‖·M·(d + 0.525·|δ|)·|δ| (mm; ‖J₀⁻¹‖ by Gershgorin).  A point is converged
-    once that bound, in pixels (× s_max), is at most ``tol_px``.  It fails (NaN) where J's determinant is not positive (the model folds
-    over), a step is not finite, it runs out of iterations, or it ends beyond the radial
-    fold (|x|² > r_fold2); a step that would cross the fold is halved until it does not and
-    certifies nothing.
+    once that bound, in pixels (× s_max), is at most ``tol_px``.  It fails (NaN) where J's
+    determinant is not positive (the model folds over), a step is not finite, it runs out
+    of iterations, or it ends beyond the radial fold (|x|² > r_fold2); a step that would
+    cross the fold is halved until it does not and certifies nothing.
 
-    Method 2 runs :func:`_two_steps` over all points first (most are certified by it), then
-    this Newton, from the start, for the points it left.
+    Methods 0 and 2 run branch-free loops first (:func:`_inverse_only`, :func:`_two_steps`),
+    which compile to SIMD code; method 2 then runs this Newton, from the start, for the
+    points that :func:`_two_steps` did not certify (none on Table 1's camera, 0.4 % with k1 at
+    3×, benchmarks/undistort.py).
     """
     su, cu, sv, cv = affine[0], affine[1], affine[2], affine[3]
     at = (a[0], a[1], a[2], a[3], a[4], a[5], a[6], a[7])
