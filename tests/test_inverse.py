@@ -131,6 +131,25 @@ def test_strong_distortion_reported_honestly():
     assert np.hypot(uc - corr[:, 0], vc - corr[:, 1]).max() < 1e-6
 
 
+@pytest.mark.parametrize("v0", [260.0, 291.0])
+def test_no_pole_of_eq22_inside_the_image(v0):
+    """A wide lens with k1, k2 both negative (hypothesis found it): the plain eq 24 solution
+    drifts along its weakest direction (a1 against a8) until eq 22's denominator crosses zero
+    inside the tie grid, and corrects by 0.8–36 px wrong at no algebraic cost. The fit must
+    see the pole and solve without that direction: corrections within 0.03 px of the 3-D
+    truth (the model's own limit here is ~0.01 px)."""
+    p = np.array([1.0, 6.0, 340.0, v0, -0.0022662751228316558, -3.397026834515373e-05, 0.0, 0.0, 0.0])
+    fit = inv.fit_inverse(p, SONY)
+    assert fit.report.pole is not None and fit.report.pole["dropped_directions"] == 1
+    assert fit.report.pole["min_denominator_plain"] <= inv.POLE_MARGIN < fit.report.pole["min_denominator"]
+    assert fit.report.as_dict()["pole"] == fit.report.pole
+    dist, corr = truth_pairs(p)
+    uc, vc = fit.model.correct_pixels(dist[:, 0], dist[:, 1])
+    assert np.hypot(uc - corr[:, 0], vc - corr[:, 1]).max() < 0.03
+    # a camera without the problem keeps the plain solution (and its artefact is unchanged)
+    assert inv.fit_inverse(TABLE1, SONY).report.pole is None
+
+
 def test_refinement_never_worse_on_tie_points():
     fit = inv.fit_inverse(TABLE1, SONY, refine=True)
     r = fit.report.refine

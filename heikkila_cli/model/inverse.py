@@ -239,6 +239,7 @@ class FitReport:
     singular_values_scaled: list[float]
     algebraic_rms_mm: float  # √mean(e − T·p)²
     refine: dict | None = None
+    pole: dict | None = None  # set when the plain solution put a pole of eq 22 inside the tie grid
 
     def as_dict(self) -> dict:
         d = {
@@ -251,16 +252,24 @@ class FitReport:
         }
         if self.refine is not None:
             d["refine"] = self.refine
+        if self.pole is not None:
+            d["pole"] = self.pole
         return d
 
 
-def solve_eq24(T: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, FitReport]:
+def solve_eq24(T: np.ndarray, e: np.ndarray, drop: int = 0) -> tuple[np.ndarray, FitReport]:
     """Least-squares p̂ of e = T·p (eq 24) without forming TᵀT: columns are scaled to unit
-    norm (their magnitudes differ by orders, r⁴ against r), then solved by SVD."""
+    norm (their magnitudes differ by orders, r⁴ against r), then solved by SVD; ``drop``
+    leaves out that many directions of the smallest singular values (a truncated SVD)."""
     scale = np.linalg.norm(T, axis=0)
     scale[scale == 0.0] = 1.0
     Ts = T / scale
-    p_s, _, rank, sv = np.linalg.lstsq(Ts, e, rcond=None)
+    if drop:
+        U, sv, Vt = np.linalg.svd(Ts, full_matrices=False)
+        k = len(sv) - drop
+        p_s, rank = Vt[:k].T @ ((U[:, :k].T @ e) / sv[:k]), k
+    else:
+        p_s, _, rank, sv = np.linalg.lstsq(Ts, e, rcond=None)
     p = p_s / scale
     sv_raw = np.linalg.svd(T, compute_uv=False)
     report = FitReport(
@@ -271,6 +280,16 @@ def solve_eq24(T: np.ndarray, e: np.ndarray) -> tuple[np.ndarray, FitReport]:
         algebraic_rms_mm=float(np.sqrt(np.mean((e - T @ p) ** 2))),
     )
     return p, report
+
+
+POLE_MARGIN = 0.1  # eq 22's denominator must stay above this over the tie grid
+
+
+def denominator(a, ud, vd) -> np.ndarray:
+    """Eq 22's denominator 1 + a5·r⁴ + a6·ũ'·r² + a7·ṽ'·r² + a8·r² at distorted points."""
+    ud, vd = np.asarray(ud, float), np.asarray(vd, float)
+    r2 = ud * ud + vd * vd
+    return 1.0 + r2 * (a[4] * r2 + a[5] * ud + a[6] * vd + a[7])
 
 
 def correction_error_px(a, ud, vd, ut, vt, params, sensor: Sensor) -> np.ndarray:
@@ -331,6 +350,19 @@ def fit_inverse(params, sensor: Sensor, n: int | tuple[int, int] = 40, margin: f
     grid = tie_grid(params, sensor, n, margin, cover)
     T, e = design_matrix(grid.ud, grid.vd, grid.ut, grid.vt)
     a_lin, report = solve_eq24(T, e)
+    g_min = float(denominator(a_lin, grid.ud, grid.vd).min())
+    if not g_min > POLE_MARGIN:
+        # eq 24 minimises the error times the denominator: along its weakest direction (a
+        # numerator term and a denominator term nearly cancelling) it can move a pole into
+        # the image at no algebraic cost. Without that direction the pole leaves.
+        a_cut, cut_report = solve_eq24(T, e, drop=1)
+        g_cut = float(denominator(a_cut, grid.ud, grid.vd).min())
+        if g_cut > g_min:
+            a_lin, report = a_cut, cut_report
+        report.pole = {"min_denominator_plain": g_min, "min_denominator": max(g_cut, g_min),
+                       "dropped_directions": 1 if g_cut > g_min else 0,
+                       "note": "the plain eq 24 solution had a pole (denominator of eq 22 ≤ "
+                               f"{POLE_MARGIN}) inside the tie grid; solved again without its weakest direction"}
     a = a_lin
     if refine:
         a, report.refine = refine_coeffs(a_lin, grid, params, sensor)
