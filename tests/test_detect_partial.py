@@ -187,6 +187,26 @@ def test_b_a_grid_seen_nearly_edge_on_in_the_image_corner_is_identified():
     assert np.count_nonzero(good) >= 15 and np.sqrt(np.mean(e[good] ** 2)) < 0.03
 
 
+def test_b_a_marker_next_to_a_dot_is_measured_not_merged_with_it():
+    """The marker (twice the diameter) ~15 px from its neighbour: at the pyramid level where
+    the marker is resolved for segmentation the gap between them is blurred shut, and the
+    merged region (centroid 14 px off the marker's) made both dots fail ("dot contrast too
+    low"). A coarse region that holds two separate finer blobs is not a dot: both must be
+    measured, at their true centroids."""
+    sensor = Sensor((1280, 960), (1280.0, 960.0), None, "sxga")
+    params = np.array([1.0, 1000.0, 643.1, 478.2, -1.2e-7, 0.0, 0.0, 0.0, 0.0])
+    pose = (np.array([-0.30220415383411625, -0.6882845503485535, -0.44729701616518464]),
+            np.array([31.33053236724183, 46.727085924858656, 193.7364702952122]))
+    r = synth.render_view(synth.dots_from_target(MARKED), *pose, params, sensor,
+                          synth.RenderOptions(blur_sigma=1.0, noise_sigma=2.0), seed=7)
+    det = detect_target(r.image, MARKED)
+    assert det.found, det.reason
+    assert {0, 1} <= set(det.ids.tolist()), [d for d in det.dropped if d[0] in (0, 1)]
+    e = _errors(det, r.truth)
+    assert e.max() < 0.1
+    assert e[list(det.ids).index(0)] < 0.03  # the marker: σ ≈ 0.007 px here
+
+
 # ---------------------------------------------------------------------------- (d) partial, marker hidden
 
 

@@ -125,6 +125,23 @@ def _components(mask: np.ndarray, scale: int) -> list:
     return out
 
 
+def _holds_two_blobs(i, tree, centre, radius, scale) -> bool:
+    """Whether the coarse-level region ``i`` holds two separate blobs of one finer level,
+    each at least a quarter of its radius and reaching at least half its own radius into the
+    region (a large dot and its neighbour, merged where the pyramid blurs the gap between them:
+    a marker dot twice the size of the others, say)."""
+    near = np.asarray(tree.query_ball_point(centre[i], 1.5 * radius[i]), dtype=int)
+    d = np.hypot(*(centre[near] - centre[i]).T)
+    finer = near[(scale[near] < scale[i]) & (radius[near] >= 0.25 * radius[i]) & (d < radius[i] + 0.5 * radius[near])]
+    for s in np.unique(scale[finer]):
+        at = finer[scale[finer] == s]
+        for a in range(len(at)):
+            d = np.hypot(*(centre[at[a + 1:]] - centre[at[a]]).T)
+            if np.any(d > 0.9 * (radius[at[a + 1:]] + radius[at[a]])):
+                return True
+    return False
+
+
 def _merge(rows: list, noise: float) -> Candidates:
     """One candidate per blob across pyramid levels.
 
@@ -147,6 +164,8 @@ def _merge(rows: list, noise: float) -> Candidates:
         for i, near in zip(coarse, tree.query_ball_point(centre[coarse], radius[coarse])):
             near = np.asarray(near, dtype=int)
             cluster[i] = np.count_nonzero((scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])) >= 2
+    for i in np.nonzero(~cluster & (scale > 1))[0]:
+        cluster[i] = _holds_two_blobs(i, tree, centre, radius, scale)
     # the best view of a dot: the finest level where it is resolved (≥ 2.5 level px in radius)
     # and still well inside the local-mean box; else the largest region
     rl = radius / scale
