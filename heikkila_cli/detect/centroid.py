@@ -19,10 +19,12 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
-from scipy.special import ndtr
+
+from heikkila_cli.model.kernels import _kernel
 
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
@@ -236,96 +238,43 @@ def _dense_pass(grey, sign, k, st, s, noise):
     margin), the image is modelled as a plane minus C times the blurred ellipses of the dot
     and of its neighbours, v = a + b·x + c·y − C·(M_k + Σ M_j): linear in (a, b, c, C), fitted
     by least squares, where the gaps between the dots (blurred, never at the background
-    level) and the dot's core pin down the plane and C. The neighbours' tails are then taken
-    out of the data, and the edge band of the dot inside its cell gives the centroid update
-    (the model stands in elsewhere). The plane's covariance goes into the quality: a gap of
-    a few pixels fits it worse than a ring, and the quality says so.
+    level) and the dot's core pin down the plane and C. Nuisance columns (the dot's model
+    moved in x, y and grown) keep a dot not yet where the model is from tilting or lifting the
+    plane. The neighbours' tails are then taken out of the data, and the edge band of the dot
+    inside its cell gives the centroid update (the model stands in elsewhere). The plane's
+    covariance goes into the quality: a gap of a few pixels fits it worse than a ring, and
+    the quality says so.
     """
     H, W = grey.shape
     if _cut_by_border(st.c[k], st.cov[k], W, H):
         return {"reason": "cut by the image border"}
-    c, geo, sig, margin, band, a_ax, b_ax, ring, half, (x0, x1, y0, y1), q = _dot_window(st, k, s, grey.shape, 0)
-    dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
-    dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
-    dx, dy = np.broadcast_arrays(dx, dy)
-    d_k = _edge_distance(dx, dy, q)
-    vals = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-    d_other = np.full(d_k.shape, np.inf, np.float32)
-    m_other = np.zeros(d_k.shape)
-    for j in st.tree.query_ball_point(c, half + st.reach + margin):
-        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + st.major[j] + 1.0:
-            continue
-        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
-        if not st.is_dot[j]:
-            if np.any((dj <= margin) & (d_k <= margin)):
-                return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
-            continue
-        np.minimum(d_other, dj, out=d_other)
-        m_other += ndtr(-dj.astype(np.float64) / sig)
-    cell = (d_k <= margin) & (d_k <= d_other)
-    m_k = ndtr(-d_k.astype(np.float64) / sig)
-    # the fit: the cell's pixels, thinned evenly to RING_MAX·2
-    fy, fx = np.nonzero(cell)
-    if len(fx) < 30:
-        return {"reason": "no background visible around the dot"}
-    step = max(1, len(fx) // (2 * RING_MAX))
-    fy, fx = fy[::step], fx[::step]
-    px, py = dx[fy, fx].astype(np.float64), dy[fy, fx].astype(np.float64)
-    mm = m_k[fy, fx] + m_other[fy, fx]
-    v = vals[fy, fx]
-    # nuisance columns: the dot's model moved (x, y) and grown, so that a dot not yet where
-    # the model is cannot tilt or lift the plane (its edge signal is not background)
-    gx = q[0, 0] * px + q[0, 1] * py
-    gy = q[0, 1] * px + q[1, 1] * py
-    gn = np.maximum(np.hypot(gx, gy), 1e-12)
-    phi = np.exp(-0.5 * (d_k[fy, fx].astype(np.float64) / sig) ** 2) / (np.sqrt(2.0 * np.pi) * sig)
-    A = np.column_stack([np.ones(len(v)), px, py, -sign * mm, -sign * phi * gx / gn, -sign * phi * gy / gn,
-                         -sign * phi])
-    keep = np.ones(len(v), bool)
-    for _ in range(2):
-        sol, *_ = np.linalg.lstsq(A[keep], v[keep], rcond=None)
-        r = v - A @ sol
-        sd = max(float(np.sqrt(np.mean(r[keep] ** 2))), 1e-3)
-        keep = np.abs(r) <= max(4.0 * sd, 4.0 * noise, 1.0)
-        if np.count_nonzero(keep) < 0.9 * len(v):
-            return {"reason": "clutter in the dot's window (dense grid)"}
-    contrast = float(sol[3])
-    if not np.isfinite(contrast) or contrast <= 4.0 * sd:
+    c, geo = st.c[k].copy(), st.cov[k].copy()
+    status, res = _dense_kernel(grey, k, st.nb, s, st.reach, noise, sign)
+    if status:
+        return {"reason": REASONS[status]}
+    contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
+    shift, mcov, total = _moments(sums, contrast, geo, s)
+    if total is None:
         return {"reason": "dot contrast too low"}
-    cov_fit = sd * sd * np.linalg.inv(A[keep].T @ A[keep])
-    bg_cov = cov_fit[:3, :3]
-    # the dot's deficit in its edge band (inside its cell and the image), neighbours taken out
-    in_band = (np.abs(d_k) <= band) & (d_k <= d_other)
-    by_, bx_ = np.nonzero(in_band)
-    bx, by = dx[by_, bx_].astype(np.float64), dy[by_, bx_].astype(np.float64)
-    plane = sol[0] + sol[1] * bx + sol[2] * by
-    w = sign * (plane - vals[by_, bx_]) - contrast * m_other[by_, bx_]
-    delta = w - contrast * m_k[by_, bx_]
-    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
-    total = m0 + float(delta.sum())
-    if not np.isfinite(total) or total <= 0:
-        return {"reason": "dot contrast too low"}
-    shift = np.array([(delta * bx).sum(), (delta * by).sum()]) / total
-    second = m0 * (geo + s * np.eye(2)) + np.array(
-        [[(delta * bx * bx).sum(), (delta * bx * by).sum()], [(delta * bx * by).sum(), (delta * by * by).sum()]])
-    mcov = second / total - np.outer(shift, shift)
     area = total / contrast
     s_dot = _blur_variance(mcov, area)
     geo_new = mcov - s * np.eye(2)
     ev2, evec2 = np.linalg.eigh(geo_new)
     if ev2[0] <= 0.05:
         return {"reason": "dot too small for the blur to measure its shape"}
-    ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
-    ang = (ang + 90.0) % 180.0 - 90.0
     return {"centre": c + shift, "geo_cov": geo_new, "area": area, "contrast": contrast, "s": s_dot,
-            "quality": _quality(bx, by, total, sd, bg_cov), "clipped": False, "dense": True,
-            "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
+            "quality": _quality(sums, total, sd, bg_cov), "clipped": False, "dense": True,
+            "ellipse": _ellipse(ev2, evec2)}
 
 
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
 PASS1_MAX_LEVEL = 3
 CLIPPED_ITER = 6  # band passes for a dot whose edge band the border clips
 PROBE_DOTS = 12  # dots measured first, with a generous window, for a first blur estimate
+REASONS = {1: "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window",
+           2: "a neighbouring dot is too close (edges overlap when blurred)",
+           3: "clutter in the background ring around the dot", 4: "no background visible around the dot",
+           5: "dot contrast too low", 6: "clutter in the dot's window (dense grid)"}
 
 
 def _band_pass(grey, sign, k, st, s, noise, contrast):
@@ -333,114 +282,69 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
 
     With the model M = C·(1_E ∗ G_s) centred on the current estimate c, the window's moments
     are the model's (analytic: C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus Σ_band (w − M)·(…):
-    only the band's pixels are visited.
+    only the band's pixels are visited. The contrast C is the core's mean deficit where the
+    dot has a core, else the least-squares fit of the model to the band.
     """
     H, W = grey.shape
     if _cut_by_border(st.c[k], st.cov[k], W, H):
         return {"reason": "cut by the image border"}
-    c, geo, sig, margin, band, a_ax, b_ax, ring, half, (x0, x1, y0, y1), q = _dot_window(st, k, s, grey.shape, 2)
-    dxr = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)
-    dyr = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)
-    qf = q.astype(np.float32)
-    r2 = (qf[0, 0] * dxr * dxr)[None, :] + (2.0 * qf[0, 1] * dyr)[:, None] * dxr[None, :] \
-        + (qf[1, 1] * dyr * dyr)[:, None]
-    lo = max(1.0 - (band + 1.0) / b_ax, 0.0)
-    hi = 1.0 + (margin + 2 * ring + 1.0) / b_ax
-    # a window that the border clips: band pixels outside the image take the model's value
-    ext = 2.0 * np.sqrt(np.maximum(np.diag(geo), 0.0)) + band
-    clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
-    iy, ix = np.nonzero((r2 >= np.float32(lo * lo)) & (r2 <= np.float32(hi * hi)))
-    dx, dy = dxr[ix], dyr[iy]
-    d_k = _edge_distance(dx, dy, q)
-    vals = grey[iy + y0, ix + x0].astype(np.float64)
-    near = st.tree.query_ball_point(c, half + st.reach + margin)
-    d_other = None
-    in_band = np.abs(d_k) <= band
-    for j in near:
-        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + 2 * ring + st.major[j] + 1.0:
-            continue
-        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
-        if not st.is_dot[j] and np.any((dj <= margin) & in_band):
-            return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
-        if st.is_dot[j] and np.any((dj <= band) & in_band):
-            return {"reason": "a neighbouring dot is too close (edges overlap when blurred)"}
-        d_other = dj if d_other is None else np.minimum(d_other, dj)
-    ringm = _ring(d_k, d_other, margin, band, ring)
-    if ringm is None:
-        return {"reason": "no background visible around the dot"}
-    bg, resid_sd, bg_cov = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), vals[ringm],
-                                       noise)
-    if bg is None:
-        return {"reason": "clutter in the background ring around the dot"}
-    bx, by = dx[in_band].astype(np.float64), dy[in_band].astype(np.float64)
-    w = _deficit(sign, bg, bx, by, vals[in_band])
-    model = ndtr(-d_k[in_band].astype(np.float64) / sig)
-    # contrast: the core's mean where the dot has a core, else a least-squares fit of the model
-    core_y, core_x = np.nonzero(r2 < np.float32(max(1.0 - (band + 1.0) / b_ax, 0.0) ** 2))
-    if len(core_x) >= 20:
-        step = max(1, len(core_x) // 400)
-        cx, cy = dxr[core_x[::step]].astype(np.float64), dyr[core_y[::step]].astype(np.float64)
-        contrast = float(np.mean(_deficit(sign, bg, cx, cy, grey[core_y[::step] + y0, core_x[::step] + x0])))
-    else:
-        contrast = float((w * model).sum() / max((model * model).sum(), 1e-12))
-    if not np.isfinite(contrast) or contrast <= 4.0 * resid_sd:
+    c, geo = st.c[k].copy(), st.cov[k].copy()
+    status, res = _band_kernel(grey, k, st.nb, s, st.reach, noise, sign)
+    if status:
+        return {"reason": REASONS[status]}
+    contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
+    shift, mcov, total = _moments(sums, contrast, geo, s)
+    if total is None:
         return {"reason": "dot contrast too low"}
-    delta = w - contrast * model
-    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
-    total = m0 + float(delta.sum())
-    if not np.isfinite(total) or total <= 0:
-        return {"reason": "dot contrast too low"}
-    shift = np.array([(delta * bx).sum(), (delta * by).sum()]) / total
-    c_new = c + shift
-    second = m0 * (geo + s * np.eye(2)) + np.array(
-        [[(delta * bx * bx).sum(), (delta * bx * by).sum()], [(delta * bx * by).sum(), (delta * by * by).sum()]])
-    mcov = second / total - np.outer(shift, shift)
     geo_new = mcov - s * np.eye(2)
     ev2, evec2 = np.linalg.eigh(geo_new)
     ev2 = np.maximum(ev2, 0.0)
-    ang = float(np.degrees(np.arctan2(evec2[1, 1], evec2[0, 1])))
-    ang = (ang + 90.0) % 180.0 - 90.0
-    quality = _quality(bx, by, total, resid_sd, bg_cov)
-    return {"centre": c_new, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
-            "area_model_ratio": total / m0, "clipped": clipped,
-            "quality": quality, "ellipse": np.array([2.0 * np.sqrt(ev2[1]), 2.0 * np.sqrt(ev2[0]), ang])}
+    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
+    return {"centre": c + shift, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
+            "area_model_ratio": total / m0, "clipped": bool(res[22]),
+            "quality": _quality(sums, total, sd, bg_cov), "ellipse": _ellipse(ev2, evec2)}
 
+
+def _moments(sums, contrast, geo, s):
+    """Centre shift, second moments and total deficit of the window: the model's (C·A_E,
+    centre c, C·A_E·(Σ_E + s·I)) plus the edge band's sums of δ = w − model; total None when
+    not positive."""
+    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
+    total = m0 + float(sums[0])
+    if not np.isfinite(total) or total <= 0:
+        return None, None, None
+    shift = sums[1:3] / total
+    second = m0 * (geo + s * np.eye(2)) + np.array([[sums[3], sums[4]], [sums[4], sums[5]]])
+    return shift, second / total - np.outer(shift, shift), total
+
+
+def _ellipse(ev, evec):
+    """[a, b, angle of a (deg, in −90…90)] from the eigen-decomposition of the geometric moments."""
+    ang = float(np.degrees(np.arctan2(evec[1, 1], evec[0, 1])))
+    return np.array([2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0]), (ang + 90.0) % 180.0 - 90.0])
 
 class _State:
     """Centres, geometric second moments and derived ellipse data of all blobs."""
 
     def __init__(self, c, cov, n_dots):
-        self.c = c
-        self.cov = cov
-        self.is_dot = np.arange(len(c)) < n_dots
-        self.qinv = np.linalg.inv(4.0 * cov)
+        self.c, self.cov = c, cov
+        qinv = np.linalg.inv(4.0 * cov)  # the ellipse xᵀ·q·x = 1, as (q00, q01, q11) float32
+        self.q = np.stack([qinv[:, 0, 0], qinv[:, 0, 1], qinv[:, 1, 1]], axis=1).astype(np.float32)
         self.major = 2.0 * np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 1], 0.25))
-        self.tree = cKDTree(c)
         self.reach = float(self.major.max()) if len(c) else 0.0
+        # for the kernels: neighbours are searched around the segmentation's centres (c0)
+        self.nb = (self.c, self.cov, c.copy(), self.q, self.major, np.arange(len(c)) < n_dots)
 
     def update(self, k, c, cov):
         self.c[k] = c
         self.cov[k] = cov
-        self.qinv[k] = np.linalg.inv(4.0 * cov)
+        self.q[k] = _q3(np.linalg.inv(4.0 * cov), np.float32)
         self.major[k] = 2.0 * np.sqrt(max(np.linalg.eigvalsh(cov)[1], 0.25))
 
 
-def _edge_distance(dx, dy, q):
-    """Signed distance (px, negative inside) of points from the ellipse xᵀ·q·x = 1, to first
-    order in the distance from the boundary and exact for circles: (ρ − 1)·ρ/|q·x|."""
-    q = np.asarray(q, np.float32)
-    qx = q[0, 0] * dx + q[0, 1] * dy
-    qy = q[0, 1] * dx + q[1, 1] * dy
-    r2 = dx * qx
-    r2 += dy * qy
-    np.maximum(r2, np.float32(1e-12), out=r2)
-    rho = np.sqrt(r2)
-    g = qx * qx
-    g += qy * qy
-    np.maximum(g, np.float32(1e-20), out=g)
-    rho -= np.float32(1.0)
-    rho *= np.sqrt(r2 / g)
-    return rho
+
+def _q3(q, dtype):
+    return np.array([q[0, 0], q[0, 1], q[1, 1]], dtype)
 
 
 BAND = 2.0  # pass 2: data within BAND·σ + BAND_PX of the edge, model elsewhere
@@ -451,159 +355,65 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     """Pass 1: the plain deficit centroid over the window (the dot's ellipse grown by the
     blur margin, shared with neighbouring dots along the line of equal edge distance), with
     the blur variance, geometric ellipse, contrast and area it implies."""
-    H, W = grey.shape
-    c, gcov, sig, margin, band, a_ax, _, ring, half, (x0, x1, y0, y1), q = _dot_window(st, k, s, grey.shape, 1)
+    c = st.c[k].copy()
+    status, res, wimg, window = _plain_kernel(grey, k, st.nb, s, st.reach, noise, sign)
+    if status:
+        return {"reason": REASONS[status]}
     # only a dot that is itself cut is dropped; a window that the border clips gives a
     # rough start (its blur is not used), which pass 2 refines
-    ext = 2.0 * np.sqrt(np.maximum(np.diag(gcov), 0.0)) + margin
-    clipped = bool(c[0] - ext[0] < 0 or c[1] - ext[1] < 0 or c[0] + ext[0] > W - 1 or c[1] + ext[1] > H - 1)
-    patch = grey[y0:y1 + 1, x0:x1 + 1].astype(np.float64)
-    dx = (np.arange(x0, x1 + 1) - c[0]).astype(np.float32)[None, :]
-    dy = (np.arange(y0, y1 + 1) - c[1]).astype(np.float32)[:, None]
-    dx, dy = np.broadcast_arrays(dx, dy)
-    d_k = _edge_distance(dx, dy, q)
-    # other blobs whose blurred extent may reach this patch
-    d_other = None
-    for j in st.tree.query_ball_point(c, half + st.reach + margin):
-        if j == k or np.hypot(*(st.c[j] - c)) > a_ax + 2.0 * margin + ring + st.major[j] + 1.0:
-            continue
-        dj = _edge_distance(dx + np.float32(c[0] - st.c[j][0]), dy + np.float32(c[1] - st.c[j][1]), st.qinv[j])
-        if not st.is_dot[j] and np.any((dj <= margin) & (d_k <= margin)):
-            return {"reason": "a blob that is not a grid dot (or a grid dot not found) overlaps the dot's window"}
-        d_other = dj if d_other is None else np.minimum(d_other, dj)
-    if d_other is None:
-        window = d_k <= margin
-        ringm = (d_k > margin) & (d_k <= margin + ring)
-    else:
-        window = (d_k <= margin) & (d_k <= d_other)
-        ringm = _ring(d_k, d_other, margin, band, ring)
-    if ringm is None or np.count_nonzero(ringm) < 12:
-        return {"reason": "no background visible around the dot"}
-    bg, resid_sd, _ = _background(dx[ringm].astype(np.float64), dy[ringm].astype(np.float64), patch[ringm], noise)
-    if bg is None:
-        return {"reason": "clutter in the background ring around the dot"}
-    wx, wy, dkw = dx[window].astype(np.float64), dy[window].astype(np.float64), d_k[window]
-    w = _deficit(sign, bg, wx, wy, patch[window])
-    core = dkw < -margin
-    if np.count_nonzero(core) >= 5:
-        contrast = float(np.mean(w[core]))
-    else:
-        wimg = np.zeros(patch.shape)
-        wimg[window] = w
-        contrast = float(cv2.blur(wimg, (3, 3)).max())
-    if not np.isfinite(contrast) or contrast <= 4.0 * max(resid_sd, 1e-3):
+    clipped = bool(res[12])
+    contrast = res[5] / res[4] if res[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
+    if not np.isfinite(contrast) or contrast <= 4.0 * max(res[3], 1e-3):
         return {"reason": "dot contrast too low"}
-    reason = _clutter_in_window(w / contrast, window, patch.shape)
+    reason = _clutter_in_window(wimg / contrast, window)
     if reason:
         return {"reason": reason}
-    total = float(w.sum())
+    total = res[6]
     if total <= 0:
         return {"reason": "dot contrast too low"}
-    mx = float((w * wx).sum() / total)
-    my = float((w * wy).sum() / total)
-    ex, ey = wx - mx, wy - my
-    mcov = np.array([[(w * ex * ex).sum(), (w * ex * ey).sum()],
-                     [(w * ex * ey).sum(), (w * ey * ey).sum()]]) / total
+    mcov = np.array([[res[9], res[10]], [res[10], res[11]]])
     area = total / contrast
     s_dot = None if clipped else _blur_variance(mcov, area)
     geo = mcov - (s if s_dot is None else s_dot) * np.eye(2)
     if np.linalg.eigvalsh(geo)[0] <= 0.0:
         geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
-    return {"centre": c + np.array([mx, my]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
+    return {"centre": c + res[7:9], "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
             "mcov": mcov, "clipped": clipped}
 
 
 BORDER_CLEAR = 1.0  # px: a dot whose edge comes closer than this to the image's edge is cut
 
 
-def _dot_window(st, k, s, shape, rings: int):
-    """Dot ``k``'s window for a pass at blur variance ``s``: its centre and second-moment
-    matrix (copies), the blur σ, the tail margin and edge band (px), the ellipse's axes
-    a ≥ b, the background ring's width, the window's half size (axis + margin + ``rings``
-    ring widths + 1 px), its bounds (x0, x1, y0, y1) clipped to the image, and the quadratic
-    form q of the ellipse (x·q·x = 1 on its edge)."""
-    H, W = shape
-    c = st.c[k].copy()
-    geo = st.cov[k].copy()
-    sig = np.sqrt(max(s, 0.01))
-    margin = TAIL * sig + TAIL_PX
-    band = BAND * sig + BAND_PX
-    ev, evec = np.linalg.eigh(geo)
-    ev = np.maximum(ev, 0.25)
-    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
-    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
-    half = a_ax + margin + rings * ring + 1.0 if rings else a_ax + margin + 1.0
-    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
-    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
-    q = np.linalg.inv(4.0 * (evec * ev) @ evec.T)
-    return c, geo, sig, margin, band, a_ax, b_ax, ring, half, (x0, x1, y0, y1), q
-
-
 def _cut_by_border(c, geo, W, H, clear: float = BORDER_CLEAR) -> bool:
     """The dot itself (its ellipse, second moments ``geo``) reaches within ``clear`` px of
     the image's edge (−0.5 … W − 0.5 in pixel-centre coordinates)."""
-    ext = 2.0 * np.sqrt(np.maximum(np.diag(geo), 0.0)) + clear
-    return bool(c[0] - ext[0] < -0.5 or c[1] - ext[1] < -0.5 or c[0] + ext[0] > W - 0.5 or c[1] + ext[1] > H - 0.5)
+    ex, ey = 2.0 * math.sqrt(max(geo[0, 0], 0.0)) + clear, 2.0 * math.sqrt(max(geo[1, 1], 0.0)) + clear
+    return bool(c[0] - ex < -0.5 or c[1] - ey < -0.5 or c[0] + ex > W - 0.5 or c[1] + ey > H - 0.5)
 
 
-def _deficit(sign, bg, x, y, values):
-    """The dot's intensity deficit against the background plane (grey levels at the dot's
-    centre). Dark dots on a light background: relative to the local background, which makes
-    it exactly proportional to the coverage under multiplicative (uneven) illumination.
-    Light dots on a dark background: the plain difference (a dark background is mostly
-    offset, and dividing by it would amplify noise)."""
-    b = bg[0] + bg[1] * x + bg[2] * y
-    if sign > 0:
-        return (b - values) * (bg[0] / np.maximum(b, 1e-6)) if bg[0] > 1.0 else b - values
-    return values - b
 
-
-def _ring(d_k, d_other, margin, band, ring):
-    """Background pixels around a dot: beyond its window, clear of other blobs' windows; in a
-    dense (foreshortened) grid, closer in (beyond the edge bands) when nothing else is left."""
-    for inner, width, clear in ((margin, ring, margin), (margin, 2 * ring, margin), (band, 2 * ring, band)):
-        m = (d_k > inner) & (d_k <= inner + width)
-        if d_other is not None:
-            m &= d_other > clear
-        if np.count_nonzero(m) >= 12:
-            return m
-    return None
-
-
-def _clutter_in_window(wn, window, shape):
-    """A reason when the normalised deficit in the window is not one elliptic dot: bright
-    spots, a second blob, or a blob touching the dot (its half-contrast region then departs
-    from its own moment ellipse by more than ~1.5 px somewhere)."""
-    wimg = np.zeros(shape)
-    wimg[window] = wn
-    if np.count_nonzero(wimg < -0.5) >= 3:
+def _clutter_in_window(wn, window):
+    """A reason when the normalised deficit ``wn`` in the window (bool image ``window``) is
+    not one elliptic dot: bright spots, a second blob, or a blob touching the dot (its
+    half-contrast region then departs from its own moment ellipse by more than ~1.5 px
+    somewhere)."""
+    if np.count_nonzero(wn < -0.5) >= 3:
         return "clutter (a bright spot) in the dot's window"
-    nlab, lab = cv2.connectedComponents((wimg > 0.5).astype(np.uint8), connectivity=8)
+    nlab, lab = cv2.connectedComponents((wn > 0.5).view(np.uint8), connectivity=8)
     if nlab < 2:
         return "dot contrast too low"
     sizes = np.bincount(lab.ravel(), minlength=nlab)[1:]
     if np.count_nonzero(sizes >= 3) > 1:
         return "clutter (another blob) in the dot's window"
-    main = (lab == 1 + int(np.argmax(sizes))).astype(np.uint8)
-    m = cv2.moments(main, binaryImage=True)
+    label = 1 + int(np.argmax(sizes))
+    m = cv2.moments((lab == label).view(np.uint8), binaryImage=True)
     a = m["m00"]
     cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / a + np.eye(2) / 12.0
     ev = np.linalg.eigvalsh(cov)
     if ev[0] <= 0:
         return "clutter in the dot's window"
-    q = np.linalg.inv(4.0 * cov)
-    cx, cy = m["m10"] / a, m["m01"] / a
-    r = 2.0 * np.sqrt(ev[1]) + 3.0
-    x0, x1 = max(int(cx - r), 0), min(int(cx + r) + 2, shape[1])
-    y0, y1 = max(int(cy - r), 0), min(int(cy + r) + 2, shape[0])
-    dx = (np.arange(x0, x1) - cx).astype(np.float32)[None, :]
-    dy = (np.arange(y0, y1) - cy).astype(np.float32)[:, None]
-    dx, dy = np.broadcast_arrays(dx, dy)
-    d = _edge_distance(dx, dy, q)
-    sub = main[y0:y1, x0:x1] > 0
-    tol = 1.5
-    outside = np.count_nonzero(main) - np.count_nonzero(sub & (d <= tol))
-    missing = np.count_nonzero(~sub & (d < -tol) & window[y0:y1, x0:x1])
+    outside, missing = _shape_misfit(lab, label, window, m["m10"] / a, m["m01"] / a,
+                                     _q3(np.linalg.inv(4.0 * cov), np.float32), 2.0 * np.sqrt(ev[1]) + 3.0, 1.5)
     limit = max(4, 0.01 * a)
     if outside > limit:
         return "clutter touching the dot (its image is not an ellipse)"
@@ -612,18 +422,16 @@ def _clutter_in_window(wn, window, shape):
     return None
 
 
-def _quality(bx, by, total, resid_sd, bg_cov):
+def _quality(sums, total, resid_sd, bg_cov):
     """Predicted 1-σ (radial) centre error: the image noise over the edge band's pixels
-    (bx, by: offsets from the centre), plus the error of the background plane fitted in the
-    ring (covariance ``bg_cov`` of its coefficients a, b, c), which shifts the centroid by
-    Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or reduced to the
-    gaps of a dense grid fits the plane worse, and says so here."""
-    q2 = max(resid_sd, 0.29) ** 2 * float((bx * bx + by * by).sum()) / (total * total)
-    if bg_cov is not None:
-        sx, sy = float(bx.sum()), float(by.sum())
-        sxx, sxy, syy = float((bx * bx).sum()), float((bx * by).sum()), float((by * by).sum())
-        J = np.array([[sx, sxx, sxy], [sy, sxy, syy]]) / total
-        q2 += float(np.trace(J @ bg_cov @ J.T))
+    (``sums`` [6:11]: Σx, Σy, Σx², Σxy, Σy² of their offsets from the centre), plus the error
+    of the background plane (covariance ``bg_cov`` of its coefficients a, b, c), which shifts
+    the centroid by Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or
+    reduced to the gaps of a dense grid fits the plane worse, and says so here."""
+    sx, sy, sxx, sxy, syy = sums[6:11]
+    q2 = max(resid_sd, 0.29) ** 2 * float(sxx + syy) / (total * total)
+    J = np.array([[sx, sxx, sxy], [sy, sxy, syy]]) / total
+    q2 += float(np.trace(J @ bg_cov @ J.T))
     return float(np.sqrt(q2))
 
 
@@ -639,38 +447,410 @@ def _blur_variance(mcov, area):
     return float(s) if s > 0 else None
 
 
+# ---------------------------------------------------------------------------- compiled loops
+# One pass over a dot's window per call: edge distances (float32, as the numpy code had
+# them), the background ring and its plane, the deficit and its sums. Sequential sums, no
+# fastmath: the same bits in every run.
+
+_F32_TINY_R2, _F32_TINY_G, _F32_ONE = np.float32(1e-12), np.float32(1e-20), np.float32(1.0)
+_SQRT1_2 = 0.7071067811865476
+
+
+@_kernel
+def _edge(dx, dy, q00, q01, q11):
+    """Signed distance (px, negative inside) of (dx, dy) from the ellipse xᵀ·q·x = 1, to first
+    order in the distance from the boundary and exact for circles: (ρ − 1)·ρ/|q·x| (float32)."""
+    qx = q00 * dx + q01 * dy
+    qy = q01 * dx + q11 * dy
+    r2 = max(dx * qx + dy * qy, _F32_TINY_R2)
+    g = max(qx * qx + qy * qy, _F32_TINY_G)
+    return (np.sqrt(r2) - _F32_ONE) * np.sqrt(r2 / g)
+
+
+@_kernel
+def _ndtr(a):
+    """The standard normal distribution function (as scipy.special.ndtr)."""
+    x = a * _SQRT1_2
+    z = abs(x)
+    if z < _SQRT1_2:
+        return 0.5 + 0.5 * math.erf(x)
+    y = 0.5 * math.erfc(z)
+    return 1.0 - y if x > 0 else y
+
+
+@_kernel
+def _deficit(sign, bg, x, y, values):
+    """The dot's intensity deficit against the background plane (grey levels at the dot's
+    centre). Dark dots on a light background: relative to the local background, which makes
+    it exactly proportional to the coverage under multiplicative (uneven) illumination.
+    Light dots on a dark background: the plain difference (a dark background is mostly
+    offset, and dividing by it would amplify noise)."""
+    b = bg[0] + bg[1] * x + bg[2] * y
+    if sign > 0:
+        return (b - values) * (bg[0] / np.maximum(b, 1e-6)) if bg[0] > 1.0 else b - values
+    return values - b
+
+
+@_kernel
+def _window(k, nb, s, H, W, rings, reach):
+    """Dot ``k``'s window for a pass at blur variance ``s``: the blur σ, the tail margin and
+    edge band (px), the ellipse's axes a ≥ b, the background ring's width, the window's
+    bounds x0, x1, y0, y1 (half size: axis + margin + ``rings`` ring widths + 1 px, clipped to
+    the image), the quadratic form q of the ellipse (x·q·x = 1 on its edge), the window's
+    pixel offsets from the centre along x and y (float32), and the other blobs whose ellipse
+    may reach the window (``reach``: the largest semi-major axis of any)."""
+    cs, covs, c0s, _, majors, _ = nb
+    c = cs[k]
+    sig = np.sqrt(max(s, 0.01))
+    margin = TAIL * sig + TAIL_PX
+    band = BAND * sig + BAND_PX
+    ev, evec = np.linalg.eigh(covs[k].copy())
+    ev = np.maximum(ev, 0.25)
+    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
+    ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
+    half = a_ax + margin + rings * ring + 1.0 if rings else a_ax + margin + 1.0
+    x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
+    y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
+    q = np.linalg.inv(4.0 * (evec * ev) @ np.ascontiguousarray(evec.T))
+    dxr, dyr = np.empty(x1 - x0 + 1, np.float32), np.empty(y1 - y0 + 1, np.float32)
+    for i in range(dxr.size):
+        dxr[i] = x0 + i - c[0]
+    for i in range(dyr.size):
+        dyr[i] = y0 + i - c[1]
+    radius, base = half + reach + margin, a_ax + 2.0 * margin + rings * ring
+    near, m = np.empty(cs.shape[0], np.intp), 0
+    for j in range(cs.shape[0]):
+        if j != k and math.hypot(c0s[j, 0] - c[0], c0s[j, 1] - c[1]) <= radius and \
+                math.hypot(cs[j, 0] - c[0], cs[j, 1] - c[1]) <= base + majors[j] + 1.0:
+            near[m] = j
+            m += 1
+    return sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near[:m]
+
+
+@_kernel
+def _clipped(c, geo, grow, W, H):
+    """The dot's ellipse grown by ``grow`` px leaves the image (pixel centres 0 … W − 1)."""
+    ex, ey = 2.0 * np.sqrt(max(geo[0, 0], 0.0)) + grow, 2.0 * np.sqrt(max(geo[1, 1], 0.0)) + grow
+    return c[0] - ex < 0 or c[1] - ey < 0 or c[0] + ex > W - 1 or c[1] + ey > H - 1
+
+
+@_kernel
+def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, m_other, sig, mode):
+    """d_k (the dot's edge distance) and d_other (the nearest other blob's) at the pixels
+    (dxs, dys); with ``sig`` > 0 also m_other, the sum of the neighbouring dots' blurred models.
+    Returns 1 when a blob that is not a grid dot reaches the dot's window (mode 0: d ≤ margin
+    for both; mode 1: the blob within margin of the dot's edge band), 2 when a neighbouring
+    dot's edge band meets the dot's (mode 1), else 0. Mode 2 (dense): non-dots only veto."""
+    cs, _, _, qs, _, isdots = nb
+    n = dxs.size
+    for i in range(n):
+        d_k[i] = _edge(dxs[i], dys[i], q[0], q[1], q[2])
+        d_other[i] = np.inf
+    dj = np.empty(n, np.float32)
+    for j in near:
+        ox, oy, dot = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1]), isdots[j]
+        q00, q01, q11 = qs[j, 0], qs[j, 1], qs[j, 2]
+        for i in range(n):  # branch-free: vectorised
+            dj[i] = _edge(dxs[i] + ox, dys[i] + oy, q00, q01, q11)
+        hit = False
+        if mode == 1:
+            lim = band if dot else margin
+            for i in range(n):
+                hit |= (abs(d_k[i]) <= band) & (dj[i] <= lim)
+            if hit:
+                return 2 if dot else 1
+        elif not dot:
+            for i in range(n):
+                hit |= (dj[i] <= margin) & (d_k[i] <= margin)
+            if hit:
+                return 1
+            if mode == 2:
+                continue
+        for i in range(n):
+            d_other[i] = min(d_other[i], dj[i])
+        if sig > 0:
+            for i in range(n):
+                m_other[i] += _ndtr(-np.float64(dj[i]) / sig)
+    return 0
+
+
+@_kernel
+def _ring(d_k, d_other, margin, band, ring, fallback, out):
+    """Background pixels around a dot (``out``, bool): beyond its window, clear of other blobs'
+    windows; in a dense (foreshortened) grid, closer in (beyond the edge bands) when nothing
+    else is left (``fallback``). False when fewer than 12 pixels remain."""
+    for t in range(3 if fallback else 1):
+        inner = band if t == 2 else margin
+        width = ring if t == 0 else 2 * ring
+        clear = band if t == 2 else margin
+        cnt = 0
+        for i in range(d_k.size):
+            out[i] = d_k[i] > inner and d_k[i] <= inner + width and d_other[i] > clear
+            cnt += out[i]
+        if cnt >= 12:
+            return True
+    return False
+
+
+@_kernel
 def _background(rx, ry, rv, noise):
     """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection (residuals
     beyond 4 robust σ, at least 4× the image noise, are refitted without).
 
-    Returns (coefficients, residual σ, covariance of the coefficients), or (None, 0, None)
-    when more than a tenth of the ring is not background (clutter).
+    Returns (ok, coefficients, residual σ, covariance of the coefficients); not ok when more
+    than a tenth of the ring is not background (clutter).
     """
-    if len(rv) > RING_MAX:  # thin the ring evenly
-        step = int(np.ceil(len(rv) / RING_MAX))
+    coef, cov = np.zeros(3), np.zeros((3, 3))
+    if rv.size > RING_MAX:  # thin the ring evenly
+        step = int(np.ceil(rv.size / RING_MAX))
         rx, ry, rv = rx[::step], ry[::step], rv[::step]
-    n = len(rv)
-    use_plane = n >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0
-    A = np.column_stack([np.ones(n), rx, ry]) if use_plane else np.ones((n, 1))
-    sol = np.linalg.solve(A.T @ A, A.T @ rv)
+    n = rv.size
+    m = 3 if n >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0 else 1
+    A = np.ones((n, m))
+    if m == 3:
+        A[:, 1], A[:, 2] = rx, ry
+    At = np.ascontiguousarray(A.T)
+    sol = np.linalg.solve(At @ A, At @ rv)
     r = rv - A @ sol
-    lim = max(4.0 * 1.4826 * float(np.median(np.abs(r))), 4.0 * noise, 1.0)
+    lim = max(4.0 * 1.4826 * np.median(np.abs(r)), 4.0 * noise, 1.0)
     keep = np.abs(r) <= lim
-    n_keep = int(np.count_nonzero(keep))
-    if n_keep < n:
-        if n_keep < max(10, 0.9 * n):
-            return None, 0.0, None
+    if keep.sum() < n:
+        if keep.sum() < max(10, 0.9 * n):
+            return False, coef, 0.0, cov
         Ak = A[keep]
-        sol = np.linalg.solve(Ak.T @ Ak, Ak.T @ rv[keep])
+        Akt = np.ascontiguousarray(Ak.T)
+        sol = np.linalg.solve(Akt @ Ak, Akt @ rv[keep])
         r = rv - A @ sol
         keep = np.abs(r) <= lim
-        if np.count_nonzero(keep) < max(10, 0.9 * n):
-            return None, 0.0, None
-    rk = r[keep] if n_keep < n else r
-    coef = np.zeros(3)
-    coef[:len(sol)] = sol
-    sd = max(float(np.sqrt(rk @ rk / len(rk))), 1e-3)
-    Au = A[keep] if n_keep < n else A
-    cov = np.zeros((3, 3))
-    cov[:len(sol), :len(sol)] = sd * sd * np.linalg.inv(Au.T @ Au)
-    return coef, sd, cov
+        if keep.sum() < max(10, 0.9 * n):
+            return False, coef, 0.0, cov
+        A, r = A[keep], r[keep]
+    coef[:m] = sol
+    sd = max(np.sqrt(r @ r / r.size), 1e-3)
+    cov[:m, :m] = sd * sd * np.linalg.inv(np.ascontiguousarray(A.T) @ A)
+    return True, coef, sd, cov
+
+
+@_kernel
+def _band_sums(bx, by, delta, out):
+    """out = Σδ, Σδx, Σδy, Σδx², Σδxy, Σδy², Σx, Σy, Σx², Σxy, Σy² over the edge band."""
+    out[:] = 0.0
+    for i in range(bx.size):
+        x, y, d = bx[i], by[i], delta[i]
+        out[0] += d
+        out[1] += d * x
+        out[2] += d * y
+        out[3] += d * x * x
+        out[4] += d * x * y
+        out[5] += d * y * y
+        out[6] += x
+        out[7] += y
+        out[8] += x * x
+        out[9] += x * y
+        out[10] += y * y
+
+
+@_kernel
+def _pixels(dxr, dyr):
+    """Flat (row-major) float32 offsets of every pixel of the window."""
+    h, w = dyr.size, dxr.size
+    dxs, dys = np.empty(h * w, np.float32), np.empty(h * w, np.float32)
+    for y in range(h):
+        for x in range(w):
+            dxs[y * w + x], dys[y * w + x] = dxr[x], dyr[y]
+    return dxs, dys
+
+
+@_kernel
+def _plain_kernel(grey, k, nb, s, reach, noise, sign):
+    """Pass 1 over dot ``k``'s window: returns (status, [background a, b, c, its σ, core
+    pixels, core deficit sum, total deficit, centroid x, y, second moments xx, xy, yy,
+    clipped], the deficit image of the window, its pixels). Status: 0, or a key of REASONS."""
+    H, W = grey.shape
+    sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = _window(k, nb, s, H, W, 1, reach)
+    h, w = dyr.size, dxr.size
+    wimg, window, res = np.zeros((h, w)), np.zeros((h, w), np.bool_), np.zeros(13)
+    res[12] = _clipped(nb[0][k], nb[1][k], margin, W, H)
+    dxs, dys = _pixels(dxr, dyr)
+    n = dxs.size
+    d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
+    q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, np.empty(0), 0.0, 0):
+        return 1, res, wimg, window
+    ringm = np.empty(n, np.bool_)
+    if not _ring(d_k, d_other, margin, band, ring, near.size > 0, ringm):
+        return 4, res, wimg, window
+    idx = np.flatnonzero(ringm)
+    rv = np.empty(idx.size)
+    for t in range(idx.size):
+        rv[t] = grey[y0 + idx[t] // w, x0 + idx[t] % w]
+    ok, bg, sd, _ = _background(dxs[idx].astype(np.float64), dys[idx].astype(np.float64), rv, noise)
+    if not ok:
+        return 3, res, wimg, window
+    res[:3], res[3] = bg, sd
+    for i in range(n):
+        if d_k[i] <= margin and d_k[i] <= d_other[i]:
+            y, x = i // w, i % w
+            v = _deficit(sign, bg, np.float64(dxs[i]), np.float64(dys[i]), np.float64(grey[y0 + y, x0 + x]))
+            window[y, x], wimg[y, x] = True, v
+            res[6] += v
+            res[7] += v * dxs[i]
+            res[8] += v * dys[i]
+            if d_k[i] < -margin:
+                res[4] += 1
+                res[5] += v
+    if res[6] == 0.0:
+        return 5, res, wimg, window
+    res[7] /= res[6]
+    res[8] /= res[6]
+    for i in range(n):
+        y, x = i // w, i % w
+        if window[y, x]:
+            ex, ey = dxs[i] - res[7], dys[i] - res[8]
+            res[9] += wimg[y, x] * ex * ex
+            res[10] += wimg[y, x] * ex * ey
+            res[11] += wimg[y, x] * ey * ey
+    res[9:12] /= res[6]
+    return 0, res, wimg, window
+
+
+@_kernel
+def _band_kernel(grey, k, nb, s, reach, noise, sign):
+    """Pass 2 over the pixels of dot ``k``'s window from its core's edge to the outer ring:
+    returns (status, [contrast, background σ, its covariance (9), band sums (11,
+    :func:`_band_sums`), clipped])."""
+    H, W = grey.shape
+    sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = _window(k, nb, s, H, W, 2, reach)
+    h, w = dyr.size, dxr.size
+    res = np.zeros(23)
+    # a window that the border clips: band pixels outside the image take the model's value
+    res[22] = _clipped(nb[0][k], nb[1][k], band, W, H)
+    lo = max(1.0 - (band + 1.0) / b_ax, 0.0)
+    hi = 1.0 + (margin + 2 * ring + 1.0) / b_ax
+    lo2, hi2 = np.float32(lo * lo), np.float32(hi * hi)
+    q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
+    t01 = np.float32(2.0) * q32[1]
+    r2 = np.empty((h, w), np.float32)
+    for y in range(h):
+        for x in range(w):
+            r2[y, x] = q32[0] * dxr[x] * dxr[x] + (t01 * dyr[y]) * dxr[x] + q32[2] * dyr[y] * dyr[y]
+    iy, ix = np.nonzero((r2 >= lo2) & (r2 <= hi2))
+    n = iy.size
+    dxs, dys, vals = dxr[ix], dyr[iy], np.empty(n)
+    for i in range(n):
+        vals[i] = grey[y0 + iy[i], x0 + ix[i]]
+    d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
+    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, np.empty(0), 0.0, 1)
+    if status:
+        return status, res
+    ringm = np.empty(n, np.bool_)
+    if not _ring(d_k, d_other, margin, band, ring, True, ringm):
+        return 4, res
+    ok, bg, sd, cov = _background(dxs[ringm].astype(np.float64), dys[ringm].astype(np.float64), vals[ringm], noise)
+    if not ok:
+        return 3, res
+    inb = np.abs(d_k) <= band
+    bx, by, db, vb = dxs[inb].astype(np.float64), dys[inb].astype(np.float64), d_k[inb], vals[inb]
+    wb, model = np.empty(bx.size), np.empty(bx.size)
+    for i in range(bx.size):
+        wb[i] = _deficit(sign, bg, bx[i], by[i], vb[i])
+        model[i] = _ndtr(-np.float64(db[i]) / sig)
+    # contrast: the core's mean where the dot has a core, else a least-squares fit of the model
+    n_core = np.count_nonzero(r2 < lo2)
+    if n_core >= 20:
+        step, t, cnt, tot = max(1, n_core // 400), 0, 0, 0.0
+        for y in range(h):
+            for x in range(w):
+                if r2[y, x] < lo2:
+                    if t % step == 0:
+                        tot += _deficit(sign, bg, np.float64(dxr[x]), np.float64(dyr[y]),
+                                        np.float64(grey[y0 + y, x0 + x]))
+                        cnt += 1
+                    t += 1
+        contrast = tot / cnt
+    else:
+        contrast = (wb * model).sum() / max((model * model).sum(), 1e-12)
+    if not np.isfinite(contrast) or contrast <= 4.0 * sd:
+        return 5, res
+    res[0], res[1], res[2:11] = contrast, sd, cov.ravel()
+    _band_sums(bx, by, wb - contrast * model, res[11:22])
+    return 0, res
+
+
+@_kernel
+def _dense_kernel(grey, k, nb, s, reach, noise, sign):
+    """The joint fit of :func:`_dense_pass` over dot ``k``'s window: returns (status, as
+    :func:`_band_kernel`)."""
+    H, W = grey.shape
+    sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = _window(k, nb, s, H, W, 0, reach)
+    w = dxr.size
+    res = np.zeros(23)
+    dxs, dys = _pixels(dxr, dyr)
+    n = dxs.size
+    d_k, d_other, m_other = np.empty(n, np.float32), np.empty(n, np.float32), np.zeros(n)
+    q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, m_other, sig, 2):
+        return 1, res
+    m_k, vals = np.empty(n), np.empty(n)
+    for i in range(n):
+        m_k[i] = _ndtr(-np.float64(d_k[i]) / sig)
+        vals[i] = grey[y0 + i // w, x0 + i % w]
+    cell = np.flatnonzero((d_k <= margin) & (d_k <= d_other))
+    if cell.size < 30:
+        return 4, res
+    cell = cell[::max(1, cell.size // (2 * RING_MAX))]
+    m = cell.size
+    A, v = np.empty((m, 7)), vals[cell]
+    for t in range(m):
+        i = cell[t]
+        px, py = np.float64(dxs[i]), np.float64(dys[i])
+        # nuisance columns: the dot's model moved (x, y) and grown, so that a dot not yet where
+        # the model is cannot tilt or lift the plane (its edge signal is not background)
+        gx, gy = q[0, 0] * px + q[0, 1] * py, q[0, 1] * px + q[1, 1] * py
+        gn = max(math.hypot(gx, gy), 1e-12)
+        phi = np.exp(-0.5 * (np.float64(d_k[i]) / sig) ** 2) / (np.sqrt(2.0 * np.pi) * sig)
+        A[t, 0], A[t, 1], A[t, 2], A[t, 3] = 1.0, px, py, -sign * (m_k[i] + m_other[i])
+        A[t, 4], A[t, 5], A[t, 6] = -sign * phi * gx / gn, -sign * phi * gy / gn, -sign * phi
+    keep = np.ones(m, np.bool_)
+    sol, sd = np.zeros(7), 0.0
+    for _ in range(2):
+        Ak = A[keep]
+        sol = np.linalg.lstsq(Ak, v[keep], 2.220446049250313e-16 * max(Ak.shape[0], 7))[0]
+        r = v - A @ sol
+        rk = r[keep]
+        sd = max(np.sqrt(np.mean(rk * rk)), 1e-3)
+        keep = np.abs(r) <= max(4.0 * sd, 4.0 * noise, 1.0)
+        if np.count_nonzero(keep) < 0.9 * m:
+            return 6, res
+    contrast = sol[3]
+    if not np.isfinite(contrast) or contrast <= 4.0 * sd:
+        return 5, res
+    Ak = A[keep]
+    res[0], res[1] = contrast, sd
+    res[2:11] = (sd * sd * np.linalg.inv(np.ascontiguousarray(Ak.T) @ Ak))[:3, :3].copy().ravel()
+    # the dot's deficit in its edge band (inside its cell), the neighbours' tails taken out
+    inb = np.flatnonzero((np.abs(d_k) <= band) & (d_k <= d_other))
+    bx, by = dxs[inb].astype(np.float64), dys[inb].astype(np.float64)
+    delta = sign * (sol[0] + sol[1] * bx + sol[2] * by - vals[inb]) - contrast * m_other[inb] - contrast * m_k[inb]
+    _band_sums(bx, by, delta, res[11:22])
+    return 0, res
+
+
+@_kernel
+def _shape_misfit(lab, label, window, cx, cy, q, r, tol):
+    """Pixels of region ``label`` of ``lab`` farther than ``tol`` outside the ellipse xᵀqx = 1
+    centred at (cx, cy), and window pixels more than ``tol`` inside it not in the region."""
+    h, w = lab.shape
+    x0, x1 = max(int(cx - r), 0), min(int(cx + r) + 2, w)
+    y0, y1 = max(int(cy - r), 0), min(int(cy + r) + 2, h)
+    outside, missing = np.count_nonzero(lab == label), 0
+    for y in range(y0, y1):
+        dy = np.float32(y - cy)
+        for x in range(x0, x1):
+            d = _edge(np.float32(x - cx), dy, q[0], q[1], q[2])
+            if lab[y, x] == label:
+                if d <= tol:
+                    outside -= 1
+            elif d < -tol and window[y, x]:
+                missing += 1
+    return outside, missing
