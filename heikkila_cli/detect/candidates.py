@@ -16,6 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from heikkila_cli.detect.image import noise_sigma
+from heikkila_cli.model.kernels import _kernel
 
 BOX = 41  # local-mean window, level pixels
 MIN_AREA = 7  # level pixels
@@ -93,36 +94,58 @@ def _level_blobs(f: np.ndarray, sign: float, thresh: float, scale: int) -> list:
 
 
 def _components(mask: np.ndarray, scale: int) -> list:
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+    n, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     if n <= 1:
         return []
-    area = stats[1:, cv2.CC_STAT_AREA]
-    x0, y0 = stats[1:, cv2.CC_STAT_LEFT], stats[1:, cv2.CC_STAT_TOP]
-    bw, bh = stats[1:, cv2.CC_STAT_WIDTH], stats[1:, cv2.CC_STAT_HEIGHT]
+    # OpenCV's own statistics cost five times its labelling; one compiled pass gives them and
+    # the moments (exact integer sums, relative to each box's corner, as cv2.moments has them)
+    st = _label_stats(labels, n)[1:]
+    area, x0, y0, x1, y1 = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
+    bw, bh = x1 - x0 + 1, y1 - y0 + 1
     H, W = mask.shape
     keep = (area >= MIN_AREA) & (bw < W) & (bh < H) & (area >= 0.25 * bw * bh)
-    out = []
-    for k in np.nonzero(keep)[0]:
-        sx, sy, sw, sh = int(x0[k]), int(y0[k]), int(bw[k]), int(bh[k])
-        sub = (labels[sy:sy + sh, sx:sx + sw] == k + 1).view(np.uint8)
-        m = cv2.moments(sub, binaryImage=True)
-        a = m["m00"]
-        cxx, cxy, cyy = m["mu20"] / a + 1.0 / 12.0, m["mu11"] / a, m["mu02"] / a + 1.0 / 12.0
-        det = cxx * cyy - cxy * cxy
-        if det <= 0:
-            continue
+    a, x0, y0, bw, bh, m10, m01, m20, m11, m02 = (v[keep] for v in (area, x0, y0, bw, bh, *st[:, 5:].T))
+    cx, cy = m10 / a, m01 / a
+    cxx, cxy, cyy = (m20 - m10 * cx) / a + 1.0 / 12.0, (m11 - m10 * cy) / a, (m02 - m01 * cy) / a + 1.0 / 12.0
+    det = cxx * cyy - cxy * cxy
+    with np.errstate(invalid="ignore", divide="ignore"):
         ratio = a / (4.0 * np.pi * np.sqrt(det))  # 1 for a filled ellipse
         half_tr = 0.5 * (cxx + cyy)
-        disc = np.sqrt(max(half_tr * half_tr - det, 0.0))
-        aspect2 = (half_tr + disc) / max(half_tr - disc, 1e-9)
-        if not (0.8 <= ratio <= 1.12 and aspect2 <= MAX_ASPECT * MAX_ASPECT):
-            continue
-        cut = sx == 0 or sy == 0 or sx + sw == W or sy + sh == H
-        # to full-resolution pixels: level pixel k sits at full pixel scale·k (pyrDown)
-        c = np.array([(sx + m["m10"] / a) * scale, (sy + m["m01"] / a) * scale])
-        cov = np.array([[cxx, cxy], [cxy, cyy]]) * (scale * scale)
-        out.append((c, cov, a * scale * scale, cut, scale))
-    return out
+        disc = np.sqrt(np.maximum(half_tr * half_tr - det, 0.0))
+        aspect2 = (half_tr + disc) / np.maximum(half_tr - disc, 1e-9)
+        ok = (det > 0) & (0.8 <= ratio) & (ratio <= 1.12) & (aspect2 <= MAX_ASPECT * MAX_ASPECT)
+    cut = (x0 == 0) | (y0 == 0) | (x0 + bw == W) | (y0 + bh == H)
+    # to full-resolution pixels: level pixel k sits at full pixel scale·k (pyrDown)
+    return [(np.array([(x0[k] + cx[k]) * scale, (y0[k] + cy[k]) * scale]),
+             np.array([[cxx[k], cxy[k]], [cxy[k], cyy[k]]]) * (scale * scale), a[k] * scale * scale, bool(cut[k]), scale)
+            for k in np.flatnonzero(ok)]
+
+
+@_kernel
+def _label_stats(labels, n):
+    """Per label: area, bounding box x0, y0, x1, y1, and the moments m10, m01, m20, m11, m02
+    of its pixels relative to the box's corner (float64, exact)."""
+    st = np.zeros((n, 10))
+    st[:, 1:3] = np.inf
+    st[:, 3:5] = -1.0
+    h, w = labels.shape
+    for y in range(h):
+        for x in range(w):
+            k = labels[y, x]
+            st[k, 0] += 1.0
+            st[k, 1], st[k, 2] = min(st[k, 1], x), min(st[k, 2], y)
+            st[k, 3], st[k, 4] = max(st[k, 3], x), max(st[k, 4], y)
+    for y in range(h):
+        for x in range(w):
+            k = labels[y, x]
+            if k:
+                dx, dy = x - st[k, 1], y - st[k, 2]
+                st[k, 5] += dx
+                st[k, 6] += dy
+                st[k, 7] += dx * dx
+                st[k, 8] += dx * dy
+                st[k, 9] += dy * dy
+    return st
 
 
 def _merge(rows: list, noise: float) -> Candidates:

@@ -504,14 +504,22 @@ def _window(k, nb, s, H, W, rings, reach):
     sig = np.sqrt(max(s, 0.01))
     margin = TAIL * sig + TAIL_PX
     band = BAND * sig + BAND_PX
-    ev, evec = np.linalg.eigh(covs[k].copy())
-    ev = np.maximum(ev, 0.25)
-    a_ax, b_ax = 2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0])
+    # the ellipse's axes (eigenvalues of its second moments, at least 0.25 px²) and q
+    g00, g01, g11 = covs[k, 0, 0], covs[k, 0, 1], covs[k, 1, 1]
+    mid, rad = 0.5 * (g00 + g11), math.hypot(0.5 * (g00 - g11), g01)
+    l1, l2 = max(mid - rad, 0.25), max(mid + rad, 0.25)
+    if rad > 0:  # clamped: l1·P1 + l2·P2 with the projectors P1 = (G − λ2·I)/(λ1 − λ2), P2 = I − P1
+        p00, p01, p11 = (g00 - mid - rad) / (-2.0 * rad), g01 / (-2.0 * rad), (g11 - mid - rad) / (-2.0 * rad)
+        m00, m01, m11 = l1 * p00 + l2 * (1.0 - p00), (l1 - l2) * p01, l1 * p11 + l2 * (1.0 - p11)
+    else:
+        m00, m01, m11 = l1, 0.0, l1
+    a_ax, b_ax = 2.0 * np.sqrt(l2), 2.0 * np.sqrt(l1)
     ring = max(RING_MIN, 0.1 * np.sqrt(a_ax * b_ax))
     half = a_ax + margin + rings * ring + 1.0 if rings else a_ax + margin + 1.0
     x0, x1 = max(int(np.floor(c[0] - half)), 0), min(int(np.ceil(c[0] + half)), W - 1)
     y0, y1 = max(int(np.floor(c[1] - half)), 0), min(int(np.ceil(c[1] + half)), H - 1)
-    q = np.linalg.inv(4.0 * (evec * ev) @ np.ascontiguousarray(evec.T))
+    det4 = 4.0 * (m00 * m11 - m01 * m01)
+    q = np.array([[m11, -m01], [-m01, m00]]) / det4
     dxr, dyr = np.empty(x1 - x0 + 1, np.float32), np.empty(y1 - y0 + 1, np.float32)
     for i in range(dxr.size):
         dxr[i] = x0 + i - c[0]
@@ -593,6 +601,35 @@ def _ring(d_k, d_other, margin, band, ring, fallback, out):
 
 
 @_kernel
+def _plane(rx, ry, rv, keep, m):
+    """Least squares a + b·x + c·y (m = 3) or a (m = 1) through the kept values: the
+    coefficients (3,) and the inverse of the normal matrix (3, 3)."""
+    S, b = np.zeros((3, 3)), np.zeros(3)
+    for i in range(rv.size):
+        if keep[i]:
+            x, y, v = rx[i], ry[i], rv[i]
+            S[0, 0] += 1.0
+            S[0, 1] += x
+            S[0, 2] += y
+            S[1, 1] += x * x
+            S[1, 2] += x * y
+            S[2, 2] += y * y
+            b[0] += v
+            b[1] += x * v
+            b[2] += y * v
+    inv = np.zeros((3, 3))
+    if m == 1:
+        inv[0, 0] = 1.0 / S[0, 0]
+    else:
+        a, p, r, d, e, f = S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]
+        inv[0, 0], inv[0, 1], inv[0, 2] = d * f - e * e, r * e - p * f, p * e - r * d
+        inv[1, 1], inv[1, 2], inv[2, 2] = a * f - r * r, p * r - a * e, a * d - p * p
+        inv[1, 0], inv[2, 0], inv[2, 1] = inv[0, 1], inv[0, 2], inv[1, 2]
+        inv /= a * inv[0, 0] + p * inv[0, 1] + r * inv[0, 2]
+    return inv @ b, inv
+
+
+@_kernel
 def _background(rx, ry, rv, noise):
     """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection (residuals
     beyond 4 robust σ, at least 4× the image noise, are refitted without).
@@ -600,35 +637,28 @@ def _background(rx, ry, rv, noise):
     Returns (ok, coefficients, residual σ, covariance of the coefficients); not ok when more
     than a tenth of the ring is not background (clutter).
     """
-    coef, cov = np.zeros(3), np.zeros((3, 3))
     if rv.size > RING_MAX:  # thin the ring evenly
         step = int(np.ceil(rv.size / RING_MAX))
         rx, ry, rv = rx[::step], ry[::step], rv[::step]
     n = rv.size
     m = 3 if n >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0 else 1
-    A = np.ones((n, m))
-    if m == 3:
-        A[:, 1], A[:, 2] = rx, ry
-    At = np.ascontiguousarray(A.T)
-    sol = np.linalg.solve(At @ A, At @ rv)
-    r = rv - A @ sol
+    keep = np.ones(n, np.bool_)
+    sol, inv = _plane(rx, ry, rv, keep, m)
+    r = rv - (sol[0] + sol[1] * rx + sol[2] * ry)
     lim = max(4.0 * 1.4826 * np.median(np.abs(r)), 4.0 * noise, 1.0)
     keep = np.abs(r) <= lim
     if keep.sum() < n:
         if keep.sum() < max(10, 0.9 * n):
-            return False, coef, 0.0, cov
-        Ak = A[keep]
-        Akt = np.ascontiguousarray(Ak.T)
-        sol = np.linalg.solve(Akt @ Ak, Akt @ rv[keep])
-        r = rv - A @ sol
+            return False, sol, 0.0, inv
+        sol, inv = _plane(rx, ry, rv, keep, m)
+        r = rv - (sol[0] + sol[1] * rx + sol[2] * ry)
         keep = np.abs(r) <= lim
         if keep.sum() < max(10, 0.9 * n):
-            return False, coef, 0.0, cov
-        A, r = A[keep], r[keep]
-    coef[:m] = sol
-    sd = max(np.sqrt(r @ r / r.size), 1e-3)
-    cov[:m, :m] = sd * sd * np.linalg.inv(np.ascontiguousarray(A.T) @ A)
-    return True, coef, sd, cov
+            return False, sol, 0.0, inv
+        inv = _plane(rx, ry, rv, keep, m)[1]
+    rk = r[keep]
+    sd = max(np.sqrt(rk @ rk / rk.size), 1e-3)
+    return True, sol, sd, sd * sd * inv
 
 
 @_kernel
