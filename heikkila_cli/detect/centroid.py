@@ -365,9 +365,9 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     contrast = res[5] / res[4] if res[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
     if not np.isfinite(contrast) or contrast <= 4.0 * max(res[3], 1e-3):
         return {"reason": "dot contrast too low"}
-    reason = _clutter_in_window(wimg / contrast, window)
-    if reason:
-        return {"reason": reason}
+    code = _clutter_in_window(wimg / contrast, window)
+    if code:
+        return {"reason": CLUTTER[code]}
     total = res[6]
     if total <= 0:
         return {"reason": "dot contrast too low"}
@@ -390,36 +390,6 @@ def _cut_by_border(c, geo, W, H, clear: float = BORDER_CLEAR) -> bool:
     ex, ey = 2.0 * math.sqrt(max(geo[0, 0], 0.0)) + clear, 2.0 * math.sqrt(max(geo[1, 1], 0.0)) + clear
     return bool(c[0] - ex < -0.5 or c[1] - ey < -0.5 or c[0] + ex > W - 0.5 or c[1] + ey > H - 0.5)
 
-
-
-def _clutter_in_window(wn, window):
-    """A reason when the normalised deficit ``wn`` in the window (bool image ``window``) is
-    not one elliptic dot: bright spots, a second blob, or a blob touching the dot (its
-    half-contrast region then departs from its own moment ellipse by more than ~1.5 px
-    somewhere)."""
-    if np.count_nonzero(wn < -0.5) >= 3:
-        return "clutter (a bright spot) in the dot's window"
-    nlab, lab = cv2.connectedComponents((wn > 0.5).view(np.uint8), connectivity=8)
-    if nlab < 2:
-        return "dot contrast too low"
-    sizes = np.bincount(lab.ravel(), minlength=nlab)[1:]
-    if np.count_nonzero(sizes >= 3) > 1:
-        return "clutter (another blob) in the dot's window"
-    label = 1 + int(np.argmax(sizes))
-    m = cv2.moments((lab == label).view(np.uint8), binaryImage=True)
-    a = m["m00"]
-    cov = np.array([[m["mu20"], m["mu11"]], [m["mu11"], m["mu02"]]]) / a + np.eye(2) / 12.0
-    ev = np.linalg.eigvalsh(cov)
-    if ev[0] <= 0:
-        return "clutter in the dot's window"
-    outside, missing = _shape_misfit(lab, label, window, m["m10"] / a, m["m01"] / a,
-                                     _q3(np.linalg.inv(4.0 * cov), np.float32), 2.0 * np.sqrt(ev[1]) + 3.0, 1.5)
-    limit = max(4, 0.01 * a)
-    if outside > limit:
-        return "clutter touching the dot (its image is not an ellipse)"
-    if missing > limit:
-        return "dot partly hidden (its image is not an ellipse)"
-    return None
 
 
 def _quality(sums, total, resid_sd, bg_cov):
@@ -864,6 +834,66 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     delta = sign * (sol[0] + sol[1] * bx + sol[2] * by - vals[inb]) - contrast * m_other[inb] - contrast * m_k[inb]
     _band_sums(bx, by, delta, res[11:22])
     return 0, res
+
+
+CLUTTER = (None, "clutter (a bright spot) in the dot's window", "dot contrast too low",
+           "clutter (another blob) in the dot's window", "clutter in the dot's window",
+           "clutter touching the dot (its image is not an ellipse)", "dot partly hidden (its image is not an ellipse)")
+
+
+@_kernel
+def _clutter_in_window(wn, window):
+    """A key of CLUTTER when the normalised deficit ``wn`` in the window (bool image
+    ``window``) is not one elliptic dot: bright spots, a second blob, or a blob touching the
+    dot (its half-contrast region then departs from its own moment ellipse by more than
+    ~1.5 px somewhere); else 0."""
+    h, w = wn.shape
+    if np.count_nonzero(wn < -0.5) >= 3:
+        return 1
+    # the 8-connected regions above half contrast, labelled in raster order
+    lab, stack, sizes, nlab = np.zeros((h, w), np.int32), np.empty(h * w, np.int64), np.zeros(h * w + 1), 0
+    for p0 in range(h * w):
+        if wn.flat[p0] > 0.5 and lab.flat[p0] == 0:
+            nlab += 1
+            lab.flat[p0], stack[0], top = nlab, p0, 1
+            while top:
+                top -= 1
+                y, x = stack[top] // w, stack[top] % w
+                sizes[nlab] += 1
+                for yy in range(max(y - 1, 0), min(y + 2, h)):
+                    for xx in range(max(x - 1, 0), min(x + 2, w)):
+                        if lab[yy, xx] == 0 and wn[yy, xx] > 0.5:
+                            lab[yy, xx], stack[top] = nlab, yy * w + xx
+                            top += 1
+    if nlab == 0:
+        return 2
+    if np.count_nonzero(sizes >= 3) > 1:
+        return 3
+    label = int(np.argmax(sizes))
+    m = np.zeros(6)  # m00, m10, m01, m20, m11, m02 of the largest region
+    for y in range(h):
+        for x in range(w):
+            if lab[y, x] == label:
+                m[0] += 1.0
+                m[1] += x
+                m[2] += y
+                m[3] += x * x
+                m[4] += x * y
+                m[5] += y * y
+    a, cx, cy = m[0], m[1] / m[0], m[2] / m[0]
+    c00, c01, c11 = (m[3] - m[1] * cx) / a + 1.0 / 12.0, (m[4] - m[1] * cy) / a, (m[5] - m[2] * cy) / a + 1.0 / 12.0
+    mid, rad = 0.5 * (c00 + c11), math.hypot(0.5 * (c00 - c11), c01)
+    if mid - rad <= 0:
+        return 4
+    det4 = 4.0 * (c00 * c11 - c01 * c01)
+    q = np.array([c11 / det4, -c01 / det4, c00 / det4]).astype(np.float32)
+    outside, missing = _shape_misfit(lab, label, window, cx, cy, q, 2.0 * np.sqrt(mid + rad) + 3.0, 1.5)
+    limit = max(4, 0.01 * a)
+    if outside > limit:
+        return 5
+    if missing > limit:
+        return 6
+    return 0
 
 
 @_kernel
