@@ -787,17 +787,24 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     res = np.zeros(23)
     dxs, dys = _pixels(dxr, dyr)
     n = dxs.size
-    d_k, d_other, m_other = np.empty(n, np.float32), np.empty(n, np.float32), np.zeros(n)
+    d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
-    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, m_other, sig, 2):
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, np.empty(0), 0.0, 2):
         return 1, res
-    m_k, vals = np.empty(n), np.empty(n)
-    for i in range(n):
-        m_k[i] = _ndtr(-np.float64(d_k[i]) / sig)
-        vals[i] = grey[y0 + i // w, x0 + i % w]
     cell = np.flatnonzero((d_k <= margin) & (d_k <= d_other))
     if cell.size < 30:
         return 4, res
+    # the blurred models of the dot (m_k) and of its neighbouring dots (m_other) in its cell
+    m_k, m_other, vals = np.zeros(n), np.zeros(n), np.empty(n)
+    for i in cell:
+        m_k[i] = _ndtr(-np.float64(d_k[i]) / sig)
+        vals[i] = grey[y0 + i // w, x0 + i % w]
+    cs, qs, isdots = nb[0], nb[3], nb[5]
+    for j in near:
+        if isdots[j]:
+            ox, oy = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1])
+            for i in cell:
+                m_other[i] += _ndtr(-np.float64(_edge(dxs[i] + ox, dys[i] + oy, qs[j, 0], qs[j, 1], qs[j, 2])) / sig)
     cell = cell[::max(1, cell.size // (2 * RING_MAX))]
     m = cell.size
     A, v = np.empty((m, 7)), vals[cell]
@@ -815,7 +822,8 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     sol, sd = np.zeros(7), 0.0
     for _ in range(2):
         Ak = A[keep]
-        sol = np.linalg.lstsq(Ak, v[keep], 2.220446049250313e-16 * max(Ak.shape[0], 7))[0]
+        Akt = np.ascontiguousarray(Ak.T)
+        sol = np.linalg.solve(Akt @ Ak, Akt @ v[keep])
         r = v - A @ sol
         rk = r[keep]
         sd = max(np.sqrt(np.mean(rk * rk)), 1e-3)

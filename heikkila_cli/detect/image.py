@@ -6,6 +6,7 @@ contrast and noise figures are comparable between 8- and 16-bit images.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 
@@ -27,8 +28,8 @@ def to_grey(image: np.ndarray, keep_uint8: bool = False) -> np.ndarray:
     if a.ndim == 3:
         if a.shape[2] not in (3, 4):
             raise ValueError(f"unsupported number of channels: {a.shape[2]}")
-        b, g, r = (a[:, :, k].astype(np.float32) for k in range(3))
-        grey = np.float32(0.114) * b + np.float32(0.587) * g + np.float32(0.299) * r
+        code = cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
+        grey = cv2.cvtColor(a.astype(np.float32), code)  # float32 0.114·B + 0.587·G + 0.299·R
     elif a.ndim == 2:
         grey = a.astype(np.float32)
     else:
