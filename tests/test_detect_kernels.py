@@ -1,0 +1,113 @@
+"""The compiled pieces of detect/ against independent derivations: the components' statistics
+(OpenCV's connectedComponentsWithStats and cv2.moments), the dot's window ellipse (numpy's
+eigen-decomposition), the background plane (a known plane with noise and outliers), the
+distribution function (scipy), and the clutter check (its regions against OpenCV's labelling,
+on windows drawn here)."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import pytest
+from scipy.special import ndtr
+
+from heikkila_cli.detect import centroid as C
+from heikkila_cli.detect.candidates import _label_stats
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_label_stats_are_opencvs_statistics_and_moments(seed):
+    rng = np.random.default_rng(seed)
+    mask = (cv2.GaussianBlur(rng.random((120, 170)).astype(np.float32), (0, 0), 2.0) > 0.52).astype(np.uint8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8, ltype=cv2.CV_32S)
+    assert n > 5
+    st = _label_stats(labels, n)
+    assert np.array_equal(st[1:, 0], stats[1:, cv2.CC_STAT_AREA])
+    assert np.array_equal(st[1:, 1], stats[1:, cv2.CC_STAT_LEFT])
+    assert np.array_equal(st[1:, 2], stats[1:, cv2.CC_STAT_TOP])
+    assert np.array_equal(st[1:, 3] - st[1:, 1] + 1, stats[1:, cv2.CC_STAT_WIDTH])
+    assert np.array_equal(st[1:, 4] - st[1:, 2] + 1, stats[1:, cv2.CC_STAT_HEIGHT])
+    for k in range(1, n):
+        x, y, w, h = (int(v) for v in stats[k, :4])
+        m = cv2.moments((labels[y:y + h, x:x + w] == k).astype(np.uint8), binaryImage=True)
+        # integer sums: exact
+        assert list(st[k, 5:]) == [m["m10"], m["m01"], m["m20"], m["m11"], m["m02"]]
+
+
+@pytest.mark.parametrize("cov", [[[30.0, 4.0], [4.0, 12.0]], [[9.0, 0.0], [0.0, 9.0]], [[0.1, 0.02], [0.02, 40.0]],
+                                 [[0.05, 0.0], [0.0, 0.04]], [[5.0, -4.9], [-4.9, 5.0]]])
+def test_window_ellipse_is_numpys_eigen_decomposition_clamped(cov):
+    cov = np.array(cov)
+    c = np.array([[50.3, 40.7], [80.0, 80.0]])
+    covs = np.stack([cov, np.eye(2)])
+    st = C._State(c, covs, 2)
+    sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = C._window(0, st.nb, 1.0, 100, 120, 1,
+                                                                                       st.reach)
+    ev, evec = np.linalg.eigh(cov)
+    ev = np.maximum(ev, 0.25)
+    assert a_ax == pytest.approx(2.0 * np.sqrt(ev[1]), rel=1e-12)
+    assert b_ax == pytest.approx(2.0 * np.sqrt(ev[0]), rel=1e-12)
+    np.testing.assert_allclose(q, np.linalg.inv(4.0 * (evec * ev) @ evec.T), rtol=1e-9, atol=1e-12)
+    # the window's offsets are the pixel grid around the centre, clipped to the image
+    assert dxr[0] == np.float32(x0 - c[0, 0]) and dyr[-1] == np.float32(y1 - c[0, 1])
+    assert x0 >= 0 and y0 >= 0 and x1 <= 119 and y1 <= 99
+
+
+def test_background_recovers_a_known_plane_and_rejects_outliers():
+    rng = np.random.default_rng(5)
+    n = 900  # thinned to RING_MAX or fewer
+    rx, ry = rng.uniform(-20, 20, n), rng.uniform(-15, 15, n)
+    truth = np.array([180.0, 0.8, -0.5])
+    rv = truth[0] + truth[1] * rx + truth[2] * ry + rng.normal(0.0, 2.0, n)
+    ok, coef, sd, cov = C._background(rx, ry, rv, 2.0)
+    assert ok
+    # within 4 σ of the fit's own (independently derived) standard errors, σ 2 over ~900 points
+    A = np.column_stack([np.ones(n), rx, ry])
+    se = 2.0 * np.sqrt(np.diag(np.linalg.inv(A.T @ A)))
+    assert np.all(np.abs(coef - truth) < 4 * se)
+    assert sd == pytest.approx(2.0, rel=0.1)
+    np.testing.assert_allclose(np.sqrt(np.diag(cov)), se, rtol=0.15)
+    # 5 % outliers (a blob in the ring) are rejected: the plane stays
+    bad = rng.random(n) < 0.05
+    ok, coef2, _, _ = C._background(rx, ry, np.where(bad, rv - 80.0, rv), 2.0)
+    assert ok and np.all(np.abs(coef2 - truth) < 5 * se)
+    # 12 % are clutter (more than a tenth of the ring, standing out of the first fit): refused
+    bad = rng.random(n) < 0.12
+    assert not C._background(rx, ry, np.where(bad, rv - 120.0, rv), 2.0)[0]
+
+
+def test_ndtr_is_scipys():
+    x = np.linspace(-9.0, 9.0, 3601)
+    np.testing.assert_allclose([C._ndtr(v) for v in x], ndtr(x), rtol=1e-14, atol=1e-300)
+
+
+def _disc(shape, cx, cy, r):
+    y, x = np.mgrid[:shape[0], :shape[1]]
+    return (np.hypot(x - cx, y - cy) <= r).astype(float)
+
+
+def test_clutter_check_on_drawn_windows():
+    shape = (41, 45)
+    window = np.ones(shape, bool)
+    dot = _disc(shape, 22.3, 20.1, 11.0)
+    assert C._clutter_in_window(dot, window) == 0
+    # a second blob of 3 or more pixels above half contrast
+    two = dot + _disc(shape, 4.0, 4.0, 1.5)
+    assert (cv2.connectedComponents((two > 0.5).astype(np.uint8), connectivity=8)[0] - 1) == 2
+    assert C.CLUTTER[C._clutter_in_window(two, window)] == "clutter (another blob) in the dot's window"
+    # bright spots (below −0.5)
+    spots = dot.copy()
+    spots[2, 2:5] = -1.0
+    assert C.CLUTTER[C._clutter_in_window(spots, window)] == "clutter (a bright spot) in the dot's window"
+    # a blob touching the dot: the region is not its moment ellipse (pixels outside it, or
+    # inside it and missing, depending on where the union's ellipse falls)
+    touch = np.maximum(dot, _disc(shape, 36.0, 20.0, 5.0))
+    assert C.CLUTTER[C._clutter_in_window(touch, window)].endswith("(its image is not an ellipse)")
+    # a thin streak sticking out of the dot: pixels far outside its ellipse
+    streak = dot.copy()
+    streak[19:22, 33:45] = 1.0
+    assert C.CLUTTER[C._clutter_in_window(streak, window)] == "clutter touching the dot (its image is not an ellipse)"
+    # a bite out of the dot inside the window: partly hidden
+    bite = dot * (1.0 - _disc(shape, 22.3, 11.0, 6.0))
+    assert C.CLUTTER[C._clutter_in_window(bite, window)] == "dot partly hidden (its image is not an ellipse)"
+    assert C.CLUTTER[C._clutter_in_window(np.zeros(shape), window)] == "dot contrast too low"
