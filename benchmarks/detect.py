@@ -8,7 +8,9 @@ of the centres against the truth (the area centroid of each dot's image), over t
 each found; OpenCV's order is matched to the truth up to the target's symmetries.
 
 Speed: 20 images of 2448 × 2048 px (the 11×8 grid, 12 mm lens with distortion), time per
-image for each detector (median of --repeat runs per image, interleaved), and the ratio.
+image for each detector (median of --repeat runs per image, interleaved), and the ratio ours /
+OpenCV. The same at 640 × 480: a rendered set (the 11×8 and the 4×11 asymmetric grid, dots
+~15–40 px, with truth) and each real set of ../shared/real-images, per set.
 
 Issue 13 sets (--views N each, 1280 × 960 px, tilts 0–60°, blur σ 0.5–1.5 px, noise σ 2):
 (a) a 10 × 10 grid with one marker dot of twice the diameter at id 0, whole in view; (b) the
@@ -25,7 +27,7 @@ image corners against the truth: a grid of pixels in the four corner regions is
 back-projected through the true camera and projected through the estimated one (RMS and max
 of the pixel differences).
 
-Run: python benchmarks/detect.py [--repeat 3] [--views-5mp 20] [--views 20] [--skip-speed]
+Run: python benchmarks/detect.py [--repeat 3] [--views-5mp 20] [--views 20] [--skip-speed | --speed-only]
 """
 
 from __future__ import annotations
@@ -169,6 +171,73 @@ def speed(n_views, repeat):
                     errs[n].append(e)
     diam = 2 * np.sqrt(np.concatenate([a for _, _, a in images]) / np.pi)
     return times, found, errs, (float(diam.min()), float(diam.max()))
+
+
+VGA = Sensor((640, 480), (640.0, 480.0), None, "vga")
+VGA_PARAMS = np.array([1.0, 700.0, 321.3, 238.9, -3.0e-7, 0.0, 0.0, 2.0e-6, -1.0e-6])
+REAL_SETS = {  # folder: target
+    "abhijit_acircles_4x11": CircleGrid("asymmetric-circle-grid", 11, 4, 20.0, 10.2),
+    "abhijit_circles_5x6": CircleGrid("symmetric-circle-grid", 6, 5, 20.0, 5.2),
+    "boofcv_hexagonal_28x12": CircleGrid("asymmetric-circle-grid", 28, 12, 1.0, 0.83 / 2 * np.sqrt(2.0)),
+}
+
+
+def sets_640(n_views):
+    """(name, target, [(image, truth centroids or None)]) of the 640 × 480 speed sets."""
+    out, k = [], 0
+    for tg, name in ((SYM, "rendered 11x8"), (ASYM, "rendered 4x11 asym")):
+        views = []
+        for pose in synth.generate_poses(VGA, VGA_PARAMS, tg, n_views, seed=64 + k, tilt_range_deg=(0.0, 60.0),
+                                         fill=0.8):
+            img, truth, _ = render(tg, VGA, VGA_PARAMS, pose, 0.5 + (k % 5) * 0.25, seed=6400 + k)
+            views.append((img, truth))
+            k += 1
+        out.append((name, tg, views))
+    for folder, tg in REAL_SETS.items():
+        d = os.path.join(REAL, folder, "images")
+        if os.path.isdir(d):
+            files = sorted(f for f in os.listdir(d) if f.endswith((".png", ".jpg")))
+            out.append((f"real {folder}", tg, [(cv2.imread(os.path.join(d, f), cv2.IMREAD_UNCHANGED), None)
+                                               for f in files]))
+    return out
+
+
+def speed_640(n_views, repeat):
+    """Per set: (name, views, ours s, cv2 s, found ours, found cv2, RMS ours px or NaN); time
+    per set = sum over its images of the median of ``repeat`` interleaved runs."""
+    rows = []
+    for name, tg, views in sets_640(n_views):
+        t_ours = t_cv = 0.0
+        found = [0, 0]
+        errs = []
+        for img, truth in views:
+            a, b = [], []
+            for _ in range(repeat):
+                t0 = time.perf_counter()
+                d = detect_target(img, tg)
+                a.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                ok, _ = run_opencv(img, tg, None)
+                b.append(time.perf_counter() - t0)
+            t_ours += float(np.median(a))
+            t_cv += float(np.median(b))
+            found[0] += int(d.found)
+            found[1] += int(ok)
+            if d.found and truth is not None:
+                errs.append(d.centre - truth[d.ids])
+        e = np.vstack(errs) if errs else np.zeros((0, 2))
+        rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
+        rows.append((name, len(views), t_ours, t_cv, found[0], found[1], rms))
+    return rows
+
+
+def print_speed_640(n_views, repeat):
+    print(f"speed at 640 x 480: per set, sum over its images of the median of {repeat} runs, one process")
+    print(f"{'set':<32} {'views':>5} {'ours ms':>9} {'cv2 ms':>9} {'ours/cv2':>9} {'found ours':>11} {'cv2':>4} "
+          f"{'RMS px':>8}")
+    for name, n, to, tc, fo, fc, rms in speed_640(n_views, repeat):
+        print(f"{name:<32} {n:>5} {1000 * to:>9.1f} {1000 * tc:>9.1f} {to / tc:>9.2f} {fo:>7}/{n:<3} {fc:>4} {rms:>8.4f}")
+    print("(cv2: findCirclesGrid, default blob detector; RMS: ours against the rendered truth)")
 
 
 VGA2 = Sensor((1280, 960), (1280.0, 960.0), None, "sxga")
@@ -334,8 +403,15 @@ def main(argv=None):
     ap.add_argument("--calibration-views", type=int, default=12)
     ap.add_argument("--calibration-seeds", type=int, default=3)
     ap.add_argument("--skip-speed", action="store_true", help="only the issue-13 sets and the calibration")
+    ap.add_argument("--speed-only", action="store_true", help="only the speed tables (5 MP and 640 x 480)")
+    ap.add_argument("--views-640", type=int, default=10, help="views per rendered 640 x 480 set")
     args = ap.parse_args(argv)
 
+    if args.speed_only:
+        print_speed_5mp(args.views_5mp, args.repeat)
+        print()
+        print_speed_640(args.views_640, args.repeat)
+        return
     run_issue13(args.views)
     run_calibration(args.calibration_views, args.calibration_seeds)
     if args.skip_speed:
@@ -353,18 +429,24 @@ def main(argv=None):
     print("(views found: the right grid with every point within 1 px of the truth; wrong: a grid was reported\n"
           " but some point is more than 1 px off, i.e. wrong blobs or order; RMS over the points of the found views)")
 
-    times, found, errs, (dmin, dmax) = speed(args.views_5mp, args.repeat)
     print()
-    print(f"speed: {args.views_5mp} images of 2448 x 2048 px (11x8 grid, dots {dmin:.0f}-{dmax:.0f} px), "
-          f"median of {args.repeat} runs per image, one process")
-    print(f"{'detector':<18} {'ms / image':>11} {'ratio':>7} {'found':>7} {'RMS px':>9}")
+    print_speed_5mp(args.views_5mp, args.repeat)
+    print()
+    print_speed_640(args.views_640, args.repeat)
+
+
+def print_speed_5mp(n_views, repeat):
+    times, found, errs, (dmin, dmax) = speed(n_views, repeat)
+    print(f"speed: {n_views} images of 2448 x 2048 px (11x8 grid, dots {dmin:.0f}-{dmax:.0f} px), "
+          f"median of {repeat} runs per image, one process")
+    print(f"{'detector':<18} {'ms / image':>11} {'ours/it':>7} {'found':>7} {'RMS px':>9}")
     base = float(np.mean(times["ours"]))
     for n in times:
         t = float(np.mean(times[n]))
         e = np.vstack(errs[n]) if errs[n] else np.zeros((0, 2))
         rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
-        print(f"{n:<18} {1000 * t:>11.1f} {t / base:>7.2f} {found[n]:>3}/{len(times[n]):<3} {rms:>9.4f}")
-    print("(ratio: time per image relative to ours; > 1 means slower than ours)")
+        print(f"{n:<18} {1000 * t:>11.1f} {base / t:>7.2f} {found[n]:>3}/{len(times[n]):<3} {rms:>9.4f}")
+    print("(ours/it: our time per image over this detector's; < 1 means we are faster)")
 
 
 if __name__ == "__main__":
