@@ -111,3 +111,19 @@ def test_clutter_check_on_drawn_windows():
     bite = dot * (1.0 - _disc(shape, 22.3, 11.0, 6.0))
     assert C.CLUTTER[C._clutter_in_window(bite, window)] == "dot partly hidden (its image is not an ellipse)"
     assert C.CLUTTER[C._clutter_in_window(np.zeros(shape), window)] == "dot contrast too low"
+
+
+@pytest.mark.parametrize("n", [1, 2, 7, 8, 101, 600])
+def test_median_is_numpys(n):
+    rng = np.random.default_rng(n)
+    for x in (rng.normal(size=n), np.round(rng.normal(size=n), 1)):  # with ties
+        assert C._median(x) == np.median(x)
+
+
+def test_inverse_of_normal_matrices():
+    rng = np.random.default_rng(3)
+    for m in (1, 3, 7):
+        A = rng.normal(size=(40, m)) * rng.uniform(0.1, 100.0, m)
+        N = A.T @ A
+        inv = C._inverse(N)
+        np.testing.assert_allclose(inv @ N, np.eye(m), atol=1e-10)

@@ -571,32 +571,25 @@ def _ring(d_k, d_other, margin, band, ring, fallback, out):
 
 
 @_kernel
-def _plane(rx, ry, rv, keep, m):
-    """Least squares a + b·x + c·y (m = 3) or a (m = 1) through the kept values: the
-    coefficients (3,) and the inverse of the normal matrix (3, 3)."""
-    S, b = np.zeros((3, 3)), np.zeros(3)
-    for i in range(rv.size):
-        if keep[i]:
-            x, y, v = rx[i], ry[i], rv[i]
-            S[0, 0] += 1.0
-            S[0, 1] += x
-            S[0, 2] += y
-            S[1, 1] += x * x
-            S[1, 2] += x * y
-            S[2, 2] += y * y
-            b[0] += v
-            b[1] += x * v
-            b[2] += y * v
-    inv = np.zeros((3, 3))
-    if m == 1:
-        inv[0, 0] = 1.0 / S[0, 0]
-    else:
-        a, p, r, d, e, f = S[0, 0], S[0, 1], S[0, 2], S[1, 1], S[1, 2], S[2, 2]
-        inv[0, 0], inv[0, 1], inv[0, 2] = d * f - e * e, r * e - p * f, p * e - r * d
-        inv[1, 1], inv[1, 2], inv[2, 2] = a * f - r * r, p * r - a * e, a * d - p * p
-        inv[1, 0], inv[2, 0], inv[2, 1] = inv[0, 1], inv[0, 2], inv[1, 2]
-        inv /= a * inv[0, 0] + p * inv[0, 1] + r * inv[0, 2]
-    return inv @ b, inv
+def _lsq(A, v, keep):
+    """Least squares A·x ≈ v over the rows ``keep`` by the normal equations: x, (AᵀA)⁻¹ and
+    the residuals v − A·x of all rows."""
+    m = A.shape[1]
+    N, b, x, r = np.zeros((m, m)), np.zeros(m), np.zeros(m), v.copy()
+    for t in range(A.shape[0]):
+        if keep[t]:
+            for i in range(m):
+                b[i] += A[t, i] * v[t]
+                for j in range(m):
+                    N[i, j] += A[t, i] * A[t, j]
+    inv = _inverse(N)
+    for i in range(m):
+        for j in range(m):
+            x[i] += inv[i, j] * b[j]
+    for t in range(A.shape[0]):
+        for i in range(m):
+            r[t] -= A[t, i] * x[i]
+    return x, inv, r
 
 
 @_kernel
@@ -607,28 +600,29 @@ def _background(rx, ry, rv, noise):
     Returns (ok, coefficients, residual σ, covariance of the coefficients); not ok when more
     than a tenth of the ring is not background (clutter).
     """
-    if rv.size > RING_MAX:  # thin the ring evenly
-        step = int(np.ceil(rv.size / RING_MAX))
-        rx, ry, rv = rx[::step], ry[::step], rv[::step]
+    step = int(np.ceil(rv.size / RING_MAX)) if rv.size > RING_MAX else 1  # thin the ring evenly
+    rx, ry, rv = rx[::step], ry[::step], rv[::step]
     n = rv.size
     m = 3 if n >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0 else 1
-    keep = np.ones(n, np.bool_)
-    sol, inv = _plane(rx, ry, rv, keep, m)
-    r = rv - (sol[0] + sol[1] * rx + sol[2] * ry)
-    lim = max(4.0 * 1.4826 * np.median(np.abs(r)), 4.0 * noise, 1.0)
+    A = np.ones((n, m))
+    if m == 3:
+        A[:, 1], A[:, 2] = rx, ry
+    coef, cov = np.zeros(3), np.zeros((3, 3))
+    sol, inv, r = _lsq(A, rv, np.ones(n, np.bool_))
+    lim = max(4.0 * 1.4826 * _median(np.abs(r)), 4.0 * noise, 1.0)
     keep = np.abs(r) <= lim
     if keep.sum() < n:
         if keep.sum() < max(10, 0.9 * n):
-            return False, sol, 0.0, inv
-        sol, inv = _plane(rx, ry, rv, keep, m)
-        r = rv - (sol[0] + sol[1] * rx + sol[2] * ry)
+            return False, coef, 0.0, cov
+        sol, inv, r = _lsq(A, rv, keep)
         keep = np.abs(r) <= lim
         if keep.sum() < max(10, 0.9 * n):
-            return False, sol, 0.0, inv
-        inv = _plane(rx, ry, rv, keep, m)[1]
+            return False, coef, 0.0, cov
+        inv = _lsq(A, rv, keep)[1]
     rk = r[keep]
-    sd = max(np.sqrt(rk @ rk / rk.size), 1e-3)
-    return True, sol, sd, sd * sd * inv
+    sd = max(np.sqrt((rk * rk).sum() / rk.size), 1e-3)
+    coef[:m], cov[:m, :m] = sol, sd * sd * inv
+    return True, coef, sd, cov
 
 
 @_kernel
@@ -821,10 +815,7 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     keep = np.ones(m, np.bool_)
     sol, sd = np.zeros(7), 0.0
     for _ in range(2):
-        Ak = A[keep]
-        Akt = np.ascontiguousarray(Ak.T)
-        sol = np.linalg.solve(Akt @ Ak, Akt @ v[keep])
-        r = v - A @ sol
+        sol, _, r = _lsq(A, v, keep)
         rk = r[keep]
         sd = max(np.sqrt(np.mean(rk * rk)), 1e-3)
         keep = np.abs(r) <= max(4.0 * sd, 4.0 * noise, 1.0)
@@ -833,9 +824,8 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     contrast = sol[3]
     if not np.isfinite(contrast) or contrast <= 4.0 * sd:
         return 5, res
-    Ak = A[keep]
     res[0], res[1] = contrast, sd
-    res[2:11] = (sd * sd * np.linalg.inv(np.ascontiguousarray(Ak.T) @ Ak))[:3, :3].copy().ravel()
+    res[2:11] = (sd * sd * _lsq(A, v, keep)[1][:3, :3]).ravel()
     # the dot's deficit in its edge band (inside its cell), the neighbours' tails taken out
     inb = np.flatnonzero((np.abs(d_k) <= band) & (d_k <= d_other))
     bx, by = dxs[inb].astype(np.float64), dys[inb].astype(np.float64)
@@ -902,6 +892,56 @@ def _clutter_in_window(wn, window):
     if missing > limit:
         return 6
     return 0
+
+
+@_kernel
+def _inverse(M):
+    """Inverse of a small symmetric positive definite matrix (Gauss–Jordan, pivots on the
+    diagonal); plain loops compile in a fraction of the time of numba's LAPACK bindings."""
+    n = M.shape[0]
+    a, inv = M.copy(), np.eye(n)
+    for p in range(n):
+        d = a[p, p]
+        for c in range(n):
+            a[p, c] /= d
+            inv[p, c] /= d
+        for r in range(n):
+            if r != p and a[r, p] != 0.0:
+                f = a[r, p]
+                for c in range(n):
+                    a[r, c] -= f * a[p, c]
+                    inv[r, c] -= f * inv[p, c]
+    return inv
+
+
+@_kernel
+def _median(x):
+    """The median of x (as numpy's: the mean of the two middle values when their number is
+    even), by quickselect on a copy."""
+    a, n = x.copy(), x.size
+    k = n // 2
+    lo, hi = 0, n - 1
+    while lo < hi:
+        pivot = a[(lo + hi) // 2]
+        i, j = lo, hi
+        while i <= j:
+            while a[i] < pivot:
+                i += 1
+            while a[j] > pivot:
+                j -= 1
+            if i <= j:
+                a[i], a[j] = a[j], a[i]
+                i += 1
+                j -= 1
+        if k <= j:
+            hi = j
+        elif k >= i:
+            lo = i
+        else:
+            break
+    if n % 2:
+        return a[k]
+    return 0.5 * (a[:k].max() + a[k])
 
 
 @_kernel

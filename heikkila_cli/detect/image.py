@@ -28,8 +28,7 @@ def to_grey(image: np.ndarray, keep_uint8: bool = False) -> np.ndarray:
     if a.ndim == 3:
         if a.shape[2] not in (3, 4):
             raise ValueError(f"unsupported number of channels: {a.shape[2]}")
-        code = cv2.COLOR_BGR2GRAY if a.shape[2] == 3 else cv2.COLOR_BGRA2GRAY
-        grey = cv2.cvtColor(a.astype(np.float32), code)  # float32 0.114·B + 0.587·G + 0.299·R
+        grey = cv2.cvtColor(a[:, :, :3].astype(np.float32), cv2.COLOR_BGR2GRAY)  # float32 0.114·B + 0.587·G + 0.299·R
     elif a.ndim == 2:
         grey = a.astype(np.float32)
     else:
