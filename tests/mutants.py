@@ -109,7 +109,7 @@ MUTANTS = [
        "tests/test_undistort.py::test_points_observations_artefact"]),
     M("binary_centroid", "dot centre from a thresholded (binary) image, not the grey-level deficit",
       [("detect/centroid.py", "        return (b - values) * (bg[0] / np.maximum(b, 1e-6)) if bg[0] > 1.0 else b - values",
-        "        return ((b - values) > 0.5 * (b - 40.0)).astype(float) * 160.0", 1)],
+        "        return float((b - values) > 0.5 * (b - 40.0)) * 160.0", 1)],
       ["tests/test_detect.py::test_synthetic_views_all_found_and_centres_within_0_01_px",
        "tests/test_detect.py::test_uneven_illumination_and_clutter", "tests/test_detect.py::test_uneven_illumination_moves_no_centre"]),
     M("origin_half_px", "detected centres shifted by +0.5 px (pixel-corner origin)",
