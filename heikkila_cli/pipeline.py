@@ -30,6 +30,7 @@ A single camera may also be given at the top level instead of under ``cameras``.
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import hashlib
 import json
@@ -180,7 +181,8 @@ def _camera_job(path: str, base: str, entry, where: str, default_name: str | Non
     cam = _config_file(path, base, entry, pre, "camera", "missing (path of a camera config)")
     from heikkila_cli.artefacts import load_camera_config
 
-    load_camera_config(cam)  # up front: a bad camera config stops the run before any work
+    with _named_by(path, f"{pre}camera"):
+        load_camera_config(cam)  # up front: a bad camera config stops the run before any work
     images, tables = _camera_inputs(path, base, entry, pre)
     target = None
     if images or entry.get("target") is not None:
@@ -188,7 +190,8 @@ def _camera_job(path: str, base: str, entry, where: str, default_name: str | Non
                               "missing (path of a target config; needed to detect images)")
         from heikkila_cli.targets import target_from_dict
 
-        target_from_dict(load_data(target), target)
+        with _named_by(path, f"{pre}target"):
+            target_from_dict(load_data(target), target)
     truth = entry.get("truth")
     if truth is not None:
         if not isinstance(truth, str):
@@ -206,6 +209,15 @@ def _camera_job(path: str, base: str, entry, where: str, default_name: str | Non
         options["detect"]["seeds"] = seeds
     cv_on = "cross_validate" in entry or "cross_validate" in defaults
     return CameraJob(name, cam, target, images, tables, truth, options, "", cv_on)
+
+
+@contextlib.contextmanager
+def _named_by(path: str, key: str):
+    """An error in a config that the pipeline config names says which key named it."""
+    try:
+        yield
+    except InputError as e:
+        raise InputError(f"{e.message} (named by {key} in {path})", e.path) from None
 
 
 def _config_file(path: str, base: str, entry: dict, pre: str, key: str, missing: str) -> str:

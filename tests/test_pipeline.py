@@ -102,6 +102,12 @@ def test_bad_target_config_is_refused_up_front(tmp_path):
         P.load_pipeline_config(_config(tmp_path, {"output_dir": "o", "camera": CAMERA, "target": str(t),
                                                   "images": PLANAR}))
     assert e.value.path == str(t) and e.value.message.startswith("rows:")
+    assert "(named by target in " in e.value.message
+    with pytest.raises(InputError) as e:
+        P.load_pipeline_config(_config(tmp_path, {"output_dir": "o", "cameras": [
+            {"name": "a", "camera": CAMERA, "target": TARGET, "images": PLANAR},
+            {"name": "b", "camera": CAMERA, "target": str(t), "images": PLANAR}]}))
+    assert e.value.path == str(t) and "(named by cameras[1].target in " in e.value.message
 
 
 def test_bad_camera_config_is_refused_up_front(tmp_path):
@@ -110,6 +116,7 @@ def test_bad_camera_config_is_refused_up_front(tmp_path):
     with pytest.raises(InputError) as e:
         P.load_pipeline_config(_config(tmp_path, _cube(camera=str(cam))))
     assert e.value.path == str(cam) and "unknown key 'focus'" in e.value.message
+    assert "(named by camera in " in e.value.message
 
 
 def test_paths_are_relative_to_the_config_file_and_outputs_per_camera(tmp_path, monkeypatch):

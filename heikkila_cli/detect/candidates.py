@@ -30,8 +30,9 @@ class Candidates:
 
     centre (N, 2) [u, v]; cov (N, 2, 2) second central moments of the segmented region;
     area (N,); radius (N,) √(area/π); cut (N,) bool: region touches the image border;
-    elliptic (N,) bool: passes the shape filters (the others are clutter, kept so that
-    measurement can tell when a dot's window overlaps them).
+    noise: the image's noise σ (grey levels). Every candidate passed the shape filters; those
+    that identification does not take as grid dots are clutter to measurement (a dot whose
+    window they reach is dropped).
     """
 
     centre: np.ndarray
