@@ -149,21 +149,33 @@ def _label_stats(labels, n):
     return st
 
 
-def _holds_two_blobs(i, tree, centre, radius, scale) -> bool:
-    """Whether the coarse-level region ``i`` holds two separate blobs of one finer level,
-    each at least a quarter of its radius and reaching at least half its own radius into the
-    region (a large dot and its neighbour, merged where the pyramid blurs the gap between them:
-    a marker dot twice the size of the others, say)."""
-    near = np.asarray(tree.query_ball_point(centre[i], 1.5 * radius[i]), dtype=int)
-    d = np.hypot(*(centre[near] - centre[i]).T)
-    finer = near[(scale[near] < scale[i]) & (radius[near] >= 0.25 * radius[i]) & (d < radius[i] + 0.5 * radius[near])]
-    for s in np.unique(scale[finer]):
-        at = finer[scale[finer] == s]
-        for a in range(len(at)):
-            d = np.hypot(*(centre[at[a + 1:]] - centre[at[a]]).T)
-            if np.any(d > 0.9 * (radius[at[a + 1:]] + radius[at[a]])):
-                return True
-    return False
+def _mergers(centre, radius, scale, candidates) -> np.ndarray:
+    """Which of the coarse-level regions ``candidates`` hold two separate blobs of one finer
+    level, each at least a quarter of the region's radius and reaching at least half its own
+    radius into it (a large dot and its neighbour, merged where the pyramid blurs the gap
+    between them: a marker dot twice the size of the others, say). Per finer level, one
+    batched count finds the few regions with two such blobs in reach; only those are looked
+    at pair by pair."""
+    out = np.zeros(len(candidates), bool)
+    for s in np.unique(scale):
+        at = np.flatnonzero(scale == s)
+        which = np.flatnonzero((scale[candidates] > s) & ~out)
+        if len(at) < 2 or not len(which):
+            continue
+        level = cKDTree(centre[at])
+        reach = 1.5 * radius[candidates[which]]
+        counts = level.query_ball_point(centre[candidates[which]], reach, return_length=True)
+        for w in which[counts >= 2]:
+            i = candidates[w]
+            near = at[np.asarray(level.query_ball_point(centre[i], 1.5 * radius[i]), dtype=int)]
+            d = np.hypot(*(centre[near] - centre[i]).T)
+            near = near[(radius[near] >= 0.25 * radius[i]) & (d < radius[i] + 0.5 * radius[near])]
+            for a in range(len(near) - 1):
+                d = np.hypot(*(centre[near[a + 1:]] - centre[near[a]]).T)
+                if np.any(d > 0.9 * (radius[near[a + 1:]] + radius[near[a]])):
+                    out[w] = True
+                    break
+    return out
 
 
 def _merge(rows: list, noise: float) -> Candidates:
@@ -188,8 +200,8 @@ def _merge(rows: list, noise: float) -> Candidates:
         for i, near in zip(coarse, tree.query_ball_point(centre[coarse], radius[coarse])):
             near = np.asarray(near, dtype=int)
             cluster[i] = np.count_nonzero((scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])) >= 2
-    for i in np.nonzero(~cluster & (scale > 1))[0]:
-        cluster[i] = _holds_two_blobs(i, tree, centre, radius, scale)
+    coarse = np.flatnonzero(~cluster & (scale > 1))
+    cluster[coarse] = _mergers(centre, radius, scale, coarse)
     # the best view of a dot: the finest level where it is resolved (≥ 2.5 level px in radius)
     # and still well inside the local-mean box; else the largest region
     rl = radius / scale
