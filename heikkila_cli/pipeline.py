@@ -335,7 +335,7 @@ def plan(job: CameraJob) -> list[Step]:
 
 
 def _run_detect(step: Step, read, images, measure_all=None) -> list[dict]:
-    from heikkila_cli.processes import default_jobs
+    from heikkila_cli.processes import detect_workers
     from heikkila_cli.steps import Source
     from heikkila_cli.steps import detect
 
@@ -347,7 +347,7 @@ def _run_detect(step: Step, read, images, measure_all=None) -> list[dict]:
     if measure_all is not None:
         results = list(measure_all(plan_, images))
     else:
-        results = detect.measure_all(plan_, default_jobs(step.options.jobs), images)
+        results = detect.measure_all(plan_, detect_workers(step.options.jobs, len(plan_.paths)), images)
     art = detect.assemble(plan_, results)
     detect.check_found(art, step.outputs[0])
     return [art]

@@ -27,6 +27,18 @@ def default_jobs(jobs: int | None) -> int:
     """Worker processes for ``--jobs`` (None: one per core)."""
     return jobs if jobs else max(1, os.cpu_count() or 1)
 
+
+IMAGES_PER_WORKER = 16  # a detection worker's start-up (numba and its kernels, ~1 s) pays from here
+
+
+def detect_workers(jobs: int | None, n_images: int) -> int:
+    """Worker processes for detecting ``n_images``: ``--jobs`` when given; by default one per
+    core but at most one per ``IMAGES_PER_WORKER`` images, since a worker's start-up costs
+    about as much as detecting a dozen small images (a 12-image batch runs faster alone)."""
+    if jobs:
+        return max(1, min(jobs, n_images))
+    return max(1, min(default_jobs(None), n_images // IMAGES_PER_WORKER))
+
 CHILD_GRACE_S = 5.0
 
 

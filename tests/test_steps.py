@@ -182,3 +182,14 @@ def test_run_writes_what_the_commands_write_one_after_the_other(tmp_path):
     assert ran == commands
     summary = json.loads((out / "summary.json").read_text())
     assert [s["status"] for s in summary["cameras"][0]["steps"]] == ["ran"] * 4
+
+
+def test_detect_workers_by_default_only_where_a_worker_pays(monkeypatch):
+    """A detection worker starts numba and loads its kernels (~1 s, a dozen small images'
+    work): by default a batch gets one per 16 images, at most one per core; --jobs is obeyed
+    (never more workers than images)."""
+    from heikkila_cli import processes
+
+    monkeypatch.setattr(processes.os, "cpu_count", lambda: 4)
+    assert [processes.detect_workers(None, n) for n in (1, 12, 31, 32, 48, 1000)] == [1, 1, 1, 2, 3, 4]
+    assert processes.detect_workers(3, 12) == 3 and processes.detect_workers(8, 2) == 2

@@ -124,7 +124,7 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
     """
     from heikkila_cli import artefacts
     from heikkila_cli.cli.options import progress_bar, stderr_console
-    from heikkila_cli.processes import default_jobs
+    from heikkila_cli.processes import detect_workers
     from heikkila_cli.errors import InputError
     from heikkila_cli.steps import Source
     from heikkila_cli.steps import detect as step
@@ -153,7 +153,7 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
     overlays = [os.path.join(debug_dir, f"{n}.detect.png") for n in plan.names] if debug_dir is not None else []
     artefacts.check_files(inputs, [(output, "-o"), *overlays])
     with progress_bar("detect", len(plan.paths), quiet) as advance:
-        results = step.measure_all(plan, default_jobs(opts.jobs), advance=advance)
+        results = step.measure_all(plan, detect_workers(opts.jobs, len(plan.paths)), advance=advance)
     for path, r in zip(overlays, results):
         if "overlay_png" in r:
             artefacts.write_bytes(path, r.pop("overlay_png"))

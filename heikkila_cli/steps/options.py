@@ -73,7 +73,7 @@ def _fix_help() -> str:
 
 @dataclass(frozen=True)
 class DetectOptions:
-    jobs: int | None = opt(None, "Worker processes (default: all cores).", type="int", lo=1, hi=1024, metavar="N",
+    jobs: int | None = opt(None, "Worker processes (default: one per core, at most one per 16 images).", type="int", lo=1, hi=1024, metavar="N",
                            short="-j", cached=False, show_default=False)
     seeds: str | None = opt(None, "3-D targets: rough positions of ≥ 6 dots per image, a mapping image file name → "
                                   "{id: [u, v]} (pixels).", type="path", metavar="SEEDS.yaml", show_default=False)
