@@ -26,12 +26,15 @@ def strong(factor=3.0):
     return p
 
 
-def truth_pairs(params, n=3000, seed=7):
-    """Random rays whose pinhole image lies in the image area: (distorted px, corrected px),
-    both from camera.py's projection functions (eqs 1–6)."""
+def truth_pairs(params, n=3000, seed=7, margin=0.0, measured=False):
+    """Random rays whose pinhole image lies in the image area (widened by ``margin`` of its
+    size on each side): (distorted px, corrected px), both from camera.py's projection
+    functions (eqs 1–6); with ``measured`` only the rays whose distorted pixel lies in the
+    (measured) image area."""
     rng = np.random.default_rng(seed)
-    u = rng.uniform(-0.5, SONY.width - 0.5, n)
-    v = rng.uniform(-0.5, SONY.height - 0.5, n)
+    w, h = SONY.width, SONY.height
+    u = rng.uniform(-0.5 - margin * w, w - 0.5 + margin * w, n)
+    v = rng.uniform(-0.5 - margin * h, h - 0.5 + margin * h, n)
     f = params[IDX["f"]]
     # camera point on the ray of pinhole pixel (u, v): x/z = ũ/f
     x = (u - params[IDX["u0"]]) / (SONY.Du * params[IDX["s_u"]]) / f
@@ -40,7 +43,10 @@ def truth_pairs(params, n=3000, seed=7):
     xc = np.stack([x * z, y * z, z], axis=1)
     dist = project_camera_points(xc, params, SONY)
     corr = project_undistorted(xc, np.zeros(3), np.zeros(3), params, SONY)
-    return dist, corr
+    if not measured:
+        return dist, corr
+    keep = (dist[:, 0] >= -0.5) & (dist[:, 0] <= w - 0.5) & (dist[:, 1] >= -0.5) & (dist[:, 1] <= h - 0.5)
+    return dist[keep], corr[keep]
 
 
 def image_grid(nu=193, nv=145):
@@ -257,26 +263,6 @@ def test_shapes_and_chunks():
         np.testing.assert_array_equal(two[0], uc)
 
 
-def measured_truth_pairs(params, n=40000, seed=11, margin=0.3):
-    """As :func:`truth_pairs`, but the rays cover the corrected image area widened by
-    ``margin`` on each side and only those whose distorted pixel lies in the (measured)
-    image area are kept: every measured position, the corners included, which under
-    strong barrel distortion correct to points beyond the corrected image area."""
-    rng = np.random.default_rng(seed)
-    w, h = SONY.width, SONY.height
-    u = rng.uniform(-0.5 - margin * w, w - 0.5 + margin * w, n)
-    v = rng.uniform(-0.5 - margin * h, h - 0.5 + margin * h, n)
-    f = params[IDX["f"]]
-    x = (u - params[IDX["u0"]]) / (SONY.Du * params[IDX["s_u"]]) / f
-    y = (v - params[IDX["v0"]]) / SONY.Dv / f
-    z = rng.uniform(300.0, 3000.0, n)
-    xc = np.stack([x * z, y * z, z], axis=1)
-    dist = project_camera_points(xc, params, SONY)
-    corr = project_undistorted(xc, np.zeros(3), np.zeros(3), params, SONY)
-    keep = (dist[:, 0] >= -0.5) & (dist[:, 0] <= w - 0.5) & (dist[:, 1] >= -0.5) & (dist[:, 1] <= h - 0.5)
-    return dist[keep], corr[keep]
-
-
 @pytest.mark.parametrize("factor", [1.0, 3.0])
 def test_hybrid_every_measured_point_within_its_tolerance(factor):
     """Over the whole measured image, corners included: every point converges and lies
@@ -285,7 +271,7 @@ def test_hybrid_every_measured_point_within_its_tolerance(factor):
     (they go through the general Newton): both paths are checked."""
     p = strong(factor)
     model = inv.fit_inverse(p, SONY).model
-    dist, corr = measured_truth_pairs(p)
+    dist, corr = truth_pairs(p, n=40000, seed=11, margin=0.3, measured=True)
     assert dist.shape[0] > 15000
     for tol in (1e-7, 1e-10):
         uc, vc, ok, it = inv.undistort_pixels(dist[:, 0], dist[:, 1], p, SONY, "hybrid", model, tol_px=tol)

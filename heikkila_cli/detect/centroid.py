@@ -245,17 +245,10 @@ def _dense_pass(grey, sign, k, st, s, noise):
     covariance goes into the quality: a gap of a few pixels fits it worse than a ring, and
     the quality says so.
     """
-    H, W = grey.shape
-    if _cut_by_border(st.c[k], st.cov[k], W, H):
-        return {"reason": "cut by the image border"}
-    c, geo = st.c[k].copy(), st.cov[k].copy()
-    status, res = _dense_kernel(grey, k, st.nb, s, st.reach, noise, sign)
-    if status:
-        return {"reason": REASONS[status]}
-    contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
-    shift, mcov, total = _moments(sums, contrast, geo, s)
-    if total is None:
-        return {"reason": "dot contrast too low"}
+    head = _pass_head(_dense_kernel, grey, sign, k, st, s, noise)
+    if isinstance(head, dict):
+        return head
+    c, geo, res, contrast, sd, bg_cov, sums, shift, mcov, total = head
     area = total / contrast
     s_dot = _blur_variance(mcov, area)
     geo_new = mcov - s * np.eye(2)
@@ -285,17 +278,10 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     only the band's pixels are visited. The contrast C is the core's mean deficit where the
     dot has a core, else the least-squares fit of the model to the band.
     """
-    H, W = grey.shape
-    if _cut_by_border(st.c[k], st.cov[k], W, H):
-        return {"reason": "cut by the image border"}
-    c, geo = st.c[k].copy(), st.cov[k].copy()
-    status, res = _band_kernel(grey, k, st.nb, s, st.reach, noise, sign)
-    if status:
-        return {"reason": REASONS[status]}
-    contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
-    shift, mcov, total = _moments(sums, contrast, geo, s)
-    if total is None:
-        return {"reason": "dot contrast too low"}
+    head = _pass_head(_band_kernel, grey, sign, k, st, s, noise)
+    if isinstance(head, dict):
+        return head
+    c, geo, res, contrast, sd, bg_cov, sums, shift, mcov, total = head
     geo_new = mcov - s * np.eye(2)
     ev2, evec2 = np.linalg.eigh(geo_new)
     ev2 = np.maximum(ev2, 0.0)
@@ -303,6 +289,24 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     return {"centre": c + shift, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
             "area_model_ratio": total / m0, "clipped": bool(res[22]),
             "quality": _quality(sums, total, sd, bg_cov), "ellipse": _ellipse(ev2, evec2)}
+
+
+def _pass_head(kernel, grey, sign, k, st, s, noise):
+    """What the band and dense passes share: the dot's compiled pass over its window and the
+    moments of its sums. A dict with the reason when the dot is dropped, else (c, geo, res,
+    contrast, sd, bg_cov, sums, shift, mcov, total)."""
+    H, W = grey.shape
+    if _cut_by_border(st.c[k], st.cov[k], W, H):
+        return {"reason": "cut by the image border"}
+    c, geo = st.c[k].copy(), st.cov[k].copy()
+    status, res = kernel(grey, k, st.nb, s, st.reach, noise, sign)
+    if status:
+        return {"reason": REASONS[status]}
+    contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
+    shift, mcov, total = _moments(sums, contrast, geo, s)
+    if total is None:
+        return {"reason": "dot contrast too low"}
+    return c, geo, res, contrast, sd, bg_cov, sums, shift, mcov, total
 
 
 def _moments(sums, contrast, geo, s):
