@@ -204,7 +204,8 @@ def test_b_a_marker_next_to_a_dot_is_measured_not_merged_with_it():
     assert {0, 1} <= set(det.ids.tolist()), [d for d in det.dropped if d[0] in (0, 1)]
     e = _errors(det, r.truth)
     assert e.max() < 0.1
-    assert e[list(det.ids).index(0)] < 0.03  # the marker: σ ≈ 0.007 px here
+    # the marker itself, to 3 × the 0.01 px RMS target (merged, it was off by pixels)
+    assert e[list(det.ids).index(0)] < 0.03
 
 
 # ---------------------------------------------------------------------------- (d) partial, marker hidden

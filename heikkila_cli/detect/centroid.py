@@ -176,9 +176,6 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     return meas
 
 
-DENSE_REASONS = ("no background visible around the dot", "clutter in the background ring around the dot",
-                 "a neighbouring dot is too close (edges overlap when blurred)",
-                 "clutter (another blob) in the dot's window")
 DENSE_ROUNDS = 3  # dense passes over all dense dots (their neighbours' models improve each time) …
 DENSE_MAX_ROUNDS = 12  # … and at most this many for the dots still moving
 DENSE_SETTLED = 1e-3  # px: a dense dot that moves less than this in a round has settled
@@ -248,7 +245,7 @@ def _dense_pass(grey, sign, k, st, s, noise):
     head = _pass_head(_dense_kernel, grey, sign, k, st, s, noise)
     if isinstance(head, dict):
         return head
-    c, geo, res, contrast, sd, bg_cov, sums, shift, mcov, total = head
+    c, _, contrast, sd, bg_cov, sums, shift, mcov, total, _ = head
     area = total / contrast
     s_dot = _blur_variance(mcov, area)
     geo_new = mcov - s * np.eye(2)
@@ -281,11 +278,10 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     head = _pass_head(_band_kernel, grey, sign, k, st, s, noise)
     if isinstance(head, dict):
         return head
-    c, geo, res, contrast, sd, bg_cov, sums, shift, mcov, total = head
+    c, res, contrast, sd, bg_cov, sums, shift, mcov, total, m0 = head
     geo_new = mcov - s * np.eye(2)
     ev2, evec2 = np.linalg.eigh(geo_new)
     ev2 = np.maximum(ev2, 0.0)
-    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
     return {"centre": c + shift, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
             "area_model_ratio": total / m0, "clipped": bool(res[22]),
             "quality": _quality(sums, total, sd, bg_cov), "ellipse": _ellipse(ev2, evec2)}
@@ -293,8 +289,8 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
 
 def _pass_head(kernel, grey, sign, k, st, s, noise):
     """What the band and dense passes share: the dot's compiled pass over its window and the
-    moments of its sums. A dict with the reason when the dot is dropped, else (c, geo, res,
-    contrast, sd, bg_cov, sums, shift, mcov, total)."""
+    moments of its sums. A dict with the reason when the dot is dropped, else (c, res,
+    contrast, sd, bg_cov, sums, shift, mcov, total, m0)."""
     H, W = grey.shape
     if _cut_by_border(st.c[k], st.cov[k], W, H):
         return {"reason": "cut by the image border"}
@@ -303,23 +299,23 @@ def _pass_head(kernel, grey, sign, k, st, s, noise):
     if status:
         return {"reason": REASONS[status]}
     contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
-    shift, mcov, total = _moments(sums, contrast, geo, s)
+    shift, mcov, total, m0 = _moments(sums, contrast, geo, s)
     if total is None:
-        return {"reason": "dot contrast too low"}
-    return c, geo, res, contrast, sd, bg_cov, sums, shift, mcov, total
+        return {"reason": REASONS[5]}
+    return c, res, contrast, sd, bg_cov, sums, shift, mcov, total, m0
 
 
 def _moments(sums, contrast, geo, s):
-    """Centre shift, second moments and total deficit of the window: the model's (C·A_E,
-    centre c, C·A_E·(Σ_E + s·I)) plus the edge band's sums of δ = w − model; total None when
-    not positive."""
+    """Centre shift, second moments and total deficit of the window, and the model's own
+    total m0: the model's moments (C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus the edge band's
+    sums of δ = w − model; total None when not positive."""
     m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
     total = m0 + float(sums[0])
     if not np.isfinite(total) or total <= 0:
-        return None, None, None
+        return None, None, None, m0
     shift = sums[1:3] / total
     second = m0 * (geo + s * np.eye(2)) + np.array([[sums[3], sums[4]], [sums[4], sums[5]]])
-    return shift, second / total - np.outer(shift, shift), total
+    return shift, second / total - np.outer(shift, shift), total, m0
 
 
 def _ellipse(ev, evec):
@@ -368,13 +364,13 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     clipped = bool(res[12])
     contrast = res[5] / res[4] if res[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
     if not np.isfinite(contrast) or contrast <= 4.0 * max(res[3], 1e-3):
-        return {"reason": "dot contrast too low"}
+        return {"reason": REASONS[5]}
     code = _clutter_in_window(wimg / contrast, window)
     if code:
         return {"reason": CLUTTER[code]}
     total = res[6]
     if total <= 0:
-        return {"reason": "dot contrast too low"}
+        return {"reason": REASONS[5]}
     mcov = np.array([[res[9], res[10]], [res[10], res[11]]])
     area = total / contrast
     s_dot = None if clipped else _blur_variance(mcov, area)
@@ -841,6 +837,8 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
 CLUTTER = (None, "clutter (a bright spot) in the dot's window", "dot contrast too low",
            "clutter (another blob) in the dot's window", "clutter in the dot's window",
            "clutter touching the dot (its image is not an ellipse)", "dot partly hidden (its image is not an ellipse)")
+# dots without background of their own, measured by the dense pass instead
+DENSE_REASONS = (REASONS[4], REASONS[3], REASONS[2], CLUTTER[3])
 
 
 @_kernel

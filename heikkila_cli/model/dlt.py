@@ -324,12 +324,12 @@ def initialise(
     planar = [i for i, s in enumerate(shapes) if s.rank == 2]
     report: dict = {"spatial_views": len(spatial), "planar_views": len(planar)}
     params = np.zeros(N_INTRINSICS)
-    dlt_results = {}
+    dlt_results, dlt_matrices = {}, {}
     Hs = _plane_homographies(views_object, views_image, shapes, planar) if planar else None
     for i in spatial:
         if len(views_object[i]) < 6:
             raise DegenerateError(f"view {i}: a 3-D view needs at least 6 points, got {len(views_object[i])}")
-        A = dlt(views_object[i], views_image[i])
+        A = dlt_matrices[i] = dlt(views_object[i], views_image[i])
         dlt_results[i] = decompose_dlt(A, sensor)
     if spatial:
         est = np.median(np.stack([dlt_results[i][0] for i in spatial]), axis=0)
@@ -378,8 +378,7 @@ def initialise(
     poses: list = [None] * len(views_object)
     for i in spatial:
         # pose with the common K: A·diag… ≈ K[R|t] ⇒ [R|t] ∝ K⁻¹A
-        A = dlt(views_object[i], views_image[i])
-        G = np.linalg.solve(K, A)
+        G = np.linalg.solve(K, dlt_matrices[i])
         scale = np.cbrt(np.linalg.det(G[:, :3]))
         G = G / scale
         u, _, vt = np.linalg.svd(G[:, :3])

@@ -122,7 +122,7 @@ def inverse_jacobian_coeffs(a, ud, vd) -> np.ndarray:
     ud = np.asarray(ud, float).ravel()
     vd = np.asarray(vd, float).ravel()
     r2 = ud * ud + vd * vd
-    g = 1.0 + r2 * (a[4] * r2 + a[5] * ud + a[6] * vd + a[7])
+    g = denominator(a, ud, vd)
     ut, vt = apply_inverse(a, ud, vd)
     ju = np.stack(
         [ud * r2, ud * r2 * r2, 2.0 * ud * vd, r2 + 2.0 * ud * ud,
