@@ -106,7 +106,9 @@ def canonical(obj: Any, _packed: list | None = None) -> Any:
         return [canonical(v, _packed) for v in obj]
     if isinstance(obj, np.ndarray):
         if _packed is not None and obj.ndim in (1, 2) and obj.dtype.kind in "fiu":
-            _packed.append(obj if obj.ndim == 1 or obj.shape[1] > 0 or obj.shape[0] == 0 else _array_json(obj))
+            # rows of width 0 are written here (the compiled formatting packs width ≥ 1)
+            empty_rows = obj.ndim == 2 and obj.shape[1] == 0 and obj.shape[0] > 0
+            _packed.append("[" + ",".join(["[]"] * obj.shape[0]) + "]" if empty_rows else obj)
             return f"\x00{len(_packed) - 1}\x00"
         return canonical(obj.tolist())
     if isinstance(obj, (bool, np.bool_)):
@@ -149,24 +151,6 @@ def dumps(obj: Any, yaml_format: bool = False) -> str:
 _PACKED = re.compile(r'"\\u0000(\d+)\\u0000"')
 
 
-def _array_json(a: np.ndarray) -> str:
-    """A numeric array (N,) or (N, k) as compact JSON: integers as they are, floats with 15
-    significant digits (as :func:`canonical`, though integral values lose their ``.0``),
-    non-finite values as null."""
-    from heikkila_cli.numtext import format_g15, json_list
-
-    if a.dtype.kind not in "iu" and a.size >= 64:
-        text = json_list(a, a.shape[1] if a.ndim == 2 else 0)
-        if text is not None:
-            return text
-    items = [str(x) for x in a.ravel().tolist()] if a.dtype.kind in "iu" else format_g15(a, nan="null")
-    if a.ndim == 1:
-        return "[" + ",".join(items) + "]"
-    k = a.shape[1]
-    if k == 0:
-        return "[" + ",".join(["[]"] * a.shape[0]) + "]"
-    rows = [",".join(items[i:i + k]) for i in range(0, len(items), k)]
-    return "[[" + "],[".join(rows) + "]]" if rows else "[]"
 
 
 # ---------------------------------------------------------------------------- the write path

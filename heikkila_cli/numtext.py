@@ -45,27 +45,10 @@ def format_g15(values, nan: str = "nan") -> list[str]:
     return out
 
 
-def json_list(x: np.ndarray, width: int = 0) -> str | None:
-    """A float array as a compact JSON list (rows of ``width`` with ``width`` > 0), ``%.15g``
-    and null for non-finite values; None where the compiled formatting does not apply."""
-    from heikkila_cli._textkernels import json_lists as kernel
-
-    found = _format_compiled(np.asarray(x, dtype=float).ravel(), "null")
-    if found is None:
-        return None
-    text, offsets = found
-    out = np.empty(text.size + 2 * x.size + 2, dtype=np.uint8)
-    bounds = np.empty(2, dtype=np.int64)
-    one = np.zeros(1, dtype=np.int64)
-    kernel(text, offsets, one, np.array([offsets.size - 1], dtype=np.int64), np.array([width], dtype=np.int64),
-           out, bounds)
-    return out[:bounds[1]].tobytes().decode("ascii")
-
-
 def json_lists(arrays: list[np.ndarray]) -> list[str]:
     """Numeric arrays (N,) or (N, k ≥ 1) as compact JSON lists, all formatted in one
     compiled pass: integers as they are, floats ``%.15g`` with ``-0`` as ``0``, non-finite
-    values as null; the same text as one :func:`json_list` (or ``str`` of each integer)
+    values as null (``str`` of each integer)
     per array."""
     from heikkila_cli._textkernels import format_g15 as fmt
     from heikkila_cli._textkernels import json_lists as kernel

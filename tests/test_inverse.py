@@ -154,6 +154,7 @@ def test_no_pole_of_eq22_inside_the_image(v0):
     assert np.hypot(uc - corr[:, 0], vc - corr[:, 1]).max() < 0.03
     # a camera without the problem keeps the plain solution (and its artefact is unchanged)
     assert inv.fit_inverse(TABLE1, SONY).report.pole is None
+    assert "pole" not in inv.fit_inverse(TABLE1, SONY).report.as_dict()
 
 
 def test_refinement_never_worse_on_tie_points():

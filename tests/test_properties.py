@@ -118,7 +118,8 @@ mild = st.tuples(
 # and this one broke a fixed 0.01 px bound on the inverse model alone (0.0101 px at k1·f² = −0.14)
 @example(params=np.array([1.0, 6.0, 340.0, 260.0, -0.00390625, -3.822509203883768e-05, 0.0, 0.0,
                           1.8536414370009456e-05]), seed=0)
-# and these put a pole of eq 22 inside the image (inverse model 0.8–36 px wrong; now refused)
+# and these put a pole of eq 22 inside the image (inverse model 0.8–36 px wrong; now solved
+# again without the weakest direction)
 @example(params=np.array([1.0, 6.0, 340.0, 260.0, -0.0022662751228316558, -3.397026834515373e-05, 0.0, 0.0,
                           0.0]), seed=0)
 @example(params=np.array([1.0, 6.0, 340.0, 291.0, -0.0022662751228316558, -3.397026834515373e-05, 0.0, 0.0,

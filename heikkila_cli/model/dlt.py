@@ -288,13 +288,6 @@ def camera_matrix(params: np.ndarray, sensor: Sensor) -> np.ndarray:
     )
 
 
-def pose_in_target_frame(Rp: np.ndarray, tp: np.ndarray, shape: PointSetShape) -> tuple[np.ndarray, np.ndarray]:
-    """Pose of the target frame from a pose of the plane frame X = o + E·[x, y, 0]."""
-    R = Rp @ shape.basis.T
-    t = tp - R @ shape.origin
-    return R, t
-
-
 def initialise(
     views_object: list[np.ndarray],
     views_image: list[np.ndarray],
@@ -387,7 +380,7 @@ def initialise(
         Rp, tp = poses_from_homographies(Hs, K)
         E = np.stack([shapes[i].basis for i in planar])
         o = np.stack([shapes[i].origin for i in planar])
-        R = Rp @ E.transpose(0, 2, 1)  # the target frame's pose (pose_in_target_frame)
+        R = Rp @ E.transpose(0, 2, 1)  # the target frame's pose: X = o + E·[x, y, 0] ⇒ R = Rp·Eᵀ, t = tp − R·o
         t = tp - np.einsum("vij,vj->vi", R, o)
         for k, i in enumerate(planar):
             poses[i] = (rvec_from_matrix(R[k]), t[k])

@@ -357,10 +357,11 @@ def fit_inverse(params, sensor: Sensor, n: int | tuple[int, int] = 40, margin: f
         # the image at no algebraic cost. Without that direction the pole leaves.
         a_cut, cut_report = solve_eq24(T, e, drop=1)
         g_cut = float(denominator(a_cut, grid.ud, grid.vd).min())
-        if g_cut > g_min:
+        better = g_cut > g_min
+        if better:
             a_lin, report = a_cut, cut_report
-        report.pole = {"min_denominator_plain": g_min, "min_denominator": max(g_cut, g_min),
-                       "dropped_directions": 1 if g_cut > g_min else 0,
+        report.pole = {"min_denominator_plain": g_min, "min_denominator": g_cut if better else g_min,
+                       "dropped_directions": int(better),
                        "note": "the plain eq 24 solution had a pole (denominator of eq 22 ≤ "
                                f"{POLE_MARGIN}) inside the tie grid; solved again without its weakest direction"}
     a = a_lin
