@@ -260,6 +260,21 @@ def _distort_point(ut, vt, k1, k2, k3, p1, p2):
 
 
 @_kernel
+def remap_table(c_u, a_u, c_v, a_v, k1, k2, k3, p1, p2, scale_u, u0, scale_v, v0, map_x, map_y):
+    """Image correction tables (``model.remap``): each output pixel (column j, row i) → its
+    corrected metric point ((j − c_u)/a_u, (i − c_v)/a_v) → eqs 4–5 → eq 6's affine part,
+    into the float32 tables ``map_x``, ``map_y`` (height, width)."""
+    h, w = map_x.shape
+    for i in range(h):
+        vt = (i - c_v) / a_v
+        for j in range(w):
+            ut = (j - c_u) / a_u
+            _, _, ud, vd = _distort_point(ut, vt, k1, k2, k3, p1, p2)
+            map_x[i, j] = scale_u * ud + u0
+            map_y[i, j] = scale_v * vd + v0
+
+
+@_kernel
 def _point_jacobian(full, ut, vt, xz, yz, iz, r2, radial, ud, f, k1, k2, k3, p1, p2, su, sv, Du):
     """At one point: ``full`` (2, 9) ← d(u, v)/d(all intrinsics) (its u0, v0 entries set
     once by the caller); returns d(u, v)/d(x, y, z) of the camera point as (c00, c01, c02,

@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from heikkila_cli.model.camera import IDX, Sensor, distort, metric_to_pixels, pixel_scale
+from heikkila_cli import names
+from heikkila_cli.model.camera import IDX, Sensor, pixel_scale
 from heikkila_cli.model.inverse import image_area_px, rectangle_outline, undistort_pixels
 
 
@@ -91,13 +92,13 @@ def new_camera(params, sensor: Sensor, alpha: float, size: tuple[int, int] | Non
 def remap_tables(params, sensor: Sensor, out: OutputCamera) -> tuple[np.ndarray, np.ndarray]:
     """``map_x``, ``map_y`` (float32, height × width of the output) for ``cv2.remap``: the
     measured-image pixel that each output pixel shows (forward model, eqs 4–6)."""
+    from heikkila_cli.model import kernels
+
     p = np.asarray(params, float)
     w, h = out.size
-    uu = np.arange(w, dtype=float)
-    vv = np.arange(h, dtype=float)
-    xt = ((uu - out.c_u) / out.a_u)[None, :]
-    yt = ((vv - out.c_v) / out.a_v)[:, None]
-    xt, yt = np.broadcast_arrays(xt, yt)
-    ud, vd = distort(xt, yt, p)
-    mu, mv = metric_to_pixels(ud, vd, p, sensor)
-    return mu.astype(np.float32), mv.astype(np.float32)
+    map_x, map_y = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    k1, k2, k3, p1, p2 = (float(p[IDX[n]]) for n in names.DISTORTION_TERMS)
+    kernels.remap_table(float(out.c_u), float(out.a_u), float(out.c_v), float(out.a_v), k1, k2, k3, p1, p2,
+                        float(sensor.Du * p[IDX["s_u"]]), float(p[IDX["u0"]]), float(sensor.Dv), float(p[IDX["v0"]]),
+                        map_x, map_y)
+    return map_x, map_y
