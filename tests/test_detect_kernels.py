@@ -53,6 +53,27 @@ def test_window_ellipse_is_numpys_eigen_decomposition_clamped(cov):
     assert x0 >= 0 and y0 >= 0 and x1 <= 119 and y1 <= 99
 
 
+@pytest.mark.parametrize("m", [[[30.0, 4.0], [4.0, 12.0]], [[9.0, 0.0], [0.0, 9.0]], [[0.1, 0.02], [0.02, 40.0]],
+                               [[40.0, 0.0], [0.0, 0.1]], [[0.1, 0.0], [0.0, 40.0]], [[5.0, -4.9], [-4.9, 5.0]],
+                               [[2.0, 1e-9], [1e-9, 2.0]], [[-0.3, 0.2], [0.2, 0.1]]])
+def test_eig2_and_ellipse_are_numpys_eigen_decomposition(m):
+    """The closed-form 2 × 2 eigen-decomposition of the per-dot glue against numpy's LAPACK
+    (eigenvector up to sign; the ellipse angle of a circle is arbitrary)."""
+    m = np.array(m)
+    l1, l2, v = C._eig2(m)
+    ev, evec = np.linalg.eigh(m)
+    scale = max(abs(ev).max(), 1e-300)
+    assert abs(l1 - ev[0]) <= 1e-14 * scale and abs(l2 - ev[1]) <= 1e-14 * scale
+    assert abs(np.hypot(*v) - 1.0) < 1e-15
+    if ev[1] - ev[0] > 1e-6 * scale:
+        assert abs(abs(float(np.dot(v, evec[:, 1]))) - 1.0) < 1e-12
+        a, b, ang = C._ellipse(l1, l2, v)
+        ref = np.degrees(np.arctan2(evec[1, 1], evec[0, 1]))
+        assert abs((ang - ref + 90.0) % 180.0 - 90.0) < 1e-9 and -90.0 <= ang < 90.0
+        assert a == pytest.approx(2.0 * np.sqrt(max(ev[1], 0.0)), rel=1e-13)
+        assert b == pytest.approx(2.0 * np.sqrt(max(ev[0], 0.0)), rel=1e-13, abs=1e-300)
+
+
 def test_background_recovers_a_known_plane_and_rejects_outliers():
     rng = np.random.default_rng(5)
     n = 900  # thinned to RING_MAX or fewer

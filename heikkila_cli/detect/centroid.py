@@ -116,8 +116,8 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             continue
         if r.get("s") is None or not 0.25 * s_all < r["s"] < 4.0 * s_all:
             # no usable blur of its own (small or noisy dot): the view's blur sets its ellipse
-            geo = r["mcov"] - s_all * np.eye(2)
-            if np.linalg.eigvalsh(geo)[0] <= 0.05:
+            geo = _less_blur(r["mcov"], s_all)
+            if _eig2(geo)[0] <= 0.05:
                 # a window that the border clips and no shape left: the dot is cut
                 first[k] = {"reason": "cut by the image border" if r.get("clipped") else
                             "dot too small for the blur to measure its shape"}
@@ -248,13 +248,13 @@ def _dense_pass(grey, sign, k, st, s, noise):
     c, _, contrast, sd, bg_cov, sums, shift, mcov, total, _ = head
     area = total / contrast
     s_dot = _blur_variance(mcov, area)
-    geo_new = mcov - s * np.eye(2)
-    ev2, evec2 = np.linalg.eigh(geo_new)
-    if ev2[0] <= 0.05:
+    geo_new = _less_blur(mcov, s)
+    eig = _eig2(geo_new)
+    if eig[0] <= 0.05:
         return {"reason": "dot too small for the blur to measure its shape"}
     return {"centre": c + shift, "geo_cov": geo_new, "area": area, "contrast": contrast, "s": s_dot,
             "quality": _quality(sums, total, sd, bg_cov), "clipped": False, "dense": True,
-            "ellipse": _ellipse(ev2, evec2)}
+            "ellipse": _ellipse(*eig)}
 
 
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
@@ -279,12 +279,10 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     if isinstance(head, dict):
         return head
     c, res, contrast, sd, bg_cov, sums, shift, mcov, total, m0 = head
-    geo_new = mcov - s * np.eye(2)
-    ev2, evec2 = np.linalg.eigh(geo_new)
-    ev2 = np.maximum(ev2, 0.0)
+    geo_new = _less_blur(mcov, s)
     return {"centre": c + shift, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
             "area_model_ratio": total / m0, "clipped": bool(res[22]),
-            "quality": _quality(sums, total, sd, bg_cov), "ellipse": _ellipse(ev2, evec2)}
+            "quality": _quality(sums, total, sd, bg_cov), "ellipse": _ellipse(*_eig2(geo_new))}
 
 
 def _pass_head(kernel, grey, sign, k, st, s, noise):
@@ -309,19 +307,41 @@ def _moments(sums, contrast, geo, s):
     """Centre shift, second moments and total deficit of the window, and the model's own
     total m0: the model's moments (C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus the edge band's
     sums of δ = w − model; total None when not positive."""
-    m0 = contrast * 4.0 * np.pi * np.sqrt(max(np.linalg.det(geo), 1e-12))
+    g00, g01, g11 = float(geo[0, 0]), float(geo[0, 1]), float(geo[1, 1])
+    m0 = float(contrast) * 4.0 * math.pi * math.sqrt(max(g00 * g11 - g01 * g01, 1e-12))
     total = m0 + float(sums[0])
-    if not np.isfinite(total) or total <= 0:
+    if not math.isfinite(total) or total <= 0:
         return None, None, None, m0
-    shift = sums[1:3] / total
-    second = m0 * (geo + s * np.eye(2)) + np.array([[sums[3], sums[4]], [sums[4], sums[5]]])
-    return shift, second / total - np.outer(shift, shift), total, m0
+    sx, sy = float(sums[1]) / total, float(sums[2]) / total
+    m01 = (m0 * g01 + float(sums[4])) / total - sx * sy
+    mcov = np.array([[(m0 * (g00 + s) + float(sums[3])) / total - sx * sx, m01],
+                     [m01, (m0 * (g11 + s) + float(sums[5])) / total - sy * sy]])
+    return np.array([sx, sy]), mcov, total, m0
 
 
-def _ellipse(ev, evec):
-    """[a, b, angle of a (deg, in −90…90)] from the eigen-decomposition of the geometric moments."""
-    ang = float(np.degrees(np.arctan2(evec[1, 1], evec[0, 1])))
-    return np.array([2.0 * np.sqrt(ev[1]), 2.0 * np.sqrt(ev[0]), (ang + 90.0) % 180.0 - 90.0])
+def _ellipse(l1, l2, v):
+    """[a, b, angle of a (deg, in −90…90)] from the eigenvalues l1 ≤ l2 of the geometric
+    moments and the eigenvector v of l2 (:func:`_eig2`)."""
+    ang = math.degrees(math.atan2(v[1], v[0]))
+    return np.array([2.0 * math.sqrt(max(l2, 0.0)), 2.0 * math.sqrt(max(l1, 0.0)), (ang + 90.0) % 180.0 - 90.0])
+
+
+def _eig2(m):
+    """Eigenvalues l1 ≤ l2 of the symmetric 2 × 2 matrix ``m`` and the unit eigenvector of
+    l2, in closed form (numpy's LAPACK call cost ~10 µs per dot, several times per dot)."""
+    a, b, c = float(m[0, 0]), float(m[0, 1]), float(m[1, 1])
+    mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    l2 = mid + rad
+    # of the two forms of the eigenvector, the longer (the other may vanish)
+    vx, vy = (b, l2 - a) if abs(l2 - a) >= abs(l2 - c) else (l2 - c, b)
+    norm = math.hypot(vx, vy)
+    return mid - rad, l2, ((vx / norm, vy / norm) if norm > 0 else (0.0, 1.0))
+
+
+def _less_blur(mcov, s):
+    """The second moments ``mcov`` less the blur variance ``s`` on the diagonal."""
+    return np.array([[mcov[0, 0] - s, mcov[0, 1]], [mcov[1, 0], mcov[1, 1] - s]])
+
 
 class _State:
     """Centres, geometric second moments and derived ellipse data of all blobs."""
@@ -338,13 +358,10 @@ class _State:
     def update(self, k, c, cov):
         self.c[k] = c
         self.cov[k] = cov
-        self.q[k] = _q3(np.linalg.inv(4.0 * cov), np.float32)
-        self.major[k] = 2.0 * np.sqrt(max(np.linalg.eigvalsh(cov)[1], 0.25))
-
-
-
-def _q3(q, dtype):
-    return np.array([q[0, 0], q[0, 1], q[1, 1]], dtype)
+        a, b, c = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+        det4 = 4.0 * (a * c - b * b)
+        self.q[k] = (c / det4, -b / det4, a / det4)  # inverse of 4·cov
+        self.major[k] = 2.0 * math.sqrt(max(_eig2(cov)[1], 0.25))
 
 
 BAND = 2.0  # pass 2: data within BAND·σ + BAND_PX of the edge, model elsewhere
@@ -374,9 +391,9 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     mcov = np.array([[res[9], res[10]], [res[10], res[11]]])
     area = total / contrast
     s_dot = None if clipped else _blur_variance(mcov, area)
-    geo = mcov - (s if s_dot is None else s_dot) * np.eye(2)
-    if np.linalg.eigvalsh(geo)[0] <= 0.0:
-        geo = mcov - 0.5 * np.linalg.eigvalsh(mcov)[0] * np.eye(2)
+    geo = _less_blur(mcov, s if s_dot is None else s_dot)
+    if _eig2(geo)[0] <= 0.0:
+        geo = _less_blur(mcov, 0.5 * _eig2(mcov)[0])
     return {"centre": c + res[7:9], "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
             "mcov": mcov, "clipped": clipped}
 
@@ -398,11 +415,12 @@ def _quality(sums, total, resid_sd, bg_cov):
     of the background plane (covariance ``bg_cov`` of its coefficients a, b, c), which shifts
     the centroid by Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or
     reduced to the gaps of a dense grid fits the plane worse, and says so here."""
-    sx, sy, sxx, sxy, syy = sums[6:11]
-    q2 = max(resid_sd, 0.29) ** 2 * float(sxx + syy) / (total * total)
-    J = np.array([[sx, sxx, sxy], [sy, sxy, syy]]) / total
-    q2 += float(np.trace(J @ bg_cov @ J.T))
-    return float(np.sqrt(q2))
+    sx, sy, sxx, sxy, syy = (float(v) for v in sums[6:11])
+    q2 = max(float(resid_sd), 0.29) ** 2 * (sxx + syy) / (total * total)
+    B = bg_cov.tolist()
+    for j in ((sx, sxx, sxy), (sy, sxy, syy)):  # the rows of J·total; q2 += trace(J·B·Jᵀ)
+        q2 += sum(j[i] * B[i][m] * j[m] for i in range(3) for m in range(3)) / (total * total)
+    return math.sqrt(q2)
 
 
 def _blur_variance(mcov, area):
