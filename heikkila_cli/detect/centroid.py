@@ -531,10 +531,9 @@ def _clipped(c, geo, grow, W, H):
 
 
 @_kernel
-def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, m_other, sig, mode):
+def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode):
     """d_k (the dot's edge distance) and d_other (the nearest other blob's) at the pixels
-    (dxs, dys); with ``sig`` > 0 also m_other, the sum of the neighbouring dots' blurred models.
-    Returns 1 when a blob that is not a grid dot reaches the dot's window (mode 0: d ≤ margin
+    (dxs, dys). Returns 1 when a blob that is not a grid dot reaches the dot's window (mode 0: d ≤ margin
     for both; mode 1: the blob within margin of the dot's edge band), 2 when a neighbouring
     dot's edge band meets the dot's (mode 1), else 0. Mode 2 (dense): non-dots only veto."""
     cs, _, _, qs, _, isdots = nb
@@ -564,9 +563,6 @@ def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, m_other, si
                 continue
         for i in range(n):
             d_other[i] = min(d_other[i], dj[i])
-        if sig > 0:
-            for i in range(n):
-                m_other[i] += _ndtr(-np.float64(dj[i]) / sig)
     return 0
 
 
@@ -594,19 +590,34 @@ def _lsq(A, v, keep):
     the residuals v − A·x of all rows."""
     m = A.shape[1]
     N, b, x, r = np.zeros((m, m)), np.zeros(m), np.zeros(m), v.copy()
-    for t in range(A.shape[0]):
-        if keep[t]:
-            for i in range(m):
-                b[i] += A[t, i] * v[t]
-                for j in range(m):
-                    N[i, j] += A[t, i] * A[t, j]
+    if m == 3:  # the background plane: sums in registers (3× faster than through N), same order
+        n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
+        for t in range(A.shape[0]):
+            if keep[t]:
+                a0, a1, a2, vt = A[t, 0], A[t, 1], A[t, 2], v[t]
+                b0, n00, n01, n02 = b0 + a0 * vt, n00 + a0 * a0, n01 + a0 * a1, n02 + a0 * a2
+                b1, n11, n12 = b1 + a1 * vt, n11 + a1 * a1, n12 + a1 * a2
+                b2, n22 = b2 + a2 * vt, n22 + a2 * a2
+        N[0, 0], N[0, 1], N[0, 2], N[1, 1], N[1, 2], N[2, 2] = n00, n01, n02, n11, n12, n22
+        N[1, 0], N[2, 0], N[2, 1], b[0], b[1], b[2] = n01, n02, n12, b0, b1, b2
+    else:
+        for t in range(A.shape[0]):
+            if keep[t]:
+                for i in range(m):
+                    b[i] += A[t, i] * v[t]
+                    for j in range(m):
+                        N[i, j] += A[t, i] * A[t, j]
     inv = _inverse(N)
     for i in range(m):
         for j in range(m):
             x[i] += inv[i, j] * b[j]
-    for t in range(A.shape[0]):
-        for i in range(m):
-            r[t] -= A[t, i] * x[i]
+    if m == 3:
+        for t in range(A.shape[0]):
+            r[t] = ((r[t] - A[t, 0] * x[0]) - A[t, 1] * x[1]) - A[t, 2] * x[2]
+    else:
+        for t in range(A.shape[0]):
+            for i in range(m):
+                r[t] -= A[t, i] * x[i]
     return x, inv, r
 
 
@@ -687,7 +698,7 @@ def _plain_kernel(grey, k, nb, s, reach, noise, sign):
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
-    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, np.empty(0), 0.0, 0):
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 0):
         return 1, res, wimg, window
     ringm = np.empty(n, np.bool_)
     if not _ring(d_k, d_other, margin, band, ring, near.size > 0, ringm):
@@ -752,7 +763,7 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
     for i in range(n):
         vals[i] = grey[y0 + iy[i], x0 + ix[i]]
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
-    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, np.empty(0), 0.0, 1)
+    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 1)
     if status:
         return status, res
     ringm = np.empty(n, np.bool_)
@@ -801,7 +812,7 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
-    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, np.empty(0), 0.0, 2):
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 2):
         return 1, res
     cell = np.flatnonzero((d_k <= margin) & (d_k <= d_other))
     if cell.size < 30:
