@@ -657,20 +657,22 @@ def _background(rx, ry, rv, noise):
 @_kernel
 def _band_sums(bx, by, delta, out):
     """out = Σδ, Σδx, Σδy, Σδx², Σδxy, Σδy², Σx, Σy, Σx², Σxy, Σy² over the edge band."""
-    out[:] = 0.0
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = s8 = s9 = s10 = 0.0  # in registers, in pixel order
     for i in range(bx.size):
         x, y, d = bx[i], by[i], delta[i]
-        out[0] += d
-        out[1] += d * x
-        out[2] += d * y
-        out[3] += d * x * x
-        out[4] += d * x * y
-        out[5] += d * y * y
-        out[6] += x
-        out[7] += y
-        out[8] += x * x
-        out[9] += x * y
-        out[10] += y * y
+        s0 += d
+        s1 += d * x
+        s2 += d * y
+        s3 += d * x * x
+        s4 += d * x * y
+        s5 += d * y * y
+        s6 += x
+        s7 += y
+        s8 += x * x
+        s9 += x * y
+        s10 += y * y
+    out[0], out[1], out[2], out[3], out[4], out[5] = s0, s1, s2, s3, s4, s5
+    out[6], out[7], out[8], out[9], out[10] = s6, s7, s8, s9, s10
 
 
 @_kernel
@@ -704,36 +706,46 @@ def _plain_kernel(grey, k, nb, s, reach, noise, sign):
     if not _ring(d_k, d_other, margin, band, ring, near.size > 0, ringm):
         return 4, res, wimg, window
     idx = np.flatnonzero(ringm)
-    rv = np.empty(idx.size)
-    for t in range(idx.size):
-        rv[t] = grey[y0 + idx[t] // w, x0 + idx[t] % w]
+    rv, t, i = np.empty(idx.size), 0, 0
+    for y in range(h):  # row by row, not i // w and i % w: an integer division per pixel cost more
+        for x in range(w):
+            if ringm[i]:
+                rv[t] = grey[y0 + y, x0 + x]
+                t += 1
+            i += 1
     ok, bg, sd, _ = _background(dxs[idx].astype(np.float64), dys[idx].astype(np.float64), rv, noise)
     if not ok:
         return 3, res, wimg, window
     res[:3], res[3] = bg, sd
-    for i in range(n):
-        if d_k[i] <= margin and d_k[i] <= d_other[i]:
-            y, x = i // w, i % w
-            v = _deficit(sign, bg, np.float64(dxs[i]), np.float64(dys[i]), np.float64(grey[y0 + y, x0 + x]))
-            window[y, x], wimg[y, x] = True, v
-            res[6] += v
-            res[7] += v * dxs[i]
-            res[8] += v * dys[i]
-            if d_k[i] < -margin:
-                res[4] += 1
-                res[5] += v
-    if res[6] == 0.0:
+    total = sx = sy = n_core = core = 0.0  # sums in registers, in the order of the pixels
+    i = 0
+    for y in range(h):
+        for x in range(w):
+            if d_k[i] <= margin and d_k[i] <= d_other[i]:
+                v = _deficit(sign, bg, np.float64(dxs[i]), np.float64(dys[i]), np.float64(grey[y0 + y, x0 + x]))
+                window[y, x], wimg[y, x] = True, v
+                total += v
+                sx += v * dxs[i]
+                sy += v * dys[i]
+                if d_k[i] < -margin:
+                    n_core += 1
+                    core += v
+            i += 1
+    res[4], res[5], res[6] = n_core, core, total
+    if total == 0.0:
         return 5, res, wimg, window
-    res[7] /= res[6]
-    res[8] /= res[6]
-    for i in range(n):
-        y, x = i // w, i % w
-        if window[y, x]:
-            ex, ey = dxs[i] - res[7], dys[i] - res[8]
-            res[9] += wimg[y, x] * ex * ex
-            res[10] += wimg[y, x] * ex * ey
-            res[11] += wimg[y, x] * ey * ey
-    res[9:12] /= res[6]
+    cx, cy = sx / total, sy / total
+    mxx = mxy = myy = 0.0
+    i = 0
+    for y in range(h):
+        for x in range(w):
+            if window[y, x]:
+                ex, ey = dxs[i] - cx, dys[i] - cy
+                mxx += wimg[y, x] * ex * ex
+                mxy += wimg[y, x] * ex * ey
+                myy += wimg[y, x] * ey * ey
+            i += 1
+    res[7], res[8], res[9], res[10], res[11] = cx, cy, mxx / total, mxy / total, myy / total
     return 0, res, wimg, window
 
 
@@ -785,11 +797,12 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
         for y in range(h):
             for x in range(w):
                 if r2[y, x] < lo2:
-                    if t % step == 0:
+                    if t == 0:  # every step-th core pixel (a countdown: no division per pixel)
                         tot += _deficit(sign, bg, np.float64(dxr[x]), np.float64(dyr[y]),
                                         np.float64(grey[y0 + y, x0 + x]))
                         cnt += 1
-                    t += 1
+                        t = step
+                    t -= 1
         contrast = tot / cnt
     else:
         contrast = (wb * model).sum() / max((model * model).sum(), 1e-12)
