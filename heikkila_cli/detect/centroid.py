@@ -893,20 +893,22 @@ def _clutter_in_window(wn, window):
     if np.count_nonzero(wn < -0.5) >= 3:
         return 1
     # the 8-connected regions above half contrast, labelled in raster order
-    lab, stack, sizes, nlab = np.zeros((h, w), np.int32), np.empty(h * w, np.int64), np.zeros(h * w + 1), 0
-    for p0 in range(h * w):
-        if wn.flat[p0] > 0.5 and lab.flat[p0] == 0:
-            nlab += 1
-            lab.flat[p0], stack[0], top = nlab, p0, 1
-            while top:
-                top -= 1
-                y, x = stack[top] // w, stack[top] % w
-                sizes[nlab] += 1
-                for yy in range(max(y - 1, 0), min(y + 2, h)):
-                    for xx in range(max(x - 1, 0), min(x + 2, w)):
-                        if lab[yy, xx] == 0 and wn[yy, xx] > 0.5:
-                            lab[yy, xx], stack[top] = nlab, yy * w + xx
-                            top += 1
+    lab, sizes, nlab = np.zeros((h, w), np.int32), np.zeros(h * w + 1), 0
+    stack_y, stack_x = np.empty(h * w, np.int64), np.empty(h * w, np.int64)  # (y, x): no division per pixel
+    for y0 in range(h):
+        for x0 in range(w):
+            if wn[y0, x0] > 0.5 and lab[y0, x0] == 0:
+                nlab += 1
+                lab[y0, x0], stack_y[0], stack_x[0], top = nlab, y0, x0, 1
+                while top:
+                    top -= 1
+                    y, x = stack_y[top], stack_x[top]
+                    sizes[nlab] += 1
+                    for yy in range(max(y - 1, 0), min(y + 2, h)):
+                        for xx in range(max(x - 1, 0), min(x + 2, w)):
+                            if lab[yy, xx] == 0 and wn[yy, xx] > 0.5:
+                                lab[yy, xx], stack_y[top], stack_x[top] = nlab, yy, xx
+                                top += 1
     if nlab == 0:
         return 2
     if np.count_nonzero(sizes >= 3) > 1:
