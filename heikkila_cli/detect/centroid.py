@@ -676,6 +676,19 @@ def _band_sums(bx, by, delta, out):
 
 
 @_kernel
+def _selected(mask, dx, dy, v):
+    """The float32 offsets (as float64) and values of the pixels where ``mask`` holds, in
+    order (one loop: numba's boolean indexing and astype cost three passes and copies)."""
+    m = np.count_nonzero(mask)
+    sx, sy, sv, j = np.empty(m), np.empty(m), np.empty(m), 0
+    for i in range(mask.size):
+        if mask[i]:
+            sx[j], sy[j], sv[j] = dx[i], dy[i], v[i]
+            j += 1
+    return sx, sy, sv
+
+
+@_kernel
 def _pixels(dxr, dyr):
     """Flat (row-major) float32 offsets of every pixel of the window."""
     h, w = dyr.size, dxr.size
@@ -766,14 +779,14 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
     t01 = np.float32(2.0) * q32[1]
     r2 = np.empty((h, w), np.float32)
-    for y in range(h):
+    dxs, dys, vals, n = np.empty(h * w, np.float32), np.empty(h * w, np.float32), np.empty(h * w), 0
+    for y in range(h):  # the annulus' pixels in raster order, gathered in the same pass
         for x in range(w):
             r2[y, x] = q32[0] * dxr[x] * dxr[x] + (t01 * dyr[y]) * dxr[x] + q32[2] * dyr[y] * dyr[y]
-    iy, ix = np.nonzero((r2 >= lo2) & (r2 <= hi2))
-    n = iy.size
-    dxs, dys, vals = dxr[ix], dyr[iy], np.empty(n)
-    for i in range(n):
-        vals[i] = grey[y0 + iy[i], x0 + ix[i]]
+            if r2[y, x] >= lo2 and r2[y, x] <= hi2:
+                dxs[n], dys[n], vals[n] = dxr[x], dyr[y], grey[y0 + y, x0 + x]
+                n += 1
+    dxs, dys, vals = dxs[:n], dys[:n], vals[:n]
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 1)
     if status:
@@ -781,15 +794,18 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
     ringm = np.empty(n, np.bool_)
     if not _ring(d_k, d_other, margin, band, ring, True, ringm):
         return 4, res
-    ok, bg, sd, cov = _background(dxs[ringm].astype(np.float64), dys[ringm].astype(np.float64), vals[ringm], noise)
+    rx, ry, rv = _selected(ringm, dxs, dys, vals)
+    ok, bg, sd, cov = _background(rx, ry, rv, noise)
     if not ok:
         return 3, res
     inb = np.abs(d_k) <= band
-    bx, by, db, vb = dxs[inb].astype(np.float64), dys[inb].astype(np.float64), d_k[inb], vals[inb]
-    wb, model = np.empty(bx.size), np.empty(bx.size)
-    for i in range(bx.size):
-        wb[i] = _deficit(sign, bg, bx[i], by[i], vb[i])
-        model[i] = _ndtr(-np.float64(db[i]) / sig)
+    bx, by, vb = _selected(inb, dxs, dys, vals)
+    wb, model, m = np.empty(bx.size), np.empty(bx.size), 0
+    for i in range(n):
+        if inb[i]:
+            wb[m] = _deficit(sign, bg, bx[m], by[m], vb[m])
+            model[m] = _ndtr(-np.float64(d_k[i]) / sig)
+            m += 1
     # contrast: the core's mean where the dot has a core, else a least-squares fit of the model
     n_core = np.count_nonzero(r2 < lo2)
     if n_core >= 20:
