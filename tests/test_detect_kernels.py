@@ -134,6 +134,26 @@ def test_clutter_check_on_drawn_windows():
     assert C.CLUTTER[C._clutter_in_window(np.zeros(shape), window)] == "dot contrast too low"
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_clutter_regions_are_opencvs_components(seed):
+    """The clutter check's regions (runs joined by union-find) against OpenCV's 8-connected
+    labelling of the same half-contrast mask, on random blob fields: no region → "contrast too
+    low", two or more of ≥ 3 pixels → "another blob", one → neither of those."""
+    rng = np.random.default_rng(seed)
+    seen = set()
+    for _ in range(150):
+        h, w = (int(v) for v in rng.integers(4, 60, 2))
+        field = cv2.GaussianBlur(rng.random((h, w)).astype(np.float32), (0, 0), float(rng.uniform(0.6, 3.0)))
+        wn = np.clip((field - field.mean()) / max(float(field.std()), 1e-6) * 0.6 + rng.uniform(-1.2, 0.6), -0.4, 1.0)
+        n, _, stats, _ = cv2.connectedComponentsWithStats((wn > 0.5).astype(np.uint8), connectivity=8)
+        big = int(np.count_nonzero(stats[1:, cv2.CC_STAT_AREA] >= 3))
+        code = C._clutter_in_window(wn.astype(float), np.ones((h, w), bool))
+        expect = "low" if n == 1 else "blob" if big > 1 else "one"
+        seen.add(expect)
+        assert (code == 2) == (expect == "low") and (code == 3) == (expect == "blob"), (h, w, n, big, code)
+    assert seen == {"low", "blob", "one"}
+
+
 @pytest.mark.parametrize("n", [1, 2, 7, 8, 101, 600])
 def test_median_is_numpys(n):
     rng = np.random.default_rng(n)

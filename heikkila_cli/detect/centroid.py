@@ -908,38 +908,51 @@ def _clutter_in_window(wn, window):
     h, w = wn.shape
     if np.count_nonzero(wn < -0.5) >= 3:
         return 1
-    # the 8-connected regions above half contrast, labelled in raster order
-    lab, sizes, nlab = np.zeros((h, w), np.int32), np.zeros(h * w + 1), 0
-    stack_y, stack_x = np.empty(h * w, np.int64), np.empty(h * w, np.int64)  # (y, x): no division per pixel
-    for y0 in range(h):
-        for x0 in range(w):
-            if wn[y0, x0] > 0.5 and lab[y0, x0] == 0:
-                nlab += 1
-                lab[y0, x0], stack_y[0], stack_x[0], top = nlab, y0, x0, 1
-                while top:
-                    top -= 1
-                    y, x = stack_y[top], stack_x[top]
-                    sizes[nlab] += 1
-                    for yy in range(max(y - 1, 0), min(y + 2, h)):
-                        for xx in range(max(x - 1, 0), min(x + 2, w)):
-                            if lab[yy, xx] == 0 and wn[yy, xx] > 0.5:
-                                lab[yy, xx], stack_y[top], stack_x[top] = nlab, yy, xx
-                                top += 1
-    if nlab == 0:
+    # the 8-connected regions above half contrast, as runs along the rows joined by union-find
+    # (a region's root is its first run in raster order, so regions are ordered as a raster
+    # scan labels them)
+    cap = h * ((w + 1) // 2) + 1
+    ry, r0, r1, parent = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    nr, prev0, prev1 = 0, 0, 0
+    for y in range(h):
+        row0, x = nr, 0
+        while x < w:
+            if wn[y, x] > 0.5:
+                x0 = x
+                while x < w and wn[y, x] > 0.5:
+                    x += 1
+                ry[nr], r0[nr], r1[nr], parent[nr] = y, x0, x - 1, nr
+                for j in range(prev0, prev1):  # runs of the row above touching [x0 − 1, x]
+                    if r0[j] <= x and r1[j] >= x0 - 1:
+                        a, b = _root(parent, nr), _root(parent, j)
+                        parent[max(a, b)] = min(a, b)
+                nr += 1
+            else:
+                x += 1
+        prev0, prev1 = row0, nr
+    if nr == 0:
         return 2
+    sizes = np.zeros(nr, np.int64)
+    for i in range(nr):
+        parent[i] = _root(parent, i)
+        sizes[parent[i]] += r1[i] - r0[i] + 1
     if np.count_nonzero(sizes >= 3) > 1:
         return 3
     label = int(np.argmax(sizes))
+    # its moments (integer sums: exact in any order) and its pixels
     m = np.zeros(6)  # m00, m10, m01, m20, m11, m02 of the largest region
-    for y in range(h):
-        for x in range(w):
-            if lab[y, x] == label:
-                m[0] += 1.0
-                m[1] += x
-                m[2] += y
-                m[3] += x * x
-                m[4] += x * y
-                m[5] += y * y
+    region = np.zeros((h, w), np.bool_)
+    for i in range(nr):
+        if parent[i] == label:
+            y, a, b = ry[i], r0[i], r1[i]
+            n, sx, sxx = b - a + 1, (a + b) * (b - a + 1) // 2, (b * (b + 1) * (2 * b + 1) - (a - 1) * a * (2 * a - 1)) // 6
+            m[0] += n
+            m[1] += sx
+            m[2] += n * y
+            m[3] += sxx
+            m[4] += sx * y
+            m[5] += n * y * y
+            region[y, a:b + 1] = True
     a, cx, cy = m[0], m[1] / m[0], m[2] / m[0]
     c00, c01, c11 = (m[3] - m[1] * cx) / a + 1.0 / 12.0, (m[4] - m[1] * cy) / a, (m[5] - m[2] * cy) / a + 1.0 / 12.0
     mid, rad = 0.5 * (c00 + c11), math.hypot(0.5 * (c00 - c11), c01)
@@ -947,7 +960,7 @@ def _clutter_in_window(wn, window):
         return 4
     det4 = 4.0 * (c00 * c11 - c01 * c01)
     q = np.array([c11 / det4, -c01 / det4, c00 / det4]).astype(np.float32)
-    outside, missing = _shape_misfit(lab, label, window, cx, cy, q, 2.0 * np.sqrt(mid + rad) + 3.0, 1.5)
+    outside, missing = _shape_misfit(region, int(a), window, cx, cy, q, 2.0 * np.sqrt(mid + rad) + 3.0, 1.5)
     limit = max(4, 0.01 * a)
     if outside > limit:
         return 5
@@ -1007,18 +1020,26 @@ def _median(x):
 
 
 @_kernel
-def _shape_misfit(lab, label, window, cx, cy, q, r, tol):
-    """Pixels of region ``label`` of ``lab`` farther than ``tol`` outside the ellipse xᵀqx = 1
-    centred at (cx, cy), and window pixels more than ``tol`` inside it not in the region."""
-    h, w = lab.shape
+def _root(parent, i):
+    while parent[i] != i:
+        i = parent[i]
+    return i
+
+
+@_kernel
+def _shape_misfit(region, size, window, cx, cy, q, r, tol):
+    """Pixels of ``region`` (bool image, ``size`` pixels) farther than ``tol`` outside the
+    ellipse xᵀqx = 1 centred at (cx, cy), and window pixels more than ``tol`` inside it not
+    in the region."""
+    h, w = region.shape
     x0, x1 = max(int(cx - r), 0), min(int(cx + r) + 2, w)
     y0, y1 = max(int(cy - r), 0), min(int(cy + r) + 2, h)
-    outside, missing = np.count_nonzero(lab == label), 0
+    outside, missing = size, 0
     for y in range(y0, y1):
         dy = np.float32(y - cy)
         for x in range(x0, x1):
             d = _edge(np.float32(x - cx), dy, q[0], q[1], q[2])
-            if lab[y, x] == label:
+            if region[y, x]:
                 if d <= tol:
                     outside -= 1
             elif d < -tol and window[y, x]:
