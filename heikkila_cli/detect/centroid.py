@@ -296,7 +296,8 @@ def _pass_head(kernel, grey, sign, k, st, s, noise):
     status, res = kernel(grey, k, st.nb, s, st.reach, noise, sign)
     if status:
         return {"reason": REASONS[status]}
-    contrast, sd, bg_cov, sums = res[0], res[1], res[2:11].reshape(3, 3), res[11:]
+    res = res.tolist()
+    contrast, sd, bg_cov, sums = res[0], res[1], (res[2:5], res[5:8], res[8:11]), res[11:]
     shift, mcov, total, m0 = _moments(sums, contrast, geo, s)
     if total is None:
         return {"reason": REASONS[5]}
@@ -378,23 +379,24 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
         return {"reason": REASONS[status]}
     # only a dot that is itself cut is dropped; a window that the border clips gives a
     # rough start (its blur is not used), which pass 2 refines
-    clipped = bool(res[12])
-    contrast = res[5] / res[4] if res[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
-    if not np.isfinite(contrast) or contrast <= 4.0 * max(res[3], 1e-3):
+    r = res.tolist()  # Python floats: a numpy scalar per read and operation costs ten times more
+    clipped = bool(r[12])
+    contrast = r[5] / r[4] if r[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
+    if not math.isfinite(contrast) or contrast <= 4.0 * max(r[3], 1e-3):
         return {"reason": REASONS[5]}
     code = _clutter_in_window(wimg / contrast, window)
     if code:
         return {"reason": CLUTTER[code]}
-    total = res[6]
+    total = r[6]
     if total <= 0:
         return {"reason": REASONS[5]}
-    mcov = np.array([[res[9], res[10]], [res[10], res[11]]])
+    mcov = np.array([[r[9], r[10]], [r[10], r[11]]])
     area = total / contrast
     s_dot = None if clipped else _blur_variance(mcov, area)
     geo = _less_blur(mcov, s if s_dot is None else s_dot)
     if _eig2(geo)[0] <= 0.0:
         geo = _less_blur(mcov, 0.5 * _eig2(mcov)[0])
-    return {"centre": c + res[7:9], "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
+    return {"centre": np.array([c[0] + r[7], c[1] + r[8]]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
             "mcov": mcov, "clipped": clipped}
 
 
@@ -415,12 +417,13 @@ def _quality(sums, total, resid_sd, bg_cov):
     of the background plane (covariance ``bg_cov`` of its coefficients a, b, c), which shifts
     the centroid by Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or
     reduced to the gaps of a dense grid fits the plane worse, and says so here."""
-    sx, sy, sxx, sxy, syy = (float(v) for v in sums[6:11])
-    q2 = max(float(resid_sd), 0.29) ** 2 * (sxx + syy) / (total * total)
-    B = bg_cov.tolist()
+    sx, sy, sxx, sxy, syy = sums[6:11]
+    q2 = max(resid_sd, 0.29) ** 2 * (sxx + syy) / (total * total)
+    t = 0.0
     for j in ((sx, sxx, sxy), (sy, sxy, syy)):  # the rows of J·total; q2 += trace(J·B·Jᵀ)
-        q2 += sum(j[i] * B[i][m] * j[m] for i in range(3) for m in range(3)) / (total * total)
-    return math.sqrt(q2)
+        for (b0, b1, b2), ji in zip(bg_cov, j):
+            t += ji * (b0 * j[0] + b1 * j[1] + b2 * j[2])
+    return math.sqrt(q2 + t / (total * total))
 
 
 def _blur_variance(mcov, area):
