@@ -3,8 +3,9 @@
 Runs, each side by side with its OpenCV equivalent on the same data:
 ``undistort.py`` (points, per point), ``undistort_cli.py`` (1 M points CSV → CSV, whole
 process), ``calibrate.py`` (per call at 20, 200, 1000 views; whole process at 1000 views;
-artefact I/O), ``detect.py`` (5-megapixel rendered images, per image), ``startup.py``
-(``--help``, kernels cold and warm, each command, the demo, images).  Prints the machine
+artefact I/O), ``detect.py`` (5-megapixel rendered images; the 640 × 480 sets, rendered and
+real; per image), ``startup.py`` (``--help``, kernels cold and warm, each command, the demo,
+images).  Prints the machine
 and the date first, and a Markdown table (the README's speed tables come from it).
 
 The accuracy benchmarks (``bias.py``, ``real.py``) print their own tables; ``--accuracy``
@@ -63,6 +64,10 @@ def _detect_rows(n_views, repeat) -> list[dict]:
                      "ours_s": ours, "opencv_s": float(np.mean(times[name])),
                      "note": f"findCirclesGrid ({name}); found ours {found['ours']}/{n_views}, "
                              f"OpenCV {found[name]}/{n_views}"})
+    for name, n, t_ours, t_cv, f_ours, f_cv, rms in detect.speed_640(10, repeat):  # rendered and real
+        rows.append({"work": f"detect, {name} (640 × 480, {n} views), per image", "ours_s": t_ours / n,
+                     "opencv_s": t_cv / n, "note": f"findCirclesGrid default; found ours {f_ours}/{n}, OpenCV "
+                                                   f"{f_cv}/{n}" + (f"; centre RMS {rms:.4f} px" if rms == rms else "")})
     return rows
 
 

@@ -307,16 +307,16 @@ def _pass_head(kernel, grey, sign, k, st, s, noise):
 def _moments(sums, contrast, geo, s):
     """Centre shift, second moments and total deficit of the window, and the model's own
     total m0: the model's moments (C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus the edge band's
-    sums of δ = w − model; total None when not positive."""
+    sums (Python floats) of δ = w − model; total None when not positive."""
     g00, g01, g11 = float(geo[0, 0]), float(geo[0, 1]), float(geo[1, 1])
-    m0 = float(contrast) * 4.0 * math.pi * math.sqrt(max(g00 * g11 - g01 * g01, 1e-12))
-    total = m0 + float(sums[0])
+    m0 = contrast * 4.0 * math.pi * math.sqrt(max(g00 * g11 - g01 * g01, 1e-12))
+    total = m0 + sums[0]
     if not math.isfinite(total) or total <= 0:
         return None, None, None, m0
-    sx, sy = float(sums[1]) / total, float(sums[2]) / total
-    m01 = (m0 * g01 + float(sums[4])) / total - sx * sy
-    mcov = np.array([[(m0 * (g00 + s) + float(sums[3])) / total - sx * sx, m01],
-                     [m01, (m0 * (g11 + s) + float(sums[5])) / total - sy * sy]])
+    sx, sy = sums[1] / total, sums[2] / total
+    m01 = (m0 * g01 + sums[4]) / total - sx * sy
+    mcov = np.array([[(m0 * (g00 + s) + sums[3]) / total - sx * sx, m01],
+                     [m01, (m0 * (g11 + s) + sums[5]) / total - sy * sy]])
     return np.array([sx, sy]), mcov, total, m0
 
 
