@@ -9,11 +9,11 @@ dot's size other than the image.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
 import numpy as np
-from scipy.spatial import cKDTree
 
 from heikkila_cli.detect.image import noise_sigma
 from heikkila_cli.model.kernels import _kernel
@@ -22,6 +22,7 @@ BOX = 41  # local-mean window, level pixels
 MIN_AREA = 7  # level pixels
 MIN_LEVEL_SIZE = 24  # smallest pyramid level (pixels along its short side)
 MAX_ASPECT = 12.0  # longest / shortest axis of a candidate (a circle seen ~85° off its normal)
+_NO_BLOBS = (np.zeros((0, 2)), np.zeros((0, 2, 2)), np.zeros(0), np.zeros(0, bool), np.zeros(0, int))
 
 
 @dataclass
@@ -58,7 +59,7 @@ def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_level
     f = grey
     h, w = f.shape
     sigma0 = noise_sigma(grey)
-    rows = []
+    rows = []  # per level: centre, cov, area, cut, scale of its blobs
     level_img = f
     scale = 1
     for level in range(max_levels):
@@ -67,13 +68,13 @@ def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_level
         if level >= first_level:
             sig = sigma0 / scale  # pyrDown averages ~ scale² pixels
             thresh = max(4.0 * sig, 1.0)
-            rows.extend(_level_blobs(level_img, sign, thresh, scale))
+            rows.append(_level_blobs(level_img, sign, thresh, scale))
         level_img = cv2.pyrDown(level_img)
         scale *= 2
     return _merge(rows, sigma0)
 
 
-def _level_blobs(f: np.ndarray, sign: float, thresh: float, scale: int) -> list:
+def _level_blobs(f: np.ndarray, sign: float, thresh: float, scale: int) -> tuple:
     """Connected regions that stand out of the local mean by more than ``thresh`` (in the
     dots' direction ``sign``), filtered by area and ellipse fill."""
     box = min(BOX, (min(f.shape) // 2) * 2 + 1)
@@ -94,10 +95,10 @@ def _level_blobs(f: np.ndarray, sign: float, thresh: float, scale: int) -> list:
     return _components(mask, scale)
 
 
-def _components(mask: np.ndarray, scale: int) -> list:
+def _components(mask: np.ndarray, scale: int) -> tuple:
     n, labels = cv2.connectedComponents(mask, connectivity=8, ltype=cv2.CV_32S)
     if n <= 1:
-        return []
+        return _NO_BLOBS
     # OpenCV's own statistics cost five times its labelling; one compiled pass gives them and
     # the moments (exact integer sums, relative to each box's corner, as cv2.moments has them)
     st = _label_stats(labels, n)[1:]
@@ -117,15 +118,17 @@ def _components(mask: np.ndarray, scale: int) -> list:
         ok = (det > 0) & (0.8 <= ratio) & (ratio <= 1.12) & (aspect2 <= MAX_ASPECT * MAX_ASPECT)
     cut = (x0 == 0) | (y0 == 0) | (x0 + bw == W) | (y0 + bh == H)
     # to full-resolution pixels: level pixel k sits at full pixel scale·k (pyrDown)
-    return [(np.array([(x0[k] + cx[k]) * scale, (y0[k] + cy[k]) * scale]),
-             np.array([[cxx[k], cxy[k]], [cxy[k], cyy[k]]]) * (scale * scale), a[k] * scale * scale, bool(cut[k]), scale)
-            for k in np.flatnonzero(ok)]
+    ok = np.flatnonzero(ok)
+    centre = np.column_stack([(x0[ok] + cx[ok]) * scale, (y0[ok] + cy[ok]) * scale])
+    cov = np.stack([cxx[ok], cxy[ok], cxy[ok], cyy[ok]], axis=1).reshape(-1, 2, 2) * (scale * scale)
+    return centre, cov, a[ok] * scale * scale, cut[ok], np.full(len(ok), scale)
 
 
 @_kernel
 def _label_stats(labels, n):
     """Per label: area, bounding box x0, y0, x1, y1, and the moments m10, m01, m20, m11, m02
-    of its pixels relative to the box's corner (float64, exact)."""
+    of its pixels relative to the box's corner (float64, exact); row 0 (the background, most
+    of the pixels) is left empty."""
     st = np.zeros((n, 10))
     st[:, 1:3] = np.inf
     st[:, 3:5] = -1.0
@@ -133,6 +136,8 @@ def _label_stats(labels, n):
     for y in range(h):
         for x in range(w):
             k = labels[y, x]
+            if not k:
+                continue
             st[k, 0] += 1.0
             st[k, 1], st[k, 2] = min(st[k, 1], x), min(st[k, 2], y)
             st[k, 3], st[k, 4] = max(st[k, 3], x), max(st[k, 4], y)
@@ -149,76 +154,120 @@ def _label_stats(labels, n):
     return st
 
 
-def _mergers(centre, radius, scale, candidates) -> np.ndarray:
-    """Which of the coarse-level regions ``candidates`` hold two separate blobs of one finer
+@_kernel
+def _window(ys, y, r):
+    """The range of the sorted heights ``ys`` within r of y, and a little more (the distance
+    tests that follow decide)."""
+    pad = 1e-9 * r + 1e-9
+    return np.searchsorted(ys, y - r - pad), np.searchsorted(ys, y + r + pad, side="right")
+
+
+@_kernel
+def _clusters(centre, radius, scale):
+    """Which regions are clusters of dots rather than dots (see :func:`_merge`).
+
+    A coarse-level region that holds (within its radius) two finer regions less than half its
+    radius across is a cluster. Of the others, one that holds two separate blobs of one finer
     level, each at least a quarter of the region's radius and reaching at least half its own
-    radius into it (a large dot and its neighbour, merged where the pyramid blurs the gap
-    between them: a marker dot twice the size of the others, say). Per finer level, one
-    batched count finds the few regions with two such blobs in reach; only those are looked
-    at pair by pair."""
-    out = np.zeros(len(candidates), bool)
-    for s in np.unique(scale):
-        at = np.flatnonzero(scale == s)
-        which = np.flatnonzero((scale[candidates] > s) & ~out)
-        if len(at) < 2 or not len(which):
+    radius into it, is a large dot merged with its neighbour where the pyramid blurs the gap
+    between them (a marker dot twice the size of the others, say). Finer levels are tried
+    in turn, the finest first. "Within r" is the test of cKDTree.query_ball_point:
+    dx² + dy² ≤ r²."""
+    n = len(radius)
+    order = np.argsort(centre[:, 1])
+    ys = centre[order, 1]
+    cluster = np.zeros(n, np.bool_)
+    for i in range(n):
+        if scale[i] == 1:
             continue
-        level = cKDTree(centre[at])
-        reach = 1.5 * radius[candidates[which]]
-        counts = level.query_ball_point(centre[candidates[which]], reach, return_length=True)
-        for w in which[counts >= 2]:
-            i = candidates[w]
-            near = at[np.asarray(level.query_ball_point(centre[i], 1.5 * radius[i]), dtype=int)]
-            d = np.hypot(*(centre[near] - centre[i]).T)
-            near = near[(radius[near] >= 0.25 * radius[i]) & (d < radius[i] + 0.5 * radius[near])]
-            for a in range(len(near) - 1):
-                d = np.hypot(*(centre[near[a + 1:]] - centre[near[a]]).T)
-                if np.any(d > 0.9 * (radius[near[a + 1:]] + radius[near[a]])):
-                    out[w] = True
-                    break
-    return out
+        r = radius[i]
+        lo, hi = _window(ys, centre[i, 1], r)
+        count = 0
+        for k in range(lo, hi):
+            j = order[k]
+            dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
+            if dx * dx + dy * dy <= r * r and scale[j] < scale[i] and radius[j] < 0.5 * r:
+                count += 1
+        cluster[i] = count >= 2
+    merged = np.zeros(n, np.bool_)
+    near = np.empty(n, np.int64)
+    for s in np.unique(scale):
+        if np.count_nonzero(scale == s) < 2:
+            continue
+        for i in range(n):
+            if cluster[i] or merged[i] or scale[i] <= s:
+                continue
+            r = radius[i]
+            reach = 1.5 * r
+            lo, hi = _window(ys, centre[i, 1], reach)
+            m = 0
+            count = 0
+            for k in range(lo, hi):
+                j = order[k]
+                if scale[j] != s:
+                    continue
+                dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
+                if dx * dx + dy * dy <= reach * reach:
+                    count += 1
+                    if radius[j] >= 0.25 * r and math.hypot(dx, dy) < r + 0.5 * radius[j]:
+                        near[m] = j
+                        m += 1
+            if count < 2:
+                continue
+            for a in range(m):
+                for b in range(a + 1, m):
+                    ja, jb = near[a], near[b]
+                    d = math.hypot(centre[jb, 0] - centre[ja, 0], centre[jb, 1] - centre[ja, 1])
+                    if d > 0.9 * (radius[jb] + radius[ja]):
+                        merged[i] = True
+    return cluster | merged
 
 
-def _merge(rows: list, noise: float) -> Candidates:
-    """One candidate per blob across pyramid levels.
+@_kernel
+def _suppress(order, centre, radius):
+    """Greedy choice in ``order``: a region is kept unless a kept one lies within 0.8 × the
+    larger of their radii (centre distance); the indices kept, in order."""
+    n = len(radius)
+    by_y = np.argsort(centre[:, 1])
+    ys = centre[by_y, 1]
+    reach = 0.8 * radius.max()
+    taken = np.zeros(n, np.bool_)
+    kept = np.empty(len(order), np.int64)
+    m = 0
+    for i in order:
+        if taken[i]:
+            continue
+        kept[m] = i
+        m += 1
+        lo, hi = _window(ys, centre[i, 1], reach)
+        for k in range(lo, hi):
+            j = by_y[k]
+            dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
+            if dx * dx + dy * dy <= reach * reach and math.hypot(dx, dy) < 0.8 * max(radius[j], radius[i]):
+                taken[j] = True
+    return kept[:m]
+
+
+def _merge(levels: list, noise: float) -> Candidates:
+    """One candidate per blob across pyramid levels (``levels``: per level the centres,
+    second moments, areas, border flags and scales of its regions).
 
     A coarse-level region that contains several finer candidates is a cluster of dots (a
-    whole grid seen at low resolution), not a dot: it is dropped. Of the remaining regions
-    that overlap, the one from the finest level that resolves the dot wins (coarse levels
-    blur it into a larger region, levels too fine for it see only its rim).
+    whole grid seen at low resolution), not a dot: it is dropped (:func:`_clusters`). Of the
+    remaining regions that overlap, the one from the finest level that resolves the dot wins
+    (coarse levels blur it into a larger region, levels too fine for it see only its rim).
     """
-    if not rows:
-        z = np.zeros((0,))
-        return Candidates(np.zeros((0, 2)), np.zeros((0, 2, 2)), z, z, z.astype(bool), noise)
-    centre = np.array([r[0] for r in rows])
-    area = np.array([r[2] for r in rows], float)
+    centre, cov, area, cut, scale = (np.concatenate(v) for v in zip(_NO_BLOBS, *levels))
     radius = np.sqrt(area / np.pi)
-    scale = np.array([r[4] for r in rows])
-    cluster = np.zeros(len(rows), bool)
-    tree = cKDTree(centre)
-    coarse = np.nonzero(scale > 1)[0]
-    if len(coarse):
-        for i, near in zip(coarse, tree.query_ball_point(centre[coarse], radius[coarse])):
-            near = np.asarray(near, dtype=int)
-            cluster[i] = np.count_nonzero((scale[near] < scale[i]) & (radius[near] < 0.5 * radius[i])) >= 2
-    coarse = np.flatnonzero(~cluster & (scale > 1))
-    cluster[coarse] = _mergers(centre, radius, scale, coarse)
+    if not len(area):
+        return Candidates(centre, cov, area, radius, cut, noise)
+    idx = np.flatnonzero(~_clusters(centre, radius, scale))
     # the best view of a dot: the finest level where it is resolved (≥ 2.5 level px in radius)
     # and still well inside the local-mean box; else the largest region
     rl = radius / scale
     good = (rl >= 2.5) & (rl <= BOX / 4.0)
-    idx = np.nonzero(~cluster)[0]
     order = idx[np.lexsort((centre[idx, 0], centre[idx, 1], -area[idx], np.where(good[idx], scale[idx], 0),
                             ~good[idx]))]
-    kept: list[int] = []
-    taken = np.zeros(len(rows), bool)
-    neighbours = tree.query_ball_point(centre[order], 0.8 * np.maximum(radius[order], float(radius.max())))
-    for i, near in zip(order, neighbours):
-        if taken[i]:
-            continue
-        kept.append(int(i))
-        near = np.asarray(near, dtype=int)
-        d = np.hypot(*(centre[near] - centre[i]).T)
-        taken[near[d < 0.8 * np.maximum(radius[near], radius[i])]] = True
-    kept.sort(key=lambda i: (centre[i][1], centre[i][0]))
-    return Candidates(centre[kept], np.array([rows[i][1] for i in kept]), area[kept], radius[kept],
-                      np.array([rows[i][3] for i in kept], bool), noise)
+    kept = _suppress(order, centre, radius)
+    kept = kept[np.lexsort((centre[kept, 0], centre[kept, 1]))]  # stable: rows, then columns
+    return Candidates(centre[kept], cov[kept], area[kept], radius[kept], cut[kept], noise)
