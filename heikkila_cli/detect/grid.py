@@ -20,13 +20,14 @@ Both grid types are lattices: a symmetric grid point (col j, row i) has lattice 
 
 from __future__ import annotations
 
-from collections import deque
+import math
 from dataclasses import dataclass
 from itertools import product
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from heikkila_cli.model.kernels import _kernel
 from heikkila_cli.targets import CircleGrid
 
 MAX_SEEDS = 25
@@ -77,8 +78,9 @@ def _unimodular(max_entry: int = 2) -> list[np.ndarray]:
 
 
 _MATS = _unimodular()
-_MATS_SMALL = [m for m in _MATS if np.abs(m).max() <= 1]
-_MATS_LARGE = [m for m in _MATS if np.abs(m).max() > 1]
+# (matrices, their determinants) with entries up to 1, and the others
+_MATS_BY_SIZE = [(np.array(g), np.array([int(m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) for m in g]))
+                 for g in ([m for m in _MATS if np.abs(m).max() <= 1], [m for m in _MATS if np.abs(m).max() > 1])]
 _DIRS = [(1, 0), (-1, 0), (0, 1), (0, -1), (1, 1), (-1, -1), (1, -1), (-1, 1)]
 
 
@@ -113,7 +115,7 @@ def identify(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, target: Ci
         tried += 1
         if tried > MAX_SEEDS:
             break
-        lat = _grow(seed, v1, v2, centre, radius, cut, tree, ratios=ratios)
+        lat = _grow(seed, v1, v2, centre, radius, cut, ratios=ratios)
         if len(lat) < need:
             if len(lat) > best_count:
                 best_count = len(lat)
@@ -227,11 +229,10 @@ def _seeds(centre, radius, tree):
             yield int(p), v1, v2
 
 
-def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float = SHAPE_TOL,
-          ratios=(1.0,)) -> dict:
-    """Lattice coordinates → candidate index, grown breadth-first from the seed.
+def _grow(seed, v1, v2, centre, radius, cut, shape=None, shape_tol: float = SHAPE_TOL, ratios=(1.0,)) -> dict:
+    """Lattice coordinates → candidate index, grown breadth-first from the seed (in the order
+    the points were taken).
 
-    Positions are handled as Python complex numbers (u + i·v): this loop is scalar work.
     A candidate is taken for lattice point q when its offset from the prediction, in units
     of the local lattice steps (the image steps of the two lattice axes at the reference
     neighbour), is within ``TOL`` on each axis: in a foreshortened grid the rows may be five
@@ -243,108 +244,165 @@ def _grow(seed, v1, v2, centre, radius, cut, tree, shape=None, shape_tol: float 
     target, where the dots of the next face are foreshortened in another direction.
     ``ratios``: the radius ratios neighbouring dots of the target may have (marker dots).
     """
-    ratios = [float(x) for x in ratios]
-    z = [complex(x, y) for x, y in centre]
-    rad = [float(r) for r in radius]
-    cut = [bool(c) for c in cut]
-    lat = {(0, 0): int(seed)}
-    used = {int(seed)}
-    queue = deque(_DIRS[:4])
-    zs, w1, w2 = z[seed], complex(*v1), complex(*v2)
-    steps = {(0, 0): (w1, w2)}  # local image steps of the lattice axes at each assigned point
-    first = {(1, 0): zs + w1, (-1, 0): zs - w1, (0, 1): zs + w2, (0, -1): zs - w2}
-    while queue:
-        q = queue.popleft()
-        if q in lat:
+    use_shape = shape is not None
+    shape = np.asarray(shape, float) if use_shape else np.zeros((1, 2, 2))
+    keys = _grow_kernel(int(seed), float(v1[0]), float(v1[1]), float(v2[0]), float(v2[1]),
+                        np.asarray(centre, float), np.asarray(radius, float), np.asarray(cut, bool), shape,
+                        use_shape, float(shape_tol), np.array(ratios, float))
+    return {(a, b): c for a, b, c in keys.tolist()}
+
+
+_DIRS_ARR = np.array(_DIRS)
+
+
+@_kernel
+def _lat_get(occ, off, a, b):
+    """The candidate at lattice point (a, b) of an occupancy array with origin ``off``, or −1."""
+    i, j = a + off, b + off
+    if i < 0 or j < 0 or i >= occ.shape[0] or j >= occ.shape[1]:
+        return -1
+    return occ[i, j]
+
+
+@_kernel
+def _grow_kernel(seed, v1x, v1y, v2x, v2y, centre, rad, cut, shape, use_shape, shape_tol, ratios):
+    """:func:`_grow` as one compiled loop: the lattice's keys and candidates (K, 3), in the order
+    taken. The lattice is an occupancy array around the seed, enlarged when a point falls
+    outside; the candidates near a prediction are found by x-sorted search with cKDTree's
+    ball test (dx² + dy² ≤ r²)."""
+    m = len(rad)
+    by_x = np.argsort(centre[:, 0])
+    xs = centre[by_x, 0]
+    size, off = 64, 32
+    occ = np.full((size, size), -1, np.int64)
+    occ[off, off] = seed
+    out = np.empty((m, 3), np.int64)
+    out[0, 0], out[0, 1], out[0, 2] = 0, 0, seed
+    n = 1
+    used = np.zeros(m, np.bool_)
+    used[seed] = True
+    steps = np.zeros((m, 4))  # local image steps of the lattice axes at each assigned candidate
+    steps[seed, 0], steps[seed, 1], steps[seed, 2], steps[seed, 3] = v1x, v1y, v2x, v2y
+    queue = np.empty((4 + 8 * m, 2), np.int64)
+    queue[:4] = _DIRS_ARR[:4]
+    head, tail = 0, 4
+    while head < tail:
+        qa, qb = queue[head, 0], queue[head, 1]
+        head += 1
+        if _lat_get(occ, off, qa, qb) >= 0:
             continue
-        pred, rk = _predict(q, lat, z)
-        if pred is None:
-            if q not in first:
+        # prediction: quadratic (three points) or linear (two) extrapolation along lattice
+        # lines, else parallelogram completion; the reference neighbour is the last axis
+        # neighbour used, else the first diagonal one
+        sx = sy = 0.0
+        k = 0
+        ra = rb = 0
+        ref_axis = False
+        for d in range(8):
+            da, db = _DIRS_ARR[d, 0], _DIRS_ARR[d, 1]
+            a1 = _lat_get(occ, off, qa - da, qb - db)
+            if a1 < 0:
                 continue
-            pred, rk = first[q], (0, 0)
-        ref = lat[rk]
-        e1, e2 = steps[rk]
-        det = e1.real * e2.imag - e1.imag * e2.real
+            a2 = _lat_get(occ, off, qa - 2 * da, qb - 2 * db)
+            if a2 < 0:
+                continue
+            a3 = _lat_get(occ, off, qa - 3 * da, qb - 3 * db)
+            if a3 >= 0:
+                sx += 3.0 * centre[a1, 0] - 3.0 * centre[a2, 0] + centre[a3, 0]
+                sy += 3.0 * centre[a1, 1] - 3.0 * centre[a2, 1] + centre[a3, 1]
+            else:
+                sx += 2.0 * centre[a1, 0] - centre[a2, 0]
+                sy += 2.0 * centre[a1, 1] - centre[a2, 1]
+            axis = da == 0 or db == 0
+            if k == 0 or axis:
+                ra, rb = qa - da, qb - db
+            k += 1
+        if k == 0:
+            for d1 in range(2):
+                for d2 in range(2, 4):
+                    d1a, d1b = _DIRS_ARR[d1, 0], _DIRS_ARR[d1, 1]
+                    d2a, d2b = _DIRS_ARR[d2, 0], _DIRS_ARR[d2, 1]
+                    a = _lat_get(occ, off, qa - d1a, qb - d1b)
+                    b = _lat_get(occ, off, qa - d2a, qb - d2b)
+                    c = _lat_get(occ, off, qa - d1a - d2a, qb - d1b - d2b)
+                    if a >= 0 and b >= 0 and c >= 0:
+                        sx += centre[a, 0] + centre[b, 0] - centre[c, 0]
+                        sy += centre[a, 1] + centre[b, 1] - centre[c, 1]
+                        k += 1
+                        ra, rb = qa - d1a, qb - d1b
+        if k:
+            px, py = sx / k, sy / k
+        elif abs(qa) + abs(qb) == 1:  # the seed's own steps
+            px = centre[seed, 0] + qa * v1x + qb * v2x
+            py = centre[seed, 1] + qa * v1y + qb * v2y
+            ra = rb = 0
+        else:
+            continue
+        ref = _lat_get(occ, off, ra, rb)
+        e1x, e1y, e2x, e2y = steps[ref, 0], steps[ref, 1], steps[ref, 2], steps[ref, 3]
+        det = e1x * e2y - e1y * e2x
         if not abs(det) > 0:
             continue
-        reach = TOL * (abs(e1) + abs(e2))  # covers |α|, |β| ≤ TOL
-        best, best_d = None, np.inf
-        for c in tree.query_ball_point((pred.real, pred.imag), reach):
-            if c in used:
+        reach = TOL * (math.hypot(e1x, e1y) + math.hypot(e2x, e2y))  # covers |α|, |β| ≤ TOL
+        pad = 1e-9 * reach + 1e-9
+        best, best_d = -1, np.inf
+        for i in range(np.searchsorted(xs, px - reach - pad), np.searchsorted(xs, px + reach + pad, side="right")):
+            c = by_x[i]
+            dx, dy = centre[c, 0] - px, centre[c, 1] - py  # = α·e1 + β·e2
+            if used[c] or not dx * dx + dy * dy <= reach * reach:
                 continue
             ratio = rad[c] / rad[ref]
-            if not any(1 / SIZE_RATIO < ratio / q < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio / q < SIZE_RATIO)
-                       for q in ratios):
+            size_ok = False
+            for r in ratios:
+                if 1.0 / SIZE_RATIO < ratio / r < SIZE_RATIO or ((cut[c] or cut[ref]) and ratio / r < SIZE_RATIO):
+                    size_ok = True
+                    break
+            if not size_ok:
                 continue
-            if shape is not None and np.linalg.norm(shape[c] - shape[ref]) > shape_tol:
-                continue
-            d = z[c] - pred  # = α·e1 + β·e2
-            al = (d.real * e2.imag - d.imag * e2.real) / det
-            be = (e1.real * d.imag - e1.imag * d.real) / det
+            if use_shape:
+                s2 = 0.0
+                for u in range(2):
+                    for v in range(2):
+                        dsh = shape[c, u, v] - shape[ref, u, v]
+                        s2 += dsh * dsh
+                if math.sqrt(s2) > shape_tol:
+                    continue
+            al = (dx * e2y - dy * e2x) / det
+            be = (e1x * dy - e1y * dx) / det
             if abs(al) > TOL or abs(be) > TOL:
                 continue
             dd = al * al + be * be
             if dd < best_d:
                 best, best_d = c, dd
-        if best is None:
+        if best < 0:
             continue
-        lat[q] = int(best)
-        used.add(int(best))
-        steps[q] = _local_steps(q, lat, z, steps[rk])
-        for d in _DIRS:
-            nq = (q[0] + d[0], q[1] + d[1])
-            if nq not in lat:
-                queue.append(nq)
-    return lat
-
-
-def _local_steps(q, lat, z, fallback):
-    """Image steps of the two lattice axes at q: from q's assigned neighbours along each axis
-    where there are any, else ``fallback`` (the reference neighbour's)."""
-    out = []
-    for axis, (da, db) in enumerate(((1, 0), (0, 1))):
-        fwd, bwd = lat.get((q[0] + da, q[1] + db)), lat.get((q[0] - da, q[1] - db))
-        if fwd is not None:
-            out.append(z[fwd] - z[lat[q]])
-        elif bwd is not None:
-            out.append(z[lat[q]] - z[bwd])
-        else:
-            out.append(fallback[axis])
-    return tuple(out)
-
-
-def _predict(q, lat, z):
-    """Predicted image position (complex) of lattice point q from its assigned neighbours:
-    quadratic (three points) or linear (two) extrapolation along lattice lines, else
-    parallelogram completion; with the lattice key of the reference neighbour."""
-    preds = []
-    ref = None
-    qa, qb = q
-    for da, db in _DIRS:
-        k1 = (qa - da, qb - db)
-        a1 = lat.get(k1)
-        if a1 is None:
-            continue
-        a2 = lat.get((qa - 2 * da, qb - 2 * db))
-        if a2 is None:
-            continue
-        a3 = lat.get((qa - 3 * da, qb - 3 * db))
-        p1, p2 = z[a1], z[a2]
-        preds.append(3 * p1 - 3 * p2 + z[a3] if a3 is not None else 2 * p1 - p2)
-        if ref is None or (da == 0 or db == 0):
-            ref = k1
-    if not preds:
-        for (d1a, d1b), (d2a, d2b) in (((1, 0), (0, 1)), ((1, 0), (0, -1)), ((-1, 0), (0, 1)), ((-1, 0), (0, -1))):
-            ka = (qa - d1a, qb - d1b)
-            a = lat.get(ka)
-            b = lat.get((qa - d2a, qb - d2b))
-            c = lat.get((qa - d1a - d2a, qb - d1b - d2b))
-            if a is not None and b is not None and c is not None:
-                preds.append(z[a] + z[b] - z[c])
-                ref = ka
-    if not preds:
-        return None, None
-    return sum(preds) / len(preds), ref
+        if not (0 <= qa + off < size and 0 <= qb + off < size):
+            grown = np.full((3 * size, 3 * size), -1, np.int64)
+            grown[size:2 * size, size:2 * size] = occ
+            occ, off, size = grown, off + size, 3 * size
+        occ[qa + off, qb + off] = best
+        out[n, 0], out[n, 1], out[n, 2] = qa, qb, best
+        n += 1
+        used[best] = True
+        # the local steps at q: from q's neighbours along each axis where there are any, else
+        # the reference neighbour's
+        for axis in range(2):
+            da, db = _DIRS_ARR[2 * axis, 0], _DIRS_ARR[2 * axis, 1]
+            fwd = _lat_get(occ, off, qa + da, qb + db)
+            bwd = _lat_get(occ, off, qa - da, qb - db)
+            if fwd >= 0:
+                ex, ey = centre[fwd, 0] - centre[best, 0], centre[fwd, 1] - centre[best, 1]
+            elif bwd >= 0:
+                ex, ey = centre[best, 0] - centre[bwd, 0], centre[best, 1] - centre[bwd, 1]
+            else:
+                ex, ey = steps[ref, 2 * axis], steps[ref, 2 * axis + 1]
+            steps[best, 2 * axis], steps[best, 2 * axis + 1] = ex, ey
+        for d in range(8):
+            na, nb = qa + _DIRS_ARR[d, 0], qb + _DIRS_ARR[d, 1]
+            if _lat_get(occ, off, na, nb) < 0:
+                queue[tail, 0], queue[tail, 1] = na, nb
+                tail += 1
+    return out[:n]
 
 
 def _occupancy(lat: dict, centre):
@@ -364,14 +422,7 @@ def _occupancy(lat: dict, centre):
 def _place(lat: dict, centre, t, basis, target: CircleGrid, classes: dict | None = None):
     """Candidate index per target id, or a reason string."""
     keys, vals, lo, occ, E = _occupancy(lat, centre)
-    sign_img = np.sign(np.linalg.det(E))
-    sign_obj = np.sign(np.linalg.det(basis))
-    solutions = []
-    for A in _MATS_SMALL:
-        _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
-    if not solutions:
-        for A in _MATS_LARGE:
-            _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
+    solutions = _fits(t, keys, lo, occ, np.sign(np.linalg.det(E)) * np.sign(np.linalg.det(basis)))
     if classes and solutions:
         key_of = {v: k for k, v in lat.items()}
         radii = target.radii()
@@ -552,22 +603,51 @@ def _opencv_key_partial(index, centre, target: CircleGrid):
     return (-np.sign(np.round(row_vec[0], 6)), -row_vec[1], -row_vec[0])
 
 
-def _fit(A, t, keys, lo, occ, occ_shape, sign_img, sign_obj, solutions):
-    """Append every placement A·T + c ⊆ G (as candidate indices per id) to ``solutions``."""
-    if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
-        return  # mirrored
-    at = t @ A.T
-    ext = at.max(axis=0) - at.min(axis=0)
-    if np.any(ext >= occ_shape):
-        return
-    base = at[0]
-    cs = keys - base  # translations that put target point 0 on a grown point
-    pts = at[None, :, :] + cs[:, None, :] - lo  # (C, N, 2)
-    inside = np.all((pts >= 0) & (pts < occ_shape), axis=(1, 2))
-    for ci in np.nonzero(inside)[0]:
-        idx = occ[pts[ci, :, 0], pts[ci, :, 1]]
-        if np.all(idx >= 0):
-            solutions.append(idx.copy())
+def _fits(t, keys, lo, occ, sign) -> list:
+    """Every placement A·T + c ⊆ G of the target's lattice points t into a grown lattice (its
+    keys, smallest key lo and occupancy occ), as candidate indices per id; A unimodular and
+    not mirrored (``sign``: the sign of the image lattice's orientation × the target's), with
+    entries up to 1, else (when none fits) up to 2."""
+    for mats, dets in _MATS_BY_SIZE:
+        solutions = _fit_kernel(mats, dets, sign, t, keys, lo, occ)
+        if len(solutions):
+            return list(solutions)
+    return []
+
+
+@_kernel
+def _fit_kernel(mats, dets, sign, t, keys, lo, occ):
+    """:func:`_fits` for one set of matrices: in their order, and per matrix the translations
+    that put target point 0 on each grown key in turn (the keys' order)."""
+    n = len(t)
+    h, w = occ.shape
+    out = np.empty((16, n), np.int64)
+    m = 0
+    at = np.empty((n, 2), np.int64)
+    for k in range(len(mats)):
+        if sign * dets[k] <= 0:
+            continue  # mirrored
+        for i in range(n):
+            at[i, 0] = mats[k, 0, 0] * t[i, 0] + mats[k, 0, 1] * t[i, 1]
+            at[i, 1] = mats[k, 1, 0] * t[i, 0] + mats[k, 1, 1] * t[i, 1]
+        if at[:, 0].max() - at[:, 0].min() >= h or at[:, 1].max() - at[:, 1].min() >= w:
+            continue
+        for ci in range(len(keys)):
+            c0, c1 = keys[ci, 0] - at[0, 0] - lo[0], keys[ci, 1] - at[0, 1] - lo[1]
+            fits = True
+            for i in range(n):
+                p0, p1 = at[i, 0] + c0, at[i, 1] + c1
+                if p0 < 0 or p0 >= h or p1 < 0 or p1 >= w or occ[p0, p1] < 0:
+                    fits = False
+                    break
+            if not fits:
+                continue
+            if m == len(out):
+                out = np.concatenate((out, np.empty_like(out)))
+            for i in range(n):
+                out[m, i] = occ[at[i, 0] + c0, at[i, 1] + c1]
+            m += 1
+    return out[:m]
 
 
 def _choose(solutions, centre, target):
@@ -618,7 +698,7 @@ def find_lattices(centre: np.ndarray, radius: np.ndarray, cut: np.ndarray, cov: 
         for tried, (seed, v1, v2) in enumerate(_seeds(sub, radius[remaining], tree)):
             if tried >= MAX_SEEDS:
                 break
-            lat = _grow(seed, v1, v2, sub, radius[remaining], cut[remaining], tree, shape[remaining])
+            lat = _grow(seed, v1, v2, sub, radius[remaining], cut[remaining], shape[remaining])
             if len(lat) < min_points:
                 continue
             lat = {k: int(remaining[v]) for k, v in lat.items()}
@@ -640,15 +720,8 @@ def placements(lat: dict, centre: np.ndarray, target: CircleGrid) -> list[np.nda
     a list of (N,) candidate index arrays (grid id order), distinct. A square grid seen in
     a lattice of its own size has four (its rotations), a rectangular one two."""
     keys, vals, lo, occ, E = _occupancy(lat, centre)
-    sign_img = np.sign(np.linalg.det(E))
     t, basis = target_lattice(target)
-    sign_obj = np.sign(np.linalg.det(basis))
-    solutions: list[np.ndarray] = []
-    for A in _MATS_SMALL:
-        _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
-    if not solutions:
-        for A in _MATS_LARGE:
-            _fit(A, t, keys, lo, occ, np.array(occ.shape), sign_img, sign_obj, solutions)
+    solutions = _fits(t, keys, lo, occ, np.sign(np.linalg.det(E)) * np.sign(np.linalg.det(basis)))
     uniq: list[np.ndarray] = []
     for s in solutions:
         if not any(np.array_equal(s, u) for u in uniq):
