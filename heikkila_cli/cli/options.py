@@ -115,6 +115,8 @@ class WarningsOnlyConsole(PlainConsole):
     """What ``-q`` leaves of a summary: its warning lines, one line each (after ``prefix``,
     e.g. the camera of a run)."""
 
+    shows_tables = False
+
     def __init__(self, file=None, prefix: str = ""):
         super().__init__(file)
         self.prefix = prefix

@@ -7,22 +7,24 @@ def print_camera_summary(console, camera: dict, title: str = "calibration") -> N
     """Parameters ± σ, RMS, per-view RMS and the worst points of a camera artefact."""
     if console is None:
         return
-    from rich.table import Table
+    if getattr(console, "shows_tables", True):  # -q prints warnings only: no table to build
+        from rich.table import Table
 
-    from heikkila_cli.quality import units
+        from heikkila_cli.quality import units
 
-    unit = units(camera.get("camera"))
-    intr, std = camera["intrinsics"], camera.get("std") or {}
-    fixed = set(camera.get("fixed") or [])
-    t = Table(title=f"{title}: {', '.join(camera.get('steps', []))}", title_justify="left")
-    t.add_column("parameter")
-    t.add_column("value", justify="right")
-    t.add_column("± σ", justify="right")
-    t.add_column("unit")
-    for key, value in intr.items():
-        s = std.get(key)
-        t.add_row(key, f"{value:.10g}", "fixed" if key in fixed else ("—" if s is None else f"{s:.3g}"), unit.get(key, ""))
-    console.print(t)
+        unit = units(camera.get("camera"))
+        intr, std = camera["intrinsics"], camera.get("std") or {}
+        fixed = set(camera.get("fixed") or [])
+        t = Table(title=f"{title}: {', '.join(camera.get('steps', []))}", title_justify="left")
+        t.add_column("parameter")
+        t.add_column("value", justify="right")
+        t.add_column("± σ", justify="right")
+        t.add_column("unit")
+        for key, value in intr.items():
+            s = std.get(key)
+            t.add_row(key, f"{value:.10g}", "fixed" if key in fixed else ("—" if s is None else f"{s:.3g}"),
+                      unit.get(key, ""))
+        console.print(t)
     bw = camera.get("board_warp")
     if bw and bw.get("b_mm") is not None:
         sd = bw.get("std_mm")

@@ -198,7 +198,7 @@ def _seeds(centre, radius, tree):
     opposite neighbour too, i.e. a reduced local basis of the image lattice.
     """
     k = min(len(centre), SEED_NEIGHBOURS + 1)
-    dist, idx = tree.query(centre, k=k)
+    _, idx = tree.query(centre, k=k)
     mid = np.median(centre, axis=0)
     order = np.lexsort((np.arange(len(centre)), np.hypot(*(centre - mid).T)))
     coef = np.array(_DIRS, float)
