@@ -838,61 +838,157 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     :func:`_band_kernel`)."""
     H, W = grey.shape
     sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = _window(k, nb, s, H, W, 0, reach)
-    w = dxr.size
+    h, w = dyr.size, dxr.size
     res = np.zeros(23)
     dxs, dys = _pixels(dxr, dyr)
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
-    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 2):
+    d_dots = np.empty((n, near.size), np.float32)
+    nd = _dense_distances(dxs, dys, q32, k, near, nb, margin, d_k, d_other, d_dots)
+    if nd < 0:
         return 1, res
-    cell = np.flatnonzero((d_k <= margin) & (d_k <= d_other))
-    if cell.size < 30:
+    # the dot's cell, gathered in raster order: offsets, grey levels and the blurred models of
+    # the dot (m_k) and of its neighbouring dots (m_other, summed in the order of ``near``)
+    ci, vals = np.empty(n, np.intp), np.empty(n)
+    nc, i = 0, 0
+    for y in range(h):  # row by row: no integer division per pixel
+        for x in range(w):
+            if d_k[i] <= margin and d_k[i] <= d_other[i]:
+                ci[nc], vals[nc] = i, grey[y0 + y, x0 + x]
+                nc += 1
+            i += 1
+    if nc < 30:
         return 4, res
-    # the blurred models of the dot (m_k) and of its neighbouring dots (m_other) in its cell
-    m_k, m_other, vals = np.zeros(n), np.zeros(n), np.empty(n)
-    for i in cell:
-        m_k[i] = _ndtr(-np.float64(d_k[i]) / sig)
-        vals[i] = grey[y0 + i // w, x0 + i % w]
-    cs, qs, isdots = nb[0], nb[3], nb[5]
-    for j in near:
-        if isdots[j]:
-            ox, oy = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1])
-            for i in cell:
-                m_other[i] += _ndtr(-np.float64(_edge(dxs[i] + ox, dys[i] + oy, qs[j, 0], qs[j, 1], qs[j, 2])) / sig)
-    cell = cell[::max(1, cell.size // (2 * RING_MAX))]
-    m = cell.size
-    A, v = np.empty((m, 7)), vals[cell]
+    m_k, m_other = np.empty(nc), np.empty(nc)
+    for t in range(nc):
+        i = ci[t]
+        m_k[t] = _ndtr(-np.float64(d_k[i]) / sig)
+        mo = 0.0
+        for j in range(nd):
+            mo += _ndtr(-np.float64(d_dots[i, j]) / sig)
+        m_other[t] = mo
+    step = max(1, nc // (2 * RING_MAX))
+    m = (nc + step - 1) // step
+    A, v = np.empty((m, 7)), np.empty(m)
+    norm = np.sqrt(2.0 * np.pi) * sig
     for t in range(m):
-        i = cell[t]
-        px, py = np.float64(dxs[i]), np.float64(dys[i])
+        i = ci[t * step]
+        px, py, dk = np.float64(dxs[i]), np.float64(dys[i]), np.float64(d_k[i])
         # nuisance columns: the dot's model moved (x, y) and grown, so that a dot not yet where
         # the model is cannot tilt or lift the plane (its edge signal is not background)
         gx, gy = q[0, 0] * px + q[0, 1] * py, q[0, 1] * px + q[1, 1] * py
         gn = max(math.hypot(gx, gy), 1e-12)
-        phi = np.exp(-0.5 * (np.float64(d_k[i]) / sig) ** 2) / (np.sqrt(2.0 * np.pi) * sig)
-        A[t, 0], A[t, 1], A[t, 2], A[t, 3] = 1.0, px, py, -sign * (m_k[i] + m_other[i])
+        phi = np.exp(-0.5 * (dk / sig) ** 2) / norm
+        A[t, 0], A[t, 1], A[t, 2], A[t, 3] = 1.0, px, py, -sign * (m_k[t * step] + m_other[t * step])
         A[t, 4], A[t, 5], A[t, 6] = -sign * phi * gx / gn, -sign * phi * gy / gn, -sign * phi
-    keep = np.ones(m, np.bool_)
+        v[t] = vals[t * step]
+    # two fits with outlier rejection; the normal equations are rebuilt only when the kept rows change
+    keep, r = np.ones(m, np.bool_), np.empty(m)
+    inv, b = _dense_normal(A, v, keep)
     sol, sd = np.zeros(7), 0.0
     for _ in range(2):
-        sol, _, r = _lsq(A, v, keep)
-        rk = r[keep]
-        sd = max(np.sqrt(np.mean(rk * rk)), 1e-3)
-        keep = np.abs(r) <= max(4.0 * sd, 4.0 * noise, 1.0)
-        if np.count_nonzero(keep) < 0.9 * m:
+        for a in range(7):
+            x = 0.0
+            for c in range(7):
+                x += inv[a, c] * b[c]
+            sol[a] = x
+        ss, cnt = 0.0, 0
+        for t in range(m):
+            rt = v[t]
+            for a in range(7):
+                rt -= A[t, a] * sol[a]
+            r[t] = rt
+            if keep[t]:
+                ss += rt * rt
+                cnt += 1
+        sd = max(np.sqrt(ss / cnt), 1e-3)
+        lim = max(4.0 * sd, 4.0 * noise, 1.0)
+        cnt, same = 0, True
+        for t in range(m):
+            kt = abs(r[t]) <= lim
+            same &= kt == keep[t]
+            keep[t] = kt
+            cnt += kt
+        if cnt < 0.9 * m:
             return 6, res
+        if not same:
+            inv, b = _dense_normal(A, v, keep)
     contrast = sol[3]
     if not np.isfinite(contrast) or contrast <= 4.0 * sd:
         return 5, res
     res[0], res[1] = contrast, sd
-    res[2:11] = (sd * sd * _lsq(A, v, keep)[1][:3, :3]).ravel()
+    for a in range(3):
+        for c in range(3):
+            res[2 + 3 * a + c] = sd * sd * inv[a, c]
     # the dot's deficit in its edge band (inside its cell), the neighbours' tails taken out
-    inb = np.flatnonzero((np.abs(d_k) <= band) & (d_k <= d_other))
-    bx, by = dxs[inb].astype(np.float64), dys[inb].astype(np.float64)
-    delta = sign * (sol[0] + sol[1] * bx + sol[2] * by - vals[inb]) - contrast * m_other[inb] - contrast * m_k[inb]
-    _band_sums(bx, by, delta, res[11:22])
+    bx, by, delta, nbd = np.empty(nc), np.empty(nc), np.empty(nc), 0
+    for t in range(nc):
+        i = ci[t]
+        if abs(d_k[i]) <= band:  # band < margin: the band's pixels are cell pixels
+            px, py = np.float64(dxs[i]), np.float64(dys[i])
+            bx[nbd], by[nbd] = px, py
+            delta[nbd] = sign * (sol[0] + sol[1] * px + sol[2] * py - vals[t]) - contrast * m_other[t] - contrast * m_k[t]
+            nbd += 1
+    _band_sums(bx[:nbd], by[:nbd], delta[:nbd], res[11:22])
     return 0, res
+
+
+@_kernel
+def _dense_distances(dxs, dys, q, k, near, nb, margin, d_k, d_other, d_dots):
+    """As :func:`_distances` in mode 2, and each neighbouring dot's edge distance kept in a
+    column of ``d_dots`` (for its model): returns the number of those dots, −1 when a blob
+    that is not a grid dot reaches the dot's window."""
+    cs, _, _, qs, _, isdots = nb
+    n = dxs.size
+    for i in range(n):
+        d_k[i] = _edge(dxs[i], dys[i], q[0], q[1], q[2])
+        d_other[i] = np.inf
+    dj = np.empty(n, np.float32)
+    nd = 0
+    for j in near:
+        ox, oy = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1])
+        q00, q01, q11 = qs[j, 0], qs[j, 1], qs[j, 2]
+        for i in range(n):  # branch-free: vectorised
+            dj[i] = _edge(dxs[i] + ox, dys[i] + oy, q00, q01, q11)
+        if isdots[j]:
+            for i in range(n):
+                d_other[i] = min(d_other[i], dj[i])
+                d_dots[i, nd] = dj[i]
+            nd += 1
+        else:
+            hit = False
+            for i in range(n):
+                hit |= (dj[i] <= margin) & (d_k[i] <= margin)
+            if hit:
+                return -1
+    return nd
+
+
+@_kernel
+def _dense_normal(A, v, keep):
+    """(AᵀA)⁻¹ and Aᵀv of the joint fit's 7 columns over the rows ``keep``, summed in row
+    order as :func:`_lsq` does, in registers (5× faster than through an array)."""
+    b0 = b1 = b2 = b3 = b4 = b5 = b6 = 0.0
+    n00 = n01 = n02 = n03 = n04 = n05 = n06 = n11 = n12 = n13 = n14 = n15 = n16 = 0.0
+    n22 = n23 = n24 = n25 = n26 = n33 = n34 = n35 = n36 = n44 = n45 = n46 = n55 = n56 = n66 = 0.0
+    for t in range(A.shape[0]):
+        if keep[t]:
+            a0, a1, a2, a3, a4, a5, a6, vt = A[t, 0], A[t, 1], A[t, 2], A[t, 3], A[t, 4], A[t, 5], A[t, 6], v[t]
+            b0, n00, n01, n02, n03 = b0 + a0 * vt, n00 + a0 * a0, n01 + a0 * a1, n02 + a0 * a2, n03 + a0 * a3
+            n04, n05, n06 = n04 + a0 * a4, n05 + a0 * a5, n06 + a0 * a6
+            b1, n11, n12, n13 = b1 + a1 * vt, n11 + a1 * a1, n12 + a1 * a2, n13 + a1 * a3
+            n14, n15, n16 = n14 + a1 * a4, n15 + a1 * a5, n16 + a1 * a6
+            b2, n22, n23, n24, n25, n26 = b2 + a2 * vt, n22 + a2 * a2, n23 + a2 * a3, n24 + a2 * a4, n25 + a2 * a5, n26 + a2 * a6
+            b3, n33, n34, n35, n36 = b3 + a3 * vt, n33 + a3 * a3, n34 + a3 * a4, n35 + a3 * a5, n36 + a3 * a6
+            b4, n44, n45, n46 = b4 + a4 * vt, n44 + a4 * a4, n45 + a4 * a5, n46 + a4 * a6
+            b5, n55, n56 = b5 + a5 * vt, n55 + a5 * a5, n56 + a5 * a6
+            b6, n66 = b6 + a6 * vt, n66 + a6 * a6
+    N = np.array([[n00, n01, n02, n03, n04, n05, n06], [n01, n11, n12, n13, n14, n15, n16],
+                  [n02, n12, n22, n23, n24, n25, n26], [n03, n13, n23, n33, n34, n35, n36],
+                  [n04, n14, n24, n34, n44, n45, n46], [n05, n15, n25, n35, n45, n55, n56],
+                  [n06, n16, n26, n36, n46, n56, n66]])
+    return _inverse(N), np.array([b0, b1, b2, b3, b4, b5, b6])
 
 
 CLUTTER = (None, "clutter (a bright spot) in the dot's window", "dot contrast too low",

@@ -1,0 +1,68 @@
+"""The dense pass's own compiled helpers against the shared ones they stand in for: the
+normal equations of the joint fit (as :func:`_lsq` sums them: the same bits), the edge
+distances with each neighbouring dot's kept (as :func:`_distances` in mode 2)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from heikkila_cli.detect import centroid as C
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_dense_normal_is_lsqs_normal_equations(seed):
+    rng = np.random.default_rng(seed)
+    A = rng.normal(size=(300, 7)) * rng.uniform(0.01, 50.0, 7)
+    A[:, 0] = 1.0
+    v = rng.normal(size=300) * 20.0
+    keep = rng.random(300) < 0.95
+    inv, b = C._dense_normal(A, v, keep)
+    x, inv_lsq, _ = C._lsq(A, v, keep)
+    assert np.array_equal(inv, inv_lsq)
+    np.testing.assert_allclose(b, A[keep].T @ v[keep], rtol=1e-12)
+    sol = np.zeros(7)
+    for i in range(7):  # as _lsq forms x
+        for j in range(7):
+            sol[i] += inv[i, j] * b[j]
+    assert np.array_equal(sol, x)
+
+
+def _hex_state(clutter):
+    """A hexagonal grid of 7 × 7 touching-when-blurred dots, and optionally a blob that is
+    not a dot between two of them."""
+    pts = np.array([(12.0 * i + 6.0 * (j % 2), 10.4 * j) for j in range(7) for i in range(7)]) + 20.0
+    cov = np.tile(np.array([[20.0, 1.0], [1.0, 18.0]]), (len(pts), 1, 1))
+    n = len(pts)
+    if clutter:
+        pts = np.vstack([pts, pts[24] + [6.0, 0.0]])
+        cov = np.concatenate([cov, [np.eye(2)]])
+    return C._State(pts.copy(), cov.copy(), n)
+
+
+@pytest.mark.parametrize("clutter", [False, True])
+def test_dense_distances_are_mode_2_distances_with_the_dots_kept(clutter):
+    st = _hex_state(clutter)
+    grey = np.zeros((120, 140))
+    k = 24
+    sig, margin, band, _, _, _, _, _, _, _, q, dxr, dyr, near = C._window(k, st.nb, 0.5, *grey.shape, 0, st.reach)
+    dxs, dys = C._pixels(dxr, dyr)
+    q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
+    n = dxs.size
+    d_k, d_other, d_k2, d_other2 = (np.empty(n, np.float32) for _ in range(4))
+    d_dots = np.empty((n, near.size), np.float32)
+    status = C._distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2)
+    nd = C._dense_distances(dxs, dys, q32, k, near, st.nb, margin, d_k2, d_other2, d_dots)
+    dots = near[st.nb[5][near]]
+    assert len(dots) >= 6
+    if clutter:
+        assert status == 1 and nd == -1
+        return
+    assert status == 0 and nd == len(dots)
+    assert np.array_equal(d_k, d_k2) and np.array_equal(d_other, d_other2)
+    assert np.array_equal(d_other, d_dots[:, :nd].min(axis=1))
+    for col, j in enumerate(dots):
+        off = (st.c[k] - st.c[j]).astype(np.float32)
+        dj = np.array([C._edge(x + off[0], y + off[1], *st.q[j]) for x, y in zip(dxs, dys)], np.float32)
+        assert np.array_equal(d_dots[:, col], dj)
+
