@@ -1,11 +1,13 @@
 """The dense pass's own compiled helpers against the shared ones they stand in for: the
 normal equations of the joint fit (as :func:`_lsq` sums them: the same bits), the edge
-distances with each neighbouring dot's kept (as :func:`_distances` in mode 2)."""
+distances with each neighbouring dot's kept (as :func:`_distances` in mode 2), and the
+neighbours' model tails that the kernel leaves out (below 1e-17)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
+from scipy.special import ndtr
 
 from heikkila_cli.detect import centroid as C
 
@@ -66,3 +68,6 @@ def test_dense_distances_are_mode_2_distances_with_the_dots_kept(clutter):
         dj = np.array([C._edge(x + off[0], y + off[1], *st.q[j]) for x, y in zip(dxs, dys)], np.float32)
         assert np.array_equal(d_dots[:, col], dj)
 
+
+def test_dense_tail_left_out_is_below_1e_17():
+    assert ndtr(-C.DENSE_TAIL) < 1e-17

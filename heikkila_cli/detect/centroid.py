@@ -181,6 +181,7 @@ DENSE_MAX_ROUNDS = 12  # … and at most this many for the dots still moving
 DENSE_SETTLED = 1e-3  # px: a dense dot that moves less than this in a round has settled
 DENSE_CONVERGED = 0.01  # px: a dense dot that still moves this much in the last round is dropped
 DENSE_S0 = 1.0  # px²: blur variance to start from when no dot of the view has background of its own
+DENSE_TAIL = 8.5  # σ: a neighbour's model farther out than this (below 1e-17) is left out
 
 
 def _dense_rounds(grey, sign, dense, st, s_view, noise, out):
@@ -861,12 +862,15 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     if nc < 30:
         return 4, res
     m_k, m_other = np.empty(nc), np.empty(nc)
+    tail = DENSE_TAIL * sig
     for t in range(nc):
         i = ci[t]
         m_k[t] = _ndtr(-np.float64(d_k[i]) / sig)
         mo = 0.0
-        for j in range(nd):
-            mo += _ndtr(-np.float64(d_dots[i, j]) / sig)
+        if d_other[i] <= tail:  # d_other: the nearest of the dots
+            for j in range(nd):
+                if d_dots[i, j] <= tail:
+                    mo += _ndtr(-np.float64(d_dots[i, j]) / sig)
         m_other[t] = mo
     step = max(1, nc // (2 * RING_MAX))
     m = (nc + step - 1) // step
