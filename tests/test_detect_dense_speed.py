@@ -1,7 +1,8 @@
 """The dense pass's own compiled helpers against the shared ones they stand in for: the
 normal equations of the joint fit (as :func:`_lsq` sums them: the same bits), the edge
-distances with each neighbouring dot's kept (as :func:`_distances` in mode 2), and the
-neighbours' model tails that the kernel leaves out (below 1e-17)."""
+distances with each neighbouring dot's kept (:func:`_distances` in mode 2, against edge
+distances computed pixel by pixel), and the neighbours' model tails that the kernel leaves
+out (below 1e-17)."""
 
 from __future__ import annotations
 
@@ -43,7 +44,10 @@ def _hex_state(clutter):
 
 
 @pytest.mark.parametrize("clutter", [False, True])
-def test_dense_distances_are_mode_2_distances_with_the_dots_kept(clutter):
+def test_dense_distances_keep_each_dots_column_and_veto_clutter(clutter):
+    """_distances in mode 2 against the edge distances computed here pixel by pixel: d_k of
+    the dot, one column per neighbouring dot, d_other their minimum; a blob that is not a dot
+    within the margin of the dot's cell vetoes (−1)."""
     st = _hex_state(clutter)
     grey = np.zeros((120, 140))
     k = 24
@@ -51,22 +55,26 @@ def test_dense_distances_are_mode_2_distances_with_the_dots_kept(clutter):
     dxs, dys = C._pixels(dxr, dyr)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
     n = dxs.size
-    d_k, d_other, d_k2, d_other2 = (np.empty(n, np.float32) for _ in range(4))
+    d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     d_dots = np.empty((n, near.size), np.float32)
-    status = C._distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2)
-    nd = C._dense_distances(dxs, dys, q32, k, near, st.nb, margin, d_k2, d_other2, d_dots)
+    nd = C._distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2, d_dots)
+
+    def edge(j):
+        off = (st.c[k] - st.c[j]).astype(np.float32)
+        return np.array([C._edge(x + off[0], y + off[1], *st.q[j]) for x, y in zip(dxs, dys)], np.float32)
+
+    own = np.array([C._edge(x, y, *q32) for x, y in zip(dxs, dys)], np.float32)
     dots = near[st.nb[5][near]]
     assert len(dots) >= 6
+    veto = any(np.any((edge(j) <= margin) & (own <= margin)) for j in near if not st.nb[5][j])
+    assert veto == clutter
     if clutter:
-        assert status == 1 and nd == -1
+        assert nd == -1
         return
-    assert status == 0 and nd == len(dots)
-    assert np.array_equal(d_k, d_k2) and np.array_equal(d_other, d_other2)
-    assert np.array_equal(d_other, d_dots[:, :nd].min(axis=1))
+    assert nd == len(dots) and np.array_equal(d_k, own)
     for col, j in enumerate(dots):
-        off = (st.c[k] - st.c[j]).astype(np.float32)
-        dj = np.array([C._edge(x + off[0], y + off[1], *st.q[j]) for x, y in zip(dxs, dys)], np.float32)
-        assert np.array_equal(d_dots[:, col], dj)
+        assert np.array_equal(d_dots[:, col], edge(j))
+    assert np.array_equal(d_other, d_dots[:, :nd].min(axis=1))
 
 
 def test_dense_tail_left_out_is_below_1e_17():

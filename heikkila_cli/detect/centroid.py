@@ -397,8 +397,8 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     geo = _less_blur(mcov, s if s_dot is None else s_dot)
     if _eig2(geo)[0] <= 0.0:
         geo = _less_blur(mcov, 0.5 * _eig2(mcov)[0])
-    return {"centre": np.array([c[0] + r[7], c[1] + r[8]]), "geo_cov": geo, "area": area, "contrast": contrast, "s": s_dot,
-            "mcov": mcov, "clipped": clipped}
+    return {"centre": np.array([c[0] + r[7], c[1] + r[8]]), "geo_cov": geo, "area": area, "contrast": contrast,
+            "s": s_dot, "mcov": mcov, "clipped": clipped}
 
 
 BORDER_CLEAR = 1.0  # px: a dot whose edge comes closer than this to the image's edge is cut
@@ -535,17 +535,20 @@ def _clipped(c, geo, grow, W, H):
 
 
 @_kernel
-def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode):
+def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode, d_dots):
     """d_k (the dot's edge distance) and d_other (the nearest other blob's) at the pixels
     (dxs, dys). Returns 1 when a blob that is not a grid dot reaches the dot's window (mode 0: d ≤ margin
     for both; mode 1: the blob within margin of the dot's edge band), 2 when a neighbouring
-    dot's edge band meets the dot's (mode 1), else 0. Mode 2 (dense): non-dots only veto."""
+    dot's edge band meets the dot's (mode 1), else 0. Mode 2 (dense): non-dots only veto
+    (−1), and each neighbouring dot's distances are kept in a column of ``d_dots`` (for its
+    model); returns the number of those dots."""
     cs, _, _, qs, _, isdots = nb
     n = dxs.size
     for i in range(n):
         d_k[i] = _edge(dxs[i], dys[i], q[0], q[1], q[2])
         d_other[i] = np.inf
     dj = np.empty(n, np.float32)
+    nd = 0
     for j in near:
         ox, oy, dot = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1]), isdots[j]
         q00, q01, q11 = qs[j, 0], qs[j, 1], qs[j, 2]
@@ -562,12 +565,16 @@ def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode):
             for i in range(n):
                 hit |= (dj[i] <= margin) & (d_k[i] <= margin)
             if hit:
-                return 1
+                return -1 if mode == 2 else 1
             if mode == 2:
                 continue
         for i in range(n):
             d_other[i] = min(d_other[i], dj[i])
-    return 0
+        if mode == 2:
+            for i in range(n):
+                d_dots[i, nd] = dj[i]
+            nd += 1
+    return nd
 
 
 @_kernel
@@ -717,7 +724,7 @@ def _plain_kernel(grey, k, nb, s, reach, noise, sign):
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
-    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 0):
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 0, np.empty((0, 0), np.float32)):
         return 1, res, wimg, window
     ringm = np.empty(n, np.bool_)
     if not _ring(d_k, d_other, margin, band, ring, near.size > 0, ringm):
@@ -792,7 +799,7 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
                 n += 1
     dxs, dys, vals = dxs[:n], dys[:n], vals[:n]
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
-    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 1)
+    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 1, np.empty((0, 0), np.float32))
     if status:
         return status, res
     ringm = np.empty(n, np.bool_)
@@ -846,7 +853,7 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
     d_dots = np.empty((n, near.size), np.float32)
-    nd = _dense_distances(dxs, dys, q32, k, near, nb, margin, d_k, d_other, d_dots)
+    nd = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 2, d_dots)
     if nd < 0:
         return 1, res
     # the dot's cell, gathered in raster order: offsets, grey levels and the blurred models of
@@ -939,37 +946,6 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
 
 
 @_kernel
-def _dense_distances(dxs, dys, q, k, near, nb, margin, d_k, d_other, d_dots):
-    """As :func:`_distances` in mode 2, and each neighbouring dot's edge distance kept in a
-    column of ``d_dots`` (for its model): returns the number of those dots, −1 when a blob
-    that is not a grid dot reaches the dot's window."""
-    cs, _, _, qs, _, isdots = nb
-    n = dxs.size
-    for i in range(n):
-        d_k[i] = _edge(dxs[i], dys[i], q[0], q[1], q[2])
-        d_other[i] = np.inf
-    dj = np.empty(n, np.float32)
-    nd = 0
-    for j in near:
-        ox, oy = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1])
-        q00, q01, q11 = qs[j, 0], qs[j, 1], qs[j, 2]
-        for i in range(n):  # branch-free: vectorised
-            dj[i] = _edge(dxs[i] + ox, dys[i] + oy, q00, q01, q11)
-        if isdots[j]:
-            for i in range(n):
-                d_other[i] = min(d_other[i], dj[i])
-                d_dots[i, nd] = dj[i]
-            nd += 1
-        else:
-            hit = False
-            for i in range(n):
-                hit |= (dj[i] <= margin) & (d_k[i] <= margin)
-            if hit:
-                return -1
-    return nd
-
-
-@_kernel
 def _dense_normal(A, v, keep):
     """(AᵀA)⁻¹ and Aᵀv of the joint fit's 7 columns over the rows ``keep``, summed in row
     order as :func:`_lsq` does, in registers (5× faster than through an array)."""
@@ -1015,7 +991,8 @@ def _clutter_in_window(wn, window):
     # (a region's root is its first run in raster order, so regions are ordered as a raster
     # scan labels them)
     cap = h * ((w + 1) // 2) + 1
-    ry, r0, r1, parent = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    ry, r0, r1 = np.empty(cap, np.int64), np.empty(cap, np.int64), np.empty(cap, np.int64)
+    parent = np.empty(cap, np.int64)
     nr, prev0, prev1 = 0, 0, 0
     for y in range(h):
         row0, x = nr, 0
@@ -1048,7 +1025,8 @@ def _clutter_in_window(wn, window):
     for i in range(nr):
         if parent[i] == label:
             y, a, b = ry[i], r0[i], r1[i]
-            n, sx, sxx = b - a + 1, (a + b) * (b - a + 1) // 2, (b * (b + 1) * (2 * b + 1) - (a - 1) * a * (2 * a - 1)) // 6
+            n, sx = b - a + 1, (a + b) * (b - a + 1) // 2
+            sxx = (b * (b + 1) * (2 * b + 1) - (a - 1) * a * (2 * a - 1)) // 6  # Σ x² over a…b
             m[0] += n
             m[1] += sx
             m[2] += n * y
