@@ -155,11 +155,11 @@ def _label_stats(labels, n):
 
 
 @_kernel
-def _window(ys, y, r):
-    """The range of the sorted heights ``ys`` within r of y, and a little more (the distance
+def sorted_range(values, y, r):
+    """The index range of the sorted ``values`` within r of y, and a little more (the distance
     tests that follow decide)."""
     pad = 1e-9 * r + 1e-9
-    return np.searchsorted(ys, y - r - pad), np.searchsorted(ys, y + r + pad, side="right")
+    return np.searchsorted(values, y - r - pad), np.searchsorted(values, y + r + pad, side="right")
 
 
 @_kernel
@@ -181,7 +181,7 @@ def _clusters(centre, radius, scale):
         if scale[i] == 1:
             continue
         r = radius[i]
-        lo, hi = _window(ys, centre[i, 1], r)
+        lo, hi = sorted_range(ys, centre[i, 1], r)
         count = 0
         for k in range(lo, hi):
             j = order[k]
@@ -199,7 +199,7 @@ def _clusters(centre, radius, scale):
                 continue
             r = radius[i]
             reach = 1.5 * r
-            lo, hi = _window(ys, centre[i, 1], reach)
+            lo, hi = sorted_range(ys, centre[i, 1], reach)
             m = 0
             count = 0
             for k in range(lo, hi):
@@ -239,7 +239,7 @@ def _suppress(order, centre, radius):
             continue
         kept[m] = i
         m += 1
-        lo, hi = _window(ys, centre[i, 1], reach)
+        lo, hi = sorted_range(ys, centre[i, 1], reach)
         for k in range(lo, hi):
             j = by_y[k]
             dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]

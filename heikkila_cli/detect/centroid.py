@@ -729,15 +729,15 @@ def _plain_kernel(grey, k, nb, s, reach, noise, sign):
     ringm = np.empty(n, np.bool_)
     if not _ring(d_k, d_other, margin, band, ring, near.size > 0, ringm):
         return 4, res, wimg, window
-    idx = np.flatnonzero(ringm)
-    rv, t, i = np.empty(idx.size), 0, 0
+    m = np.count_nonzero(ringm)
+    rx, ry, rv, t, i = np.empty(m), np.empty(m), np.empty(m), 0, 0
     for y in range(h):  # row by row, not i // w and i % w: an integer division per pixel cost more
         for x in range(w):
             if ringm[i]:
-                rv[t] = grey[y0 + y, x0 + x]
+                rx[t], ry[t], rv[t] = dxs[i], dys[i], grey[y0 + y, x0 + x]
                 t += 1
             i += 1
-    ok, bg, sd, _ = _background(dxs[idx].astype(np.float64), dys[idx].astype(np.float64), rv, noise)
+    ok, bg, sd, _ = _background(rx, ry, rv, noise)
     if not ok:
         return 3, res, wimg, window
     res[:3], res[3] = bg, sd

@@ -27,6 +27,7 @@ from itertools import product
 import numpy as np
 from scipy.spatial import cKDTree
 
+from heikkila_cli.detect.candidates import sorted_range
 from heikkila_cli.model.kernels import _kernel
 from heikkila_cli.targets import CircleGrid
 
@@ -344,9 +345,9 @@ def _grow_kernel(seed, v1x, v1y, v2x, v2y, centre, rad, cut, shape, use_shape, s
         if not abs(det) > 0:
             continue
         reach = TOL * (math.hypot(e1x, e1y) + math.hypot(e2x, e2y))  # covers |α|, |β| ≤ TOL
-        pad = 1e-9 * reach + 1e-9
         best, best_d = -1, np.inf
-        for i in range(np.searchsorted(xs, px - reach - pad), np.searchsorted(xs, px + reach + pad, side="right")):
+        lo, hi = sorted_range(xs, px, reach)
+        for i in range(lo, hi):
             c = by_x[i]
             dx, dy = centre[c, 0] - px, centre[c, 1] - py  # = α·e1 + β·e2
             if used[c] or not dx * dx + dy * dy <= reach * reach:
