@@ -49,7 +49,7 @@ def machine() -> str:
             f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
 
 
-def _detect_rows(n_views, repeat) -> list[dict]:
+def _detect_rows(n_views, repeat, n_views_640=10) -> list[dict]:
     import numpy as np
 
     import detect
@@ -64,7 +64,7 @@ def _detect_rows(n_views, repeat) -> list[dict]:
                      "ours_s": ours, "opencv_s": float(np.mean(times[name])),
                      "note": f"findCirclesGrid ({name}); found ours {found['ours']}/{n_views}, "
                              f"OpenCV {found[name]}/{n_views}"})
-    for name, n, t_ours, t_cv, f_ours, f_cv, rms in detect.speed_640(10, repeat):  # rendered and real
+    for name, n, t_ours, t_cv, f_ours, f_cv, rms in detect.speed_640(n_views_640, repeat):  # rendered and real
         rows.append({"work": f"detect, {name} (640 × 480, {n} views), per image", "ours_s": t_ours / n,
                      "opencv_s": t_cv / n, "note": f"findCirclesGrid default; found ours {f_ours}/{n}, OpenCV "
                                                    f"{f_cv}/{n}" + (f"; centre RMS {rms:.4f} px" if rms == rms else "")})
@@ -90,7 +90,7 @@ def main() -> None:
         ("undistort CLI", lambda: undistort_cli.measure(200_000 if args.quick else 1_000_000, rep)),
         ("calibrate", lambda: [calibrate.per_call(n, rep if args.quick else 5) for n in (20, 200, 1000)]
          + calibrate.whole_process(200 if args.quick else 1000, rep)),
-        ("detect", lambda: _detect_rows(2 if args.quick else 6, rep)),
+        ("detect", lambda: _detect_rows(2 if args.quick else 6, rep, 3 if args.quick else 10)),
         ("start-up", lambda: startup.kernels(rep) + startup.commands(1, demo=not args.quick)
          + startup.images(8, rep)),
     ]

@@ -238,3 +238,31 @@ def test_reject_outliers_option(tmp_path):
     cam = json.loads(out.read_text())
     assert {(r["view"], r["id"]) for r in cam["outliers"]["rejected"]} == {("view000", 3), ("view000", 40)}
     assert cam["residuals"]["rms_px"] < 0.08
+
+
+def test_quiet_summary_keeps_its_warnings_and_builds_no_table():
+    """-q (WarningsOnlyConsole) drops the parameter table without building it; the summary's
+    warning lines still come through, once each, and a plain console still gets the table."""
+    import io
+
+    from heikkila_cli.cli.options import PlainConsole, WarningsOnlyConsole
+    from heikkila_cli.cli.summary import print_camera_summary
+
+    camera = {"intrinsics": {"f_mm": 8.5, "u0": 367.6}, "std": {"f_mm": 0.01, "u0": 0.5}, "steps": ["dlt", "lm"],
+              "solver": {"message": "converged", "iterations": 7,
+                         "undetermined": [{"parameters": ["u0"], "why": "few tilts", "advice": "add views"}]}}
+    quiet, plain = io.StringIO(), io.StringIO()
+    print_camera_summary(WarningsOnlyConsole(quiet), camera)
+    print_camera_summary(PlainConsole(plain), camera)
+    assert quiet.getvalue().splitlines() == ["heikkila: warning: the data hardly determine u0: few tilts; add views"]
+    assert "f_mm" in plain.getvalue() and "warning:" in plain.getvalue()
+    # and the quiet one does not even import rich's tables (~25 ms of every quiet command)
+    import subprocess
+    import sys
+
+    code = ("import io, sys; from heikkila_cli.cli.options import WarningsOnlyConsole; "
+            "from heikkila_cli.cli.summary import print_camera_summary; "
+            f"print_camera_summary(WarningsOnlyConsole(io.StringIO()), {camera!r}); "
+            "print('rich.table' in sys.modules)")
+    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO)
+    assert p.returncode == 0 and p.stdout.strip() == "False", p.stderr

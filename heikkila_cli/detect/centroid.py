@@ -350,19 +350,22 @@ class _State:
 
     def __init__(self, c, cov, n_dots):
         self.c, self.cov = c, cov
-        qinv = np.linalg.inv(4.0 * cov)  # the ellipse xᵀ·q·x = 1, as (q00, q01, q11) float32
-        self.q = np.stack([qinv[:, 0, 0], qinv[:, 0, 1], qinv[:, 1, 1]], axis=1).astype(np.float32)
-        self.major = 2.0 * np.sqrt(np.maximum(np.linalg.eigvalsh(cov)[:, 1], 0.25))
+        # the ellipse xᵀ·q·x = 1 (q the inverse of 4·cov, as (q00, q01, q11) float32) and its
+        # semi-major axis, in closed form as update() has them
+        g00, g01, g11 = cov[:, 0, 0], cov[:, 0, 1], cov[:, 1, 1]
+        det4 = 4.0 * (g00 * g11 - g01 * g01)
+        self.q = np.stack([g11 / det4, -g01 / det4, g00 / det4], axis=1).astype(np.float32)
+        self.major = 2.0 * np.sqrt(np.maximum(0.5 * (g00 + g11) + np.hypot(0.5 * (g00 - g11), g01), 0.25))
         self.reach = float(self.major.max()) if len(c) else 0.0
         # for the kernels: neighbours are searched around the segmentation's centres (c0)
         self.nb = (self.c, self.cov, c.copy(), self.q, self.major, np.arange(len(c)) < n_dots)
 
-    def update(self, k, c, cov):
-        self.c[k] = c
+    def update(self, k, centre, cov):
+        self.c[k] = centre
         self.cov[k] = cov
-        a, b, c = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
-        det4 = 4.0 * (a * c - b * b)
-        self.q[k] = (c / det4, -b / det4, a / det4)  # inverse of 4·cov
+        g00, g01, g11 = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
+        det4 = 4.0 * (g00 * g11 - g01 * g01)
+        self.q[k] = (g11 / det4, -g01 / det4, g00 / det4)
         self.major[k] = 2.0 * math.sqrt(max(_eig2(cov)[1], 0.25))
 
 
