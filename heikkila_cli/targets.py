@@ -551,11 +551,12 @@ def planar_symmetries(points: np.ndarray, mirrors: bool = True, tol: float = 1e-
     maps = [[[1, 0], [0, 1]], [[-1, 0], [0, -1]], [[0, 1], [-1, 0]], [[0, -1], [1, 0]]]
     if mirrors:
         maps += [[[1, 0], [0, -1]], [[-1, 0], [0, 1]], [[0, 1], [1, 0]], [[0, -1], [-1, 0]]]
+    from scipy.spatial import cKDTree
+
+    tree, lim = cKDTree(Q), tol * max(1.0, float(np.abs(Q).max()))
     perms = []
     for M in maps:
-        R = Q @ np.array(M, float).T
-        d = np.hypot(R[:, None, 0] - Q[None, :, 0], R[:, None, 1] - Q[None, :, 1])
-        j = d.argmin(axis=1)
-        if np.all(d[np.arange(len(Q)), j] < tol * max(1.0, float(np.abs(Q).max()))):
+        d, j = tree.query(Q @ np.array(M, float).T)  # the nearest point to each image point
+        if np.all(d < lim):
             perms.append(j)
     return perms

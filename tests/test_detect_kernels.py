@@ -60,14 +60,15 @@ def test_eig2_and_ellipse_are_numpys_eigen_decomposition(m):
     """The closed-form 2 × 2 eigen-decomposition of the per-dot glue against numpy's LAPACK
     (eigenvector up to sign; the ellipse angle of a circle is arbitrary)."""
     m = np.array(m)
-    l1, l2, v = C._eig2(m)
+    l1, l2, vx, vy = C._eig2(m[0, 0], m[0, 1], m[1, 1])
+    v = np.array([vx, vy])
     ev, evec = np.linalg.eigh(m)
     scale = max(abs(ev).max(), 1e-300)
     assert abs(l1 - ev[0]) <= 1e-14 * scale and abs(l2 - ev[1]) <= 1e-14 * scale
     assert abs(np.hypot(*v) - 1.0) < 1e-15
     if ev[1] - ev[0] > 1e-6 * scale:
         assert abs(abs(float(np.dot(v, evec[:, 1]))) - 1.0) < 1e-12
-        a, b, ang = C._ellipse(l1, l2, v)
+        a, b, ang = C._ellipse(l1, l2, vx, vy)
         ref = np.degrees(np.arctan2(evec[1, 1], evec[0, 1]))
         assert abs((ang - ref + 90.0) % 180.0 - 90.0) < 1e-9 and -90.0 <= ang < 90.0
         assert a == pytest.approx(2.0 * np.sqrt(max(ev[1], 0.0)), rel=1e-13)
@@ -168,3 +169,29 @@ def test_inverse_of_normal_matrices():
         N = A.T @ A
         inv = C._inverse(N)
         np.testing.assert_allclose(inv @ N, np.eye(m), atol=1e-10)
+
+
+def test_state_update_of_many_blobs_is_the_ellipse_of_their_moments():
+    """_State.update_many (the dense rounds) against numpy: q the inverse of 4·cov, the
+    semi-major axis 2·sqrt of the larger eigenvalue, other blobs untouched; as update() has it."""
+    rng = np.random.default_rng(4)
+    n = 9
+    L = rng.normal(size=(n, 2, 2))
+    cov = L @ L.transpose(0, 2, 1) + 0.3 * np.eye(2)
+    c = rng.uniform(0, 100, (n, 2))
+    st, one = C._State(c.copy(), cov.copy(), n), C._State(c.copy(), cov.copy(), n)
+    ks = np.array([1, 4, 7])
+    L2 = rng.normal(size=(3, 2, 2))
+    new_cov = L2 @ L2.transpose(0, 2, 1) + 0.5 * np.eye(2)
+    new_c = rng.uniform(0, 100, (3, 2))
+    st.update_many(ks, new_c, new_cov)
+    for k, cc, cv in zip(ks, new_c, new_cov):
+        one.update(k, cc, cv)
+    want_cov = cov.copy()
+    want_cov[ks] = new_cov
+    inv = np.linalg.inv(4.0 * want_cov)
+    np.testing.assert_allclose(st.q, np.stack([inv[:, 0, 0], inv[:, 0, 1], inv[:, 1, 1]], axis=1), rtol=1e-6)
+    np.testing.assert_allclose(st.major, 2.0 * np.sqrt(np.linalg.eigvalsh(want_cov)[:, 1]), rtol=1e-13)
+    assert np.array_equal(st.c[ks], new_c) and np.array_equal(st.cov, want_cov)
+    np.testing.assert_allclose(st.major, one.major, rtol=1e-15)
+    assert np.array_equal(st.q, one.q) and np.array_equal(st.c, one.c)

@@ -88,7 +88,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         f = 2.0 ** L
         # at full resolution; the segmented region's ellipse is rough (up to a pixel or two
         # too large), so here only a dot clearly cut is dropped, and pass 2 decides
-        if _cut_by_border(st.c[k], st.cov[k], grey.shape[1], grey.shape[0], clear=-1.5):
+        if _cut_by_border(st.c[k], st.cov[k], grey.shape[1], grey.shape[0], -1.5):
             return {"reason": "cut by the image border"}
         r = _plain_pass(img_l, sign, k, st_l, (s_full + (f * f - 1) / 12.0) / (f * f), noise / f)
         if L and r.get("centre") is not None:
@@ -117,7 +117,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         if r.get("s") is None or not 0.25 * s_all < r["s"] < 4.0 * s_all:
             # no usable blur of its own (small or noisy dot): the view's blur sets its ellipse
             geo = _less_blur(r["mcov"], s_all)
-            if _eig2(geo)[0] <= 0.05:
+            if _eig2(geo[0, 0], geo[0, 1], geo[1, 1])[0] <= 0.05:
                 # a window that the border clips and no shape left: the dot is cut
                 first[k] = {"reason": "cut by the image border" if r.get("clipped") else
                             "dot too small for the blur to measure its shape"}
@@ -150,7 +150,8 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             if moved < 1e-4:
                 break
             r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
-        if r.get("centre") is not None and r["clipped"] and _cut_by_border(r["centre"], r["geo_cov"], W, H):
+        if r.get("centre") is not None and r["clipped"] and \
+                _cut_by_border(r["centre"], r["geo_cov"], W, H, BORDER_CLEAR):
             r = {"reason": "cut by the image border"}
         if r.get("reason") in DENSE_REASONS:
             dense.append(k)
@@ -185,77 +186,51 @@ DENSE_TAIL = 8.5  # σ: a neighbour's model farther out than this (below 1e-17) 
 
 
 def _dense_rounds(grey, sign, dense, st, s_view, noise, out):
-    """Measure the dense dots ``dense`` (indices) by :func:`_dense_pass` in rounds: each round
-    measures every one of them with the neighbours' ellipses of the round before (so the
-    result does not depend on the order), then updates them. Without a blur from dots with
+    """Measure the dense dots ``dense`` (indices) by :func:`_dense_batch` in rounds: each
+    round measures every one of them with the neighbours' ellipses of the round before (so
+    the result does not depend on the order), then updates them. Without a blur from dots with
     background of their own (``s_view`` None), the blur is the median of the dense dots' own
     estimates of the round before. Writes the results into ``out``; returns the blur used."""
     s = DENSE_S0 if s_view is None else s_view
-    res: dict = {}
-    moved: dict = {}
-    last: dict = {}
-    todo = list(dense)
+    dense = np.asarray(dense, np.intp)
+    status, fin = np.zeros(len(dense), np.int64), np.zeros((len(dense), FIN))  # each dot's last result
+    moved, last, turned = np.zeros(len(dense)), np.zeros((len(dense), 2)), np.zeros(len(dense), np.bool_)
+    todo = np.arange(len(dense))  # positions in ``dense``
     for rnd in range(DENSE_MAX_ROUNDS):
         # the first rounds re-measure every dense dot (and settle the blur); later ones only
         # those still moving
-        new = {k: _dense_pass(grey, sign, k, st, s, noise) for k in todo}
-        res.update(new)
-        good = [k for k in todo if new[k].get("centre") is not None]
-        for k in good:
-            step = new[k]["centre"] - st.c[k]
-            if k in last and float(step @ last[k]) < 0:
-                # turning back: the pixel sets of the fit change with the position and make a
-                # two-cycle of a few thousandths of a pixel; half steps settle in between
-                step = 0.5 * step
-                new[k]["centre"] = st.c[k] + step
-            last[k] = step
-            moved[k] = float(np.hypot(*step))
-            st.update(k, new[k]["centre"], new[k]["geo_cov"])
+        buf = np.empty((todo.size, FIN))
+        status[todo] = _dense_batch(grey, dense[todo], st.nb, s, st.reach, noise, sign, buf)
+        fin[todo] = buf
+        good = todo[status[todo] == 0]
+        ks = dense[good]
+        step = fin[good, 0:2] - st.c[ks]
+        # turning back: the pixel sets of the fit change with the position and make a
+        # two-cycle of a few thousandths of a pixel; half steps settle in between
+        back = turned[good] & (step[:, 0] * last[good, 0] + step[:, 1] * last[good, 1] < 0)
+        step[back] *= 0.5
+        fin[good[back], 0:2] = st.c[ks[back]] + step[back]
+        last[good], turned[good] = step, True
+        moved[good] = np.hypot(step[:, 0], step[:, 1])
+        st.update_many(ks, fin[good, 0:2], fin[good][:, [2, 3, 3, 4]].reshape(-1, 2, 2))
         if s_view is None and rnd < DENSE_ROUNDS - 1:
-            est = [new[k]["s"] for k in good if new[k].get("s") is not None]
-            if est:
+            est = fin[good, 12]
+            est = est[~np.isnan(est)]
+            if est.size:
                 s = float(np.clip(np.median(est), 0.1, 9.0))
         if rnd >= DENSE_ROUNDS - 1:
-            todo = [k for k in good if moved[k] > DENSE_SETTLED]
-            if not todo:
+            todo = good[moved[good] > DENSE_SETTLED]
+            if not todo.size:
                 break
-    for k in dense:
-        if res[k].get("centre") is not None and moved.get(k, 0.0) > DENSE_CONVERGED:
+    for p, k in enumerate(dense.tolist()):
+        if status[p]:
+            out[k] = {"reason": STATUS[int(status[p])]}
+        elif moved[p] > DENSE_CONVERGED:
             # still moving in the last round: its start (or a neighbour's) was far off
             out[k] = {"reason": "the dense-grid fit did not settle (a neighbour or the start was far off)"}
         else:
-            out[k] = res[k]
+            out[k] = _dense_result(fin[p])
     return s
-
-
-def _dense_pass(grey, sign, k, st, s, noise):
-    """A dot whose neighbours leave no background ring (a dense grid): background and
-    contrast from a joint fit, and the centroid as in :func:`_band_pass`.
-
-    In the dot's cell (the pixels nearer to its edge than to any other blob's, up to the blur
-    margin), the image is modelled as a plane minus C times the blurred ellipses of the dot
-    and of its neighbours, v = a + b·x + c·y − C·(M_k + Σ M_j): linear in (a, b, c, C), fitted
-    by least squares, where the gaps between the dots (blurred, never at the background
-    level) and the dot's core pin down the plane and C. Nuisance columns (the dot's model
-    moved in x, y and grown) keep a dot not yet where the model is from tilting or lifting the
-    plane. The neighbours' tails are then taken out of the data, and the edge band of the dot
-    inside its cell gives the centroid update (the model stands in elsewhere). The plane's
-    covariance goes into the quality: a gap of a few pixels fits it worse than a ring, and
-    the quality says so.
-    """
-    head = _pass_head(_dense_kernel, grey, sign, k, st, s, noise)
-    if isinstance(head, dict):
-        return head
-    c, _, contrast, sd, bg_cov, sums, shift, mcov, total, _ = head
-    area = total / contrast
-    s_dot = _blur_variance(mcov, area)
-    geo_new = _less_blur(mcov, s)
-    eig = _eig2(geo_new)
-    if eig[0] <= 0.05:
-        return {"reason": "dot too small for the blur to measure its shape"}
-    return {"centre": c + shift, "geo_cov": geo_new, "area": area, "contrast": contrast, "s": s_dot,
-            "quality": _quality(sums, total, sd, bg_cov), "clipped": False, "dense": True,
-            "ellipse": _ellipse(*eig)}
 
 
 PASS1_MINOR = 8.0  # px: pass 1 runs where the dot's semi-minor axis is at least this (level px)
@@ -276,68 +251,22 @@ def _band_pass(grey, sign, k, st, s, noise, contrast):
     only the band's pixels are visited. The contrast C is the core's mean deficit where the
     dot has a core, else the least-squares fit of the model to the band.
     """
-    head = _pass_head(_band_kernel, grey, sign, k, st, s, noise)
-    if isinstance(head, dict):
-        return head
-    c, res, contrast, sd, bg_cov, sums, shift, mcov, total, m0 = head
-    geo_new = _less_blur(mcov, s)
-    return {"centre": c + shift, "geo_cov": geo_new, "area": total / contrast, "contrast": contrast,
-            "area_model_ratio": total / m0, "clipped": bool(res[22]),
-            "quality": _quality(sums, total, sd, bg_cov), "ellipse": _ellipse(*_eig2(geo_new))}
-
-
-def _pass_head(kernel, grey, sign, k, st, s, noise):
-    """What the band and dense passes share: the dot's compiled pass over its window and the
-    moments of its sums. A dict with the reason when the dot is dropped, else (c, res,
-    contrast, sd, bg_cov, sums, shift, mcov, total, m0)."""
-    H, W = grey.shape
-    if _cut_by_border(st.c[k], st.cov[k], W, H):
-        return {"reason": "cut by the image border"}
-    c, geo = st.c[k].copy(), st.cov[k].copy()
-    status, res = kernel(grey, k, st.nb, s, st.reach, noise, sign)
+    out = np.empty(FIN)
+    status = _band_one(grey, k, st.nb, s, st.reach, noise, sign, out)
     if status:
-        return {"reason": REASONS[status]}
-    res = res.tolist()
-    contrast, sd, bg_cov, sums = res[0], res[1], (res[2:5], res[5:8], res[8:11]), res[11:]
-    shift, mcov, total, m0 = _moments(sums, contrast, geo, s)
-    if total is None:
-        return {"reason": REASONS[5]}
-    return c, res, contrast, sd, bg_cov, sums, shift, mcov, total, m0
+        return {"reason": STATUS[status]}
+    f = out.tolist()
+    return {"centre": np.array(f[0:2]), "geo_cov": np.array([[f[2], f[3]], [f[3], f[4]]]), "area": f[5],
+            "contrast": f[6], "area_model_ratio": f[7], "clipped": bool(f[13]), "quality": f[8],
+            "ellipse": np.array(f[9:12])}
 
 
-def _moments(sums, contrast, geo, s):
-    """Centre shift, second moments and total deficit of the window, and the model's own
-    total m0: the model's moments (C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus the edge band's
-    sums (Python floats) of δ = w − model; total None when not positive."""
-    g00, g01, g11 = float(geo[0, 0]), float(geo[0, 1]), float(geo[1, 1])
-    m0 = contrast * 4.0 * math.pi * math.sqrt(max(g00 * g11 - g01 * g01, 1e-12))
-    total = m0 + sums[0]
-    if not math.isfinite(total) or total <= 0:
-        return None, None, None, m0
-    sx, sy = sums[1] / total, sums[2] / total
-    m01 = (m0 * g01 + sums[4]) / total - sx * sy
-    mcov = np.array([[(m0 * (g00 + s) + sums[3]) / total - sx * sx, m01],
-                     [m01, (m0 * (g11 + s) + sums[5]) / total - sy * sy]])
-    return np.array([sx, sy]), mcov, total, m0
-
-
-def _ellipse(l1, l2, v):
-    """[a, b, angle of a (deg, in −90…90)] from the eigenvalues l1 ≤ l2 of the geometric
-    moments and the eigenvector v of l2 (:func:`_eig2`)."""
-    ang = math.degrees(math.atan2(v[1], v[0]))
-    return np.array([2.0 * math.sqrt(max(l2, 0.0)), 2.0 * math.sqrt(max(l1, 0.0)), (ang + 90.0) % 180.0 - 90.0])
-
-
-def _eig2(m):
-    """Eigenvalues l1 ≤ l2 of the symmetric 2 × 2 matrix ``m`` and the unit eigenvector of
-    l2, in closed form (numpy's LAPACK call cost ~10 µs per dot, several times per dot)."""
-    a, b, c = float(m[0, 0]), float(m[0, 1]), float(m[1, 1])
-    mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
-    l2 = mid + rad
-    # of the two forms of the eigenvector, the longer (the other may vanish)
-    vx, vy = (b, l2 - a) if abs(l2 - a) >= abs(l2 - c) else (l2 - c, b)
-    norm = math.hypot(vx, vy)
-    return mid - rad, l2, ((vx / norm, vy / norm) if norm > 0 else (0.0, 1.0))
+def _dense_result(f):
+    """The dict of a dense pass' finished results ``f`` (a row of :func:`_dense_batch`)."""
+    f = f.tolist()
+    return {"centre": np.array(f[0:2]), "geo_cov": np.array([[f[2], f[3]], [f[3], f[4]]]), "area": f[5],
+            "contrast": f[6], "s": None if math.isnan(f[12]) else f[12], "quality": f[8], "clipped": False,
+            "dense": True, "ellipse": np.array(f[9:12])}
 
 
 def _less_blur(mcov, s):
@@ -366,7 +295,15 @@ class _State:
         g00, g01, g11 = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
         det4 = 4.0 * (g00 * g11 - g01 * g01)
         self.q[k] = (g11 / det4, -g01 / det4, g00 / det4)
-        self.major[k] = 2.0 * math.sqrt(max(_eig2(cov)[1], 0.25))
+        self.major[k] = 2.0 * math.sqrt(max(_eig2(g00, g01, g11)[1], 0.25))
+
+    def update_many(self, ks, centres, covs):
+        """:meth:`update` of the blobs ``ks`` at once."""
+        self.c[ks], self.cov[ks] = centres, covs
+        g00, g01, g11 = covs[:, 0, 0], covs[:, 0, 1], covs[:, 1, 1]
+        det4 = 4.0 * (g00 * g11 - g01 * g01)
+        self.q[ks] = np.stack([g11 / det4, -g01 / det4, g00 / det4], axis=1)
+        self.major[ks] = 2.0 * np.sqrt(np.maximum(0.5 * (g00 + g11) + np.hypot(0.5 * (g00 - g11), g01), 0.25))
 
 
 BAND = 2.0  # pass 2: data within BAND·σ + BAND_PX of the edge, model elsewhere
@@ -377,69 +314,65 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     """Pass 1: the plain deficit centroid over the window (the dot's ellipse grown by the
     blur margin, shared with neighbouring dots along the line of equal edge distance), with
     the blur variance, geometric ellipse, contrast and area it implies."""
-    c = st.c[k].copy()
     status, res, wimg, window = _plain_kernel(grey, k, st.nb, s, st.reach, noise, sign)
     if status:
         return {"reason": REASONS[status]}
-    # only a dot that is itself cut is dropped; a window that the border clips gives a
-    # rough start (its blur is not used), which pass 2 refines
-    r = res.tolist()  # Python floats: a numpy scalar per read and operation costs ten times more
-    clipped = bool(r[12])
-    contrast = r[5] / r[4] if r[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
-    if not math.isfinite(contrast) or contrast <= 4.0 * max(r[3], 1e-3):
-        return {"reason": REASONS[5]}
+    # a dot without a core of its own: the contrast is the peak of the 3 × 3-mean deficit
+    contrast = math.nan if res[4] >= 5 else float(cv2.blur(wimg, (3, 3)).max())
+    out = np.empty(PLAIN_FIN)
+    status = _plain_finish(res, wimg, window, s, contrast, st.c[k], out)
+    if status:
+        return {"reason": PLAIN_STATUS[status]}
+    f = out.tolist()
+    return {"centre": np.array(f[0:2]), "geo_cov": np.array([[f[2], f[3]], [f[3], f[4]]]), "area": f[5],
+            "contrast": f[6], "s": None if math.isnan(f[7]) else f[7],
+            "mcov": np.array([[f[8], f[9]], [f[9], f[10]]]), "clipped": bool(f[11])}
+
+
+PLAIN_FIN = 12  # centre (2), geometric moments g00 g01 g11, area, contrast, blur variance (NaN:
+#                 none), second moments xx xy yy, clipped
+
+
+@_kernel
+def _plain_finish(res, wimg, window, s, contrast, c, out):
+    """The rest of pass 1 from :func:`_plain_kernel`'s results at centre ``c``: the contrast
+    (the core's mean deficit, unless given), a check of the window for clutter, and the
+    centre, second moments, area and blur variance (None for a window that the border clips:
+    only a dot that is itself cut is dropped, and such a window gives a rough start, which
+    pass 2 refines), into ``out`` (PLAIN_FIN). Returns 0 or a key of PLAIN_STATUS."""
+    if math.isnan(contrast):
+        contrast = res[5] / res[4]
+    if not math.isfinite(contrast) or contrast <= 4.0 * max(res[3], 1e-3):
+        return 5
     code = _clutter_in_window(wimg / contrast, window)
     if code:
-        return {"reason": CLUTTER[code]}
-    total = r[6]
+        return 10 + code
+    total = res[6]
     if total <= 0:
-        return {"reason": REASONS[5]}
-    mcov = np.array([[r[9], r[10]], [r[10], r[11]]])
+        return 5
+    m00, m01, m11 = res[9], res[10], res[11]
     area = total / contrast
-    s_dot = None if clipped else _blur_variance(mcov, area)
-    geo = _less_blur(mcov, s if s_dot is None else s_dot)
-    if _eig2(geo)[0] <= 0.0:
-        geo = _less_blur(mcov, 0.5 * _eig2(mcov)[0])
-    return {"centre": np.array([c[0] + r[7], c[1] + r[8]]), "geo_cov": geo, "area": area, "contrast": contrast,
-            "s": s_dot, "mcov": mcov, "clipped": clipped}
+    s_dot = np.nan
+    if res[12] == 0.0:  # not clipped: the blur variance the moments imply
+        k2 = (area / (4.0 * np.pi)) ** 2
+        tr = m00 + m11
+        disc = tr * tr - 4.0 * ((m00 * m11 - m01 ** 2) - k2)
+        if disc >= 0:
+            s_dot = 0.5 * (tr - np.sqrt(disc))
+            if not s_dot > 0:
+                s_dot = np.nan
+    sb = s if math.isnan(s_dot) else s_dot
+    e00, e11 = m00 - sb, m11 - sb
+    if _eig2(e00, m01, e11)[0] <= 0.0:
+        half = 0.5 * _eig2(m00, m01, m11)[0]
+        e00, e11 = m00 - half, m11 - half
+    out[0], out[1], out[2], out[3], out[4] = c[0] + res[7], c[1] + res[8], e00, m01, e11
+    out[5], out[6], out[7], out[8], out[9], out[10], out[11] = area, contrast, s_dot, m00, m01, m11, res[12]
+    return 0
 
 
 BORDER_CLEAR = 1.0  # px: a dot whose edge comes closer than this to the image's edge is cut
 
-
-def _cut_by_border(c, geo, W, H, clear: float = BORDER_CLEAR) -> bool:
-    """The dot itself (its ellipse, second moments ``geo``) reaches within ``clear`` px of
-    the image's edge (−0.5 … W − 0.5 in pixel-centre coordinates)."""
-    ex, ey = 2.0 * math.sqrt(max(geo[0, 0], 0.0)) + clear, 2.0 * math.sqrt(max(geo[1, 1], 0.0)) + clear
-    return bool(c[0] - ex < -0.5 or c[1] - ey < -0.5 or c[0] + ex > W - 0.5 or c[1] + ey > H - 0.5)
-
-
-
-def _quality(sums, total, resid_sd, bg_cov):
-    """Predicted 1-σ (radial) centre error: the image noise over the edge band's pixels
-    (``sums`` [6:11]: Σx, Σy, Σx², Σxy, Σy² of their offsets from the centre), plus the error
-    of the background plane (covariance ``bg_cov`` of its coefficients a, b, c), which shifts
-    the centroid by Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or
-    reduced to the gaps of a dense grid fits the plane worse, and says so here."""
-    sx, sy, sxx, sxy, syy = sums[6:11]
-    q2 = max(resid_sd, 0.29) ** 2 * (sxx + syy) / (total * total)
-    t = 0.0
-    for j in ((sx, sxx, sxy), (sy, sxy, syy)):  # the rows of J·total; q2 += trace(J·B·Jᵀ)
-        for (b0, b1, b2), ji in zip(bg_cov, j):
-            t += ji * (b0 * j[0] + b1 * j[1] + b2 * j[2])
-    return math.sqrt(q2 + t / (total * total))
-
-
-def _blur_variance(mcov, area):
-    """Per-axis variance s with det(mcov − s·I) = (area/4π)² (smaller root), or None."""
-    k2 = (area / (4.0 * np.pi)) ** 2
-    tr = mcov[0, 0] + mcov[1, 1]
-    det = mcov[0, 0] * mcov[1, 1] - mcov[0, 1] ** 2
-    disc = tr * tr - 4.0 * (det - k2)
-    if disc < 0:
-        return None
-    s = 0.5 * (tr - np.sqrt(disc))
-    return float(s) if s > 0 else None
 
 
 # ---------------------------------------------------------------------------- compiled loops
@@ -974,9 +907,149 @@ def _dense_normal(A, v, keep):
     return _inverse(N), np.array([b0, b1, b2, b3, b4, b5, b6])
 
 
+# ---------------------------------------------------------------------------- finishing a pass
+# The moments, ellipse and quality of a band or dense pass, compiled with it: the same
+# floating-point operations, in the same order, as the Python arithmetic they replace.
+
+FIN = 14  # finished results: centre (2), geometric moments g00 g01 g11, area, contrast, area/model
+#           area, quality, ellipse (a, b, angle), the dot's own blur variance (NaN: none), clipped
+STATUS = {**REASONS, 7: "cut by the image border", 8: "dot too small for the blur to measure its shape"}
+
+
+@_kernel
+def _cut_by_border(c, geo, W, H, clear):
+    """The dot itself (its ellipse, second moments ``geo``) reaches within ``clear`` px of
+    the image's edge (−0.5 … W − 0.5 in pixel-centre coordinates)."""
+    ex, ey = 2.0 * math.sqrt(max(geo[0, 0], 0.0)) + clear, 2.0 * math.sqrt(max(geo[1, 1], 0.0)) + clear
+    return c[0] - ex < -0.5 or c[1] - ey < -0.5 or c[0] + ex > W - 0.5 or c[1] + ey > H - 0.5
+
+
+@_kernel
+def _eig2(a, b, c):
+    """Eigenvalues l1 ≤ l2 of the symmetric 2 × 2 matrix [[a, b], [b, c]] and the unit
+    eigenvector (vx, vy) of l2, in closed form (numpy's LAPACK call cost ~10 µs per dot)."""
+    mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    l2 = mid + rad
+    # of the two forms of the eigenvector, the longer (the other may vanish)
+    if abs(l2 - a) >= abs(l2 - c):
+        vx, vy = b, l2 - a
+    else:
+        vx, vy = l2 - c, b
+    norm = math.hypot(vx, vy)
+    if norm > 0:
+        return mid - rad, l2, vx / norm, vy / norm
+    return mid - rad, l2, 0.0, 1.0
+
+
+@_kernel
+def _ellipse(l1, l2, vx, vy):
+    """Semi-axes a ≥ b and the angle of a (deg, in −90…90) from the eigenvalues l1 ≤ l2 of
+    the geometric moments and the eigenvector (vx, vy) of l2 (:func:`_eig2`)."""
+    ang = math.degrees(math.atan2(vy, vx))
+    return 2.0 * math.sqrt(max(l2, 0.0)), 2.0 * math.sqrt(max(l1, 0.0)), (ang + 90.0) % 180.0 - 90.0
+
+
+@_kernel
+def _finish(res, c, geo, s, out):
+    """From a pass' sums ``res`` (:func:`_band_kernel`'s layout) at centre ``c`` with the
+    geometric moments ``geo`` and blur variance ``s``: the window's moments (the model's,
+    C·A_E, centre c, C·A_E·(Σ_E + s·I), plus the edge band's sums of δ = w − model), then
+    the new centre and ellipse, area, contrast, the model's share, the dot's own blur (per-axis
+    variance s with det(moments − s·I) = (area/4π)², smaller root) and the predicted 1-σ
+    (radial) centre error: the image noise over the edge band's pixels plus the error of the
+    background plane (covariance res[2:11] of its coefficients a, b, c), which shifts the
+    centroid by Σ_band (a + b·x + c·y)·(x, y) / total. A ring clipped by the border or reduced
+    to the gaps of a dense grid fits the plane worse, and says so there. Into ``out``
+    (FIN); returns 0, or 5 when the total deficit is not positive."""
+    contrast, sd = res[0], res[1]
+    g00, g01, g11 = geo[0, 0], geo[0, 1], geo[1, 1]
+    m0 = contrast * 4.0 * math.pi * math.sqrt(max(g00 * g11 - g01 * g01, 1e-12))
+    total = m0 + res[11]
+    if not math.isfinite(total) or total <= 0:
+        return 5
+    sx, sy = res[12] / total, res[13] / total
+    m01 = (m0 * g01 + res[15]) / total - sx * sy
+    m00 = (m0 * (g00 + s) + res[14]) / total - sx * sx
+    m11 = (m0 * (g11 + s) + res[16]) / total - sy * sy
+    e00, e11 = m00 - s, m11 - s
+    l1, l2, vx, vy = _eig2(e00, m01, e11)
+    area = total / contrast
+    # the blur variance the dot's own moments imply
+    k2 = (area / (4.0 * np.pi)) ** 2
+    tr = m00 + m11
+    disc = tr * tr - 4.0 * ((m00 * m11 - m01 ** 2) - k2)
+    s_dot = np.nan
+    if disc >= 0:
+        s_dot = 0.5 * (tr - np.sqrt(disc))
+        if not s_dot > 0:
+            s_dot = np.nan
+    # quality: q2 + trace(J·B·Jᵀ) / total², J·total = ((Σx, Σx², Σxy), (Σy, Σxy, Σy²))
+    px, py, pxx, pxy, pyy = res[17], res[18], res[19], res[20], res[21]
+    q2 = max(sd, 0.29) ** 2 * (pxx + pyy) / (total * total)
+    t = 0.0
+    for r in range(2):
+        j0, j1, j2 = (px, pxx, pxy) if r == 0 else (py, pxy, pyy)
+        t += j0 * (res[2] * j0 + res[3] * j1 + res[4] * j2)
+        t += j1 * (res[5] * j0 + res[6] * j1 + res[7] * j2)
+        t += j2 * (res[8] * j0 + res[9] * j1 + res[10] * j2)
+    out[0], out[1], out[2], out[3], out[4] = c[0] + sx, c[1] + sy, e00, m01, e11
+    out[5], out[6], out[7], out[8] = area, contrast, total / m0, math.sqrt(q2 + t / (total * total))
+    out[9], out[10], out[11] = _ellipse(l1, l2, vx, vy)
+    out[12], out[13] = s_dot, res[22]
+    return 0
+
+
+@_kernel
+def _band_one(grey, k, nb, s, reach, noise, sign, out):
+    """Pass 2 of dot ``k`` (:func:`_band_kernel`), finished (:func:`_finish`) into ``out``:
+    returns 0 or a key of STATUS."""
+    H, W = grey.shape
+    if _cut_by_border(nb[0][k], nb[1][k], W, H, BORDER_CLEAR):
+        return 7
+    status, res = _band_kernel(grey, k, nb, s, reach, noise, sign)
+    if status:
+        return status
+    return _finish(res, nb[0][k], nb[1][k], s, out)
+
+
+@_kernel
+def _dense_batch(grey, ks, nb, s, reach, noise, sign, out):
+    """The dense pass of the dots ``ks`` (all with the blobs' state as it is): for a dot whose
+    neighbours leave no background ring (a dense grid), background and contrast from a joint
+    fit (:func:`_dense_kernel`), and the centroid as in pass 2, finished (:func:`_finish`)
+    into the rows of ``out``; returns each dot's status (0 or a key of STATUS).
+
+    In the dot's cell (the pixels nearer to its edge than to any other blob's, up to the blur
+    margin), the image is modelled as a plane minus C times the blurred ellipses of the dot
+    and of its neighbours, v = a + b·x + c·y − C·(M_k + Σ M_j): linear in (a, b, c, C), fitted
+    by least squares, where the gaps between the dots (blurred, never at the background
+    level) and the dot's core pin down the plane and C. Nuisance columns (the dot's model
+    moved in x, y and grown) keep a dot not yet where the model is from tilting or lifting the
+    plane. The neighbours' tails are then taken out of the data, and the edge band of the dot
+    inside its cell gives the centroid update (the model stands in elsewhere). The plane's
+    covariance goes into the quality: a gap of a few pixels fits it worse than a ring, and
+    the quality says so.
+    """
+    H, W = grey.shape
+    status = np.zeros(ks.size, np.int64)
+    for i in range(ks.size):
+        k = ks[i]
+        if _cut_by_border(nb[0][k], nb[1][k], W, H, BORDER_CLEAR):
+            status[i] = 7
+            continue
+        st, res = _dense_kernel(grey, k, nb, s, reach, noise, sign)
+        if st == 0:
+            st = _finish(res, nb[0][k], nb[1][k], s, out[i])
+        if st == 0 and _eig2(out[i, 2], out[i, 3], out[i, 4])[0] <= 0.05:
+            st = 8  # no shape left
+        status[i] = st
+    return status
+
+
 CLUTTER = (None, "clutter (a bright spot) in the dot's window", "dot contrast too low",
            "clutter (another blob) in the dot's window", "clutter in the dot's window",
            "clutter touching the dot (its image is not an ellipse)", "dot partly hidden (its image is not an ellipse)")
+PLAIN_STATUS = {5: REASONS[5], **{10 + i: CLUTTER[i] for i in range(1, len(CLUTTER))}}
 # dots without background of their own, measured by the dense pass instead
 DENSE_REASONS = (REASONS[4], REASONS[3], REASONS[2], CLUTTER[3])
 

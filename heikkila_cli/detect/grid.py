@@ -79,6 +79,8 @@ def _unimodular(max_entry: int = 2) -> list[np.ndarray]:
 
 
 _MATS = _unimodular()
+_MATS_ARR = np.array(_MATS, dtype=float)
+_MATS_DET = [np.sign(np.linalg.det(m)) for m in _MATS]
 # (matrices, their determinants) with entries up to 1, and the others
 _MATS_BY_SIZE = [(np.array(g), np.array([int(m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]) for m in g]))
                  for g in ([m for m in _MATS if np.abs(m).max() <= 1], [m for m in _MATS if np.abs(m).max() > 1])]
@@ -467,26 +469,28 @@ def _place_partial(lat: dict, centre, t, basis, target: CircleGrid, classes: dic
     radii = target.radii()
     binv = np.linalg.inv(basis.astype(float))
     solutions: list[np.ndarray] = []
-    for A in _MATS:
-        if sign_img * np.sign(np.linalg.det(A)) * sign_obj <= 0:
+    sv = np.linalg.svd(E @ _MATS_ARR @ binv, compute_uv=False)  # (len(_MATS), 2), one call
+    for A, det, (sv0, sv1) in zip(_MATS, _MATS_DET, sv):
+        if sign_img * det * sign_obj <= 0:
             continue  # mirrored
-        sv = np.linalg.svd(E @ A @ binv, compute_uv=False)
-        if not sv[1] > 0 or sv[0] / sv[1] > max_anisotropy:
+        if not sv1 > 0 or sv0 / sv1 > max_anisotropy:
             continue
         at = t @ A.T  # (N, 2) the target's lattice points under A
         tlo = at.min(axis=0)
         tocc = -np.ones(tuple(at.max(axis=0) - tlo + 1), dtype=int)
         tocc[tuple((at - tlo).T)] = np.arange(n)
-        tshape = np.array(tocc.shape)
-        if np.any(np.ptp(keys, axis=0) >= tshape):
+        span = np.ptp(keys, axis=0)
+        if np.any(span >= tocc.shape):
             continue
-        # translations that put the lattice's first key on some target point
-        q = keys[None, :, :] + (at - keys[0] - tlo)[:, None, :]  # (N, K, 2)
-        inside = np.all((q >= 0) & (q < tshape), axis=(1, 2))
-        for ci in np.flatnonzero(inside):
-            ids = tocc[q[ci, :, 0], q[ci, :, 1]]
-            if np.any(ids < 0):
-                continue
+        # the translations that keep the lattice inside the target's box (offsets o of its
+        # smallest key) and put a target point under every key, in the order of the target
+        # point under the lattice's first key
+        o = np.stack(np.meshgrid(np.arange(tocc.shape[0] - span[0]), np.arange(tocc.shape[1] - span[1]),
+                                 indexing="ij"), axis=-1).reshape(-1, 2)
+        kl = keys - keys.min(axis=0)
+        placed = tocc[kl[None, :, 0] + o[:, None, 0], kl[None, :, 1] + o[:, None, 1]]  # (O, K)
+        placed = placed[np.all(placed >= 0, axis=1)]
+        for ids in placed[np.argsort(placed[:, 0], kind="stable")]:
             index = -np.ones(n, dtype=int)
             index[ids] = vals
             if classes and not all(classes.get(tuple(k)) is None or abs(classes[tuple(k)] - radii[i]) < 1e-9
