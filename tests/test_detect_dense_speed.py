@@ -1,5 +1,5 @@
 """The dense pass's own compiled helpers against the shared ones they stand in for: the
-normal equations of the joint fit (as :func:`_lsq` sums them: the same bits), the edge
+normal equations of the joint fit (numpy's, and the same bits as the row-by-row sums), the edge
 distances with each neighbouring dot's kept (:func:`_distances` in mode 2, against edge
 distances computed pixel by pixel), and the neighbours' model tails that the kernel leaves
 out (below 1e-17)."""
@@ -13,22 +13,48 @@ from scipy.special import ndtr
 from heikkila_cli.detect import centroid as C
 
 
+def _row_sums(A, v, keep):
+    """AᵀA and Aᵀv over the rows ``keep``, summed row by row (Python floats, in row order)."""
+    m = A.shape[1]
+    N, b = [[0.0] * m for _ in range(m)], [0.0] * m
+    for t in np.flatnonzero(keep):
+        a, vt = A[t].tolist(), float(v[t])
+        for i in range(m):
+            b[i] += a[i] * vt
+            for j in range(m):
+                N[i][j] += a[i] * a[j]
+    return np.array(N), np.array(b)
+
+
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_dense_normal_is_lsqs_normal_equations(seed):
+def test_dense_normal_is_the_normal_equations(seed):
     rng = np.random.default_rng(seed)
     A = rng.normal(size=(300, 7)) * rng.uniform(0.01, 50.0, 7)
     A[:, 0] = 1.0
     v = rng.normal(size=300) * 20.0
     keep = rng.random(300) < 0.95
     inv, b = C._dense_normal(A, v, keep)
-    x, inv_lsq, _ = C._lsq(A, v, keep)
-    assert np.array_equal(inv, inv_lsq)
+    np.testing.assert_allclose(inv, np.linalg.inv(A[keep].T @ A[keep]), rtol=1e-8)
     np.testing.assert_allclose(b, A[keep].T @ v[keep], rtol=1e-12)
-    sol = np.zeros(7)
-    for i in range(7):  # as _lsq forms x
-        for j in range(7):
-            sol[i] += inv[i, j] * b[j]
-    assert np.array_equal(sol, x)
+    N, b_rows = _row_sums(A, v, keep)
+    assert np.array_equal(b, b_rows) and np.array_equal(inv, C._inverse(N))
+
+
+@pytest.mark.parametrize("seed, m", [(0, 3), (1, 3), (2, 1)])
+def test_background_plane_is_least_squares(seed, m):
+    """_plane against numpy's least squares, and the same bits as the row-by-row sums."""
+    rng = np.random.default_rng(seed)
+    rx, ry = rng.uniform(-20, 20, 400), rng.uniform(-15, 15, 400)
+    v = 120.0 + 0.7 * rx - 0.4 * ry + rng.normal(0, 2.0, 400)
+    keep = rng.random(400) < 0.9
+    A = np.column_stack([np.ones(400), rx, ry])[:, :m]
+    x, inv, r = C._plane(rx, ry, v, keep, m)
+    ref = np.linalg.lstsq(A[keep], v[keep], rcond=None)[0]
+    np.testing.assert_allclose(x[:m], ref, rtol=1e-10, atol=1e-10)
+    assert np.all(x[m:] == 0.0)
+    np.testing.assert_allclose(r, v - A @ ref, atol=1e-9)
+    N, b = _row_sums(A, v, keep)
+    assert np.array_equal(inv, C._inverse(N))
 
 
 def _hex_state(clutter):

@@ -57,7 +57,7 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
 
     Pass 1 takes the plain deficit centroid over a generous window (blur guess 2 px; large
     dots on a 2×2-mean pyramid level) to get each dot's geometry, contrast and blur; the
-    view's blur is the median. Pass 2 (:func:`_band_pass`) uses that blur: pixels farther
+    view's blur is the median. Pass 2 (:func:`_band_batch`) uses that blur: pixels farther
     than ``BAND``·σ from the dot's edge take the value of the blurred-ellipse model (C inside,
     0 outside, Gaussian tails) instead of their noisy grey levels. Only the edge band carries
     information about the centroid; the model's misfit outside it is a tiny, centrally
@@ -82,33 +82,44 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         img = cv2.resize(img[:2 * h2, :2 * w2], (w2, h2), interpolation=cv2.INTER_AREA)
         f = 2.0 ** L
         levels[L] = (img, _State((allc - (f - 1) / 2.0) / f, allcov / (f * f), n))
-    def plain(k, s_full):
-        L = int(level[k])
-        img_l, st_l = levels[L]
-        f = 2.0 ** L
-        # at full resolution; the segmented region's ellipse is rough (up to a pixel or two
-        # too large), so here only a dot clearly cut is dropped, and pass 2 decides
-        if _cut_by_border(st.c[k], st.cov[k], grey.shape[1], grey.shape[0], -1.5):
-            return {"reason": "cut by the image border"}
-        r = _plain_pass(img_l, sign, k, st_l, (s_full + (f * f - 1) / 12.0) / (f * f), noise / f)
-        if L and r.get("centre") is not None:
-            r["centre"] = f * r["centre"] + (f - 1) / 2.0
-            r["geo_cov"] = f * f * r["geo_cov"]
-            r["mcov"] = f * f * r["mcov"]
-            r["s"] = None if r.get("s") is None else f * f * r["s"] - (f * f - 1) / 12.0
-        return r
+    def plain(ks, s_full):
+        """Pass 1 of the dots ``ks`` at full-resolution blur variance ``s_full``, level by level."""
+        res = {}
+        for L in sorted({int(level[k]) for k in ks}):
+            img_l, st_l = levels[L]
+            f = 2.0 ** L
+            kl = np.array([k for k in ks if level[k] == L], np.intp)
+            s_l, noise_l = (s_full + (f * f - 1) / 12.0) / (f * f), noise / f
+            # at full resolution; the segmented region's ellipse is rough (up to a pixel or two
+            # too large), so there only a dot clearly cut is dropped, and pass 2 decides
+            out = np.empty((kl.size, PLAIN_FIN))
+            status = _plain_batch(img_l, kl, st_l.nb, s_l, st_l.reach, noise_l, sign, st.c, st.cov, W, H, out)
+            for k, code, row in zip(kl.tolist(), status.tolist(), out):
+                if code == -1:  # no core of its own: the contrast from a 3 × 3 mean, in Python
+                    r = _plain_pass(img_l, sign, k, st_l, s_l, noise_l)
+                elif code:
+                    r = {"reason": PASS1_STATUS[code]}
+                else:
+                    r = _plain_result(row)
+                if L and r.get("centre") is not None:
+                    r["centre"] = f * r["centre"] + (f - 1) / 2.0
+                    r["geo_cov"] = f * f * r["geo_cov"]
+                    r["mcov"] = f * f * r["mcov"]
+                    r["s"] = None if r.get("s") is None else f * f * r["s"] - (f * f - 1) / 12.0
+                res[k] = r
+        return res
 
     # a first blur estimate from a few dots with a generous window (σ 2 px), then the other
     # dots with a window fitted to that blur (smaller windows, fewer neighbours in reach)
+    H, W = grey.shape
     first: list = [None] * n
     probe = list(range(0, n, max(1, n // PROBE_DOTS)))
-    for k in probe:
-        first[k] = plain(k, 4.0)
+    for k, r in plain(probe, 4.0).items():
+        first[k] = r
     s_probe = [first[k]["s"] for k in probe if first[k].get("s") is not None and first[k]["s"] > 0]
     s_guess = min(4.0, (1.5 ** 2) * float(np.median(s_probe))) if s_probe else 4.0
-    for k in range(n):
-        if first[k] is None:
-            first[k] = plain(k, s_guess)
+    for k, r in plain([k for k in range(n) if first[k] is None], s_guess).items():
+        first[k] = r
     s_view = [r["s"] for r in first if r.get("s") is not None and r["s"] > 0]
     s_all = float(np.clip(np.median(s_view), 0.1, None)) if s_view else 4.0
     for k, r in enumerate(first):
@@ -129,34 +140,23 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
     dense = [k for k in range(n) if first[k].get("reason") in DENSE_REASONS]
     for k in dense:
         first[k] = {"dense": True}
+    # pass 2, dot by dot in order (a dot's re-measurements update its ellipse for the dots after it)
+    ks = np.array([k for k in range(n) if first[k].get("centre") is not None], np.intp)
+    rows = np.empty((ks.size, FIN))
+    status = dict(zip(ks.tolist(), _band_batch(grey, ks, st.nb, s_all, st.reach, noise, sign, rows).tolist()))
+    row_of = dict(zip(ks.tolist(), rows))
     out = []
-    H, W = grey.shape
     for k in range(n):
-        if first[k].get("centre") is None:
+        if k not in status:
             out.append(first[k])
-            continue
-        r = _band_pass(grey, sign, k, st, s_all, noise, first[k]["contrast"])
-        if r.get("centre") is not None and abs(r["area_model_ratio"] - 1.0) > 0.05:
-            # the model's ellipse was off: once more with the ellipse the band pass found
-            st.update(k, r["centre"], r["geo_cov"])
-            r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
-        for _ in range(CLIPPED_ITER):
-            # part of the edge band lies beyond the border and takes the model's value: the
-            # model must sit where the visible part says, so repeat until it does
-            if r.get("centre") is None or not r["clipped"]:
-                break
-            moved = float(np.hypot(*(r["centre"] - st.c[k])))
-            st.update(k, r["centre"], r["geo_cov"])
-            if moved < 1e-4:
-                break
-            r = _band_pass(grey, sign, k, st, s_all, noise, r["contrast"])
-        if r.get("centre") is not None and r["clipped"] and \
-                _cut_by_border(r["centre"], r["geo_cov"], W, H, BORDER_CLEAR):
-            r = {"reason": "cut by the image border"}
-        if r.get("reason") in DENSE_REASONS:
-            dense.append(k)
-            r = {"dense": True}
-        out.append(r)
+        elif status[k]:
+            if STATUS[status[k]] in DENSE_REASONS:
+                dense.append(k)
+                out.append({"dense": True})
+            else:
+                out.append({"reason": STATUS[status[k]]})
+        else:
+            out.append(_band_result(row_of[k]))
     if dense:
         s_dense = _dense_rounds(grey, sign, sorted(dense), st, s_all if s_view else None, noise, out)
         for k in dense:
@@ -243,19 +243,9 @@ REASONS = {1: "a blob that is not a grid dot (or a grid dot not found) overlaps 
            5: "dot contrast too low", 6: "clutter in the dot's window (dense grid)"}
 
 
-def _band_pass(grey, sign, k, st, s, noise, contrast):
-    """Pass 2: the centroid from the edge band's data and the blurred-ellipse model elsewhere.
-
-    With the model M = C·(1_E ∗ G_s) centred on the current estimate c, the window's moments
-    are the model's (analytic: C·A_E, centre c, C·A_E·(Σ_E + s·I)) plus Σ_band (w − M)·(…):
-    only the band's pixels are visited. The contrast C is the core's mean deficit where the
-    dot has a core, else the least-squares fit of the model to the band.
-    """
-    out = np.empty(FIN)
-    status = _band_one(grey, k, st.nb, s, st.reach, noise, sign, out)
-    if status:
-        return {"reason": STATUS[status]}
-    f = out.tolist()
+def _band_result(f):
+    """The dict of pass 2's finished results ``f`` (a row of :func:`_band_batch`)."""
+    f = f.tolist()
     return {"centre": np.array(f[0:2]), "geo_cov": np.array([[f[2], f[3]], [f[3], f[4]]]), "area": f[5],
             "contrast": f[6], "area_model_ratio": f[7], "clipped": bool(f[13]), "quality": f[8],
             "ellipse": np.array(f[9:12])}
@@ -290,12 +280,7 @@ class _State:
         self.nb = (self.c, self.cov, c.copy(), self.q, self.major, np.arange(len(c)) < n_dots)
 
     def update(self, k, centre, cov):
-        self.c[k] = centre
-        self.cov[k] = cov
-        g00, g01, g11 = float(cov[0, 0]), float(cov[0, 1]), float(cov[1, 1])
-        det4 = 4.0 * (g00 * g11 - g01 * g01)
-        self.q[k] = (g11 / det4, -g01 / det4, g00 / det4)
-        self.major[k] = 2.0 * math.sqrt(max(_eig2(g00, g01, g11)[1], 0.25))
+        _update(self.nb, k, centre[0], centre[1], cov[0, 0], cov[0, 1], cov[1, 1])
 
     def update_many(self, ks, centres, covs):
         """:meth:`update` of the blobs ``ks`` at once."""
@@ -323,7 +308,12 @@ def _plain_pass(grey, sign, k, st: _State, s, noise):
     status = _plain_finish(res, wimg, window, s, contrast, st.c[k], out)
     if status:
         return {"reason": PLAIN_STATUS[status]}
-    f = out.tolist()
+    return _plain_result(out)
+
+
+def _plain_result(f):
+    """The dict of pass 1's finished results ``f`` (:func:`_plain_finish`)."""
+    f = f.tolist()
     return {"centre": np.array(f[0:2]), "geo_cov": np.array([[f[2], f[3]], [f[3], f[4]]]), "area": f[5],
             "contrast": f[6], "s": None if math.isnan(f[7]) else f[7],
             "mcov": np.array([[f[8], f[9]], [f[9], f[10]]]), "clipped": bool(f[11])}
@@ -532,39 +522,38 @@ def _ring(d_k, d_other, margin, band, ring, fallback, out):
 
 
 @_kernel
-def _lsq(A, v, keep):
-    """Least squares A·x ≈ v over the rows ``keep`` by the normal equations: x, (AᵀA)⁻¹ and
-    the residuals v − A·x of all rows."""
-    m = A.shape[1]
-    N, b, x, r = np.zeros((m, m)), np.zeros(m), np.zeros(m), v.copy()
-    if m == 3:  # the background plane: sums in registers (3× faster than through N), same order
-        n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
-        for t in range(A.shape[0]):
+def _plane(rx, ry, v, keep, m):
+    """Least squares of the plane a + b·x + c·y (m = 3; m = 1: the constant a alone) through
+    the values v at (rx, ry) over the rows ``keep``, by the normal equations with the sums in
+    registers: the coefficients (3,), (AᵀA)⁻¹ (m, m) and the residuals of all rows."""
+    n00 = n01 = n02 = n11 = n12 = n22 = b0 = b1 = b2 = 0.0
+    if m == 3:
+        for t in range(v.size):
             if keep[t]:
-                a0, a1, a2, vt = A[t, 0], A[t, 1], A[t, 2], v[t]
-                b0, n00, n01, n02 = b0 + a0 * vt, n00 + a0 * a0, n01 + a0 * a1, n02 + a0 * a2
+                vt, a1, a2 = v[t], rx[t], ry[t]
+                b0, n00, n01, n02 = b0 + vt, n00 + 1.0, n01 + a1, n02 + a2
                 b1, n11, n12 = b1 + a1 * vt, n11 + a1 * a1, n12 + a1 * a2
                 b2, n22 = b2 + a2 * vt, n22 + a2 * a2
+    else:
+        for t in range(v.size):
+            if keep[t]:
+                b0, n00 = b0 + v[t], n00 + 1.0
+    N, b, x, r = np.empty((m, m)), np.empty(m), np.zeros(3), np.empty(v.size)
+    if m == 3:
         N[0, 0], N[0, 1], N[0, 2], N[1, 1], N[1, 2], N[2, 2] = n00, n01, n02, n11, n12, n22
         N[1, 0], N[2, 0], N[2, 1], b[0], b[1], b[2] = n01, n02, n12, b0, b1, b2
     else:
-        for t in range(A.shape[0]):
-            if keep[t]:
-                for i in range(m):
-                    b[i] += A[t, i] * v[t]
-                    for j in range(m):
-                        N[i, j] += A[t, i] * A[t, j]
+        N[0, 0], b[0] = n00, b0
     inv = _inverse(N)
     for i in range(m):
         for j in range(m):
             x[i] += inv[i, j] * b[j]
     if m == 3:
-        for t in range(A.shape[0]):
-            r[t] = ((r[t] - A[t, 0] * x[0]) - A[t, 1] * x[1]) - A[t, 2] * x[2]
+        for t in range(v.size):
+            r[t] = ((v[t] - x[0]) - rx[t] * x[1]) - ry[t] * x[2]
     else:
-        for t in range(A.shape[0]):
-            for i in range(m):
-                r[t] -= A[t, i] * x[i]
+        for t in range(v.size):
+            r[t] = v[t] - x[0]
     return x, inv, r
 
 
@@ -576,28 +565,37 @@ def _background(rx, ry, rv, noise):
     Returns (ok, coefficients, residual σ, covariance of the coefficients); not ok when more
     than a tenth of the ring is not background (clutter).
     """
-    step = int(np.ceil(rv.size / RING_MAX)) if rv.size > RING_MAX else 1  # thin the ring evenly
-    rx, ry, rv = rx[::step], ry[::step], rv[::step]
+    if rv.size > RING_MAX:  # thin the ring evenly (copies: contiguous arrays compile to faster loops)
+        step = int(np.ceil(rv.size / RING_MAX))
+        rx, ry, rv = rx[::step].copy(), ry[::step].copy(), rv[::step].copy()
     n = rv.size
     m = 3 if n >= 30 and rx.max() - rx.min() > 4.0 and ry.max() - ry.min() > 4.0 else 1
-    A = np.ones((n, m))
-    if m == 3:
-        A[:, 1], A[:, 2] = rx, ry
     coef, cov = np.zeros(3), np.zeros((3, 3))
-    sol, inv, r = _lsq(A, rv, np.ones(n, np.bool_))
-    lim = max(4.0 * 1.4826 * _median(np.abs(r)), 4.0 * noise, 1.0)
-    keep = np.abs(r) <= lim
-    if keep.sum() < n:
-        if keep.sum() < max(10, 0.9 * n):
+    keep = np.ones(n, np.bool_)
+    sol, inv, r = _plane(rx, ry, rv, keep, m)
+    a = np.abs(r)
+    lim = max(4.0 * 1.4826 * _median(a), 4.0 * noise, 1.0)
+    cnt = 0
+    for t in range(n):
+        keep[t] = a[t] <= lim
+        cnt += keep[t]
+    if cnt < n:
+        if cnt < max(10, 0.9 * n):
             return False, coef, 0.0, cov
-        sol, inv, r = _lsq(A, rv, keep)
-        keep = np.abs(r) <= lim
-        if keep.sum() < max(10, 0.9 * n):
+        sol, inv, r = _plane(rx, ry, rv, keep, m)
+        cnt = 0
+        for t in range(n):
+            keep[t] = abs(r[t]) <= lim
+            cnt += keep[t]
+        if cnt < max(10, 0.9 * n):
             return False, coef, 0.0, cov
-        inv = _lsq(A, rv, keep)[1]
-    rk = r[keep]
-    sd = max(np.sqrt((rk * rk).sum() / rk.size), 1e-3)
-    coef[:m], cov[:m, :m] = sol, sd * sd * inv
+        inv = _plane(rx, ry, rv, keep, m)[1]
+    ss = 0.0
+    for t in range(n):
+        if keep[t]:
+            ss += r[t] * r[t]
+    sd = max(np.sqrt(ss / cnt), 1e-3)
+    coef[:m], cov[:m, :m] = sol[:m], sd * sd * inv
     return True, coef, sd, cov
 
 
@@ -920,8 +918,14 @@ STATUS = {**REASONS, 7: "cut by the image border", 8: "dot too small for the blu
 def _cut_by_border(c, geo, W, H, clear):
     """The dot itself (its ellipse, second moments ``geo``) reaches within ``clear`` px of
     the image's edge (−0.5 … W − 0.5 in pixel-centre coordinates)."""
-    ex, ey = 2.0 * math.sqrt(max(geo[0, 0], 0.0)) + clear, 2.0 * math.sqrt(max(geo[1, 1], 0.0)) + clear
-    return c[0] - ex < -0.5 or c[1] - ey < -0.5 or c[0] + ex > W - 0.5 or c[1] + ey > H - 0.5
+    return _cut_xy(c[0], c[1], geo[0, 0], geo[1, 1], W, H, clear)
+
+
+@_kernel
+def _cut_xy(cx, cy, g00, g11, W, H, clear):
+    """:func:`_cut_by_border` of the centre (cx, cy) and the moments' diagonal g00, g11."""
+    ex, ey = 2.0 * math.sqrt(max(g00, 0.0)) + clear, 2.0 * math.sqrt(max(g11, 0.0)) + clear
+    return cx - ex < -0.5 or cy - ey < -0.5 or cx + ex > W - 0.5 or cy + ey > H - 0.5
 
 
 @_kernel
@@ -1000,6 +1004,69 @@ def _finish(res, c, geo, s, out):
 
 
 @_kernel
+def _plain_batch(grey, ks, nb, s, reach, noise, sign, c_full, cov_full, W, H, out):
+    """Pass 1 of the dots ``ks`` on ``grey`` (an image of the pyramid, ``nb`` its blobs'
+    state), finished into the rows of ``out``: each dot's status, 0 or a key of PASS1_STATUS
+    (99: the dot, at full resolution ``c_full``, ``cov_full`` in W × H, is clearly cut by the
+    border), or −1 when it has too small a core for its contrast (left to Python)."""
+    status = np.zeros(ks.size, np.int64)
+    for i in range(ks.size):
+        k = ks[i]
+        if _cut_by_border(c_full[k], cov_full[k], W, H, -1.5):
+            status[i] = 99
+            continue
+        st, res, wimg, window = _plain_kernel(grey, k, nb, s, reach, noise, sign)
+        if st:
+            status[i] = st
+        elif res[4] < 5:
+            status[i] = -1
+        else:
+            status[i] = _plain_finish(res, wimg, window, s, np.nan, nb[0][k], out[i])
+    return status
+
+
+@_kernel
+def _update(nb, k, cx, cy, g00, g01, g11):
+    """Blob ``k``'s new centre and geometric moments, with its ellipse xᵀ·q·x = 1 (q the
+    inverse of 4·cov, float32) and semi-major axis (at least 1 px)."""
+    nb[0][k, 0], nb[0][k, 1] = cx, cy
+    nb[1][k, 0, 0], nb[1][k, 0, 1], nb[1][k, 1, 0], nb[1][k, 1, 1] = g00, g01, g01, g11
+    det4 = 4.0 * (g00 * g11 - g01 * g01)
+    nb[3][k, 0], nb[3][k, 1], nb[3][k, 2] = g11 / det4, -g01 / det4, g00 / det4
+    nb[4][k] = 2.0 * math.sqrt(max(_eig2(g00, g01, g11)[1], 0.25))
+
+
+@_kernel
+def _band_batch(grey, ks, nb, s, reach, noise, sign, out):
+    """Pass 2 of the dots ``ks``, in order, finished into the rows of ``out``; returns each
+    dot's status (0 or a key of STATUS). A dot whose model area is more than 5 % off is
+    measured once more with the ellipse the pass found; one whose edge band the border clips
+    (band pixels beyond it take the model's value) is re-measured until the model sits where
+    the visible part says (CLIPPED_ITER times at most), and is cut when its ellipse reaches
+    the border. Both update the dot's state for the dots after it."""
+    H, W = grey.shape
+    status = np.zeros(ks.size, np.int64)
+    for i in range(ks.size):
+        k, row = ks[i], out[i]
+        st = _band_one(grey, k, nb, s, reach, noise, sign, row)
+        if st == 0 and abs(row[7] - 1.0) > 0.05:
+            _update(nb, k, row[0], row[1], row[2], row[3], row[4])
+            st = _band_one(grey, k, nb, s, reach, noise, sign, row)
+        for _ in range(CLIPPED_ITER):
+            if st != 0 or row[13] == 0.0:
+                break
+            moved = math.hypot(row[0] - nb[0][k, 0], row[1] - nb[0][k, 1])
+            _update(nb, k, row[0], row[1], row[2], row[3], row[4])
+            if moved < 1e-4:
+                break
+            st = _band_one(grey, k, nb, s, reach, noise, sign, row)
+        if st == 0 and row[13] != 0.0 and _cut_xy(row[0], row[1], row[2], row[4], W, H, BORDER_CLEAR):
+            st = 7
+        status[i] = st
+    return status
+
+
+@_kernel
 def _band_one(grey, k, nb, s, reach, noise, sign, out):
     """Pass 2 of dot ``k`` (:func:`_band_kernel`), finished (:func:`_finish`) into ``out``:
     returns 0 or a key of STATUS."""
@@ -1050,6 +1117,7 @@ CLUTTER = (None, "clutter (a bright spot) in the dot's window", "dot contrast to
            "clutter (another blob) in the dot's window", "clutter in the dot's window",
            "clutter touching the dot (its image is not an ellipse)", "dot partly hidden (its image is not an ellipse)")
 PLAIN_STATUS = {5: REASONS[5], **{10 + i: CLUTTER[i] for i in range(1, len(CLUTTER))}}
+PASS1_STATUS = {**REASONS, **PLAIN_STATUS, 99: "cut by the image border"}
 # dots without background of their own, measured by the dense pass instead
 DENSE_REASONS = (REASONS[4], REASONS[3], REASONS[2], CLUTTER[3])
 
