@@ -195,3 +195,26 @@ def test_state_update_of_many_blobs_is_the_ellipse_of_their_moments():
     assert np.array_equal(st.c[ks], new_c) and np.array_equal(st.cov, want_cov)
     np.testing.assert_allclose(st.major, one.major, rtol=1e-15)
     assert np.array_equal(st.q, one.q) and np.array_equal(st.c, one.c)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_suppress_is_the_greedy_choice_over_all_pairs(seed):
+    """The candidates' overlap suppression (a few large regions among many small ones, as a
+    coarse level's cluster over a grid has it) against the greedy choice tested pair by pair."""
+    from heikkila_cli.detect.candidates import _suppress
+
+    rng = np.random.default_rng(seed)
+    n = 300
+    centre = rng.uniform(0, 400, (n, 2))
+    radius = rng.uniform(3.0, 8.0, n)
+    radius[rng.choice(n, 6, replace=False)] = rng.uniform(40.0, 180.0, 6)
+    order = rng.permutation(n)
+    taken, kept = np.zeros(n, bool), []
+    for i in order:
+        if taken[i]:
+            continue
+        kept.append(i)
+        d = np.hypot(*(centre - centre[i]).T)
+        taken |= d < 0.8 * np.maximum(radius, radius[i])
+    got = _suppress(order, centre, radius)
+    assert got.tolist() == kept and 0 < len(kept) < n

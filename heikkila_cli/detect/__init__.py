@@ -113,7 +113,7 @@ def detect_target(image: np.ndarray, target: Target, min_fraction: float = 0.5, 
     cand = find_candidates(grey, target.polarity, first_level=1)
     match = target.identify(cand, seeds=seeds, min_dots=min_dots)
     if match.index is None or match.partial:
-        cand0 = find_candidates(grey, target.polarity, first_level=0)
+        cand0 = find_candidates(grey, target.polarity, first_level=0, coarser=cand)
         match0 = target.identify(cand0, min_dots=min_dots)
         # a partial view: the full-resolution level unless it identifies fewer dots (a coarse
         # level may merge a marker with its neighbour where the gap is a pixel or two)
@@ -164,8 +164,9 @@ def _detect_3d(image, target, min_fraction, seeds, sensor) -> Detection:
         h, w = grey.shape[:2]
         sensor = Sensor((w, h), (float(w), float(h)), None, "image")
     # coarse levels first; the full-resolution level when the identification asks for it
+    cand = None
     for level in (1, 0):
-        cand = find_candidates(grey, target.polarity, first_level=level)
+        cand = find_candidates(grey, target.polarity, first_level=level, coarser=cand)
         match = target.identify(cand, seeds=seeds, sensor=sensor)
         if match.index is not None or not match.retry:
             break

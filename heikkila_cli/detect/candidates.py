@@ -10,7 +10,7 @@ dot's size other than the image.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
@@ -42,6 +42,8 @@ class Candidates:
     radius: np.ndarray
     cut: np.ndarray
     noise: float
+    first_level: int = 0  # the finest pyramid level segmented …
+    levels: tuple = field(default=(), repr=False, compare=False)  # … and each level's regions, from it on
 
     @property
     def n(self) -> int:
@@ -49,29 +51,35 @@ class Candidates:
 
 
 def find_candidates(grey: np.ndarray, polarity: str = "dark-on-light", max_levels: int = 8,
-                    first_level: int = 0) -> Candidates:
+                    first_level: int = 0, coarser: Candidates | None = None) -> Candidates:
     """Segment dot candidates in a float grey image (0…255 scale).
 
     Levels below ``first_level`` are skipped (level 1 already finds dots from ~6 px across;
-    level 0 costs as much as all the others together).
+    level 0 costs as much as all the others together). ``coarser``: the candidates of the
+    same image (and polarity) from a coarser first level, whose levels are taken as they are
+    (the same regions) and only the finer ones segmented.
     """
     sign = -1.0 if polarity == "dark-on-light" else 1.0
-    f = grey
-    h, w = f.shape
-    sigma0 = noise_sigma(grey)
+    sigma0 = noise_sigma(grey) if coarser is None else coarser.noise
+    stop = max_levels if coarser is None else coarser.first_level
     rows = []  # per level: centre, cov, area, cut, scale of its blobs
-    level_img = f
+    level_img = grey
     scale = 1
-    for level in range(max_levels):
+    for level in range(stop):
         if min(level_img.shape) < MIN_LEVEL_SIZE:
             break
         if level >= first_level:
             sig = sigma0 / scale  # pyrDown averages ~ scale² pixels
             thresh = max(4.0 * sig, 1.0)
             rows.append(_level_blobs(level_img, sign, thresh, scale))
-        level_img = cv2.pyrDown(level_img)
+        if level + 1 < stop:
+            level_img = cv2.pyrDown(level_img)
         scale *= 2
-    return _merge(rows, sigma0)
+    if coarser is not None:
+        rows += list(coarser.levels)
+    cand = _merge(rows, sigma0)
+    cand.first_level, cand.levels = first_level, tuple(rows)
+    return cand
 
 
 def _level_blobs(f: np.ndarray, sign: float, thresh: float, scale: int) -> tuple:
@@ -226,11 +234,15 @@ def _clusters(centre, radius, scale):
 @_kernel
 def _suppress(order, centre, radius):
     """Greedy choice in ``order``: a region is kept unless a kept one lies within 0.8 × the
-    larger of their radii (centre distance); the indices kept, in order."""
+    larger of their radii (centre distance); the indices kept, in order. A kept region's
+    neighbours are looked for within 0.8 × its radius (at least that of the ordinary ones,
+    3 × the median) and among the few larger regions one by one."""
     n = len(radius)
     by_y = np.argsort(centre[:, 1])
     ys = centre[by_y, 1]
     reach = 0.8 * radius.max()
+    r0 = 3.0 * np.median(radius)
+    big = np.flatnonzero(radius > r0)
     taken = np.zeros(n, np.bool_)
     kept = np.empty(len(order), np.int64)
     m = 0
@@ -239,9 +251,9 @@ def _suppress(order, centre, radius):
             continue
         kept[m] = i
         m += 1
-        lo, hi = sorted_range(ys, centre[i, 1], reach)
-        for k in range(lo, hi):
-            j = by_y[k]
+        lo, hi = sorted_range(ys, centre[i, 1], 0.8 * max(radius[i], r0))
+        for k in range(hi - lo + big.size):
+            j = by_y[lo + k] if k < hi - lo else big[k - (hi - lo)]
             dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
             if dx * dx + dy * dy <= reach * reach and math.hypot(dx, dy) < 0.8 * max(radius[j], radius[i]):
                 taken[j] = True

@@ -24,6 +24,7 @@ import math
 import cv2
 import numpy as np
 
+from heikkila_cli.detect.candidates import sorted_range
 from heikkila_cli.model.kernels import _kernel
 
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
@@ -276,8 +277,11 @@ class _State:
         self.q = np.stack([g11 / det4, -g01 / det4, g00 / det4], axis=1).astype(np.float32)
         self.major = 2.0 * np.sqrt(np.maximum(0.5 * (g00 + g11) + np.hypot(0.5 * (g00 - g11), g01), 0.25))
         self.reach = float(self.major.max()) if len(c) else 0.0
-        # for the kernels: neighbours are searched around the segmentation's centres (c0)
-        self.nb = (self.c, self.cov, c.copy(), self.q, self.major, np.arange(len(c)) < n_dots)
+        # for the kernels: neighbours are searched around the segmentation's centres (c0),
+        # through their order in x
+        c0 = c.copy()
+        by_x = np.argsort(c0[:, 0], kind="stable")
+        self.nb = (self.c, self.cov, c0, self.q, self.major, np.arange(len(c)) < n_dots, by_x, c0[by_x, 0].copy())
 
     def update(self, k, centre, cov):
         _update(self.nb, k, centre[0], centre[1], cov[0, 0], cov[0, 1], cov[1, 1])
@@ -416,8 +420,8 @@ def _window(k, nb, s, H, W, rings, reach):
     bounds x0, x1, y0, y1 (half size: axis + margin + ``rings`` ring widths + 1 px, clipped to
     the image), the quadratic form q of the ellipse (x·q·x = 1 on its edge), the window's
     pixel offsets from the centre along x and y (float32), and the other blobs whose ellipse
-    may reach the window (``reach``: the largest semi-major axis of any)."""
-    cs, covs, c0s, _, majors, _ = nb
+    may reach the window (``reach``: the largest semi-major axis of any), in index order."""
+    cs, covs, c0s, _, majors, _, by_x, xs = nb
     c = cs[k]
     sig = np.sqrt(max(s, 0.01))
     margin = TAIL * sig + TAIL_PX
@@ -444,13 +448,15 @@ def _window(k, nb, s, H, W, rings, reach):
     for i in range(dyr.size):
         dyr[i] = y0 + i - c[1]
     radius, base = half + reach + margin, a_ax + 2.0 * margin + rings * ring
-    near, m = np.empty(cs.shape[0], np.intp), 0
-    for j in range(cs.shape[0]):
+    lo, hi = sorted_range(xs, c[0], radius)
+    near, m = np.empty(hi - lo, np.intp), 0
+    for t in range(lo, hi):
+        j = by_x[t]
         if j != k and math.hypot(c0s[j, 0] - c[0], c0s[j, 1] - c[1]) <= radius and \
                 math.hypot(cs[j, 0] - c[0], cs[j, 1] - c[1]) <= base + majors[j] + 1.0:
             near[m] = j
             m += 1
-    return sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near[:m]
+    return sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, np.sort(near[:m])
 
 
 @_kernel
@@ -468,7 +474,7 @@ def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode, d_dot
     dot's edge band meets the dot's (mode 1), else 0. Mode 2 (dense): non-dots only veto
     (−1), and each neighbouring dot's distances are kept in a column of ``d_dots`` (for its
     model); returns the number of those dots."""
-    cs, _, _, qs, _, isdots = nb
+    cs, _, _, qs, _, isdots, _, _ = nb
     n = dxs.size
     for i in range(n):
         d_k[i] = _edge(dxs[i], dys[i], q[0], q[1], q[2])
