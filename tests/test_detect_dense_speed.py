@@ -83,7 +83,8 @@ def test_dense_distances_keep_each_dots_column_and_veto_clutter(clutter):
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     d_dots = np.empty((n, near.size), np.float32)
-    nd = C._distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2, d_dots)
+    tail = C.DENSE_TAIL * sig
+    nd = C._distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2, d_dots, tail)
 
     def edge(j):
         off = (st.c[k] - st.c[j]).astype(np.float32)
@@ -99,8 +100,37 @@ def test_dense_distances_keep_each_dots_column_and_veto_clutter(clutter):
         return
     assert nd == len(dots) and np.array_equal(d_k, own)
     for col, j in enumerate(dots):
-        assert np.array_equal(d_dots[:, col], edge(j))
+        # the neighbour's distance, or +inf on rows it cannot come within the model's tail of
+        e, got = edge(j), d_dots[:, col]
+        assert np.array_equal(got[np.isfinite(got)], e[np.isfinite(got)])
+        assert np.all(e[~np.isfinite(got)] > tail) and np.all(np.isfinite(got[e <= tail]))
+    assert np.isinf(d_dots[:, :nd]).any()  # rows out of some neighbour's reach
     assert np.array_equal(d_other, d_dots[:, :nd].min(axis=1))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_cut_off_radius_bounds_the_edge_distance(seed):
+    """Beyond the radius _beyond gives, every point's edge distance (float32, as the kernels
+    compute it) exceeds the cut-off, for elongated ellipses too; and the radius is not far
+    beyond the circle's own (radius + cut-off)."""
+    rng = np.random.default_rng(seed)
+    for _ in range(40):
+        a, b = rng.uniform(1.0, 30.0), rng.uniform(0.3, 1.0)
+        b *= a
+        th = rng.uniform(0, np.pi)
+        R = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
+        q = R @ np.diag([1 / a ** 2, 1 / b ** 2]) @ R.T
+        q32 = np.array([q[0, 0], q[0, 1], q[1, 1]], np.float32)
+        cap = rng.uniform(0.5, 12.0)
+        r2 = C._beyond(*q32, cap)
+        ang = rng.uniform(0, 2 * np.pi, 400)
+        rad = np.sqrt(r2) * rng.uniform(1.0, 1.5, 400)
+        pts = (np.stack([np.cos(ang), np.sin(ang)], 1) * rad[:, None]).astype(np.float32)
+        pts = pts[pts[:, 0].astype(float) ** 2 + pts[:, 1].astype(float) ** 2 > r2]
+        d = np.array([C._edge(x, y, *q32) for x, y in pts])
+        assert np.all(d > cap)
+        if b == a:
+            assert np.sqrt(r2) < 1.01 * (a + cap) + 0.02
 
 
 def test_dense_tail_left_out_is_below_1e_17():

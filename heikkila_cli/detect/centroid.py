@@ -467,13 +467,18 @@ def _clipped(c, geo, grow, W, H):
 
 
 @_kernel
-def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode, d_dots):
+def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode, d_dots, cap):
     """d_k (the dot's edge distance) and d_other (the nearest other blob's) at the pixels
-    (dxs, dys). Returns 1 when a blob that is not a grid dot reaches the dot's window (mode 0: d ≤ margin
-    for both; mode 1: the blob within margin of the dot's edge band), 2 when a neighbouring
-    dot's edge band meets the dot's (mode 1), else 0. Mode 2 (dense): non-dots only veto
-    (−1), and each neighbouring dot's distances are kept in a column of ``d_dots`` (for its
-    model); returns the number of those dots."""
+    (dxs, dys, in raster order). Returns 1 when a blob that is not a grid dot reaches the
+    dot's window (mode 0: d ≤ margin for both; mode 1: the blob within margin of the dot's edge
+    band), 2 when a neighbouring dot's edge band meets the dot's (mode 1), else 0. Mode 2
+    (dense): non-dots only veto (−1), and each neighbouring dot's distances are kept in a
+    column of ``d_dots`` (for its model); returns the number of those dots.
+
+    A neighbour's distance is +inf on the rows of pixels that it cannot come within ``cap``
+    of (``cap`` ≥ every threshold its distances are compared with: margin, or the dense
+    model's tail; see :func:`_beyond`): the pixels' rows run in raster order, so those in
+    reach are one range of them."""
     cs, _, _, qs, _, isdots, _, _ = nb
     n = dxs.size
     for i in range(n):
@@ -484,7 +489,13 @@ def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode, d_dot
     for j in near:
         ox, oy, dot = np.float32(cs[k, 0] - cs[j, 0]), np.float32(cs[k, 1] - cs[j, 1]), isdots[j]
         q00, q01, q11 = qs[j, 0], qs[j, 1], qs[j, 2]
-        for i in range(n):  # branch-free: vectorised
+        # the rows within reach of the neighbour: a range of the raster order
+        r = math.sqrt(_beyond(q00, q01, q11, cap)) + 1e-3
+        a = np.searchsorted(dys, -r - np.float64(oy)) if math.isfinite(r) else 0
+        b = np.searchsorted(dys, r - np.float64(oy), side="right") if math.isfinite(r) else n
+        dj[:a] = np.inf
+        dj[b:] = np.inf
+        for i in range(a, b):  # branch-free: vectorised
             dj[i] = _edge(dxs[i] + ox, dys[i] + oy, q00, q01, q11)
         hit = False
         if mode == 1:
@@ -507,6 +518,22 @@ def _distances(dxs, dys, q, k, near, nb, margin, band, d_k, d_other, mode, d_dot
                 d_dots[i, nd] = dj[i]
             nd += 1
     return nd
+
+
+@_kernel
+def _beyond(q00, q01, q11, cap):
+    """R² such that :func:`_edge` of the ellipse xᵀ·q·x = 1 exceeds ``cap`` wherever |x|² > R²
+    (inf when q is not positive definite). With the eigenvalues λ1 ≤ λ2 of q, ρ = √(xᵀqx) ≥
+    √λ1·|x| and |q·x| ≤ λ2·|x|, so for ρ ≥ 1 the distance (ρ − 1)·ρ/|q·x| ≥ (λ1·|x| − √λ1)/λ2,
+    which exceeds cap beyond |x| = (cap·λ2 + √λ1)/λ1; taken 0.1 % + 0.01 px larger, far
+    beyond the float32 rounding of the distances."""
+    a, b, c = np.float64(q00), np.float64(q01), np.float64(q11)
+    mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    l1, l2 = mid - rad, mid + rad
+    if not l1 > 0.0:
+        return np.inf
+    r = (cap * l2 + math.sqrt(l1)) / l1 * 1.001 + 0.01
+    return r * r
 
 
 @_kernel
@@ -664,7 +691,7 @@ def _plain_kernel(grey, k, nb, s, reach, noise, sign):
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
-    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 0, np.empty((0, 0), np.float32)):
+    if _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 0, np.empty((0, 0), np.float32), margin):
         return 1, res, wimg, window
     ringm = np.empty(n, np.bool_)
     if not _ring(d_k, d_other, margin, band, ring, near.size > 0, ringm):
@@ -739,7 +766,8 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
                 n += 1
     dxs, dys, vals = dxs[:n], dys[:n], vals[:n]
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
-    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 1, np.empty((0, 0), np.float32))
+    status = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 1, np.empty((0, 0), np.float32),
+                        margin)
     if status:
         return status, res
     ringm = np.empty(n, np.bool_)
@@ -793,7 +821,7 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
     d_dots = np.empty((n, near.size), np.float32)
-    nd = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 2, d_dots)
+    nd = _distances(dxs, dys, q32, k, near, nb, margin, band, d_k, d_other, 2, d_dots, DENSE_TAIL * sig)
     if nd < 0:
         return 1, res
     # the dot's cell, gathered in raster order: offsets, grey levels and the blurred models of
