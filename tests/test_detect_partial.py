@@ -292,6 +292,36 @@ def test_dense_grids_keep_every_dot_within_0_01_px():
     assert 0.6 < rms / _rms(q) < 1.5
 
 
+def test_dense_and_first_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch):
+    """Pass 1 and the dense rounds run their batches in parts on threads: one part or three,
+    the same ids, centres, ellipses, qualities (bit for bit) and reasons."""
+    from heikkila_cli.detect import centroid as C
+
+    tg = CircleGrid("asymmetric-circle-grid", 9, 5, 10.0 / np.sqrt(2), 0.42 * 10.0)
+    pose = synth.generate_poses(VGA, VGA_PARAMS, tg, 1, seed=77, tilt_range_deg=(20.0, 40.0), fill=0.8)[0]
+    image = _render(tg, pose, 3).image
+    calls = []
+    batch = C._dense_batch
+
+    def counted(grey, ks, *rest):
+        calls.append(ks.size)
+        return batch(grey, ks, *rest)
+
+    monkeypatch.setattr(C, "_dense_batch", counted)
+    runs = []
+    for per_thread, cores in ((10 ** 9, 1), (1, 3)):
+        monkeypatch.setattr(C, "PER_THREAD", per_thread)
+        monkeypatch.setattr(C, "_cores", lambda cores=cores: cores)
+        calls.clear()
+        runs.append((detect_target(image, tg), list(calls)))
+    (one, calls_one), (three, calls_three) = runs
+    # the dense rounds ran in parts (three where a round had three dots or more), the same dots
+    assert one.found and len(calls_three) > len(calls_one) > 0 and sum(calls_three) == sum(calls_one)
+    for f in ("ids", "centre", "ellipse", "quality", "area", "contrast", "blur"):
+        assert np.array_equal(getattr(one, f), getattr(three, f)), f
+    assert one.dropped == three.dropped
+
+
 # ---------------------------------------------------------------------------- command line
 
 

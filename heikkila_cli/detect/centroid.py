@@ -93,8 +93,8 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
             s_l, noise_l = (s_full + (f * f - 1) / 12.0) / (f * f), noise / f
             # at full resolution; the segmented region's ellipse is rough (up to a pixel or two
             # too large), so there only a dot clearly cut is dropped, and pass 2 decides
-            out = np.empty((kl.size, PLAIN_FIN))
-            status = _plain_batch(img_l, kl, st_l.nb, s_l, st_l.reach, noise_l, sign, st.c, st.cov, W, H, out)
+            status, out = _in_threads(_plain_batch, (img_l,), kl,
+                                      (st_l.nb, s_l, st_l.reach, noise_l, sign, st.c, st.cov, W, H), PLAIN_FIN)
             for k, code, row in zip(kl.tolist(), status.tolist(), out):
                 if code == -1:  # no core of its own: the contrast from a 3 × 3 mean, in Python
                     r = _plain_pass(img_l, sign, k, st_l, s_l, noise_l)
@@ -200,9 +200,8 @@ def _dense_rounds(grey, sign, dense, st, s_view, noise, out):
     for rnd in range(DENSE_MAX_ROUNDS):
         # the first rounds re-measure every dense dot (and settle the blur); later ones only
         # those still moving
-        buf = np.empty((todo.size, FIN))
-        status[todo] = _dense_batch(grey, dense[todo], st.nb, s, st.reach, noise, sign, buf)
-        fin[todo] = buf
+        status[todo], fin[todo] = _in_threads(_dense_batch, (grey,), dense[todo], (st.nb, s, st.reach, noise, sign),
+                                              FIN)
         good = todo[status[todo] == 0]
         ks = dense[good]
         step = fin[good, 0:2] - st.c[ks]
@@ -250,6 +249,38 @@ def _band_result(f):
     return {"centre": np.array(f[0:2]), "geo_cov": np.array([[f[2], f[3]], [f[3], f[4]]]), "area": f[5],
             "contrast": f[6], "area_model_ratio": f[7], "clipped": bool(f[13]), "quality": f[8],
             "ellipse": np.array(f[9:12])}
+
+
+PER_THREAD = 16  # dots per thread at least (a smaller batch runs in the caller's thread)
+_THREADS: list = []
+
+
+def _in_threads(batch, head, ks, tail, width):
+    """``batch(*head, ks, *tail, out)`` of a compiled batch that releases the GIL and writes
+    one row of ``width`` per dot of ``ks``, in parts on threads: every dot reads the same
+    state and writes its own row, so the parts give what one call gives. One thread in a
+    pool's worker process, where the pool is the parallelism. Returns (status, rows)."""
+    out = np.empty((ks.size, width))
+    parts = min(ks.size // PER_THREAD, _cores())
+    if parts <= 1:
+        return batch(*head, ks, *tail, out), out
+    if not _THREADS:
+        from concurrent.futures import ThreadPoolExecutor
+
+        _THREADS.append(ThreadPoolExecutor(_cores(), thread_name_prefix="heikkila-detect"))
+    cuts = np.linspace(0, ks.size, parts + 1).astype(np.intp)
+    futures = [_THREADS[0].submit(batch, *head, ks[a:b], *tail, out[a:b]) for a, b in zip(cuts[1:-1], cuts[2:])]
+    first = batch(*head, ks[:cuts[1]], *tail, out[:cuts[1]])
+    return np.concatenate([first] + [f.result() for f in futures]), out
+
+
+def _cores() -> int:
+    import multiprocessing
+    import os
+
+    if multiprocessing.parent_process() is not None:
+        return 1
+    return max(1, min(os.cpu_count() or 1, 4))
 
 
 def _dense_result(f):
