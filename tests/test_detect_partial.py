@@ -292,22 +292,33 @@ def test_dense_grids_keep_every_dot_within_0_01_px():
     assert 0.6 < rms / _rms(q) < 1.5
 
 
-def test_dense_and_first_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch):
-    """Pass 1 and the dense rounds run their batches in parts on threads: one part or three,
-    the same ids, centres, ellipses, qualities (bit for bit) and reasons."""
+@pytest.mark.parametrize("case", ["dense", "cut"])
+def test_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch, case):
+    """Pass 1, pass 2 and the dense rounds run their batches in parts on threads (pass 2 first
+    on the state as it is, in order from the first dot that re-measures itself): one part or
+    three, the same ids, centres, ellipses, qualities (bit for bit) and reasons, on a dense
+    grid and on a view that the frame cuts (its border dots re-measure themselves)."""
     from heikkila_cli.detect import centroid as C
 
-    tg = CircleGrid("asymmetric-circle-grid", 9, 5, 10.0 / np.sqrt(2), 0.42 * 10.0)
-    pose = synth.generate_poses(VGA, VGA_PARAMS, tg, 1, seed=77, tilt_range_deg=(20.0, 40.0), fill=0.8)[0]
+    if case == "dense":
+        tg = CircleGrid("asymmetric-circle-grid", 9, 5, 10.0 / np.sqrt(2), 0.42 * 10.0)
+        pose = synth.generate_poses(VGA, VGA_PARAMS, tg, 1, seed=77, tilt_range_deg=(20.0, 40.0), fill=0.8)[0]
+    else:
+        tg = MARKED
+        pose = synth.generate_partial_poses(VGA, VGA_PARAMS, tg, 1, seed=132, visible=(0.6, 0.8), keep_ids=(0,),
+                                            fill=1.0)[0]
     image = _render(tg, pose, 3).image
     calls = []
-    batch = C._dense_batch
+    batches = {name: getattr(C, name) for name in ("_dense_batch", "_band_first", "_band_batch")}
 
-    def counted(grey, ks, *rest):
-        calls.append(ks.size)
-        return batch(grey, ks, *rest)
+    def counted(name):
+        def f(grey, ks, *rest):
+            calls.append((name, ks.size))
+            return batches[name](grey, ks, *rest)
+        return f
 
-    monkeypatch.setattr(C, "_dense_batch", counted)
+    for name in batches:
+        monkeypatch.setattr(C, name, counted(name))
     runs = []
     for per_thread, cores in ((10 ** 9, 1), (1, 3)):
         monkeypatch.setattr(C, "PER_THREAD", per_thread)
@@ -315,8 +326,13 @@ def test_dense_and_first_passes_give_the_same_bits_on_any_number_of_threads(monk
         calls.clear()
         runs.append((detect_target(image, tg), list(calls)))
     (one, calls_one), (three, calls_three) = runs
-    # the dense rounds ran in parts (three where a round had three dots or more), the same dots
-    assert one.found and len(calls_three) > len(calls_one) > 0 and sum(calls_three) == sum(calls_one)
+    assert one.found and len(calls_three) > len(calls_one)
+    if case == "dense":  # the dense rounds ran in parts, the same dots
+        dense = [[n for name, n in c if name == "_dense_batch"] for c in (calls_one, calls_three)]
+        assert len(dense[1]) > len(dense[0]) > 0 and sum(dense[1]) == sum(dense[0])
+    else:  # pass 2 measured ahead on threads, then in order from a dot that re-measures itself
+        assert any(name == "_band_first" for name, _ in calls_three)
+        assert any(name == "_band_batch" for name, _ in calls_three)
     for f in ("ids", "centre", "ellipse", "quality", "area", "contrast", "blur"):
         assert np.array_equal(getattr(one, f), getattr(three, f)), f
     assert one.dropped == three.dropped

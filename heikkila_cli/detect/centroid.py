@@ -143,8 +143,8 @@ def measure_dots(grey: np.ndarray, polarity: str, centre: np.ndarray, cov: np.nd
         first[k] = {"dense": True}
     # pass 2, dot by dot in order (a dot's re-measurements update its ellipse for the dots after it)
     ks = np.array([k for k in range(n) if first[k].get("centre") is not None], np.intp)
-    rows = np.empty((ks.size, FIN))
-    status = dict(zip(ks.tolist(), _band_batch(grey, ks, st.nb, s_all, st.reach, noise, sign, rows).tolist()))
+    codes, rows = _band_pass(grey, ks, st, s_all, noise, sign)
+    status = dict(zip(ks.tolist(), codes.tolist()))
     row_of = dict(zip(ks.tolist(), rows))
     out = []
     for k in range(n):
@@ -241,6 +241,24 @@ REASONS = {1: "a blob that is not a grid dot (or a grid dot not found) overlaps 
            2: "a neighbouring dot is too close (edges overlap when blurred)",
            3: "clutter in the background ring around the dot", 4: "no background visible around the dot",
            5: "dot contrast too low", 6: "clutter in the dot's window (dense grid)"}
+
+
+def _band_pass(grey, ks, st, s, noise, sign):
+    """Pass 2 of the dots ``ks`` as :func:`_band_batch` has it, in order. On threads, all of
+    them are first measured once on the state as it is (:func:`_band_first`): up to the first
+    dot that would update its ellipse, that is what the pass in order gives; from there on
+    the pass runs in order. Returns (status, rows)."""
+    head, tail = (grey,), (st.nb, s, st.reach, noise, sign)
+    if min(ks.size // PER_THREAD, _cores()) > 1:
+        status, rows = _in_threads(_band_first, head, ks, tail, FIN)
+        again = np.flatnonzero(status < 0)
+        if not again.size:
+            return status, rows
+        p = int(again[0])
+        status[p:] = _band_batch(grey, ks[p:], *tail, rows[p:])
+        return status, rows
+    rows = np.empty((ks.size, FIN))
+    return _band_batch(grey, ks, *tail, rows), rows
 
 
 def _band_result(f):
@@ -1127,6 +1145,21 @@ def _band_batch(grey, ks, nb, s, reach, noise, sign, out):
             st = _band_one(grey, k, nb, s, reach, noise, sign, row)
         if st == 0 and row[13] != 0.0 and _cut_xy(row[0], row[1], row[2], row[4], W, H, BORDER_CLEAR):
             st = 7
+        status[i] = st
+    return status
+
+
+@_kernel
+def _band_first(grey, ks, nb, s, reach, noise, sign, out):
+    """The first measurement of :func:`_band_batch` of each dot of ``ks``, without updating
+    the state: status −1 where the dot would then be measured again (its model area more
+    than 5 % off, or its edge band clipped by the border)."""
+    status = np.zeros(ks.size, np.int64)
+    for i in range(ks.size):
+        row = out[i]
+        st = _band_one(grey, ks[i], nb, s, reach, noise, sign, row)
+        if st == 0 and (abs(row[7] - 1.0) > 0.05 or row[13] != 0.0):
+            st = -1
         status[i] = st
     return status
 
