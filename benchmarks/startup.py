@@ -168,6 +168,7 @@ def images(n=8, repeat=3) -> list[dict]:
     imgs = [cv2.imread(os.path.join(REPO, "sample_data", "planar", f"view_{k:03d}.png"), cv2.IMREAD_UNCHANGED)
             for k in range(n)]
     K, d = opencv_parameters(p, s)
+    remap_tables(p, s, same_camera(p, s))  # its kernel loaded (the kernel rows above time that)
     ours, theirs = [], []
     for _ in range(repeat):
         t = time.perf_counter()

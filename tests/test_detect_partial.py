@@ -309,11 +309,11 @@ def test_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch, case):
                                             fill=1.0)[0]
     image = _render(tg, pose, 3).image
     calls = []
-    batches = {name: getattr(C, name) for name in ("_dense_batch", "_band_first", "_band_batch")}
+    batches = {name: getattr(C, name) for name in ("_dense_batch", "_band_batch")}
 
     def counted(name):
         def f(grey, ks, *rest):
-            calls.append((name, ks.size))
+            calls.append((name + (" ahead" if name == "_band_batch" and rest[-2] else ""), ks.size))
             return batches[name](grey, ks, *rest)
         return f
 
@@ -331,7 +331,7 @@ def test_passes_give_the_same_bits_on_any_number_of_threads(monkeypatch, case):
         dense = [[n for name, n in c if name == "_dense_batch"] for c in (calls_one, calls_three)]
         assert len(dense[1]) > len(dense[0]) > 0 and sum(dense[1]) == sum(dense[0])
     else:  # pass 2 measured ahead on threads, then in order from a dot that re-measures itself
-        assert any(name == "_band_first" for name, _ in calls_three)
+        assert any(name == "_band_batch ahead" for name, _ in calls_three)
         assert any(name == "_band_batch" for name, _ in calls_three)
     for f in ("ids", "centre", "ellipse", "quality", "area", "contrast", "blur"):
         assert np.array_equal(getattr(one, f), getattr(three, f)), f

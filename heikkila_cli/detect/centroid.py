@@ -245,20 +245,20 @@ REASONS = {1: "a blob that is not a grid dot (or a grid dot not found) overlaps 
 
 def _band_pass(grey, ks, st, s, noise, sign):
     """Pass 2 of the dots ``ks`` as :func:`_band_batch` has it, in order. On threads, all of
-    them are first measured once on the state as it is (:func:`_band_first`): up to the first
-    dot that would update its ellipse, that is what the pass in order gives; from there on
-    the pass runs in order. Returns (status, rows)."""
+    them are first measured once on the state as it is (``ahead``): up to the first dot that
+    would update its ellipse, that is what the pass in order gives; from there on the pass
+    runs in order. Returns (status, rows)."""
     head, tail = (grey,), (st.nb, s, st.reach, noise, sign)
-    if min(ks.size // PER_THREAD, _cores()) > 1:
-        status, rows = _in_threads(_band_first, head, ks, tail, FIN)
+    if min(ks.size // PER_THREAD, _cores()) > 1 and getattr(_band_batch, "signatures", True):
+        status, rows = _in_threads(_band_batch, head, ks, tail + (True,), FIN)
         again = np.flatnonzero(status < 0)
         if not again.size:
             return status, rows
         p = int(again[0])
-        status[p:] = _band_batch(grey, ks[p:], *tail, rows[p:])
+        status[p:] = _band_batch(grey, ks[p:], *tail, False, rows[p:])
         return status, rows
     rows = np.empty((ks.size, FIN))
-    return _band_batch(grey, ks, *tail, rows), rows
+    return _band_batch(grey, ks, *tail, False, rows), rows
 
 
 def _band_result(f):
@@ -280,7 +280,7 @@ def _in_threads(batch, head, ks, tail, width):
     pool's worker process, where the pool is the parallelism. Returns (status, rows)."""
     out = np.empty((ks.size, width))
     parts = min(ks.size // PER_THREAD, _cores())
-    if parts <= 1:
+    if parts <= 1 or not getattr(batch, "signatures", True):  # the first call loads it, in one thread
         return batch(*head, ks, *tail, out), out
     if not _THREADS:
         from concurrent.futures import ThreadPoolExecutor
@@ -1120,18 +1120,24 @@ def _update(nb, k, cx, cy, g00, g01, g11):
 
 
 @_kernel
-def _band_batch(grey, ks, nb, s, reach, noise, sign, out):
+def _band_batch(grey, ks, nb, s, reach, noise, sign, ahead, out):
     """Pass 2 of the dots ``ks``, in order, finished into the rows of ``out``; returns each
     dot's status (0 or a key of STATUS). A dot whose model area is more than 5 % off is
     measured once more with the ellipse the pass found; one whose edge band the border clips
     (band pixels beyond it take the model's value) is re-measured until the model sits where
     the visible part says (CLIPPED_ITER times at most), and is cut when its ellipse reaches
-    the border. Both update the dot's state for the dots after it."""
+    the border. Both update the dot's state for the dots after it.
+
+    ``ahead``: only each dot's first measurement, on the state as it is (no updates), with
+    status −1 where the dot would then be measured again."""
     H, W = grey.shape
     status = np.zeros(ks.size, np.int64)
     for i in range(ks.size):
         k, row = ks[i], out[i]
         st = _band_one(grey, k, nb, s, reach, noise, sign, row)
+        if ahead:
+            status[i] = -1 if st == 0 and (abs(row[7] - 1.0) > 0.05 or row[13] != 0.0) else st
+            continue
         if st == 0 and abs(row[7] - 1.0) > 0.05:
             _update(nb, k, row[0], row[1], row[2], row[3], row[4])
             st = _band_one(grey, k, nb, s, reach, noise, sign, row)
@@ -1145,21 +1151,6 @@ def _band_batch(grey, ks, nb, s, reach, noise, sign, out):
             st = _band_one(grey, k, nb, s, reach, noise, sign, row)
         if st == 0 and row[13] != 0.0 and _cut_xy(row[0], row[1], row[2], row[4], W, H, BORDER_CLEAR):
             st = 7
-        status[i] = st
-    return status
-
-
-@_kernel
-def _band_first(grey, ks, nb, s, reach, noise, sign, out):
-    """The first measurement of :func:`_band_batch` of each dot of ``ks``, without updating
-    the state: status −1 where the dot would then be measured again (its model area more
-    than 5 % off, or its edge band clipped by the border)."""
-    status = np.zeros(ks.size, np.int64)
-    for i in range(ks.size):
-        row = out[i]
-        st = _band_one(grey, ks[i], nb, s, reach, noise, sign, row)
-        if st == 0 and (abs(row[7] - 1.0) > 0.05 or row[13] != 0.0):
-            st = -1
         status[i] = st
     return status
 
