@@ -641,8 +641,10 @@ def _plane(rx, ry, v, keep, m):
 
 @_kernel
 def _background(rx, ry, rv, noise):
-    """Plane a + b·x + c·y through the ring's grey levels, with outlier rejection (residuals
-    beyond 4 robust σ, at least 4× the image noise, are refitted without).
+    """Plane a + b·x + c·y through the ring's grey levels (a constant a where the ring has
+    fewer than 30 pixels or spans ≤ 4 px in x or y), with outlier rejection: residuals beyond
+    max(4 · 1.4826 · median |r|, 4 × the image noise, 1 grey level) are dropped and the plane
+    refitted once, the kept set re-selected with the same limit on the refit's residuals.
 
     Returns (ok, coefficients, residual σ, covariance of the coefficients); not ok when more
     than a tenth of the ring is not background (clutter).
