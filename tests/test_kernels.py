@@ -203,10 +203,12 @@ def test_lm_blocks_are_the_normal_equations_of_the_model():
         J[:, c] = (residuals(xp) - residuals(xm)) / (2 * h)
     e0 = residuals(x0)
     e = np.empty((len(X), 2))
-    A, B, C = np.zeros((m, m)), np.empty((V, m, 6)), np.empty((V, 6, 6))
-    g_i, g_e = np.zeros(m), np.empty((V, 6))
-    z = kernels.lm_blocks(X, obs, bounds, P, p, sensor.Du, sensor.Dv, free, True, e, A, B, C, g_i, g_e)
+    Av, B, C = np.empty((V, m, m)), np.empty((V, m, 6)), np.empty((V, 6, 6))
+    gv, g_e = np.empty((V, m)), np.empty((V, 6))
+    z = kernels.lm_blocks(X, obs, bounds, P, p, sensor.Du, sensor.Dv, free, True, e, Av, B, C, gv, g_e)
     assert z > 0
+    A, g_i = np.empty((m, m)), np.empty(m)
+    kernels.view_sums(Av, gv, A, g_i)
     np.testing.assert_allclose(e.ravel(), e0, rtol=0, atol=1e-9)
     H, g = J.T @ J, J.T @ e0
     scale = np.sqrt(np.outer(np.diag(H), np.diag(H)))
@@ -218,6 +220,58 @@ def test_lm_blocks_are_the_normal_equations_of_the_model():
         np.testing.assert_allclose(B[k] / scale[:m, s], H[:m, s] / scale[:m, s], rtol=0, atol=1e-6)
         np.testing.assert_allclose(C[k] / scale[s, s], H[s, s] / scale[s, s], rtol=0, atol=1e-6)
         np.testing.assert_allclose(g_e[k], g[s], rtol=1e-5, atol=1e-6 * np.abs(g[s]).max())
+
+
+def test_lm_pass_in_parts_on_threads_gives_the_bits_of_one_part(monkeypatch):
+    """LM's compiled pass over views cut into three parts on threads: the same residuals,
+    parameters, covariance and poses, bit for bit, as one part (each view writes its own
+    blocks, added in view order afterwards); and the parts are really used."""
+    import numpy as np
+    from synthetic import SONY, TABLE1, planar_views
+
+    from heikkila_cli.model import estimate as E
+    from heikkila_cli.model import kernels
+
+    views, _ = planar_views(TABLE1, n_views=30, noise=0.05, seed=4)
+    n_pts = sum(v.n for v in views)
+    real = kernels.lm_blocks
+    real(*_lm_blocks_args(views))  # loaded, so the threaded path is taken
+    calls = []
+
+    def spy(X, obs, starts, *rest):
+        calls.append(starts.size - 1)
+        return real(X, obs, starts, *rest)
+
+    monkeypatch.setattr(kernels, "lm_blocks", spy)
+    results = {}
+    for parts in (1, 3):
+        monkeypatch.setattr(E, "cores", lambda parts=parts: parts)
+        monkeypatch.setattr(E, "LM_PART_POINTS", n_pts // parts // 2 if parts > 1 else n_pts + 1)
+        calls.clear()
+        r = E.calibrate(views, SONY, fixed={"k3"}).result
+        results[parts] = (r.params, r.cov, r.std, np.array([np.concatenate(p) for p in r.poses]),
+                          np.concatenate(r.residuals))
+        assert (max(calls) == len(views)) == (parts == 1) and (min(calls) < 15) == (parts == 3), calls
+    for a, b in zip(results[1], results[3]):
+        assert a.tobytes() == b.tobytes()
+
+
+def _lm_blocks_args(views):
+    import numpy as np
+
+    from heikkila_cli.model.camera import Sensor
+    from synthetic import SONY
+
+    assert isinstance(SONY, Sensor)
+    X = np.concatenate([v.object for v in views]).astype(float)
+    obs = np.concatenate([v.image for v in views]).astype(float)
+    bounds = np.cumsum([0] + [v.n for v in views]).astype(np.int64)
+    m, V = 8, len(views)
+    P = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 500.0], (V, 1))
+    p = np.array([1.0039, 8.3431, 367.6, 305.9, -3.2e-3, 4.8e-5, 0.0, -3.3e-5, -1.6e-5])
+    return (X, obs, bounds, P, p, SONY.Du, SONY.Dv, np.array([0, 1, 2, 3, 4, 5, 7, 8], dtype=np.int64), True,
+            np.empty((len(X), 2)), np.empty((V, m, m)), np.empty((V, m, 6)), np.empty((V, 6, 6)), np.empty((V, m)),
+            np.empty((V, 6)))
 
 
 def test_schur_step_solves_the_damped_normal_equations():

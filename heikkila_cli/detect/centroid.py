@@ -26,6 +26,8 @@ import numpy as np
 
 from heikkila_cli.detect.candidates import sorted_range
 from heikkila_cli.model.kernels import _kernel
+from heikkila_cli.threads import cores as _cores
+from heikkila_cli.threads import loaded, pool
 
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
@@ -249,7 +251,7 @@ def _band_pass(grey, ks, st, s, noise, sign):
     would update its ellipse, that is what the pass in order gives; from there on the pass
     runs in order. Returns (status, rows)."""
     head, tail = (grey,), (st.nb, s, st.reach, noise, sign)
-    if min(ks.size // PER_THREAD, _cores()) > 1 and getattr(_band_batch, "signatures", True):
+    if min(ks.size // PER_THREAD, _cores()) > 1 and loaded(_band_batch):
         status, rows = _in_threads(_band_batch, head, ks, tail + (True,), FIN)
         again = np.flatnonzero(status < 0)
         if not again.size:
@@ -270,7 +272,6 @@ def _band_result(f):
 
 
 PER_THREAD = 16  # dots per thread at least (a smaller batch runs in the caller's thread)
-_THREADS: list = []
 
 
 def _in_threads(batch, head, ks, tail, width):
@@ -280,25 +281,12 @@ def _in_threads(batch, head, ks, tail, width):
     pool's worker process, where the pool is the parallelism. Returns (status, rows)."""
     out = np.empty((ks.size, width))
     parts = min(ks.size // PER_THREAD, _cores())
-    if parts <= 1 or not getattr(batch, "signatures", True):  # the first call loads it, in one thread
+    if parts <= 1 or not loaded(batch):  # the first call loads it, in one thread
         return batch(*head, ks, *tail, out), out
-    if not _THREADS:
-        from concurrent.futures import ThreadPoolExecutor
-
-        _THREADS.append(ThreadPoolExecutor(_cores(), thread_name_prefix="heikkila-detect"))
     cuts = np.linspace(0, ks.size, parts + 1).astype(np.intp)
-    futures = [_THREADS[0].submit(batch, *head, ks[a:b], *tail, out[a:b]) for a, b in zip(cuts[1:-1], cuts[2:])]
+    futures = [pool().submit(batch, *head, ks[a:b], *tail, out[a:b]) for a, b in zip(cuts[1:-1], cuts[2:])]
     first = batch(*head, ks[:cuts[1]], *tail, out[:cuts[1]])
     return np.concatenate([first] + [f.result() for f in futures]), out
-
-
-def _cores() -> int:
-    import multiprocessing
-    import os
-
-    if multiprocessing.parent_process() is not None:
-        return 1
-    return max(1, min(os.cpu_count() or 1, 4))
 
 
 def _dense_result(f):

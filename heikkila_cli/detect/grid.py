@@ -300,7 +300,6 @@ def _grow_kernel(seed, v1x, v1y, v2x, v2y, centre, rad, cut, shape, use_shape, s
         sx = sy = 0.0
         k = 0
         ra = rb = 0
-        ref_axis = False
         for d in range(8):
             da, db = _DIRS_ARR[d, 0], _DIRS_ARR[d, 1]
             a1 = _lat_get(occ, off, qa - da, qb - db)

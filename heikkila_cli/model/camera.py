@@ -79,11 +79,6 @@ class Intrinsics:
     def as_vector(self) -> np.ndarray:
         return np.array([float(getattr(self, n)) for n in PARAM_NAMES])
 
-    @classmethod
-    def from_vector(cls, vec) -> "Intrinsics":
-        vec = np.asarray(vec, dtype=float).reshape(N_INTRINSICS)
-        return cls(**{n: float(vec[i]) for i, n in enumerate(PARAM_NAMES)})
-
     def as_dict(self) -> dict[str, float]:
         return {n: float(getattr(self, n)) for n in PARAM_NAMES}
 

@@ -27,6 +27,7 @@ import numpy as np
 
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, batched_projection
 from heikkila_cli.names import DISTORTION_TERMS
+from heikkila_cli.threads import cores, loaded, pool
 from heikkila_cli.model.rotation import matrices_from_rvecs
 
 OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -167,6 +168,7 @@ FTOL = 1e-12  # relative decrease of the cost, actual and predicted
 XTOL = 1e-10  # relative size of the scaled step
 GTOL = 1e-12  # cosine between the residual vector and any Jacobian column
 ROUNDING = 1e-14  # a predicted relative decrease below this is rounding
+LM_PART_POINTS = 4000  # points per thread at least in LM's compiled pass (fewer: one thread)
 
 
 @dataclass
@@ -450,17 +452,33 @@ def refine(
         Du, Dv = float(sensor.Du), float(sensor.Dv)
         m_free, V = len(free_idx), len(views)
 
+        parts = min(cores(), n_pts // LM_PART_POINTS)
+        # views cut into parts of about equal points (each part's views consecutive)
+        cuts = np.unique(np.searchsorted(bounds, np.linspace(0, n_pts, max(parts, 1) + 1)))
+        cuts[0], cuts[-1] = 0, V
+
         def system(p, P, want_jac):
             e = np.empty((n_pts, 2))
-            if want_jac:
-                blocks = (np.zeros((m_free, m_free)), np.empty((V, m_free, 6)), np.empty((V, 6, 6)),
-                          np.zeros(m_free), np.empty((V, 6)))
-            else:
-                blocks = (np.zeros((m_free, m_free)), np.empty((0, m_free, 6)), np.empty((0, 6, 6)),
-                          np.zeros(m_free), np.empty((0, 6)))
-            z_min = kernels.lm_blocks(X_c, obs_c, bounds, P, np.ascontiguousarray(p[:N_INTRINSICS]), Du, Dv,
-                                      free_c, bool(want_jac), e, *blocks)
-            return e, (blocks if want_jac else None), bool(z_min > 0)
+            n_b = V if want_jac else 0
+            Av, B, C = np.empty((n_b, m_free, m_free)), np.empty((n_b, m_free, 6)), np.empty((n_b, 6, 6))
+            gv, g_e = np.empty((n_b, m_free)), np.empty((n_b, 6))
+            pi = np.ascontiguousarray(p[:N_INTRINSICS])
+
+            def part(a, b):  # views a … b − 1: their rows of every output
+                j = slice(a, b) if want_jac else slice(0, 0)
+                return kernels.lm_blocks(X_c, obs_c, bounds[a:b + 1], P[a:b], pi, Du, Dv, free_c, bool(want_jac),
+                                         e, Av[j], B[j], C[j], gv[j], g_e[j])
+
+            if cuts.size > 2 and loaded(kernels.lm_blocks):
+                futures = [pool().submit(part, a, b) for a, b in zip(cuts[1:-1], cuts[2:])]
+                z_min = min([part(cuts[0], cuts[1])] + [f.result() for f in futures])
+            else:  # one part (and the first call, which loads the kernel)
+                z_min = part(0, V)
+            if not want_jac:
+                return e, None, bool(z_min > 0)
+            A, g_i = np.empty((m_free, m_free)), np.empty(m_free)
+            kernels.view_sums(Av, gv, A, g_i)
+            return e, (A, B, C, g_i, g_e), bool(z_min > 0)
     else:
         def evaluate(p, ps, want_jac):
             if not n_warp:

@@ -402,9 +402,11 @@ def lm_blocks(X, obs, starts, P, params, Du, Dv, free_idx, want_jac, e, A, B, C,
     """Residuals e = model − observed (M, 2) of eqs 1–6 at the poses P (V, 6: rvec, t) and,
     with ``want_jac``, the blocks of JᵀJ and Jᵀe for Levenberg–Marquardt without storing J:
     per view (points ``starts[v]`` … ``starts[v + 1]``) the Gram matrix of the rows
-    [J_i J_e e] is summed point by point; A (m, m) and g_i (m,) add the views' parts in
-    view order, B (V, m, 6), C (V, 6, 6), g_e (V, 6) are each view's own. A, g_i start at
-    zero. Returns the smallest depth z (a point behind the camera makes it ≤ 0)."""
+    [J_i J_e e] is summed point by point, and A (V, m, m), B (V, m, 6), C (V, 6, 6),
+    g_i (V, m), g_e (V, 6) are each view's parts (:func:`view_sums` adds A and g_i over the
+    views). ``starts`` index X, obs and e; P and the blocks are the views' own rows, so a
+    range of views is a slice of each (one thread a range). Returns the smallest depth z
+    (a point behind the camera makes it ≤ 0)."""
     s_u, f, u0, v0, k1, k2, k3, p1, p2 = (params[0], params[1], params[2], params[3], params[4], params[5],
                                           params[6], params[7], params[8])
     su, sv = Du * s_u, Dv
@@ -465,8 +467,8 @@ def lm_blocks(X, obs, starts, P, params, Du, Dv, free_idx, want_jac, e, A, B, C,
                 G[a, b] = G[b, a]
         for a in range(m):
             for b in range(m):
-                A[a, b] += G[a, b]
-            g_i[a] += G[a, w - 1]
+                A[v, a, b] = G[a, b]
+            g_i[v, a] = G[a, w - 1]
             for b in range(6):
                 B[v, a, b] = G[a, m + b]
         for a in range(6):
@@ -474,6 +476,21 @@ def lm_blocks(X, obs, starts, P, params, Du, Dv, free_idx, want_jac, e, A, B, C,
                 C[v, a, b] = G[m + a, m + b]
             g_e[v, a] = G[m + a, w - 1]
     return z_min
+
+
+@_kernel
+def view_sums(Av, gv, A, g_i):
+    """A = Σ_v Av[v], g_i = Σ_v gv[v], added in view order from zero."""
+    m = A.shape[0]
+    for a in range(m):
+        g_i[a] = 0.0
+        for b in range(m):
+            A[a, b] = 0.0
+    for v in range(Av.shape[0]):
+        for a in range(m):
+            for b in range(m):
+                A[a, b] += Av[v, a, b]
+            g_i[a] += gv[v, a]
 
 
 @_kernel
