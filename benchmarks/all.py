@@ -63,7 +63,7 @@ def _detect_rows(n_views, repeat, n_views_640=10) -> list[dict]:
         rows.append({"work": f"detect, {n_views} rendered views 2448 × 2048 (dots {dmin:.0f}–{dmax:.0f} px), per image",
                      "ours_s": ours, "opencv_s": float(np.mean(times[name])),
                      "note": f"findCirclesGrid ({name}); found ours {found['ours']}/{n_views}, "
-                             f"OpenCV {found[name]}/{n_views}"})
+                             f"OpenCV {found[name]}/{n_views}; centre RMS ours {detect.centre_rms(errs['ours']):.4f} px"})
     for name, n, t_ours, t_cv, f_ours, f_cv, rms in detect.speed_640(n_views_640, repeat):  # rendered and real
         rows.append({"work": f"detect, {name} (640 × 480, {n} views), per image", "ours_s": t_ours / n,
                      "opencv_s": t_cv / n, "note": f"findCirclesGrid default; found ours {f_ours}/{n}, OpenCV "

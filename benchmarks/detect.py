@@ -131,7 +131,7 @@ def accuracy(views):
                 found_big += int(area.max() > 5000)
                 errs.append(e)
         e = np.vstack(errs) if errs else np.zeros((0, 2))
-        rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
+        rms = centre_rms(errs)
         mx = float(np.hypot(*e.T).max()) if len(e) else float("nan")
         rows[name] = (found, len(views), found_big, big_views, rms, mx, len(e), wrong)
     return rows
@@ -225,9 +225,7 @@ def speed_640(n_views, repeat):
             found[1] += int(ok)
             if d.found and truth is not None:
                 errs.append(d.centre - truth[d.ids])
-        e = np.vstack(errs) if errs else np.zeros((0, 2))
-        rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
-        rows.append((name, len(views), t_ours, t_cv, found[0], found[1], rms))
+        rows.append((name, len(views), t_ours, t_cv, found[0], found[1], centre_rms(errs)))
     return rows
 
 
@@ -301,7 +299,7 @@ def run_issue13(n):
                     rows["cv2"][3].append(e)
         for det, (found, wrong, amb, errs) in rows.items():
             e = np.vstack(errs) if errs else np.zeros((0, 2))
-            rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
+            rms = centre_rms(errs)
             mx = float(np.hypot(*e.T).max()) if len(e) else float("nan")
             amb_s = str(amb) if det == "ours" else "-"
             print(f"{name:<26} {det:<8} {found:>5} of {len(views):<3} {wrong:>6} {amb_s:>10} {len(e):>6} "
@@ -435,6 +433,12 @@ def main(argv=None):
     print_speed_640(args.views_640, args.repeat)
 
 
+def centre_rms(errs) -> float:
+    """RMS of the centre errors (a list of (N, 2) arrays, px); NaN when there are none."""
+    e = np.vstack(errs) if errs else np.zeros((0, 2))
+    return float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
+
+
 def print_speed_5mp(n_views, repeat):
     times, found, errs, (dmin, dmax) = speed(n_views, repeat)
     print(f"speed: {n_views} images of 2448 x 2048 px (11x8 grid, dots {dmin:.0f}-{dmax:.0f} px), "
@@ -443,8 +447,7 @@ def print_speed_5mp(n_views, repeat):
     base = float(np.mean(times["ours"]))
     for n in times:
         t = float(np.mean(times[n]))
-        e = np.vstack(errs[n]) if errs[n] else np.zeros((0, 2))
-        rms = float(np.sqrt(np.mean(np.sum(e * e, axis=1)))) if len(e) else float("nan")
+        rms = centre_rms(errs[n])
         print(f"{n:<18} {1000 * t:>11.1f} {base / t:>7.2f} {found[n]:>3}/{len(times[n]):<3} {rms:>9.4f}")
     print("(ours/it: our time per image over this detector's; < 1 means we are faster)")
 

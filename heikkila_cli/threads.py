@@ -30,6 +30,13 @@ def pool():
     return _POOL[0]
 
 
+def in_parts(fn, cuts) -> list:
+    """``[fn(a, b) for a, b in consecutive pairs of cuts]``: the first part in the calling
+    thread, the others on the pool; the results in order."""
+    futures = [pool().submit(fn, a, b) for a, b in zip(cuts[1:-1], cuts[2:])]
+    return [fn(cuts[0], cuts[1])] + [f.result() for f in futures]
+
+
 def loaded(kernel) -> bool:
     """Whether a numba dispatcher has compiled or loaded a signature (its first call, which
     compiles or loads it, is best made in one thread); True for a plain function."""

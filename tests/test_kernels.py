@@ -234,8 +234,8 @@ def test_lm_pass_in_parts_on_threads_gives_the_bits_of_one_part(monkeypatch):
 
     views, _ = planar_views(TABLE1, n_views=30, noise=0.05, seed=4)
     n_pts = sum(v.n for v in views)
+    E.calibrate(views[:3], SONY, fixed={"k3"})  # the kernel loaded before the threads call it
     real = kernels.lm_blocks
-    real(*_lm_blocks_args(views))  # loaded, so the threaded path is taken
     calls = []
 
     def spy(X, obs, starts, *rest):
@@ -254,24 +254,6 @@ def test_lm_pass_in_parts_on_threads_gives_the_bits_of_one_part(monkeypatch):
         assert (max(calls) == len(views)) == (parts == 1) and (min(calls) < 15) == (parts == 3), calls
     for a, b in zip(results[1], results[3]):
         assert a.tobytes() == b.tobytes()
-
-
-def _lm_blocks_args(views):
-    import numpy as np
-
-    from heikkila_cli.model.camera import Sensor
-    from synthetic import SONY
-
-    assert isinstance(SONY, Sensor)
-    X = np.concatenate([v.object for v in views]).astype(float)
-    obs = np.concatenate([v.image for v in views]).astype(float)
-    bounds = np.cumsum([0] + [v.n for v in views]).astype(np.int64)
-    m, V = 8, len(views)
-    P = np.tile([0.0, 0.0, 0.0, 0.0, 0.0, 500.0], (V, 1))
-    p = np.array([1.0039, 8.3431, 367.6, 305.9, -3.2e-3, 4.8e-5, 0.0, -3.3e-5, -1.6e-5])
-    return (X, obs, bounds, P, p, SONY.Du, SONY.Dv, np.array([0, 1, 2, 3, 4, 5, 7, 8], dtype=np.int64), True,
-            np.empty((len(X), 2)), np.empty((V, m, m)), np.empty((V, m, 6)), np.empty((V, 6, 6)), np.empty((V, m)),
-            np.empty((V, 6)))
 
 
 def test_schur_step_solves_the_damped_normal_equations():

@@ -27,7 +27,7 @@ import numpy as np
 from heikkila_cli.detect.candidates import sorted_range
 from heikkila_cli.model.kernels import _kernel
 from heikkila_cli.threads import cores as _cores
-from heikkila_cli.threads import loaded, pool
+from heikkila_cli.threads import in_parts, loaded
 
 TAIL = 3.0  # window margin in blur σ beyond the dot's edge
 TAIL_PX = 1.0  # plus this many pixels
@@ -284,9 +284,7 @@ def _in_threads(batch, head, ks, tail, width):
     if parts <= 1 or not loaded(batch):  # the first call loads it, in one thread
         return batch(*head, ks, *tail, out), out
     cuts = np.linspace(0, ks.size, parts + 1).astype(np.intp)
-    futures = [pool().submit(batch, *head, ks[a:b], *tail, out[a:b]) for a, b in zip(cuts[1:-1], cuts[2:])]
-    first = batch(*head, ks[:cuts[1]], *tail, out[:cuts[1]])
-    return np.concatenate([first] + [f.result() for f in futures]), out
+    return np.concatenate(in_parts(lambda a, b: batch(*head, ks[a:b], *tail, out[a:b]), cuts)), out
 
 
 def _dense_result(f):

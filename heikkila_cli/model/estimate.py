@@ -26,9 +26,9 @@ from typing import Callable, Sequence
 import numpy as np
 
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, batched_projection
-from heikkila_cli.names import DISTORTION_TERMS
-from heikkila_cli.threads import cores, loaded, pool
 from heikkila_cli.model.rotation import matrices_from_rvecs
+from heikkila_cli.names import DISTORTION_TERMS
+from heikkila_cli.threads import cores, in_parts, loaded
 
 OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -464,16 +464,12 @@ def refine(
             gv, g_e = np.empty((n_b, m_free)), np.empty((n_b, 6))
             pi = np.ascontiguousarray(p[:N_INTRINSICS])
 
-            def part(a, b):  # views a … b − 1: their rows of every output
-                j = slice(a, b) if want_jac else slice(0, 0)
+            def part(a, b):  # views a … b − 1: their rows of every output (no blocks without want_jac)
                 return kernels.lm_blocks(X_c, obs_c, bounds[a:b + 1], P[a:b], pi, Du, Dv, free_c, bool(want_jac),
-                                         e, Av[j], B[j], C[j], gv[j], g_e[j])
+                                         e, Av[a:b], B[a:b], C[a:b], gv[a:b], g_e[a:b])
 
-            if cuts.size > 2 and loaded(kernels.lm_blocks):
-                futures = [pool().submit(part, a, b) for a, b in zip(cuts[1:-1], cuts[2:])]
-                z_min = min([part(cuts[0], cuts[1])] + [f.result() for f in futures])
-            else:  # one part (and the first call, which loads the kernel)
-                z_min = part(0, V)
+            # the first call loads the kernel: in one thread
+            z_min = min(in_parts(part, cuts)) if loaded(kernels.lm_blocks) else part(0, V)
             if not want_jac:
                 return e, None, bool(z_min > 0)
             A, g_i = np.empty((m_free, m_free)), np.empty(m_free)
