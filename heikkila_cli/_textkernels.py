@@ -6,7 +6,7 @@ import math
 
 import numpy as np
 
-from heikkila_cli.model.kernels import _kernel
+from heikkila_cli._jit import _kernel
 
 
 @_kernel

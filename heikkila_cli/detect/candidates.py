@@ -16,7 +16,7 @@ import cv2
 import numpy as np
 
 from heikkila_cli.detect.image import noise_sigma
-from heikkila_cli.model.kernels import _kernel
+from heikkila_cli._jit import _kernel
 
 BOX = 41  # local-mean window, level pixels
 MIN_AREA = 7  # level pixels

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from heikkila_cli.detect.candidates import sorted_range
-from heikkila_cli.model.kernels import _kernel
+from heikkila_cli._jit import _kernel
 from heikkila_cli.threads import cores as _cores
 from heikkila_cli.threads import in_parts, loaded
 

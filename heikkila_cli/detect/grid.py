@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from heikkila_cli.detect.candidates import sorted_range
-from heikkila_cli.model.kernels import _kernel
+from heikkila_cli._jit import _kernel
 from heikkila_cli.targets import CircleGrid
 
 MAX_SEEDS = 25

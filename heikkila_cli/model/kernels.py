@@ -12,26 +12,13 @@ system's temporary directory, and failing that no cache at all).
 from __future__ import annotations
 
 import math
-import os
-import tempfile
 
-import numba
 import numpy as np
+
+from heikkila_cli._jit import _kernel
 
 
 CHORD_RATE = 0.01  # keep J while ‖J⁻¹‖·M·(distance from where it was taken) stays below this
-
-
-def _kernel(fn):
-    try:
-        return numba.njit(cache=True, nogil=True)(fn)
-    except RuntimeError:  # numba found no writable cache location
-        uid = os.getuid() if hasattr(os, "getuid") else 0
-        numba.config.CACHE_DIR = os.path.join(tempfile.gettempdir(), f"heikkila-numba-{uid}")
-        try:
-            return numba.njit(cache=True, nogil=True)(fn)
-        except RuntimeError:
-            return numba.njit(nogil=True)(fn)
 
 
 # ---------------------------------------------------------------------------- step 4
