@@ -202,3 +202,25 @@ def test_initialise_refuses_what_cannot_be_estimated():
     line[:, 0] = np.arange(6) * 10.0
     with pytest.raises(dlt.DegenerateError, match="collinear"):
         dlt.initialise([line, X], [pinhole(line, R, t), pinhole(X, R, t)], SENSOR)
+
+
+def test_rq3_is_an_rq_decomposition_equal_to_lapacks_up_to_signs():
+    """rq3 (numpy's QR, so that calibrate need not import scipy.linalg) against its
+    definition and against scipy.linalg.rq (LAPACK's dgerqf) once the signs of K's diagonal
+    are aligned: the same factors to rounding (2000 random and 3 ill-conditioned matrices)."""
+    import scipy.linalg
+
+    rng = np.random.default_rng(5)
+    mats = [rng.normal(size=(3, 3)) for _ in range(2000)]
+    mats += [np.diag([1e6, 1.0, 1e-6]) @ Rotation.from_rotvec([0.3, -0.2, 0.1]).as_matrix(),
+             np.array([[1000.0, 0.0, 320.0], [0.0, 1000.0, 240.0], [0.0, 0.0, 1.0]]), -np.eye(3)]
+    for M in mats:
+        K, Q = dlt.rq3(M)
+        scale = np.abs(M).max()
+        assert np.all(np.tril(K, -1) == 0.0)
+        assert np.abs(K @ Q - M).max() <= 1e-14 * scale
+        assert np.abs(Q @ Q.T - np.eye(3)).max() <= 1e-14
+        K2, Q2 = scipy.linalg.rq(M)
+        D = np.diag(np.sign(np.diag(K)) * np.sign(np.diag(K2)))
+        assert np.abs(K @ D - K2).max() <= 1e-13 * scale
+        assert np.abs(D @ Q - Q2).max() <= 1e-13

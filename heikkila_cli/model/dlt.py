@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.linalg
 
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, Sensor
 from heikkila_cli.model.rotation import rvec_from_matrix
@@ -110,6 +109,15 @@ def dlt(object_points: np.ndarray, image_points: np.ndarray) -> np.ndarray:
     return A
 
 
+def rq3(M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """M = K·Q with K upper triangular and Q orthogonal (3 × 3), from numpy's QR of the
+    row-reversed transpose: with P the exchange matrix, (P·M)ᵀ = Q'·R' gives
+    M = (P·R'ᵀ·P)·(P·Q'ᵀ). The signs of K's diagonal are left to the caller (numpy's QR,
+    like LAPACK's RQ, fixes none), so scipy.linalg (≈ 0.1 s to import) is not needed here."""
+    Qp, Rp = np.linalg.qr(M[::-1].T)
+    return Rp.T[::-1, ::-1].copy(), Qp.T[::-1].copy()
+
+
 def decompose_dlt(A: np.ndarray, sensor: Sensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Eq 9 without linear distortion: A = λ·K·[R | t] → (s_u, f, u0, v0), R, t.
 
@@ -118,7 +126,7 @@ def decompose_dlt(A: np.ndarray, sensor: Sensor) -> tuple[np.ndarray, np.ndarray
     distortion terms 0, R (3, 3), t (3,)).
     """
     M = A[:, :3]
-    K, Q = scipy.linalg.rq(M)
+    K, Q = rq3(M)
     signs = np.sign(np.diag(K))
     signs[signs == 0] = 1.0
     D = np.diag(signs)
