@@ -4,8 +4,8 @@ Runs, each side by side with its OpenCV equivalent on the same data:
 ``undistort.py`` (points, per point), ``undistort_cli.py`` (1 M points CSV → CSV, whole
 process), ``calibrate.py`` (per call at 20, 200, 1000 views; whole process at 1000 views;
 artefact I/O), ``detect.py`` (5-megapixel rendered images; the 640 × 480 sets, rendered and
-real; per image), ``startup.py`` (``--help``, kernels cold and warm, each command, the demo,
-images).  Prints the machine
+real; per image), ``startup.py`` (``--help``, each command's whole process, wall and CPU, the
+demo, images).  Prints the machine
 and the date first, and a Markdown table (the README's speed tables come from it).
 
 The accuracy benchmarks (``bias.py``, ``real.py``) print their own tables; ``--accuracy``
@@ -30,8 +30,8 @@ sys.path.insert(0, os.path.dirname(HERE))
 
 
 def machine() -> str:
+    import Cython
     import cv2
-    import numba
     import numpy as np
 
     cpu = platform.processor() or ""
@@ -45,7 +45,7 @@ def machine() -> str:
     except OSError:
         load = ""
     return (f"{cpu}, {os.cpu_count()} cores;{load}; Python {platform.python_version()}, numpy {np.__version__}, "
-            f"numba {numba.__version__}, OpenCV {cv2.__version__}; "
+            f"kernels compiled with Cython {Cython.__version__}, OpenCV {cv2.__version__}; "
             f"{datetime.datetime.now(datetime.timezone.utc):%Y-%m-%d %H:%M} UTC")
 
 
@@ -71,6 +71,20 @@ def _detect_rows(n_views, repeat, n_views_640=10) -> list[dict]:
     return rows
 
 
+def _startup_rows(rows) -> list[dict]:
+    """startup.commands' rows in this table's columns: CPU against the peer's CPU where there is
+    a peer, else the wall time."""
+    out = []
+    for r in rows:
+        if r["peer_cpu_s"]:
+            out.append({"work": r["work"] + ", CPU of the whole process", "ours_s": r["cpu_s"],
+                        "opencv_s": r["peer_cpu_s"], "note": r["note"]})
+        else:
+            out.append({"work": r["work"], "ours_s": r["wall_s"], "opencv_s": None,
+                        "note": f"wall; CPU {r['cpu_s']:.3f} s" + (f"; {r['note']}" if r["note"] else "")})
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer repeats and smaller sets (a smoke run)")
@@ -91,8 +105,7 @@ def main() -> None:
         ("calibrate", lambda: [calibrate.per_call(n, rep if args.quick else 5) for n in (20, 200, 1000)]
          + calibrate.whole_process(200 if args.quick else 1000, rep)),
         ("detect", lambda: _detect_rows(2 if args.quick else 6, rep, 3 if args.quick else 10)),
-        ("start-up", lambda: startup.kernels(rep) + startup.commands(1, demo=not args.quick)
-         + startup.images(8, rep)),
+        ("start-up", lambda: _startup_rows(startup.commands(rep, demo=not args.quick)) + startup.images(8, rep)),
     ]
     rows = []
     for name, fn in groups:

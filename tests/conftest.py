@@ -7,6 +7,27 @@ sys.path.insert(0, os.path.dirname(__file__))
 import pytest  # noqa: E402
 
 
+def pytest_sessionstart(session):
+    """The tests import the package from this source tree (and run ``python -m heikkila_cli``
+    with it on PYTHONPATH), so its compiled modules must be built here: the README's test
+    command installs it editable, which builds them in place."""
+    import glob
+    import importlib
+
+    repo = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    missing = []
+    for pyx in sorted(glob.glob(os.path.join(repo, "heikkila_cli", "**", "*.pyx"), recursive=True)):
+        name = os.path.relpath(pyx, repo)[:-4].replace(os.sep, ".")
+        try:
+            importlib.import_module(name)
+        except ImportError as exc:
+            missing.append(f"{name} ({exc})")
+    if missing:
+        pytest.exit("compiled modules not built in this source tree: " + "; ".join(missing)
+                    + ". Run `python -m pip install -e \".[test]\"` (the README's test command) or "
+                      "`python setup.py build_ext --inplace`.", returncode=2)
+
+
 @pytest.fixture(scope="session")
 def cube_artefacts(tmp_path_factory):
     """Valid artefacts of every kind from the bundled cube point table, made once per
