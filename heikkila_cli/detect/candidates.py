@@ -5,18 +5,24 @@ Each pyramid level is thresholded against its local mean (a box filter of a fixe
 level pixels), so dots from a few pixels up to several hundred pixels across are found in
 the level where they are between ~3 and ~25 level pixels wide. There is no upper limit on a
 dot's size other than the image.
+
+The per-pixel and per-pair passes (the components' statistics, the cluster test, the overlap
+suppression, the sorted range search) are compiled ahead of time (heikkila_cli.detect._candidates,
+Cython, built by setup.py).
 """
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
 import cv2
 import numpy as np
 
+from heikkila_cli.detect._candidates import clusters as _clusters
+from heikkila_cli.detect._candidates import label_stats as _label_stats
+from heikkila_cli.detect._candidates import sorted_range
+from heikkila_cli.detect._candidates import suppress as _suppress
 from heikkila_cli.detect.image import noise_sigma
-from heikkila_cli._jit import _kernel
 
 BOX = 41  # local-mean window, level pixels
 MIN_AREA = 7  # level pixels
@@ -109,12 +115,12 @@ def _components(mask: np.ndarray, scale: int) -> tuple:
         return _NO_BLOBS
     # OpenCV's own statistics cost five times its labelling; one compiled pass gives them and
     # the moments (exact integer sums, relative to each box's corner, as cv2.moments has them)
-    st = _label_stats(labels, n)[1:]
-    area, x0, y0, x1, y1 = st[:, 0], st[:, 1], st[:, 2], st[:, 3], st[:, 4]
+    # (columns: _candidates.LABEL_STATS_FIELDS)
+    area, x0, y0, x1, y1, m10, m01, m20, m11, m02 = _label_stats(labels, n)[1:].T
     bw, bh = x1 - x0 + 1, y1 - y0 + 1
     H, W = mask.shape
     keep = (area >= MIN_AREA) & (bw < W) & (bh < H) & (area >= 0.25 * bw * bh)
-    a, x0, y0, bw, bh, m10, m01, m20, m11, m02 = (v[keep] for v in (area, x0, y0, bw, bh, *st[:, 5:].T))
+    a, x0, y0, bw, bh, m10, m01, m20, m11, m02 = (v[keep] for v in (area, x0, y0, bw, bh, m10, m01, m20, m11, m02))
     cx, cy = m10 / a, m01 / a
     cxx, cxy, cyy = (m20 - m10 * cx) / a + 1.0 / 12.0, (m11 - m10 * cy) / a, (m02 - m01 * cy) / a + 1.0 / 12.0
     det = cxx * cyy - cxy * cxy
@@ -132,134 +138,6 @@ def _components(mask: np.ndarray, scale: int) -> tuple:
     return centre, cov, a[ok] * scale * scale, cut[ok], np.full(len(ok), scale)
 
 
-@_kernel
-def _label_stats(labels, n):
-    """Per label: area, bounding box x0, y0, x1, y1, and the moments m10, m01, m20, m11, m02
-    of its pixels relative to the box's corner (float64, exact); row 0 (the background, most
-    of the pixels) is left empty."""
-    st = np.zeros((n, 10))
-    st[:, 1:3] = np.inf
-    st[:, 3:5] = -1.0
-    h, w = labels.shape
-    for y in range(h):
-        for x in range(w):
-            k = labels[y, x]
-            if not k:
-                continue
-            st[k, 0] += 1.0
-            st[k, 1], st[k, 2] = min(st[k, 1], x), min(st[k, 2], y)
-            st[k, 3], st[k, 4] = max(st[k, 3], x), max(st[k, 4], y)
-    for y in range(h):
-        for x in range(w):
-            k = labels[y, x]
-            if k:
-                dx, dy = x - st[k, 1], y - st[k, 2]
-                st[k, 5] += dx
-                st[k, 6] += dy
-                st[k, 7] += dx * dx
-                st[k, 8] += dx * dy
-                st[k, 9] += dy * dy
-    return st
-
-
-@_kernel
-def sorted_range(values, y, r):
-    """The index range of the sorted ``values`` within r of y, and a little more (the distance
-    tests that follow decide)."""
-    pad = 1e-9 * r + 1e-9
-    return np.searchsorted(values, y - r - pad), np.searchsorted(values, y + r + pad, side="right")
-
-
-@_kernel
-def _clusters(centre, radius, scale):
-    """Which regions are clusters of dots rather than dots (see :func:`_merge`).
-
-    A coarse-level region that holds (within its radius) two finer regions less than half its
-    radius across is a cluster. Of the others, one that holds two separate blobs of one finer
-    level, each at least a quarter of the region's radius and reaching at least half its own
-    radius into it, is a large dot merged with its neighbour where the pyramid blurs the gap
-    between them (a marker dot twice the size of the others, say). Finer levels are tried
-    in turn, the finest first. "Within r" is the test of cKDTree.query_ball_point:
-    dx² + dy² ≤ r²."""
-    n = len(radius)
-    order = np.argsort(centre[:, 1])
-    ys = centre[order, 1]
-    cluster = np.zeros(n, np.bool_)
-    for i in range(n):
-        if scale[i] == 1:
-            continue
-        r = radius[i]
-        lo, hi = sorted_range(ys, centre[i, 1], r)
-        count = 0
-        for k in range(lo, hi):
-            j = order[k]
-            dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
-            if dx * dx + dy * dy <= r * r and scale[j] < scale[i] and radius[j] < 0.5 * r:
-                count += 1
-        cluster[i] = count >= 2
-    merged = np.zeros(n, np.bool_)
-    near = np.empty(n, np.int64)
-    for s in np.unique(scale):
-        if np.count_nonzero(scale == s) < 2:
-            continue
-        for i in range(n):
-            if cluster[i] or merged[i] or scale[i] <= s:
-                continue
-            r = radius[i]
-            reach = 1.5 * r
-            lo, hi = sorted_range(ys, centre[i, 1], reach)
-            m = 0
-            count = 0
-            for k in range(lo, hi):
-                j = order[k]
-                if scale[j] != s:
-                    continue
-                dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
-                if dx * dx + dy * dy <= reach * reach:
-                    count += 1
-                    if radius[j] >= 0.25 * r and math.hypot(dx, dy) < r + 0.5 * radius[j]:
-                        near[m] = j
-                        m += 1
-            if count < 2:
-                continue
-            for a in range(m):
-                for b in range(a + 1, m):
-                    ja, jb = near[a], near[b]
-                    d = math.hypot(centre[jb, 0] - centre[ja, 0], centre[jb, 1] - centre[ja, 1])
-                    if d > 0.9 * (radius[jb] + radius[ja]):
-                        merged[i] = True
-    return cluster | merged
-
-
-@_kernel
-def _suppress(order, centre, radius):
-    """Greedy choice in ``order``: a region is kept unless a kept one lies within 0.8 × the
-    larger of their radii (centre distance); the indices kept, in order. A kept region's
-    neighbours are looked for within 0.8 × its radius (at least that of the ordinary ones,
-    3 × the median) and among the few larger regions one by one."""
-    n = len(radius)
-    by_y = np.argsort(centre[:, 1])
-    ys = centre[by_y, 1]
-    reach = 0.8 * radius.max()
-    r0 = 3.0 * np.median(radius)
-    big = np.flatnonzero(radius > r0)
-    taken = np.zeros(n, np.bool_)
-    kept = np.empty(len(order), np.int64)
-    m = 0
-    for i in order:
-        if taken[i]:
-            continue
-        kept[m] = i
-        m += 1
-        lo, hi = sorted_range(ys, centre[i, 1], 0.8 * max(radius[i], r0))
-        for k in range(hi - lo + big.size):
-            j = by_y[lo + k] if k < hi - lo else big[k - (hi - lo)]
-            dx, dy = centre[j, 0] - centre[i, 0], centre[j, 1] - centre[i, 1]
-            if dx * dx + dy * dy <= reach * reach and math.hypot(dx, dy) < 0.8 * max(radius[j], radius[i]):
-                taken[j] = True
-    return kept[:m]
-
-
 def _merge(levels: list, noise: float) -> Candidates:
     """One candidate per blob across pyramid levels (``levels``: per level the centres,
     second moments, areas, border flags and scales of its regions).
@@ -273,13 +151,28 @@ def _merge(levels: list, noise: float) -> Candidates:
     radius = np.sqrt(area / np.pi)
     if not len(area):
         return Candidates(centre, cov, area, radius, cut, noise)
-    idx = np.flatnonzero(~_clusters(centre, radius, scale))
+    idx = np.flatnonzero(~_clusters(centre, radius, scale.astype(np.int64, copy=False)))
     # the best view of a dot: the finest level where it is resolved (≥ 2.5 level px in radius)
     # and still well inside the local-mean box; else the largest region
     rl = radius / scale
     good = (rl >= 2.5) & (rl <= BOX / 4.0)
     order = idx[np.lexsort((centre[idx, 0], centre[idx, 1], -area[idx], np.where(good[idx], scale[idx], 0),
                             ~good[idx]))]
-    kept = _suppress(order, centre, radius)
+    kept = _suppress(order.astype(np.int64, copy=False), centre, radius)
     kept = kept[np.lexsort((centre[kept, 0], centre[kept, 1]))]  # stable: rows, then columns
     return Candidates(centre[kept], cov[kept], area[kept], radius[kept], cut[kept], noise)
+
+
+# TRANSITIONAL (issue 24), until detect/centroid.py's kernels are compiled too: they call
+# sorted_range inside numba's nopython mode, which cannot call a compiled function, so the
+# public name is numba's version of the same search for now. Delete this block when
+# centroid's port lands: the compiled sorted_range imported above is then the public one.
+from heikkila_cli._jit import _kernel  # noqa: E402
+
+
+@_kernel
+def sorted_range(values, y, r):  # noqa: F811
+    """The index range of the sorted ``values`` within r of y, and a little more (the distance
+    tests that follow decide)."""
+    pad = 1e-9 * r + 1e-9
+    return np.searchsorted(values, y - r - pad), np.searchsorted(values, y + r + pad, side="right")
