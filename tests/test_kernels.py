@@ -1,5 +1,5 @@
-"""The compiled kernels: they work without a writable cache directory, and `--help` does
-not load them (nor numpy)."""
+"""The compiled kernels: the camera model's need no JIT cache, and `--help` does not load
+them (nor numpy)."""
 
 from __future__ import annotations
 
@@ -28,18 +28,21 @@ def _python(code, env=None):
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, timeout=600)
 
 
-def test_unwritable_cache_falls_back_to_a_private_directory(tmp_path):
+def test_model_kernels_need_no_jit_cache(tmp_path):
+    """The camera model's kernels are compiled ahead of time: with no writable numba cache
+    location they give the same answer, and numba is never imported."""
     blocker = tmp_path / "not-a-directory"
     blocker.write_text("")
-    ref = _python(SNIPPET)
+    code = SNIPPET + "import sys; print('numba' in sys.modules)\n"
+    ref = _python(code)
     assert ref.returncode == 0, ref.stderr
-    # the only locator numba may use points below a file: no cache location works
+    # the only locator numba could use points below a file: no cache location works
     env = {"NUMBA_CACHE_LOCATOR_CLASSES": "UserProvidedCacheLocator", "NUMBA_CACHE_DIR": str(blocker / "cache"),
            "TMPDIR": str(tmp_path)}
-    p = _python(SNIPPET, env)
+    p = _python(code, env)
     assert p.returncode == 0, p.stderr
-    assert p.stdout == ref.stdout and p.stdout.split()[2] == "True"
-    assert glob.glob(str(tmp_path / "heikkila-numba-*" / "**" / "*.nbi"), recursive=True)
+    assert p.stdout == ref.stdout and p.stdout.split()[2:] == ["True", "False"]
+    assert not glob.glob(str(tmp_path / "heikkila-numba-*"))
 
 
 def test_help_loads_neither_numpy_nor_numba():
@@ -234,7 +237,6 @@ def test_lm_pass_in_parts_on_threads_gives_the_bits_of_one_part(monkeypatch):
 
     views, _ = planar_views(TABLE1, n_views=30, noise=0.05, seed=4)
     n_pts = sum(v.n for v in views)
-    E.calibrate(views[:3], SONY, fixed={"k3"})  # the kernel loaded before the threads call it
     real = kernels.lm_blocks
     calls = []
 

@@ -28,7 +28,7 @@ import numpy as np
 from heikkila_cli.model.camera import IDX, N_INTRINSICS, PARAM_NAMES, Sensor, batched_projection
 from heikkila_cli.model.rotation import matrices_from_rvecs
 from heikkila_cli.names import DISTORTION_TERMS
-from heikkila_cli.threads import cores, in_parts, loaded
+from heikkila_cli.threads import cores, in_parts
 
 OffsetFn = Callable[[int, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
@@ -468,8 +468,7 @@ def refine(
                 return kernels.lm_blocks(X_c, obs_c, bounds[a:b + 1], P[a:b], pi, Du, Dv, free_c, bool(want_jac),
                                          e, Av[a:b], B[a:b], C[a:b], gv[a:b], g_e[a:b])
 
-            # the first call loads the kernel: in one thread
-            z_min = min(in_parts(part, cuts)) if loaded(kernels.lm_blocks) else part(0, V)
+            z_min = min(in_parts(part, cuts))
             if not want_jac:
                 return e, None, bool(z_min > 0)
             A, g_i = np.empty((m_free, m_free)), np.empty(m_free)

@@ -489,7 +489,7 @@ def _undistort(pu, pv, affine, params, sensor, method, model, tol_px, max_iter, 
     iters = np.zeros(n, dtype=np.int32)
     a = np.zeros(N_COEFFS) if model is None else np.ascontiguousarray(model.a, dtype=float)
     c = _distortion_coeffs(params)
-    args = (np.array(affine, float), METHODS.index(method), a, np.array(c), kernels.bound_coeffs(*c),
+    args = (np.array(affine, float), kernels.METHOD[method], a, np.array(c), kernels.bound_coeffs(*c),
             max(pixel_scale(params, sensor)), float(tol_px), int(max_iter), radial_fold_radius(params) ** 2)
 
     def block(s: int, e: int) -> None:
