@@ -1054,7 +1054,7 @@ def _json_with_columns(text: str, path: str):
     gives. None when this does not apply or the text is not valid JSON (the caller
     parses it the ordinary way, which names the error). Duplicate keys and constants
     are refused as :func:`load_data` does."""
-    from heikkila_cli._textkernels import numeric_arrays, parse_floats
+    from heikkila_cli._textkernels import ARRAY, numeric_arrays, parse_floats
 
     if "\\u0000" in text:  # the placeholders below could be confused with the file's strings
         return None
@@ -1067,13 +1067,13 @@ def _json_with_columns(text: str, path: str):
     if n_arr <= 0:
         return None
     arrays = arrays[:n_arr]
-    n_tok = int(arrays[-1, 4] + arrays[-1, 5])
+    n_tok = int(arrays[-1, ARRAY["first"]] + arrays[-1, ARRAY["used"]])
     tokens, is_int = tokens[:n_tok], is_int[:n_tok]
     values, exact = np.empty(n_tok), np.empty(n_tok, dtype=np.bool_)
     parse_floats(buf, tokens, values, exact)
     for k in np.flatnonzero(~exact).tolist():
         values[k] = float(raw[tokens[k, 0]:tokens[k, 1]])
-    first = arrays[:, 4]
+    first = arrays[:, ARRAY["first"]]
     exact_int = np.logical_and.reduceat(is_int & exact, first)
     plain = np.logical_and.reduceat(np.abs(values) <= 1e12, first)  # False for NaN and ±inf
     pieces, prev = [], 0

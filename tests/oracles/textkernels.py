@@ -1,4 +1,11 @@
-"""Compiled byte scans for :mod:`heikkila_cli.numtext` (delimited tables at C speed)."""
+"""Reference for :mod:`heikkila_cli._textkernels`: the numba kernels of commit 13e4b07 run as
+plain Python (the decorator removed; the original algorithm, line for line).
+
+The one change: every byte buffer is read through :func:`_bytes` (a list of Python ints
+with numba's ``.size``), so that arithmetic on bytes is integer arithmetic as in numba
+(NumPy 2 would keep ``m * 10 + buf[i] - 48`` in uint8 and wrap), and float inputs through
+:func:`_floats` (Python floats: the same IEEE doubles).  Slow: for small cases in tests.
+"""
 
 from __future__ import annotations
 
@@ -6,13 +13,25 @@ import math
 
 import numpy as np
 
-from heikkila_cli._jit import _kernel
+
+class _Bytes(list):
+    @property
+    def size(self):
+        return len(self)
 
 
-@_kernel
+def _bytes(buf):
+    return buf if isinstance(buf, _Bytes) else _Bytes(np.asarray(buf, dtype=np.uint8).tolist())
+
+
+def _floats(x):
+    return _Bytes(np.asarray(x, dtype=float).tolist())
+
+
 def scan(buf, delim, nf, ia, ib, rows, fields):
     """Rows (start, end) and fields ia, ib (start, end) of each line of ``buf``; the
     number of rows, or −1 when a row has not ``nf`` fields."""
+    buf = _bytes(buf)
     n = 0
     start = 0
     k = 0
@@ -37,10 +56,12 @@ def scan(buf, delim, nf, ia, ib, rows, fields):
                     break
     return n
 
-@_kernel
 def assemble(buf, rows, fields, fa, offa, fb, offb, out):
     """Each row with its fields a, b (spans ``fields``, a before b) replaced by the texts
     ``fa``/``fb`` (row r at offsets off[r] … off[r + 1] − 1); returns the length used."""
+    buf = _bytes(buf)
+    fa = _bytes(fa)
+    fb = _bytes(fb)
     j = 0
     for r in range(rows.shape[0]):
         for s, e, t, o in ((rows[r, 0], fields[r, 0], fa, offa), (fields[r, 1], fields[r, 2], fb, offb)):
@@ -58,13 +79,13 @@ def assemble(buf, rows, fields, fa, offa, fb, offb, out):
     return j
 
 
-@_kernel
 def parse_floats(buf, spans, out, exact):
     """The decimal number in each span → ``out``, when it converts exactly in one step: an
     integer mantissa below 2⁵³ and a power of ten of at most 22, one correctly rounded
     product or quotient (Clinger's fast path).  ``exact[r]`` is False where that
     does not hold (more digits, a larger exponent, or not such a number): the caller
     converts those another way."""
+    buf = _bytes(buf)
     p10 = np.empty(23)
     p10[0] = 1.0
     for i in range(1, 23):
@@ -116,7 +137,6 @@ def parse_floats(buf, spans, out, exact):
         exact[r] = ok
 
 
-@_kernel
 def _two_product(a, b):
     """(p, err) with p + err = a·b exactly (Dekker's splitting; no fused multiply-add)."""
     p = a * b
@@ -129,12 +149,13 @@ def _two_product(a, b):
     return p, ((ah * bh - p) + ah * bl + al * bh) + al * bl
 
 
-@_kernel
 def format_g15(x, nan, out, offsets):
     """``%.15g`` of each value, each followed by a newline, into ``out`` (at least 25
     bytes per value), value r at ``offsets[r]``; ``nan`` (bytes) for a non-finite value;
     ``-0`` as ``0``.  Exact (round half to even on the exact binary value, as C's printf)
     for zero and 1e-8 ≤ |x| < 1e15; returns False (and stops) at any other magnitude."""
+    nan = _bytes(nan)
+    x = _floats(x)
     p10 = np.empty(23)
     p10[0] = 1.0
     for i in range(1, 23):
@@ -235,7 +256,6 @@ def format_g15(x, nan, out, offsets):
     return True
 
 
-@_kernel
 def _json_number(buf, i):
     """End of the JSON number (RFC 8259 grammar) starting at ``i`` and whether it is an
     integer literal; end −1 when there is none."""
@@ -269,14 +289,12 @@ def _json_number(buf, i):
     return i, integer
 
 
-@_kernel
 def _ws(buf, i):
     while i < buf.size and (buf[i] == 32 or buf[i] == 10 or buf[i] == 13 or buf[i] == 9):
         i += 1
     return i
 
 
-@_kernel
 def _numeric_array(buf, i, tokens, is_int, k0):
     """The JSON array at ``i`` when it holds only numbers (one level) or only rows of
     numbers of one width (two levels): (end, rows, width, tokens used) with rows 0 for one
@@ -304,7 +322,6 @@ def _numeric_array(buf, i, tokens, is_int, k0):
         return -1, 0, 0, 0
 
 
-@_kernel
 def _number_row(buf, j, tokens, is_int, k):
     """Numbers separated by commas from ``j`` up to a closing bracket, their spans into
     ``tokens[k:]``: (the bracket's position, the next free token) or (−1, k)."""
@@ -324,13 +341,13 @@ def _number_row(buf, j, tokens, is_int, k):
         return -1, k
 
 
-@_kernel
 def numeric_arrays(buf, min_tokens, arrays, tokens, is_int):
     """The JSON arrays of ``buf`` (outside strings) that hold at least ``min_tokens``
     numbers, one level or rows of one width: ``arrays[a]`` = (start, end, rows (0: one
     level), width, first token, tokens); token spans in ``tokens`` (start, end), with
     ``is_int`` whether each is an integer literal. Returns the number of arrays, −1 when
     the tables are too small. Nothing here checks the rest of the JSON."""
+    buf = _bytes(buf)
     n = buf.size
     a = 0
     k = 0
@@ -365,12 +382,12 @@ def numeric_arrays(buf, min_tokens, arrays, tokens, is_int):
     return a
 
 
-@_kernel
 def json_lists(text, offsets, first, count, width, out, bounds):
     """Many arrays' values (:func:`format_g15`'s output, array a being values ``first[a]`` …
     ``first[a] + count[a] − 1``) as JSON lists, flat (``width[a]`` 0) or of rows of
     ``width[a]``, one after the other into ``out``; array a at ``bounds[a]`` …
     ``bounds[a + 1]``."""
+    text = _bytes(text)
     j = 0
     for a in range(first.size):
         bounds[a] = j
