@@ -127,26 +127,32 @@ def scan(const uint8_t[::1] buf, int64_t delim, int64_t nf, int64_t ia, int64_t 
     """Rows (start, end) and fields ia, ib (start, end) of each line of ``buf``; the
     number of rows, or −1 (``Scan.WRONG_FIELD_COUNT``) when a row has not ``nf`` fields."""
     cdef int64_t size = buf.shape[0], nrows = rows.shape[0], n = 0, start = 0, k = 0, i, c
+    # raw pointers: a store through an int64 memoryview would make the compiler reload the
+    # views' data and strides at every byte
+    cdef const uint8_t* b = &buf[0] if size else NULL
+    cdef int64_t* row = &rows[0, 0] if nrows else NULL
+    cdef int64_t* field = &fields[0, 0] if fields.shape[0] else NULL
+    cdef int64_t rw = rows.shape[1], fw = fields.shape[1]
     with nogil:
         for i in range(size + 1):
-            c = buf[i] if i < size else NL
+            c = b[i] if i < size else NL
             if c == delim or c == NL:
                 if k == ia:
-                    fields[n, A_START] = start
-                    fields[n, A_END] = i
+                    field[fw * n + A_START] = start
+                    field[fw * n + A_END] = i
                 if k == ib:
-                    fields[n, B_START] = start
-                    fields[n, B_END] = i
+                    field[fw * n + B_START] = start
+                    field[fw * n + B_END] = i
                 k += 1
                 start = i + 1
                 if c == NL:
                     if k != nf:
                         n = WRONG_FIELD_COUNT
                         break
-                    rows[n, ROW_END] = i
+                    row[rw * n + ROW_END] = i
                     n += 1
                     if n < nrows:
-                        rows[n, ROW_START] = i + 1
+                        row[rw * n + ROW_START] = i + 1
                     k = 0
                     if i + 1 >= size:
                         break
@@ -192,46 +198,53 @@ def parse_floats(const uint8_t[::1] buf, const int64_t[:, ::1] spans, double[::1
     cdef int64_t r, i, e, m, digits, scale, x
     cdef bint neg, seen, ok, eneg, seen_e
     cdef double v
+    cdef int64_t nspans = spans.shape[0], sw = spans.shape[1]
+    # raw pointers: the bool stores (a char type, which may alias anything) would make the
+    # compiler reload the views' data and strides at every byte
+    cdef const uint8_t* buf_p = &buf[0] if buf.shape[0] else NULL
+    cdef const int64_t* span = &spans[0, 0] if nspans else NULL
+    cdef double* out_p = &out[0] if out.shape[0] else NULL
+    cdef uint8_t* exact_p = &exact[0] if exact.shape[0] else NULL
     with nogil:
-        for r in range(spans.shape[0]):
-            i = spans[r, SPAN_START]
-            e = spans[r, SPAN_END]
-            neg = i < e and buf[i] == MINUS
-            if i < e and (buf[i] == MINUS or buf[i] == PLUS):
+        for r in range(nspans):
+            i = span[sw * r + SPAN_START]
+            e = span[sw * r + SPAN_END]
+            neg = i < e and buf_p[i] == MINUS
+            if i < e and (buf_p[i] == MINUS or buf_p[i] == PLUS):
                 i += 1
             m = 0
             digits = 0
             scale = 0
             seen = False
             ok = True
-            while i < e and is_digit(buf[i]):
-                if m > 0 or buf[i] != ZERO:
+            while i < e and is_digit(buf_p[i]):
+                if m > 0 or buf_p[i] != ZERO:
                     digits += 1
                 if digits <= 18:
-                    m = m * 10 + (buf[i] - ZERO)
+                    m = m * 10 + (buf_p[i] - ZERO)
                 else:
                     scale += 1
                 seen = True
                 i += 1
-            if i < e and buf[i] == DOT:
+            if i < e and buf_p[i] == DOT:
                 i += 1
-                while i < e and is_digit(buf[i]):
-                    if m > 0 or buf[i] != ZERO:
+                while i < e and is_digit(buf_p[i]):
+                    if m > 0 or buf_p[i] != ZERO:
                         digits += 1
                     if digits <= 18:
-                        m = m * 10 + (buf[i] - ZERO)
+                        m = m * 10 + (buf_p[i] - ZERO)
                         scale -= 1
                     seen = True
                     i += 1
-            if i < e and (buf[i] == LOWER_E or buf[i] == UPPER_E):
+            if i < e and (buf_p[i] == LOWER_E or buf_p[i] == UPPER_E):
                 i += 1
-                eneg = i < e and buf[i] == MINUS
-                if i < e and (buf[i] == MINUS or buf[i] == PLUS):
+                eneg = i < e and buf_p[i] == MINUS
+                if i < e and (buf_p[i] == MINUS or buf_p[i] == PLUS):
                     i += 1
                 x = 0
                 seen_e = False
-                while i < e and is_digit(buf[i]) and x < 10000:
-                    x = x * 10 + (buf[i] - ZERO)
+                while i < e and is_digit(buf_p[i]) and x < 10000:
+                    x = x * 10 + (buf_p[i] - ZERO)
                     seen_e = True
                     i += 1
                 ok = seen_e
@@ -239,8 +252,8 @@ def parse_floats(const uint8_t[::1] buf, const int64_t[:, ::1] spans, double[::1
             ok = ok and seen and i == e and digits <= 18 and m < 9007199254740992LL and -22 <= scale <= 22
             if ok:
                 v = <double>m * P10[scale] if scale >= 0 else <double>m / P10[-scale]
-                out[r] = -v if neg else v
-            exact[r] = ok
+                out_p[r] = -v if neg else v
+            exact_p[r] = ok
 
 
 # ------------------------------------------------------------------------- double → %.15g
