@@ -15,6 +15,8 @@ centroid._State(...).nb (``_band_batch`` updates it in place: pass a copy).
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import math
 
 import numpy as np
@@ -32,6 +34,21 @@ FIN = 14
 PLAIN_FIN = 12
 _F32_TINY_R2, _F32_TINY_G, _F32_ONE = np.float32(1e-12), np.float32(1e-20), np.float32(1.0)
 _SQRT1_2 = 0.7071067811865476
+
+
+# numba's math.hypot is the C library's; CPython's math.hypot (3.8+) is its own algorithm,
+# which differs in the last bit now and then
+_libm = ctypes.CDLL(ctypes.util.find_library("m"))
+_libm.hypot.restype, _libm.hypot.argtypes = ctypes.c_double, [ctypes.c_double, ctypes.c_double]
+_hypot = _libm.hypot
+
+
+def _seqsum(x):
+    """numba's array sum: sequential, from 0.0 (numpy's .sum() is pairwise, other bits)."""
+    t = 0.0
+    for v in x.tolist():
+        t += v
+    return t
 
 
 def sorted_range(values, y, r):
@@ -123,7 +140,7 @@ def _window(k, nb, s, H, W, rings, reach):
     band = BAND * sig + BAND_PX
     # the ellipse's axes (eigenvalues of its second moments, at least 0.25 px²) and q
     g00, g01, g11 = covs[k, 0, 0], covs[k, 0, 1], covs[k, 1, 1]
-    mid, rad = 0.5 * (g00 + g11), math.hypot(0.5 * (g00 - g11), g01)
+    mid, rad = 0.5 * (g00 + g11), _hypot(0.5 * (g00 - g11), g01)
     l1, l2 = max(mid - rad, 0.25), max(mid + rad, 0.25)
     if rad > 0:  # clamped: l1·P1 + l2·P2 with the projectors P1 = (G − λ2·I)/(λ1 − λ2), P2 = I − P1
         p00, p01, p11 = (g00 - mid - rad) / (-2.0 * rad), g01 / (-2.0 * rad), (g11 - mid - rad) / (-2.0 * rad)
@@ -147,8 +164,8 @@ def _window(k, nb, s, H, W, rings, reach):
     near, m = np.empty(hi - lo, np.intp), 0
     for t in range(lo, hi):
         j = by_x[t]
-        if j != k and math.hypot(c0s[j, 0] - c[0], c0s[j, 1] - c[1]) <= radius and \
-                math.hypot(cs[j, 0] - c[0], cs[j, 1] - c[1]) <= base + majors[j] + 1.0:
+        if j != k and _hypot(c0s[j, 0] - c[0], c0s[j, 1] - c[1]) <= radius and \
+                _hypot(cs[j, 0] - c[0], cs[j, 1] - c[1]) <= base + majors[j] + 1.0:
             near[m] = j
             m += 1
     return sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, np.sort(near[:m])
@@ -220,7 +237,7 @@ def _beyond(q00, q01, q11, cap):
     which exceeds cap beyond |x| = (cap·λ2 + √λ1)/λ1; taken 0.1 % + 0.01 px larger, far
     beyond the float32 rounding of the distances."""
     a, b, c = np.float64(q00), np.float64(q01), np.float64(q11)
-    mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    mid, rad = 0.5 * (a + c), _hypot(0.5 * (a - c), b)
     l1, l2 = mid - rad, mid + rad
     if not l1 > 0.0:
         return np.inf
@@ -486,7 +503,7 @@ def _band_kernel(grey, k, nb, s, reach, noise, sign):
                     t -= 1
         contrast = tot / cnt
     else:
-        contrast = (wb * model).sum() / max((model * model).sum(), 1e-12)
+        contrast = _seqsum(wb * model) / max(_seqsum(model * model), 1e-12)
     if not np.isfinite(contrast) or contrast <= 4.0 * sd:
         return 5, res
     res[0], res[1], res[2:11] = contrast, sd, cov.ravel()
@@ -542,7 +559,7 @@ def _dense_kernel(grey, k, nb, s, reach, noise, sign):
         # nuisance columns: the dot's model moved (x, y) and grown, so that a dot not yet where
         # the model is cannot tilt or lift the plane (its edge signal is not background)
         gx, gy = q[0, 0] * px + q[0, 1] * py, q[0, 1] * px + q[1, 1] * py
-        gn = max(math.hypot(gx, gy), 1e-12)
+        gn = max(_hypot(gx, gy), 1e-12)
         phi = np.exp(-0.5 * (dk / sig) ** 2) / norm
         A[t, 0], A[t, 1], A[t, 2], A[t, 3] = 1.0, px, py, -sign * (m_k[t * step] + m_other[t * step])
         A[t, 4], A[t, 5], A[t, 6] = -sign * phi * gx / gn, -sign * phi * gy / gn, -sign * phi
@@ -638,14 +655,14 @@ def _cut_xy(cx, cy, g00, g11, W, H, clear):
 def _eig2(a, b, c):
     """Eigenvalues l1 ≤ l2 of the symmetric 2 × 2 matrix [[a, b], [b, c]] and the unit
     eigenvector (vx, vy) of l2, in closed form (numpy's LAPACK call cost ~10 µs per dot)."""
-    mid, rad = 0.5 * (a + c), math.hypot(0.5 * (a - c), b)
+    mid, rad = 0.5 * (a + c), _hypot(0.5 * (a - c), b)
     l2 = mid + rad
     # of the two forms of the eigenvector, the longer (the other may vanish)
     if abs(l2 - a) >= abs(l2 - c):
         vx, vy = b, l2 - a
     else:
         vx, vy = l2 - c, b
-    norm = math.hypot(vx, vy)
+    norm = _hypot(vx, vy)
     if norm > 0:
         return mid - rad, l2, vx / norm, vy / norm
     return mid - rad, l2, 0.0, 1.0
@@ -762,7 +779,7 @@ def _band_batch(grey, ks, nb, s, reach, noise, sign, ahead, out):
         for _ in range(CLIPPED_ITER):
             if st != 0 or row[13] == 0.0:
                 break
-            moved = math.hypot(row[0] - nb[0][k, 0], row[1] - nb[0][k, 1])
+            moved = _hypot(row[0] - nb[0][k, 0], row[1] - nb[0][k, 1])
             _update(nb, k, row[0], row[1], row[2], row[3], row[4])
             if moved < 1e-4:
                 break
@@ -875,7 +892,7 @@ def _clutter_in_window(wn, window):
             region[y, a:b + 1] = True
     a, cx, cy = m[0], m[1] / m[0], m[2] / m[0]
     c00, c01, c11 = (m[3] - m[1] * cx) / a + 1.0 / 12.0, (m[4] - m[1] * cy) / a, (m[5] - m[2] * cy) / a + 1.0 / 12.0
-    mid, rad = 0.5 * (c00 + c11), math.hypot(0.5 * (c00 - c11), c01)
+    mid, rad = 0.5 * (c00 + c11), _hypot(0.5 * (c00 - c11), c01)
     if mid - rad <= 0:
         return 4
     det4 = 4.0 * (c00 * c11 - c01 * c01)
