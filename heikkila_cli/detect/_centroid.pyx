@@ -592,9 +592,11 @@ cdef int _window(Py_ssize_t k, Blobs *nb, double s, Py_ssize_t H, Py_ssize_t W, 
     win.sig, win.margin, win.band, win.a_ax, win.b_ax, win.ring = sig, margin, band, a_ax, b_ax, ring
     win.x0, win.x1, win.y0, win.y1 = x0, x1, y0, y1
     win.w, win.h = x1 - x0 + 1, y1 - y0 + 1
+    if win.w <= 0 or win.h <= 0:  # a centre far outside the image (numba raised on the empty arrays)
+        win.w = win.h = 0
     win.q00, win.q01, win.q11 = m11 / det4, -m01 / det4, m00 / det4
-    win.dxr = <float *>_need(sc, B_DXR, (win.w if win.w > 0 else 0) * sizeof(float))
-    win.dyr = <float *>_need(sc, B_DYR, (win.h if win.h > 0 else 0) * sizeof(float))
+    win.dxr = <float *>_need(sc, B_DXR, win.w * sizeof(float))
+    win.dyr = <float *>_need(sc, B_DYR, win.h * sizeof(float))
     if win.dxr == NULL or win.dyr == NULL:
         return NOMEM
     for i in range(win.w):
