@@ -81,7 +81,60 @@ cdef extern from *:
             out[i] = offset ? heikkila_edge1(dxs[i] + ox, dys[i] + oy, q00, q01, q11)
                             : heikkila_edge1(dxs[i], dys[i], q00, q01, q11);
     }
+    /* The largest float ≤ b: for every float f, f <= b exactly when f <= this (and f > b
+       when f > this), so a float32 array is compared with a double threshold in float. */
+    static float heikkila_below(double b) {
+        float f = (float)b;
+        if ((double)f > b)
+            f = nextafterf(f, -INFINITY);
+        return f;
+    }
+    /* any(|d_k| <= band & dj <= lim) (thresholds from heikkila_below) */
+    static int heikkila_hit_band(const float *d_k, const float *dj, Py_ssize_t n, float band, float lim) {
+        Py_ssize_t i = 0;
+        int hit = 0;
+    #if defined(__SSE2__)
+        const __m128 B = _mm_set1_ps(band), L = _mm_set1_ps(lim), ABS = _mm_castsi128_ps(_mm_set1_epi32(0x7fffffff));
+        __m128 acc = _mm_setzero_ps();
+        for (; i + 4 <= n; i += 4)
+            acc = _mm_or_ps(acc, _mm_and_ps(_mm_cmple_ps(_mm_and_ps(_mm_loadu_ps(d_k + i), ABS), B),
+                                            _mm_cmple_ps(_mm_loadu_ps(dj + i), L)));
+        hit = _mm_movemask_ps(acc) != 0;
+    #endif
+        for (; i < n; i++)
+            hit |= (fabsf(d_k[i]) <= band) & (dj[i] <= lim);
+        return hit;
+    }
+    /* any(dj <= m & d_k <= m) */
+    static int heikkila_hit_both(const float *dj, const float *d_k, Py_ssize_t n, float m) {
+        Py_ssize_t i = 0;
+        int hit = 0;
+    #if defined(__SSE2__)
+        const __m128 M = _mm_set1_ps(m);
+        __m128 acc = _mm_setzero_ps();
+        for (; i + 4 <= n; i += 4)
+            acc = _mm_or_ps(acc, _mm_and_ps(_mm_cmple_ps(_mm_loadu_ps(dj + i), M), _mm_cmple_ps(_mm_loadu_ps(d_k + i), M)));
+        hit = _mm_movemask_ps(acc) != 0;
+    #endif
+        for (; i < n; i++)
+            hit |= (dj[i] <= m) & (d_k[i] <= m);
+        return hit;
+    }
+    /* d_other = min(d_other, dj) as Python's min: dj < d_other ? dj : d_other (min_ps(dj, d_other)) */
+    static void heikkila_min_into(float *d_other, const float *dj, Py_ssize_t n) {
+        Py_ssize_t i = 0;
+    #if defined(__SSE2__)
+        for (; i + 4 <= n; i += 4)
+            _mm_storeu_ps(d_other + i, _mm_min_ps(_mm_loadu_ps(dj + i), _mm_loadu_ps(d_other + i)));
+    #endif
+        for (; i < n; i++)
+            d_other[i] = (dj[i] < d_other[i]) ? dj[i] : d_other[i];
+    }
     """
+    float heikkila_below(double b) noexcept nogil
+    int heikkila_hit_band(const float *d_k, const float *dj, Py_ssize_t n, float band, float lim) noexcept nogil
+    int heikkila_hit_both(const float *dj, const float *d_k, Py_ssize_t n, float m) noexcept nogil
+    void heikkila_min_into(float *d_other, const float *dj, Py_ssize_t n) noexcept nogil
     void heikkila_edges(const float *dxs, const float *dys, Py_ssize_t a, Py_ssize_t b, int offset, float ox,
                         float oy, float q00, float q01, float q11, float *out) noexcept nogil
 
@@ -669,22 +722,18 @@ cdef Py_ssize_t _distances(const float *dxs, const float *dys, Py_ssize_t n, flo
         for i in range(b, n):
             dj[i] = INFINITY
         heikkila_edges(dxs, dys, a, b, 1, ox, oy, q00, q01, q11, dj)  # _edge(dxs[i] + ox, dys[i] + oy, q)
-        hit = 0
         if mode == 1:
             lim = band if dot else margin
-            for i in range(n):  # branch-free: vectorised
-                hit |= (fabsf(d_k[i]) <= band) & (dj[i] <= lim)
+            hit = heikkila_hit_band(d_k, dj, n, heikkila_below(band), heikkila_below(lim))  # any(|d_k| ≤ band & dj ≤ lim)
             if hit:
                 return 2 if dot else 1
         elif not dot:
-            for i in range(n):
-                hit |= (dj[i] <= margin) & (d_k[i] <= margin)
+            hit = heikkila_hit_both(dj, d_k, n, heikkila_below(margin))  # any(dj ≤ margin & d_k ≤ margin)
             if hit:
                 return -1 if mode == 2 else 1
             if mode == 2:
                 continue
-        for i in range(n):
-            d_other[i] = _pyminf(d_other[i], dj[i])
+        heikkila_min_into(d_other, dj, n)  # d_other = min(d_other, dj)
         if mode == 2:
             for i in range(n):
                 d_dots[i * cols + nd] = dj[i]
