@@ -28,7 +28,7 @@ def default_jobs(jobs: int | None) -> int:
     return jobs if jobs else max(1, os.cpu_count() or 1)
 
 
-IMAGES_PER_WORKER = 16  # a detection worker's start-up (numba and its kernels, ~1 s) pays from here
+IMAGES_PER_WORKER = 16  # a detection worker's start-up (a new interpreter, numpy, OpenCV, scipy) pays from here
 
 
 def detect_workers(jobs: int | None, n_images: int) -> int:

@@ -1,4 +1,4 @@
-"""Threads for compiled kernels that release the GIL (numba ``nogil``).
+"""Threads for the compiled kernels, which release the GIL (Cython ``nogil``).
 
 The callers split their work so that each part writes its own rows and reads only what
 every part reads: the parts then give the same bits as one call, whatever their number.
@@ -35,9 +35,3 @@ def in_parts(fn, cuts) -> list:
     thread, the others on the pool; the results in order."""
     futures = [pool().submit(fn, a, b) for a, b in zip(cuts[1:-1], cuts[2:])]
     return [fn(cuts[0], cuts[1])] + [f.result() for f in futures]
-
-
-def loaded(kernel) -> bool:
-    """Whether a numba dispatcher has compiled or loaded a signature (its first call, which
-    compiles or loads it, is best made in one thread); True for a plain function."""
-    return bool(getattr(kernel, "signatures", True))

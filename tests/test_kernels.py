@@ -28,23 +28,6 @@ def _python(code, env=None):
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, timeout=600)
 
 
-def test_model_kernels_need_no_jit_cache(tmp_path):
-    """The camera model's kernels are compiled ahead of time: with no writable numba cache
-    location they give the same answer, and numba is never imported."""
-    blocker = tmp_path / "not-a-directory"
-    blocker.write_text("")
-    code = SNIPPET + "import sys; print('numba' in sys.modules)\n"
-    ref = _python(code)
-    assert ref.returncode == 0, ref.stderr
-    # the only locator numba could use points below a file: no cache location works
-    env = {"NUMBA_CACHE_LOCATOR_CLASSES": "UserProvidedCacheLocator", "NUMBA_CACHE_DIR": str(blocker / "cache"),
-           "TMPDIR": str(tmp_path)}
-    p = _python(code, env)
-    assert p.returncode == 0, p.stderr
-    assert p.stdout == ref.stdout and p.stdout.split()[2:] == ["True", "False"]
-    assert not glob.glob(str(tmp_path / "heikkila-numba-*"))
-
-
 def test_help_loads_neither_numpy_nor_numba():
     code = ("import sys; from heikkila_cli.cli.main import cli\n"
             "try:\n    cli(['--help'])\nexcept SystemExit:\n    pass\n"

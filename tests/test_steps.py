@@ -185,8 +185,8 @@ def test_run_writes_what_the_commands_write_one_after_the_other(tmp_path):
 
 
 def test_detect_workers_by_default_only_where_a_worker_pays(monkeypatch):
-    """A detection worker starts numba and loads its kernels (~1 s, a dozen small images'
-    work): by default a batch gets one per 16 images, at most one per core; --jobs is obeyed
+    """A detection worker starts a new interpreter and imports numpy, OpenCV and scipy (a
+    dozen small images' work): by default a batch gets one per 16 images, at most one per core; --jobs is obeyed
     (never more workers than images)."""
     from heikkila_cli import processes
 

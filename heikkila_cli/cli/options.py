@@ -124,8 +124,8 @@ class WarningsOnlyConsole(PlainConsole):
     def print(self, *objects, **_):
         stream = self.file or sys.stderr
         for obj in objects:
-            if hasattr(obj, "row_count"):
-                continue
+            if hasattr(obj, "row_count") or (isinstance(obj, str) and "warning:" not in obj):
+                continue  # (a plain string with no warning needs no markup parsing, nor rich)
             for line in self._lines(obj):
                 line = line.strip()
                 if line.startswith("warning:"):

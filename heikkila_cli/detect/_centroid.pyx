@@ -1298,7 +1298,7 @@ cdef int _finish(const PassSums *res, const double *c, const double *geo, double
     cdef double m0 = contrast * 4.0 * PI * sqrt(_pymax(g00 * g11 - g01 * g01, 1e-12))
     cdef double total = m0 + res.d
     cdef double sx, sy, m01, m00, m11, e00, e11, l1, l2, vx, vy, area, k2, tr, disc, s_dot, q2, t, j0, j1, j2, sdm
-    cdef const double *B = res.bg_cov
+    cdef const double *B = <const double *> res.bg_cov
     cdef int r
     if not isfinite(total) or total <= 0:
         return P2_LOW_CONTRAST
@@ -1333,7 +1333,9 @@ cdef int _finish(const PassSums *res, const double *c, const double *geo, double
         t += j2 * (B[6] * j0 + B[7] * j1 + B[8] * j2)
     out.cx, out.cy, out.g00, out.g01, out.g11 = c[0] + sx, c[1] + sy, e00, m01, e11
     out.area, out.contrast, out.model_ratio, out.quality = area, contrast, total / m0, sqrt(q2 + t / (total * total))
-    _ellipse(l1, l2, vx, vy, &out.a, &out.b, &out.angle)
+    cdef double ea, eb, eang  # locals: ``out`` is packed, its fields may be unaligned
+    _ellipse(l1, l2, vx, vy, &ea, &eb, &eang)
+    out.a, out.b, out.angle = ea, eb, eang
     out.s_dot, out.clipped = s_dot, res.clipped
     return P2_OK
 

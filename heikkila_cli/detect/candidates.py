@@ -161,18 +161,3 @@ def _merge(levels: list, noise: float) -> Candidates:
     kept = _suppress(order.astype(np.int64, copy=False), centre, radius)
     kept = kept[np.lexsort((centre[kept, 0], centre[kept, 1]))]  # stable: rows, then columns
     return Candidates(centre[kept], cov[kept], area[kept], radius[kept], cut[kept], noise)
-
-
-# TRANSITIONAL (issue 24), until detect/centroid.py's kernels are compiled too: they call
-# sorted_range inside numba's nopython mode, which cannot call a compiled function, so the
-# public name is numba's version of the same search for now. Delete this block when
-# centroid's port lands: the compiled sorted_range imported above is then the public one.
-from heikkila_cli._jit import _kernel  # noqa: E402
-
-
-@_kernel
-def sorted_range(values, y, r):  # noqa: F811
-    """The index range of the sorted ``values`` within r of y, and a little more (the distance
-    tests that follow decide)."""
-    pad = 1e-9 * r + 1e-9
-    return np.searchsorted(values, y - r - pad), np.searchsorted(values, y + r + pad, side="right")
