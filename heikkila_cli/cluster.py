@@ -303,6 +303,8 @@ def run_cameras(client, jobs: list, force: bool = False, ship: bool = False,
                     commit_result(job, state, step, result, steps, outcome)
                     if notify is not None:
                         notify(job, step, result)
+                    if result.status == "failed":  # (a write error here: the later results are not written)
+                        break
                 seconds = sum(r.seconds for r in step_results)
             del shipped, fut
             results[i] = (outcome, camera_summary(job))

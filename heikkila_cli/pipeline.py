@@ -598,37 +598,76 @@ def commit_result(job: CameraJob, state: dict, step: Step, result: StepResult, s
     and the later ones wrote before (it belongs to other inputs) and their entries."""
     from heikkila_cli.artefacts import write_bytes
 
+    from heikkila_cli.errors import HeikkilaError
+
     if result.status == "cached":
         outcome.steps.append(StepOutcome(step.name, "cached"))
         return
-    if result.status == "failed":
-        exc = result.error
-        outcome.steps.append(StepOutcome(step.name, "failed", result.seconds, str(exc)))
-        outcome.error = f"{step.name}: {exc}"
-        outcome.exit_code = getattr(exc, "exit_code", 1)
-        for later in steps[[s.name for s in steps].index(step.name):]:
-            state.pop(later.name, None)
-            for p in later.outputs:
-                try:
-                    os.unlink(p)
-                except FileNotFoundError:
-                    pass
+    if result.status == "ran":
+        try:
+            for p in step.outputs:
+                write_bytes(p, result.outputs[p])
+            state[step.name] = {"key": result.key,
+                                "outputs": {os.path.basename(p): hashlib.sha256(result.outputs[p]).hexdigest()
+                                            for p in step.outputs}}
+            _save_state(job.out_dir, state)
+        except HeikkilaError as exc:  # a write error (disk full …): the step failed, nothing of it stays
+            result.status, result.error = "failed", exc  # (compute_camera stops at it)
+        else:
+            outcome.steps.append(StepOutcome(step.name, "ran", result.seconds))
+            return
+    exc = result.error
+    outcome.steps.append(StepOutcome(step.name, "failed", result.seconds, str(exc)))
+    outcome.error = f"{step.name}: {exc}"
+    outcome.exit_code = getattr(exc, "exit_code", 1)
+    for later in steps[[s.name for s in steps].index(step.name):]:
+        state.pop(later.name, None)
+        for p in later.outputs:
+            try:
+                os.unlink(p)
+            except FileNotFoundError:
+                pass
+    try:
         _save_state(job.out_dir, state)
-        return
-    for p in step.outputs:
-        write_bytes(p, result.outputs[p])
-    state[step.name] = {"key": result.key,
-                        "outputs": {os.path.basename(p): hashlib.sha256(result.outputs[p]).hexdigest()
-                                    for p in step.outputs}}
-    _save_state(job.out_dir, state)
-    outcome.steps.append(StepOutcome(step.name, "ran", result.seconds))
+    except HeikkilaError:  # no cache then (every step recomputes), never a stale one
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(os.path.join(job.out_dir, STATE_FILE))
+
+
+# every artefact a camera's steps can write (plan() writes a subset, by the config)
+CAMERA_ARTEFACTS = ("observations.json", "camera_lm.json", "cross_validation.json", "camera.json",
+                    "observations_corrected.json", "inverse.json")
 
 
 def prepare_dir(job: CameraJob) -> dict:
-    """The camera's directory made, stale temporaries swept; its step cache."""
+    """The camera's directory made, stale temporaries swept, and the artefacts of steps this
+    config does not run (skipped, or no ``cross_validate`` key) removed with their cache
+    entries, so that an earlier run's result is never presented as this one's; its step
+    cache."""
     os.makedirs(job.out_dir, exist_ok=True)
-    sweep_stale_temporaries(job.out_dir, [os.path.basename(p) for s in plan(job) for p in s.outputs] + [STATE_FILE])
-    return _load_state(job.out_dir)
+    steps = plan(job)
+    names = {os.path.basename(p) for s in steps for p in s.outputs}
+    sweep_stale_temporaries(job.out_dir, sorted(names | set(CAMERA_ARTEFACTS)) + [STATE_FILE])
+    state = _load_state(job.out_dir)
+    from heikkila_cli.artefacts import file_identity
+    from heikkila_cli.errors import HeikkilaError
+
+    inputs = {file_identity(p) for p, _ in job_files(job)[0]}  # never one of this run's inputs
+    stale = [p for p in (os.path.join(job.out_dir, f) for f in CAMERA_ARTEFACTS if f not in names)
+             if os.path.lexists(p) and file_identity(p) not in inputs]
+    dropped = [k for k in state if k in STEP_KEYS and k not in {s.name for s in steps}]
+    for p in stale:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(p)
+    for k in dropped:
+        del state[k]
+    if dropped:
+        try:
+            _save_state(job.out_dir, state)
+        except HeikkilaError:  # no cache then, never a stale one
+            with contextlib.suppress(FileNotFoundError):
+                os.unlink(os.path.join(job.out_dir, STATE_FILE))
+    return state
 
 
 def run_camera(job: CameraJob, force: bool = False,

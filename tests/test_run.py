@@ -236,3 +236,46 @@ def test_verify_fails_when_a_sample_image_is_altered(tmp_path):
     assert p.returncode == 1, p.stdout + p.stderr
     assert "DRIFT" in p.stdout and "differences beyond tolerance" in p.stderr
     assert "f_mm" in p.stderr or "u0" in p.stderr or "observations" in p.stderr
+
+
+def test_skipped_steps_leave_no_earlier_result(tmp_path):
+    """A step the config no longer runs (correct_bias or fit_inverse skipped, the
+    cross_validate key removed) leaves no artefact of an earlier run to pass for this one's:
+    not on disk, not in summary.json, the table, the truth errors or the report."""
+    tables = []
+    for i in range(4):  # four views (copies of the cube's), enough to cross-validate
+        tables.append(str(tmp_path / f"t{i}.txt"))
+        shutil.copy(CUBE, tables[-1])
+    cv = {"splits": 2}
+    out = tmp_path / "out"
+    assert run_cli("run", _cube_config(tmp_path, point_tables=tables, cross_validate=cv), "-q").returncode == 0
+    for f in ("camera.json", "observations_corrected.json", "inverse.json", "cross_validation.json"):
+        assert (out / f).is_file(), f
+    lm = json.loads((out / "camera_lm.json").read_text())
+
+    p = run_cli("run", _cube_config(tmp_path, point_tables=tables, correct_bias={"skip": True}))
+    assert p.returncode == 0, p.stderr
+    assert not (out / "camera.json").exists() and not (out / "observations_corrected.json").exists()
+    assert not (out / "cross_validation.json").exists()  # no cross_validate key now
+    cam = json.loads((out / "summary.json").read_text())["cameras"][0]
+    assert cam["final"]["intrinsics"] == lm["intrinsics"] and "bias" not in cam["final"]["steps"]
+    truth = json.loads(open(CUBE_TRUTH).read())["intrinsics"]
+    assert cam["errors"]["f_rel"] == pytest.approx((lm["intrinsics"]["f_mm"] - truth["f_mm"]) / truth["f_mm"])
+    assert "cross_validation" not in cam and "→" not in p.stderr  # the RMS after step 3: none
+    inv = json.loads((out / "inverse.json").read_text())  # fitted on camera_lm.json now
+    assert any(r["path"].endswith("camera_lm.json") for r in inv["inputs"])
+    report = run_cli("report", out, "-o", tmp_path / "rep", "-q")
+    assert report.returncode == 0, report.stderr
+    assert "observations_corrected" not in (tmp_path / "rep" / "report.md").read_text()
+
+    p = run_cli("run", _cube_config(tmp_path, point_tables=tables, correct_bias={"skip": True},
+                                    fit_inverse={"skip": True}))
+    assert p.returncode == 0, p.stderr
+    assert not (out / "inverse.json").exists() and "inverse model" not in p.stderr
+    cam = json.loads((out / "summary.json").read_text())["cameras"][0]
+    assert "inverse" not in cam
+    assert [s["step"] for s in cam["steps"]] == ["import_points", "calibrate"]
+    state = json.loads((out / ".heikkila-state.json").read_text())
+    assert sorted(state) == ["calibrate", "import_points"]
+    assert sorted(f for f in os.listdir(out) if not f.startswith(".")) == ["camera_lm.json", "observations.json",
+                                                                           "summary.json"]

@@ -18,7 +18,7 @@ import threading
 import numpy as np
 import pytest
 import yaml
-from cli_util import REPO, assert_clean_failure, run_cli
+from cli_util import REPO, assert_clean_failure, run_cli, snapshot
 
 SONY = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
@@ -295,6 +295,105 @@ def test_run_removes_temporaries_a_sigkill_left(tmp_path):
     assert run_cli("run", cfg, "-q").returncode == 0
     assert not any(f.exists() for f in stale)
     assert all(f.read_text() == "x" for f in mine)
+
+
+HOOKED = os.path.join(REPO, "tests", "hooked_cli.py")  # the command line with its writes held or failed
+
+
+def _hooked(args, **hooks):
+    env = dict(os.environ, PYTHONPATH=REPO, **hooks)
+    env.pop("HEIKKILA_DEBUG", None)
+    return subprocess.Popen([sys.executable, HOOKED, *map(str, args)], env=env, cwd=REPO, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+
+
+def _wait_stopped(proc, timeout=120):
+    import time
+
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        assert proc.poll() is None, proc.communicate()
+        with open(f"/proc/{proc.pid}/stat") as fh:
+            if fh.read().rsplit(")", 1)[1].split()[0] == "T":
+                return
+        time.sleep(0.02)
+    raise AssertionError("the run never reached its write")
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_second_run_into_the_same_directory_refuses_while_the_first_writes(tmp_path):
+    """Issue 31: a run held (SIGSTOP) with its temporary file on disk; a second run into the
+    same directory refuses (exit 2, naming the first's pid) and touches nothing; the first,
+    continued, completes; the lock is gone with it."""
+    import signal
+
+    cfg = _cfg(tmp_path / "c.yaml")
+    out = tmp_path / "out"
+    first = _hooked(["run", cfg, "-q"], HOOK_STOP_AT="out/camera_lm.json")
+    try:
+        _wait_stopped(first)
+        held = snapshot(out)
+        assert [f for f in held if f.endswith(".tmp")], held  # held at its write
+        second = run_cli("run", cfg, "-q")
+        assert_clean_failure(second, 2, "in use by another heikkila run", f"pid {first.pid}", str(out))
+        assert snapshot(out) == held
+    finally:
+        os.kill(first.pid, signal.SIGCONT)
+    _, err = first.communicate(timeout=300)
+    assert first.returncode == 0, err
+    files = sorted(os.listdir(out))
+    assert not [f for f in files if f.endswith(".tmp")] and ".heikkila-lock" not in files
+    assert json.loads((out / "summary.json").read_text())["cameras"][0]["status"] == "ok"
+    p = run_cli("run", cfg, "-q")  # and after it, a run goes ahead
+    assert p.returncode == 0, p.stderr
+
+
+def test_a_write_error_leaves_no_stale_artefact_beside_new_ones(tmp_path):
+    """Issue 31: disk full in the middle of a run (the second of correct-bias's two
+    artefacts cannot be written): the step failed, none of its artefacts nor the later
+    steps' stays, an earlier run's are not kept beside this run's, and summary.json says
+    so; a summary.json that cannot be written is removed, not left from before."""
+    out = tmp_path / "out"
+    assert run_cli("run", _cfg(tmp_path / "c.yaml", correct_bias={"iterations": 2}), "-q").returncode == 0
+    before = snapshot(out)
+    cfg = _cfg(tmp_path / "c.yaml", correct_bias={"iterations": 1})
+    p = _hooked(["run", cfg, "-q"], HOOK_FAIL_AT="out/observations_corrected.json")
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 1, err
+    assert "Traceback" not in err and "No space left on device" in err and "correct_bias" in err
+    for f in ("camera.json", "observations_corrected.json", "inverse.json"):
+        assert not (out / f).exists(), f
+    for f in ("observations.json", "camera_lm.json"):
+        assert (out / f).read_bytes() == before[f]
+    cam = json.loads((out / "summary.json").read_text())["cameras"][0]
+    assert cam["status"] == "failed" and "No space left" in cam["error"]
+    assert [(s["step"], s["status"]) for s in cam["steps"]] == [("import_points", "cached"), ("calibrate", "cached"),
+                                                                  ("correct_bias", "failed")]
+    assert not [f for f in os.listdir(out) if f.endswith(".tmp")]
+    assert run_cli("run", cfg, "-q").returncode == 0  # space again: the run completes
+    p = _hooked(["run", cfg, "--force", "-q"], HOOK_FAIL_AT="out/summary.json")
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 1 and "summary.json" in err and "Traceback" not in err, err
+    assert not (out / "summary.json").exists() and (out / "inverse.json").is_file()
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_one_cameras_write_error_does_not_stop_the_batch(tmp_path, jobs):
+    cams = [{"name": f"cam{i}", "camera": SONY, "point_tables": [CUBE]} for i in range(3)]
+    cfg = tmp_path / "b.yaml"
+    cfg.write_text(yaml.safe_dump({"output_dir": str(tmp_path / "out"), "cameras": cams,
+                                   "defaults": {"import_points": {"dot_radius_mm": 3.0}}}))
+    p = _hooked(["run", cfg, "-q", "--jobs", jobs], HOOK_FAIL_AT="cam1/inverse.json")
+    _, err = p.communicate(timeout=300)
+    assert p.returncode == 1, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "camera cam1 failed" in lines[0] and "No space left" in err, err
+    s = json.loads((tmp_path / "out" / "summary.json").read_text())
+    assert [c["status"] for c in s["cameras"]] == ["ok", "failed", "ok"] and s["failed"] == 1
+    assert not (tmp_path / "out" / "cam1" / "inverse.json").exists()
+    assert (tmp_path / "out" / "cam1" / "camera.json").is_file()  # the steps before it stand
+    for c in ("cam0", "cam2"):
+        assert (tmp_path / "out" / c / "inverse.json").is_file()
 
 
 def test_synth_refuses_to_overwrite_without_force(tmp_path):

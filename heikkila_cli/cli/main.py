@@ -109,6 +109,9 @@ def _on_signal(signum, frame):
                 pass
         if remove is not None:
             remove()
+        locks = sys.modules.get("heikkila_cli.locks")
+        if locks is not None:  # the lock files of the output directories (the kernel drops the locks)
+            locks.release_all()
     is_int = signum == signal.SIGINT
     if not is_worker:  # workers exit quietly
         try:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import click
@@ -74,9 +75,6 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
     for byte those of a local run. Workers read the inputs by path (a shared file system,
     the same paths as here) unless --ship-inputs.
     """
-    from heikkila_cli import quality
-    from heikkila_cli.artefacts import dumps, atomic_write_text, header
-    from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import InputError
     from heikkila_cli.pipeline import load_pipeline_config
 
@@ -105,7 +103,18 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
         os.makedirs(cfg.output_dir, exist_ok=True)
     except OSError as exc:
         raise InputError(f"output directory: cannot create: {exc.strerror or exc}", cfg.output_dir) from None
+    from heikkila_cli.locks import locked
+
+    with locked([cfg.output_dir] + [job.out_dir for job in cfg.cameras]):  # one run at a time per directory
+        _run_locked(cfg, config, force, jobs, scheduler, n_local, local_cluster, ship_inputs, quiet, strict)
+
+
+def _run_locked(cfg, config, force, jobs, scheduler, n_local, local_cluster, ship_inputs, quiet, strict):
+    from heikkila_cli import quality
+    from heikkila_cli.artefacts import dumps, atomic_write_text, header
+    from heikkila_cli.errors import HeikkilaError
     from heikkila_cli.pipeline import sweep_stale_temporaries
+    from heikkila_cli.processes import default_jobs
 
     sweep_stale_temporaries(cfg.output_dir, ["summary.json"])
     n_workers = min(default_jobs(jobs), len(cfg.cameras))
@@ -132,8 +141,14 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
     ]
     summary["failed"] = len(failed)
     summary["ill_determined"] = sum(1 for c in summary["cameras"] if c["status"] == quality.ILL)
-    os.makedirs(cfg.output_dir, exist_ok=True)
-    atomic_write_text(os.path.join(cfg.output_dir, "summary.json"), dumps(summary))
+    summary_path = os.path.join(cfg.output_dir, "summary.json")
+    try:
+        atomic_write_text(summary_path, dumps(summary))
+    except HeikkilaError as exc:  # (disk full …) the old summary must not pass for this run's
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(summary_path)
+        click.echo(f"heikkila: error: {exc} (the previous summary.json is removed)", err=True)
+        raise SystemExit(1) from None
     console = stderr_console(quiet)
     if console is not None:
         from heikkila_cli.cli.summary import print_run_summary
