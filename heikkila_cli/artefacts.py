@@ -156,7 +156,8 @@ _PACKED = re.compile(r'"\\u0000(\d+)\\u0000"')
 # ---------------------------------------------------------------------------- the write path
 #
 # Every file this tool writes goes through write_bytes(): '-' and the standard streams are
-# written as streams, special files (character devices, FIFOs) are written directly, a
+# written as streams, an open descriptor named /dev/fd/N is written into (as the shell
+# opened it: appending, a pipe), special files (character devices, FIFOs) are written directly, a
 # symbolic link is followed and its target replaced, and a regular file is replaced
 # atomically (temporary file in the same directory, fsync, rename), keeping the mode of the
 # file it replaces; a new file gets 0666 minus the umask. Every command declares its inputs
@@ -165,6 +166,26 @@ _PACKED = re.compile(r'"\\u0000(\d+)\\u0000"')
 
 _STREAMS = {"/dev/stdout": 1, "/dev/fd/1": 1, "/proc/self/fd/1": 1,
             "/dev/stderr": 2, "/dev/fd/2": 2, "/proc/self/fd/2": 2}
+# an open descriptor the caller passed (``-o /dev/fd/3 3>>log``, ``-o >(wc -c)``): written
+# into as the shell opened it (appending, a pipe), never replaced by another file
+_FD_PATH = re.compile(r"^/(?:dev/fd|proc/self/fd)/([0-9]{1,9})$")
+
+
+def _descriptor(path: str) -> int | None:
+    """The file descriptor an output path names (other than stdout and stderr), else None."""
+    m = _FD_PATH.match(path)
+    return int(m.group(1)) if m and path not in _STREAMS else None
+
+
+def _check_descriptor(fd: int, path: str, label: str = "") -> None:
+    import fcntl
+
+    try:
+        flags = fcntl.fcntl(fd, fcntl.F_GETFL)
+    except OSError:
+        raise InputError(f"{label}file descriptor {fd} is not open", path) from None
+    if flags & os.O_ACCMODE == os.O_RDONLY:
+        raise InputError(f"{label}file descriptor {fd} is not open for writing", path)
 
 
 def display_path(path) -> str:
@@ -236,6 +257,10 @@ def check_output_path(path: str, what: str = "") -> None:
     if p == "-" or p in _STREAMS:
         return
     label = f"{what}: " if what else ""
+    fd = _descriptor(p)
+    if fd is not None:
+        _check_descriptor(fd, p, label)
+        return
     real, st = _output_target(p, label)
     if st is not None and not stat.S_ISREG(st.st_mode):
         if not os.access(real, os.W_OK):
@@ -373,6 +398,14 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     p = check_path_name(path)
     if p == "-" or p in _STREAMS:
         _write_stream(_STREAMS.get(p, 1), data)
+        return
+    fd = _descriptor(p)
+    if fd is not None:
+        _check_descriptor(fd, p)
+        try:
+            _write_stream(fd, data)
+        except OSError as exc:
+            raise InputError(f"cannot write: {exc.strerror or exc}", p) from None
         return
     real, st = _output_target(p)
     if st is not None and not stat.S_ISREG(st.st_mode):

@@ -115,6 +115,47 @@ def test_cli_output_to_dev_stdout_and_fifo(tmp_path, arts):
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
 
 
+def test_output_to_an_inherited_descriptor_is_written_into(tmp_path, arts):
+    """Issue 31: ``-o /dev/fd/N`` writes into the descriptor the caller passed, as the shell
+    opened it (``3>>log`` appends; the file is not replaced), and into a pipe
+    (``-o >(wc -c)``); a descriptor that is not open for writing, or that is one of the
+    inputs, is refused (exit 2) with nothing written."""
+    env = dict(os.environ, PYTHONPATH=REPO)
+    args = [sys.executable, "-m", "heikkila_cli", "export", str(arts / "cam.json"), "--format", "opencv", "-o"]
+    ref = subprocess.run(args + ["-"], env=env, capture_output=True).stdout
+    assert ref.startswith(b"%YAML")
+    log = tmp_path / "log"
+    log.write_bytes(b"earlier\n")
+    ino = log.stat().st_ino
+    with open(log, "ab") as fh:
+        p = subprocess.run(args + [f"/dev/fd/{fh.fileno()}"], pass_fds=(fh.fileno(),), env=env, capture_output=True)
+    assert p.returncode == 0, p.stderr
+    assert log.read_bytes() == b"earlier\n" + ref and log.stat().st_ino == ino
+    r, w = os.pipe()
+    proc = subprocess.Popen(args + [f"/dev/fd/{w}"], pass_fds=(w,), env=env, stderr=subprocess.PIPE)
+    os.close(w)
+    with os.fdopen(r, "rb") as fh:
+        got = fh.read()
+    assert proc.wait(60) == 0, proc.stderr.read()
+    assert got == ref
+    before = snapshot(tmp_path)
+    with open(log, "rb") as fh:
+        p = run_cli(*args[3:], f"/dev/fd/{fh.fileno()}")  # (run_cli closes it: not open)
+    assert_clean_failure(p, 2, "file descriptor", "is not open", "/dev/fd/")
+    with open(log, "rb") as fh:
+        p = subprocess.run(args + [f"/dev/fd/{fh.fileno()}"], pass_fds=(fh.fileno(),), env=env, capture_output=True,
+                           text=True)
+    assert_clean_failure(p, 2, "is not open for writing")
+    cam = tmp_path / "cam.json"
+    shutil.copy(arts / "cam.json", cam)
+    before = snapshot(tmp_path)
+    with open(cam, "ab") as fh:
+        p = subprocess.run(args[:4] + [str(cam), "--format", "opencv", "-o", f"/dev/fd/{fh.fileno()}"],
+                           pass_fds=(fh.fileno(),), env=env, capture_output=True, text=True)
+    assert_clean_failure(p, 2, "would overwrite the input")
+    assert snapshot(tmp_path) == before
+
+
 def test_cli_output_through_symlink_updates_target(tmp_path, arts):
     other = tmp_path / "store"
     other.mkdir()
