@@ -9,13 +9,17 @@ one-line description of what is wrong.
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import math
 import os
 import re
+import shutil
 import stat
 import sys
+import threading
+import time
 from dataclasses import dataclass, field
 from itertools import chain
 from pathlib import Path
@@ -339,27 +343,116 @@ def check_regular_inputs(paths: Iterable[str]) -> None:
             raise InputError("not a regular file (a FIFO or device?)", p)
 
 
-# temporary files being written right now: removed by remove_temporaries() when a signal
-# ends the process before the normal cleanup can run
+# temporary files (and scratch directories) being written right now: removed by
+# remove_temporaries() when a signal ends the process before the normal cleanup can run.
+# Worker threads make them too (undistort's images): the registry has a lock, and a thread
+# creating one is marked busy for as long as it creates and writes it (creating_temporary),
+# so the handler, which runs in the main thread, waits for those writes to end before it
+# removes everything, and once it has begun no thread starts another.
 _TEMPORARIES: set[str] = set()
+_TEMPORARY_DIRS: set[str] = set()
+_REGISTRY_LOCK = threading.Lock()
+_BUSY: dict[int, int] = {}  # thread → temporaries it is creating now
+_CLOSING = False  # a signal handler has begun removing the temporaries
+CLOSING_WAIT_S = 5.0  # how long the handler waits for other threads' writes to end
+PROCESS_START = time.time()  # a temporary of ours older than this was left by another process
 
 
 def register_temporary(path: str) -> None:
-    _TEMPORARIES.add(str(path))
+    with _REGISTRY_LOCK:
+        _TEMPORARIES.add(str(path))
 
 
 def unregister_temporary(path: str) -> None:
-    _TEMPORARIES.discard(str(path))
+    with _REGISTRY_LOCK:
+        _TEMPORARIES.discard(str(path))
+
+
+def register_temporary_dir(path: str) -> None:
+    """A scratch directory removed, with everything in it, on a signal."""
+    with _REGISTRY_LOCK:
+        _TEMPORARY_DIRS.add(str(path))
+
+
+def unregister_temporary_dir(path: str) -> None:
+    with _REGISTRY_LOCK:
+        _TEMPORARY_DIRS.discard(str(path))
+
+
+def _leave(me: int) -> None:
+    with _REGISTRY_LOCK:
+        n = _BUSY.pop(me, 1) - 1
+        if n > 0:
+            _BUSY[me] = n
+
+
+@contextlib.contextmanager
+def creating_temporary(target: str, keep_extension: bool = False):
+    """A fresh registered temporary name beside ``target`` (:func:`temporary_name`), this
+    thread marked busy while the block creates and writes the file; after a signal, a
+    thread other than the handler's waits here for the process to end."""
+    me = threading.get_ident()
+    with _REGISTRY_LOCK:
+        _BUSY[me] = _BUSY.get(me, 0) + 1
+    try:
+        if _CLOSING and me != threading.main_thread().ident:  # (busy first, then this test: see remove_temporaries)
+            _leave(me)
+            me = None
+            threading.Event().wait()  # the handler is ending the process
+        yield temporary_name(target, keep_extension)
+    finally:
+        if me is not None:
+            _leave(me)
 
 
 def remove_temporaries() -> None:
-    """Delete every registered temporary file (safe to call from a signal handler)."""
+    """Delete every registered temporary file and scratch directory, once the other threads'
+    writes in progress have ended (safe to call from a signal handler: it takes no lock)."""
+    global _CLOSING
+    _CLOSING = True
+    me = threading.get_ident()
+    deadline = time.monotonic() + CLOSING_WAIT_S
+    while time.monotonic() < deadline:
+        try:
+            if not [t for t, n in list(_BUSY.items()) if n > 0 and t != me]:
+                break
+        except RuntimeError:  # changed while being read
+            pass
+        time.sleep(0.005)
     for p in list(_TEMPORARIES):
         try:
             os.unlink(p)
         except OSError:
             pass
     _TEMPORARIES.clear()
+    for d in list(_TEMPORARY_DIRS):
+        shutil.rmtree(d, ignore_errors=True)
+    _TEMPORARY_DIRS.clear()
+
+
+_TMP_TOKEN = re.compile(r"^\.(?P<base>.+)\.[0-9a-f]{12}\.tmp(?P<ext>\.[^.]+)?$")
+
+
+def sweep_stale_temporaries(directory: str, names: Iterable[str], older_than: float | None = None) -> None:
+    """Remove the temporary files of the files ``names`` (``.NAME.RANDOM.tmp`` and
+    ``.BASE.RANDOM.tmp.EXT``) that a process killed by SIGKILL, which no handler can catch,
+    left in ``directory``; with ``older_than`` (a time) only those modified before it."""
+    wanted = set(names)
+    try:
+        entries = os.listdir(directory)
+    except OSError:
+        return
+    for f in entries:
+        m = _TMP_TOKEN.match(f)
+        if not m or m.group("base") + (m.group("ext") or "") not in wanted:
+            continue
+        p = os.path.join(directory, f)
+        try:
+            if older_than is not None and os.lstat(p).st_mtime >= older_than:
+                continue
+            os.unlink(p)
+        except OSError:
+            pass
 
 
 def temporary_name(target: str, keep_extension: bool = False) -> str:
@@ -419,7 +512,12 @@ def write_bytes(path: str | os.PathLike, data: bytes) -> None:
     if not os.path.isdir(directory):
         raise InputError("output directory does not exist", p)
     mode = stat.S_IMODE(st.st_mode) if st is not None else (0o666 & ~_umask())
-    tmp = temporary_name(real)
+    with creating_temporary(real) as tmp:
+        _write_replacing(p, real, st, mode, tmp, data)
+
+
+def _write_replacing(p: str, real: str, st, mode: int, tmp: str, data: bytes) -> None:
+    """The atomic replacement of a regular file ``real`` by ``data`` through ``tmp``."""
     try:
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_CLOEXEC", 0), 0o600)

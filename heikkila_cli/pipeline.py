@@ -35,7 +35,6 @@ import glob
 import hashlib
 import json
 import os
-import re
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -437,24 +436,13 @@ def _load_state(out_dir: str) -> dict:
     return good
 
 
-_TMP_TOKEN = re.compile(r"^\.(?P<name>.+)\.[0-9a-f]{12}\.tmp$")
-
-
 def sweep_stale_temporaries(directory: str, names: list[str]) -> None:
     """Remove the temporary files of our own artefacts (``.NAME.RANDOM.tmp``) that a process
-    killed by SIGKILL, which no handler can catch, left in ``directory``."""
-    wanted = set(names)
-    try:
-        entries = os.listdir(directory)
-    except OSError:
-        return
-    for f in entries:
-        m = _TMP_TOKEN.match(f)
-        if m and m.group("name") in wanted:
-            try:
-                os.unlink(os.path.join(directory, f))
-            except OSError:
-                pass
+    killed by SIGKILL, which no handler can catch, left in ``directory`` (all of them: the
+    run holds the directory's lock, so no other run is writing there)."""
+    from heikkila_cli.artefacts import sweep_stale_temporaries as sweep
+
+    sweep(directory, names)
 
 
 def job_files(job: CameraJob) -> tuple[list[tuple[str, str]], list[str]]:

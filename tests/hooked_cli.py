@@ -7,7 +7,10 @@ targets whose path ends with the given pattern (fnmatch, matched against ``*/PAT
 
 * ``HOOK_STOP_AT=PATTERN``: the process stops itself (SIGSTOP) once, just before the first
   such rename, its temporary file complete on disk;
-* ``HOOK_FAIL_AT=PATTERN``: every such write fails with ENOSPC, as on a full disk.
+* ``HOOK_FAIL_AT=PATTERN``: every such write fails with ENOSPC, as on a full disk;
+* ``HOOK_EXIT_DELAY_S=SECONDS``: ``os._exit`` (how the signal handler ends the process)
+  waits first, as a loaded machine may keep a handler from running on: what the other
+  threads do meanwhile must leave nothing behind.
 
 Worker processes (forked) inherit the hooks.
 """
@@ -34,6 +37,18 @@ def _hooked_replace(src, dst, *args, **kwargs):
 
 
 os.replace = _hooked_replace
+
+_exit = os._exit
+
+
+def _delayed_exit(code):
+    import time
+
+    time.sleep(float(os.environ.get("HOOK_EXIT_DELAY_S") or 0))
+    _exit(code)
+
+
+os._exit = _delayed_exit
 
 if __name__ == "__main__":
     sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))

@@ -195,14 +195,31 @@ def test_interrupted_parallel_run_leaves_complete_artefacts_or_none(tmp_path):
 
 # ---------------------------------------------------------------------------- property: runs, edits, interruptions
 
-from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import HealthCheck, example, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
+
+
+# config edits the property test makes (issue 31): a step skipped, cross-validation on
+CONFIG_EDITS = {"skip_bias": ("correct_bias", {"skip": True}), "skip_inverse": ("fit_inverse", {"skip": True}),
+                "cross_validate": ("cross_validate", {"splits": 2})}
+# the writes a run with a write error (disk full) fails at (tests/hooked_cli.py)
+WRITE_ERRORS = ["observations.json", "camera_lm.json", "camera.json", "observations_corrected.json", "inverse.json",
+                "cross_validation.json", STATE, "summary.json"]
+
+
+def _write_config(ws, edits):
+    d = {"output_dir": str(ws["dir"] / "out"), "camera": CAMERA, "point_tables": ws["tables"],
+         "import_points": {"dot_radius_mm": 3.0}}
+    for e in sorted(edits):
+        key, value = CONFIG_EDITS[e]
+        d[key] = value
+    ws["cfg"].write_text(yaml.safe_dump(d))
 
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
-    """One camera's pipeline, two versions of its point table, and the artefacts one clean
-    run gives for each."""
+    """One camera's pipeline (four views: enough to cross-validate), two versions of one
+    of its point tables, and how long a clean run takes."""
     d = tmp_path_factory.mktemp("prop")
     a = open(CUBE).read()
     lines = a.splitlines()
@@ -212,36 +229,58 @@ def workspace(tmp_path_factory):
     lines[i] = " ".join(f)
     versions = [a, "\n".join(lines) + "\n"]
     table = d / "t.txt"
-    cfg = d / "c.yaml"
-    cfg.write_text(yaml.safe_dump({"output_dir": str(d / "out"), "camera": CAMERA, "point_tables": [str(table)],
-                                   "import_points": {"dot_radius_mm": 3.0}}))
+    tables = [str(table)]
+    for k in range(3):
+        tables.append(str(d / f"u{k}.txt"))
+        shutil.copy(CUBE, tables[-1])
+    ws = {"dir": d, "table": table, "tables": tables, "cfg": d / "c.yaml", "versions": versions}
+    _write_config(ws, set(CONFIG_EDITS))
     refs, times = [], []
     for text in versions:
         table.write_text(text)
         shutil.rmtree(d / "out", ignore_errors=True)
-        times.append(_clean_run(cfg, d))
+        times.append(_clean_run(ws["cfg"], d))
         refs.append(_artefacts(d / "out"))
     assert refs[0] != refs[1]
-    return {"dir": d, "table": table, "cfg": cfg, "versions": versions, "refs": refs, "full": max(times)}
+    ws["full"] = max(times)
+    return ws
 
 
-@settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(actions=st.lists(st.sampled_from(["run", "edit", "interrupt"]), min_size=1, max_size=4),
+@settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(actions=st.lists(st.sampled_from(["run", "edit", "interrupt", "config", "write_error"]), min_size=1,
+                        max_size=5),
        seed=st.integers(0, 2**16))
+@example(actions=["run", "config"], seed=1)  # correct_bias skipped after a full run: camera.json must go
+@example(actions=["run", "write_error"], seed=1)  # observations_corrected.json cannot be written
 def test_runs_edits_and_interruptions_end_like_one_clean_run(workspace, actions, seed):
+    """Any sequence of runs, edits of an input, config edits (a step skipped or not,
+    cross-validation on or off), interruptions and runs that meet a write error, then a
+    run: the directory holds exactly what one clean run of the last configuration gives
+    (issue 31: no artefact of an earlier configuration, none half-replaced)."""
     d, table, cfg = workspace["dir"], workspace["table"], workspace["cfg"]
     rng = np.random.default_rng(seed)
     shutil.rmtree(d / "out", ignore_errors=True)
-    version = 0
+    version, edits = 0, set()
     table.write_text(workspace["versions"][version])
+    _write_config(workspace, edits)
+    env = dict(os.environ, PYTHONPATH=REPO)
     for act in actions:
         if act == "edit":
             version = 1 - version
             table.write_text(workspace["versions"][version])
+        elif act == "config":
+            edits ^= {sorted(CONFIG_EDITS)[int(rng.integers(len(CONFIG_EDITS)))]}
+            _write_config(workspace, edits)
         elif act == "run":
-            p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
-                               env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+            p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d, env=env,
+                               capture_output=True, text=True)
             assert p.returncode == 0, (actions, p.stderr)
+        elif act == "write_error":
+            fail = WRITE_ERRORS[int(rng.integers(len(WRITE_ERRORS)))]
+            p = subprocess.run([sys.executable, os.path.join(REPO, "tests", "hooked_cli.py"), "run", str(cfg),
+                                "--force", "-q"], cwd=d, env=dict(env, HOOK_FAIL_AT="out/" + fail),
+                               capture_output=True, text=True)
+            assert p.returncode in (0, 1) and "Traceback" not in p.stderr, (actions, fail, p.stderr)
         else:
             proc = _start(["run", cfg, "-q"], d)
             time.sleep(rng.uniform(0.3, max(0.35, workspace["full"])))
@@ -252,11 +291,129 @@ def test_runs_edits_and_interruptions_end_like_one_clean_run(workspace, actions,
             # -sig: the signal came while the interpreter was still starting
             assert proc.returncode in (0, 130, 143, -sig), (actions, proc.returncode, err)
         _no_temporary_files(d)
-    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d,
-                       env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=d, env=env,
+                       capture_output=True, text=True)
     assert p.returncode == 0, p.stderr
     # summary.json reports that run (which steps ran, which were cached): not compared
     now = {f: b for f, b in _artefacts(d / "out").items() if f != "summary.json"}
-    ref = {f: b for f, b in workspace["refs"][version].items() if f != "summary.json"}
-    assert sorted(now) == sorted(ref)
+    shutil.rmtree(d / "out")
+    _clean_run(cfg, d)  # the reference: one clean run of the last configuration
+    ref = {f: b for f, b in _artefacts(d / "out").items() if f != "summary.json"}
+    assert sorted(now) == sorted(ref), (actions, edits)
     assert not [f for f in ref if now[f] != ref[f]], (actions, [f for f in ref if now[f] != ref[f]])
+
+
+# ---------------------------------------------------------------------------- issue 31: leaks
+
+PLANAR = os.path.join(REPO, "sample_data", "planar")
+
+
+def test_interrupted_undistort_images_leaves_no_temporary_image(tmp_path, cube_artefacts):
+    """SIGINT/SIGTERM at seeded moments of ``undistort --images`` on 4 threads: no
+    ``.NAME.<hex>.tmp.png`` is left (the handler waits for the threads' writes in progress
+    and no thread starts another), and every image written is whole (byte-identical to an
+    uninterrupted run's)."""
+    cam = cube_artefacts / "cam.json"  # the sony camera of the sample images
+    env = dict(os.environ, PYTHONPATH=REPO)
+    images = []
+    os.makedirs(tmp_path / "img")
+    for k in range(3):
+        for name in sorted(f for f in os.listdir(PLANAR) if f.endswith(".png")):
+            images.append(str(tmp_path / "img" / f"{k}_{name}"))
+            shutil.copy(os.path.join(PLANAR, name), images[-1])
+    args = ["undistort", cam, "--images", *images, "--out-dir", tmp_path / "out", "--jobs", "4", "-q"]
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", *map(str, args)], env=env, capture_output=True,
+                       text=True)
+    assert p.returncode == 0, p.stderr
+    ref = snapshot(tmp_path / "out")
+    rng = np.random.default_rng(31)
+    hooked = os.path.join(REPO, "tests", "hooked_cli.py")  # the handler's exit delayed: threads run on meanwhile
+    for k in range(6):
+        shutil.rmtree(tmp_path / "out")
+        sig = (signal.SIGINT, signal.SIGTERM)[k % 2]
+        proc = subprocess.Popen([sys.executable, hooked, *map(str, args)], env=dict(env, HOOK_EXIT_DELAY_S="0.5"),
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while not (tmp_path / "out").exists() or not [f for f in os.listdir(tmp_path / "out") if ".tmp" in f]:
+            assert proc.poll() is None and time.monotonic() < deadline, "no image was being written"
+            time.sleep(0.002)
+        time.sleep(rng.uniform(0, 0.3))
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+        assert "Traceback" not in err, err
+        assert proc.returncode in (0, 130, 143), (proc.returncode, err)
+        left = os.listdir(tmp_path / "out")
+        assert not [f for f in left if ".tmp" in f], (k, left)
+        now = snapshot(tmp_path / "out")
+        assert not [f for f in now if now[f] != ref.get(f)], k
+
+
+def test_undistort_sweeps_the_temporary_images_a_sigkill_left(tmp_path, cube_artefacts):
+    """SIGKILL cannot be handled: the next undistort into the directory removes the
+    temporary files of its own outputs that are older than itself, and nothing else."""
+    import cv2
+
+    img = np.zeros((576, 768), np.uint8)
+    src = tmp_path / "a.png"
+    cv2.imwrite(str(src), img)
+    out = tmp_path / "out"
+    out.mkdir()
+    stale = [out / ".a.0123456789ab.tmp.png"]
+    kept = [out / ".b.0123456789ab.tmp.png", out / ".a.png.notes", out / "a.0123456789ab.tmp.png"]
+    for f in stale + kept:
+        f.write_text("x")
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "undistort", str(cube_artefacts / "cam.json"), "--images",
+                        str(src), "--out-dir", str(out), "-q"], env=dict(os.environ, PYTHONPATH=REPO),
+                       capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    assert not any(f.exists() for f in stale) and (out / "a.png").is_file()
+    assert all(f.read_text() == "x" for f in kept)
+
+
+def test_interrupted_verify_leaves_no_scratch_directory(tmp_path):
+    cfg = tmp_path / "c.yaml"
+    cfg.write_text(yaml.safe_dump({"output_dir": str(tmp_path / "out"), "camera": CAMERA, "point_tables": [CUBE],
+                                   "import_points": {"dot_radius_mm": 3.0}}))
+    p = subprocess.run([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "-q"], cwd=tmp_path,
+                       env=dict(os.environ, PYTHONPATH=REPO), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    for k, sig in enumerate((signal.SIGINT, signal.SIGTERM)):
+        env = dict(os.environ, PYTHONPATH=REPO, TMPDIR=str(scratch))
+        proc = subprocess.Popen([sys.executable, "-m", "heikkila_cli", "verify", str(cfg), "--against",
+                                 str(tmp_path / "out")], cwd=tmp_path, env=env, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 60
+        while not any(f.startswith("heikkila-verify-") for f in os.listdir(scratch)):
+            assert proc.poll() is None and time.monotonic() < deadline, "verify ended before its scratch appeared"
+            time.sleep(0.005)
+        time.sleep(0.2 * k)  # at its start, and while it computes
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=60)
+        assert proc.returncode in (0, 130, 143), (proc.returncode, err)
+        assert os.listdir(scratch) == [], (k, os.listdir(scratch))
+
+
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
+def test_interrupted_local_cluster_run_prints_no_resource_tracker_warning(tmp_path):
+    """Ctrl-C of ``run --cluster local:2`` as its cluster starts: the one line
+    "interrupted", no ``resource_tracker`` warnings about leaked semaphores (the local
+    cluster's are released as at a normal exit)."""
+    pytest.importorskip("distributed")
+    cfg = _cameras_config(tmp_path, n=12)
+    for k, sig in enumerate((signal.SIGINT, signal.SIGTERM) * 2):
+        shutil.rmtree(tmp_path / "out", ignore_errors=True)
+        proc = subprocess.Popen([sys.executable, "-m", "heikkila_cli", "run", str(cfg), "--cluster", "local:2", "-q"],
+                                cwd=tmp_path, env=dict(os.environ, PYTHONPATH=REPO), stdout=subprocess.DEVNULL,
+                                stderr=subprocess.PIPE, text=True)
+        deadline = time.monotonic() + 240
+        while len(_children(proc.pid)) < 3:  # the resource tracker and the two workers: the cluster starts
+            assert proc.poll() is None and time.monotonic() < deadline, proc.communicate()
+            time.sleep(0.01)
+        time.sleep(0.5 * k)
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode in (130, 143), (proc.returncode, err)
+        assert "resource_tracker" not in err and "Traceback" not in err, err
+        time.sleep(1.0)  # the tracker reports when it sees the process gone

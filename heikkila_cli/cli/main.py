@@ -109,6 +109,12 @@ def _on_signal(signum, frame):
                 pass
         if remove is not None:
             remove()
+        util = sys.modules.get("multiprocessing.util")
+        if util is not None:  # what a normal exit runs: this process's semaphores (a local Dask
+            try:  # cluster's nannies) unlinked and unregistered, so the resource tracker has no leak to report
+                util._run_finalizers(0)
+            except Exception:  # noqa: BLE001
+                pass
         locks = sys.modules.get("heikkila_cli.locks")
         if locks is not None:  # the lock files of the output directories (the kernel drops the locks)
             locks.release_all()

@@ -60,9 +60,12 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
     its outputs is not run again. With several cameras each goes to its own sub-directory,
     they run in parallel (--jobs), and one failing camera does not stop the others; a failed
     step's artefacts and those after it are removed, and summary.json says the camera
-    failed. Exit status: 0 every camera succeeded, 1 one or more failed (each named once on
-    stderr), 2 a config that does not validate or an input the run would overwrite (before
-    any work, naming the key or both files).
+    failed; so does an artefact that cannot be written (disk full). A step the config does
+    not run (skip: true, no cross_validate key) leaves no artefact of an earlier run. One run
+    at a time writes into an output directory: a second one exits 2 naming the first's pid.
+    Exit status: 0 every camera succeeded, 1 one or more failed (each named once on
+    stderr), 2 a config that does not validate, an input the run would overwrite or an
+    output directory in use (before any work, naming the key or the files).
 
     A camera whose estimate the data hardly determine (principal point outside the image
     or its σ above 5 % of the image size, an ill-conditioned problem, or — with a

@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import os
 
 import click
@@ -33,7 +34,8 @@ def command(camera, image_files, inverse_path, points_path, output, images_flag,
     dropped and listed (observations), with a count on stderr.
 
     Images mode samples each output pixel through the forward model (one table per
-    camera, cv2.remap), in parallel.
+    camera, cv2.remap), in parallel; an interrupted run leaves no temporary image, and the
+    ones a SIGKILL left in --out-dir are removed by the next run there.
 
     \b
     Examples:
@@ -112,6 +114,14 @@ def _images(camera, image_files, out_dir, summary, opts, quiet):
         except OSError as exc:
             raise InputError(f"cannot create: {exc.strerror or exc}", out_dir) from None
     check_files([camera, *image_files], [*outputs, (summary, "--summary")])
+    from heikkila_cli.artefacts import PROCESS_START, sweep_stale_temporaries
+
+    targets: dict[str, list[str]] = {}  # the temporaries are named after the files they replace
+    for o in outputs:
+        real = os.path.realpath(o)
+        targets.setdefault(os.path.dirname(real), []).append(os.path.basename(real))
+    for d, names in sorted(targets.items()):  # what a SIGKILL left (older than this process)
+        sweep_stale_temporaries(d, names, older_than=PROCESS_START)
     maps = image_maps(parsed, opts, camera)  # once per camera
     digests = _correct_all(image_files, outputs, maps, opts.jobs, quiet)
     if summary:
@@ -153,7 +163,8 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
 
     import numpy as np
 
-    from heikkila_cli.artefacts import commit_temporary, read_bytes, sha256_bytes, temporary_name, unregister_temporary
+    from heikkila_cli.artefacts import (commit_temporary, creating_temporary, read_bytes, sha256_bytes,
+                                        unregister_temporary)
     from heikkila_cli.cli.options import progress_bar
     from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import HeikkilaError, InputError
@@ -174,8 +185,12 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
             res = undistort_image(img, maps, src)
         except HeikkilaError as exc:
             return exc
-        tmp = temporary_name(os.path.realpath(dst), keep_extension=True)
-        if not cv2.imwrite(tmp, res):
+        with creating_temporary(os.path.realpath(dst), keep_extension=True) as tmp:  # (a signal waits for it)
+            written = cv2.imwrite(tmp, res)
+        if not written:
+            unregister_temporary(tmp)
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
             return InputError("cannot write the corrected image", dst)
         tmp_paths.append(tmp)
         return tmp, sha256_bytes(data)

@@ -39,16 +39,22 @@ def command(config, against, quiet):
         raise InputError("no such directory of stored artefacts", against)
     single = len(cfg.cameras) == 1 and os.path.isfile(os.path.join(against, "camera_lm.json"))
     diffs = []
+    from heikkila_cli.artefacts import register_temporary_dir, unregister_temporary_dir
+
     with tempfile.TemporaryDirectory(prefix="heikkila-verify-") as scratch:
-        for job in cfg.cameras:
-            stored = against if single else os.path.join(against, job.name)
-            if not os.path.isdir(stored):
-                raise InputError(f"no stored artefacts for camera {job.name!r}", stored)
-            job.out_dir = os.path.join(scratch, job.name)
-            outcome = run_camera(job, force=True)
-            if outcome.error:
-                raise ComputationError(f"camera {job.name}: recomputation failed: {outcome.error}")
-            diffs += compare_dirs(job.name, stored, job.out_dir, cfg.verify)
+        register_temporary_dir(scratch)  # removed on a signal too
+        try:
+            for job in cfg.cameras:
+                stored = against if single else os.path.join(against, job.name)
+                if not os.path.isdir(stored):
+                    raise InputError(f"no stored artefacts for camera {job.name!r}", stored)
+                job.out_dir = os.path.join(scratch, job.name)
+                outcome = run_camera(job, force=True)
+                if outcome.error:
+                    raise ComputationError(f"camera {job.name}: recomputation failed: {outcome.error}")
+                diffs += compare_dirs(job.name, stored, job.out_dir, cfg.verify)
+        finally:
+            unregister_temporary_dir(scratch)
     bad = [d for d in diffs if not d.ok and d.item != "all fields"]
     from rich.table import Table
 
