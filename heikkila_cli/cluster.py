@@ -35,6 +35,7 @@ from heikkila_cli.errors import HeikkilaError, InputError
 
 MISSING = "need the optional package 'distributed': pip install 'heikkila-cli[dask]'"
 CANCEL_TIMEOUT_S = 3.0
+CLOSE_TIMEOUT_S = 30.0  # closing the client and a local cluster once the work is done (slow under load)
 
 
 class StepError(HeikkilaError):
@@ -97,14 +98,24 @@ def session(scheduler: str | None = None, local: int | None = None):
             raise InputError(f"--scheduler: cannot connect to {scheduler}: {exc}") from None
         except ValueError as exc:
             raise InputError(f"--scheduler: {exc} (expected tcp://HOST:PORT)") from None
+    import asyncio
+
+    timeouts = (TimeoutError, asyncio.TimeoutError)  # distinct classes before Python 3.11
+    wait = CANCEL_TIMEOUT_S  # an interrupt or an error: close quickly
     try:
         yield client
-    finally:
+        wait = CLOSE_TIMEOUT_S
+    finally:  # a close that times out is not the run's failure: its results are in (workers die with us)
         try:
-            client.close(timeout=CANCEL_TIMEOUT_S)
+            client.close(timeout=wait)
+        except timeouts:
+            pass
         finally:
             if cluster is not None:
-                cluster.close(timeout=CANCEL_TIMEOUT_S)
+                try:
+                    cluster.close(timeout=wait)
+                except timeouts:
+                    pass
 
 
 def check_workers(client) -> None:

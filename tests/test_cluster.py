@@ -312,3 +312,34 @@ def test_cluster_flags_checked_before_any_work(tmp_path, batch, flags, fragment)
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("heikkila: error: ") and fragment in lines[0], proc.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_a_slow_close_after_the_work_is_not_a_failure(monkeypatch):
+    """Closing the client or the local cluster may time out on a loaded machine once the
+    results are in: that is not the run's failure (it was an "internal error" with no
+    summary). The close waits CLOSE_TIMEOUT_S after the work, CANCEL_TIMEOUT_S after an
+    error or an interrupt, whose exception is the one that propagates."""
+    import asyncio
+    import types
+
+    from heikkila_cli import cluster as cl
+
+    waits = []
+
+    class Slow:
+        def __init__(self, *a, **k):
+            pass
+
+        def close(self, timeout=None):
+            waits.append(timeout)
+            raise asyncio.TimeoutError(f"timed out after {timeout} s")
+
+    monkeypatch.setattr(cl, "_distributed", lambda: types.SimpleNamespace(LocalCluster=Slow, Client=Slow))
+    with cl.session(local=1) as client:
+        assert isinstance(client, Slow)
+    assert waits == [cl.CLOSE_TIMEOUT_S, cl.CLOSE_TIMEOUT_S]
+    waits.clear()
+    with pytest.raises(KeyboardInterrupt):
+        with cl.session(local=1):
+            raise KeyboardInterrupt
+    assert waits == [cl.CANCEL_TIMEOUT_S, cl.CANCEL_TIMEOUT_S]
