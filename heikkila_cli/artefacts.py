@@ -132,10 +132,16 @@ def is_yaml_path(path: str | os.PathLike) -> bool:
     return str(path).lower().endswith((".yaml", ".yml"))
 
 
+def yaml_text(data: Any, allow_unicode: bool = True) -> str:
+    """Plain data as YAML text that reads back the same under YAML 1.2 and 1.1: a string
+    either would type (``1e5``, ``0o20``, ``yes``, ``020``) is quoted."""
+    return yaml.dump(data, Dumper=_CoreDumper, sort_keys=False, default_flow_style=None, allow_unicode=allow_unicode,
+                     width=100)
+
+
 def dumps(obj: Any, yaml_format: bool = False) -> str:
     if yaml_format:
-        data = canonical(obj)
-        return yaml.safe_dump(data, sort_keys=False, default_flow_style=None, allow_unicode=True, width=100)
+        return yaml_text(canonical(obj))
     packed: list[str] = []
     text = orjson.dumps(canonical(obj, packed), option=orjson.OPT_INDENT_2).decode("utf-8") + "\n"
     if packed:  # numeric arrays: compact, one line each
@@ -513,9 +519,86 @@ def decode_text(data: bytes, path: str) -> str:
     return text[1:] if text.startswith("\ufeff") else text
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """The safe loader, plus: a duplicate key is an error, and numbers in exponent form
-    without a dot or exponent sign (``1e-9``, ``2E5``) are numbers (YAML 1.2)."""
+# YAML 1.2 core schema (https://yaml.org/spec/1.2.2/#1032-tag-resolution): what a plain
+# scalar means. PyYAML implements YAML 1.1, where 020 is octal 16, 8:30 is 510, yes/on are
+# true and 2001-01-01 a date; under the core schema those are 20 and strings.
+_CORE_RESOLVERS = (
+    ("tag:yaml.org,2002:null", r"^(?:~|null|Null|NULL|)$", ["~", "n", "N", ""]),
+    ("tag:yaml.org,2002:bool", r"^(?:true|True|TRUE|false|False|FALSE)$", list("tTfF")),
+    ("tag:yaml.org,2002:int", r"^(?:[-+]?[0-9]+|0o[0-7]+|0x[0-9a-fA-F]+)$", list("-+0123456789")),
+    ("tag:yaml.org,2002:float",
+     r"^(?:[-+]?(?:\.[0-9]+|[0-9]+(?:\.[0-9]*)?)(?:[eE][-+]?[0-9]+)?|[-+]?\.(?:inf|Inf|INF)|\.(?:nan|NaN|NAN))$",
+     list("-+0123456789.")),
+)
+MAX_YAML_ALIAS_NODES = 100_000  # nodes that aliases may add when expanded (a billion-laughs file adds 10⁹)
+
+
+class _AliasLimit(yaml.YAMLError):
+    """YAML aliases beyond what an artefact or config can mean (see MAX_YAML_ALIAS_NODES)."""
+
+
+class _CoreResolver(yaml.resolver.BaseResolver):
+    """The YAML 1.2 core schema's plain scalars (no merge keys, no timestamps)."""
+
+
+for _tag, _regexp, _first in _CORE_RESOLVERS:
+    _CoreResolver.add_implicit_resolver(_tag, re.compile(_regexp), _first)
+
+
+class _CoreConstructor(yaml.constructor.SafeConstructor):
+    """Integers and floats as the core schema writes them (``0o`` octal, ``0x`` hex, no
+    underscores, no sexagesimal)."""
+
+    def construct_yaml_int(self, node):
+        value = self.construct_scalar(node)
+        if value.startswith(("0o", "0x")):
+            return int(value[2:], 8 if value[1] == "o" else 16)
+        return int(value, 10)
+
+    def construct_yaml_float(self, node):
+        value = self.construct_scalar(node)
+        low = value.lower()
+        if low.endswith((".inf", ".nan")):
+            return -math.inf if low.startswith("-") else (math.nan if low.endswith("nan") else math.inf)
+        return float(value)
+
+
+_CoreConstructor.add_constructor("tag:yaml.org,2002:int", _CoreConstructor.construct_yaml_int)
+_CoreConstructor.add_constructor("tag:yaml.org,2002:float", _CoreConstructor.construct_yaml_float)
+
+
+class _StrictLoader(yaml.reader.Reader, yaml.scanner.Scanner, yaml.parser.Parser, yaml.composer.Composer,
+                    _CoreConstructor, _CoreResolver):
+    """The safe loader under the YAML 1.2 core schema, plus: a duplicate key is an error,
+    and aliases may not expand to more than ``MAX_YAML_ALIAS_NODES`` nodes (nor refer to
+    themselves)."""
+
+    def __init__(self, stream):
+        yaml.reader.Reader.__init__(self, stream)
+        yaml.scanner.Scanner.__init__(self)
+        yaml.parser.Parser.__init__(self)
+        yaml.composer.Composer.__init__(self)
+        _CoreConstructor.__init__(self)
+        _CoreResolver.__init__(self)
+        self.alias_nodes = 0
+
+    def compose_document(self):
+        node = super().compose_document()
+        if self.alias_nodes and _has_cycle(node):
+            raise _AliasLimit("an alias refers to the node that holds it (a recursive structure)")
+        return node
+
+    def compose_node(self, parent, index):
+        if self.check_event(yaml.events.AliasEvent):
+            anchor = self.peek_event().anchor
+            node = self.anchors.get(anchor)
+            if node is not None:
+                self.alias_nodes += _expanded_size(node)
+                if self.alias_nodes > MAX_YAML_ALIAS_NODES:
+                    line = self.peek_event().start_mark.line + 1
+                    raise _AliasLimit(f"aliases expand to more than {MAX_YAML_ALIAS_NODES} nodes at line {line} "
+                                      "(the limit on alias expansion)")
+        return super().compose_node(parent, index)
 
     def construct_mapping(self, node, deep=False):
         if isinstance(node, yaml.MappingNode):
@@ -534,11 +617,57 @@ class _StrictLoader(yaml.SafeLoader):
         return super().construct_mapping(node, deep)
 
 
-_StrictLoader.add_implicit_resolver(
-    "tag:yaml.org,2002:float",
-    __import__("re").compile(r"^[-+]?(?:[0-9][0-9_]*)(?:\.[0-9_]*)?[eE][-+]?[0-9]+$"),
-    list("-+0123456789"),
-)
+def _children(n) -> list:
+    if isinstance(n, yaml.ScalarNode):
+        return []
+    return [x for kv in n.value for x in kv] if isinstance(n, yaml.MappingNode) else list(n.value)
+
+
+def _expanded_size(node) -> int:
+    """How many nodes ``node`` stands for with its aliases expanded (a node shared by
+    aliases counted each time, as a reader of the expanded data sees it)."""
+    sizes: dict[int, int] = {}
+    stack = [(node, False)]
+    while stack:
+        n, done = stack.pop()
+        if done:
+            sizes[id(n)] = 1 + sum(sizes[id(k)] for k in _children(n))
+        elif id(n) not in sizes:
+            stack.append((n, True))
+            stack.extend((k, False) for k in _children(n) if id(k) not in sizes)
+    return sizes[id(node)]
+
+
+def _has_cycle(root) -> bool:
+    """Whether a composed document refers to itself (an alias inside its own anchor)."""
+    state: dict[int, bool] = {}  # id → finished
+    stack = [(root, False)]
+    while stack:
+        n, done = stack.pop()
+        if done:
+            state[id(n)] = True
+            continue
+        if id(n) in state:
+            if not state[id(n)]:
+                return True
+            continue
+        state[id(n)] = False
+        stack.append((n, True))
+        for k in _children(n):
+            if state.get(id(k)) is False:
+                return True
+            if id(k) not in state:
+                stack.append((k, False))
+    return False
+
+
+class _CoreDumper(yaml.SafeDumper):
+    """The safe dumper, which quotes every string YAML 1.1 would type, also quoting those
+    the 1.2 core schema would (its resolvers are consulted after 1.1's)."""
+
+
+for _tag, _regexp, _first in _CORE_RESOLVERS:
+    _CoreDumper.add_implicit_resolver(_tag, re.compile(_regexp), _first)
 
 
 def _no_duplicate_keys(pairs):
@@ -574,6 +703,8 @@ def load_data(path: str | os.PathLike, text: str | None = None) -> Any:
         if "duplicate key" in str(exc.problem):
             raise InputError(f"{exc.problem}{line}", p) from None
         raise InputError(f"YAML tag not allowed{line}: {exc.problem}", p) from None
+    except _AliasLimit as exc:
+        raise InputError(str(exc), p) from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         line = f" at line {mark.line + 1}" if mark else ""

@@ -123,6 +123,62 @@ def test_yaml_exponent_without_dot_is_a_number():
     assert type(d["a"]) is float and type(d["f"]) is int
 
 
+def test_yaml_numbers_follow_the_1_2_core_schema():
+    """Issue 31 item 5: 020 is 20 (not octal 16), 0o20 octal, 8:30 and yes/no/on/off strings
+    (not 510 and booleans), dates strings; only true/false are booleans."""
+    d = A.load_data("x.yaml", "a: 020\nb: 0o20\nc: [01400, 0576]\nd: 8:30\ne: yes\nf: no\ng: on\nh: off\n"
+                              "i: 1e-9\nj: 0x1F\nk: 2001-01-01\nl: True\nm: ~\nn: 1_000\no: .5\np: -.inf\n")
+    assert d == {"a": 20, "b": 16, "c": [1400, 576], "d": "8:30", "e": "yes", "f": "no", "g": "on", "h": "off",
+                 "i": 1e-9, "j": 31, "k": "2001-01-01", "l": True, "m": None, "n": "1_000", "o": 0.5, "p": -math.inf}
+    assert type(d["a"]) is int and type(d["i"]) is float
+    assert A.load_data("x.json", '{"a": 20, "b": "yes"}') == {"a": 20, "b": "yes"}  # JSON unaffected
+
+
+@pytest.mark.parametrize("s", ["1e5", "1E5", "0o20", "0x10", "020", "8:30", "yes", "on", "true", "null", "",
+                               "1.5", "-.5e3", "1_000", "2001-01-01", ".inf", "plain"])
+def test_yaml_strings_that_look_like_numbers_read_back_as_strings(s):
+    """Item 10: a string either YAML 1.1 or 1.2 would type is quoted when written."""
+    text = A.dumps({"name": s}, yaml_format=True)
+    assert A.load_data("x.yaml", text) == {"name": s}
+    import yaml
+    assert yaml.safe_load(text) == {"name": s}
+
+
+def test_import_points_yaml_with_a_numeric_looking_name_reads_back(tmp_path):
+    """Item 10: a view named 1e5 (its table's file name) written as YAML reads back as the
+    string it is, and calibrates."""
+    import os
+    import shutil
+
+    from cli_util import REPO, run_cli
+
+    table = tmp_path / "1e5.txt"
+    shutil.copy(os.path.join(REPO, "sample_data", "cube", "cube_view.txt"), table)
+    sony = os.path.join(REPO, "configs", "cameras", "sony.yaml")
+    p = run_cli("import-points", "--camera", sony, "--dot-radius", 3, table, "-o", tmp_path / "o.yaml", "-q")
+    assert p.returncode == 0, p.stderr
+    assert A.load_observations(str(tmp_path / "o.yaml")).views[0].name == "1e5"
+    p = run_cli("calibrate", tmp_path / "o.yaml", "-o", tmp_path / "c.json", "-q")
+    assert p.returncode == 0, p.stderr
+
+
+def test_yaml_alias_bomb_is_refused_quickly():
+    """Item 12: a billion-laughs file (10⁹ nodes from 1 KB) stops at the stated limit."""
+    import time
+
+    text = 'a0: &a0 ["x","x","x","x","x","x","x","x","x","x"]\n'
+    for i in range(1, 10):
+        text += f"a{i}: &a{i} [" + ",".join([f"*a{i - 1}"] * 10) + "]\n"
+    t0 = time.perf_counter()
+    with pytest.raises(InputError) as e:
+        A.load_data("x.yaml", text)
+    assert time.perf_counter() - t0 < 2
+    assert f"more than {A.MAX_YAML_ALIAS_NODES} nodes" in e.value.message and "limit" in e.value.message
+    with pytest.raises(InputError, match="refers to the node that holds it"):
+        A.load_data("x.yaml", "a: &a [1, *a]\n")
+    assert A.load_data("x.yaml", "a: &a [1, 2]\nb: *a\n") == {"a": [1, 2], "b": [1, 2]}  # small aliases read
+
+
 def test_yaml_tags_are_refused():
     with pytest.raises(InputError) as e:
         A.load_data("x.yaml", "a: !!python/object/apply:os.system ['true']\n")

@@ -71,6 +71,17 @@ NON_UTF8 = os.fsdecode(b"t\xff.txt")
 NON_UTF8_PNG = os.fsdecode(b"v\xff.png")
 
 
+def _alias_bomb_obs(good):
+    """The cube observations as YAML with a billion-laughs ``info`` (10⁹ nodes from 1 KB)."""
+    import yaml
+
+    text = yaml.safe_dump(json.loads((good / "obs.json").read_text()), default_flow_style=None, width=100)
+    bomb = "laughs:\n  a0: &a0 [x, x, x, x, x, x, x, x, x, x]\n"
+    for i in range(1, 10):
+        bomb += f"  a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]\n"
+    return text + bomb
+
+
 def _mutate(src, fn):
     data = json.loads(src.read_text())
     fn(data)
@@ -279,6 +290,12 @@ CASES = [
     ("import-points-stdin-empty", {}, ["import-points", "--camera", SONY, "-", "-o", "o.json"], 2, ["-", "no data rows"], ""),
     ("undistort-csv-bom-no-uv", {"p.csv": "\ufeffx,y\n1,2\n"}, ["undistort", "{good}/cam.json", "--points", "p.csv", "-o", "o.csv"], 2, ["p.csv", "u"]),
     ("report-missing-dir", {}, ["report", "nodir", "-o", "rep"], 2, ["nodir"]),
+    # --- YAML 1.2 core schema (issue 31, item 5): 8:30 and yes are strings, refused naming the key
+    ("yaml12-sexagesimal-spacing", {"t.yaml": "type: symmetric-circle-grid\nrows: 5\ncols: 4\nspacing_mm: 8:30\ndot_radius_mm: 2\n"}, ["detect", "--target", "t.yaml", "--camera", SONY, PNG, "-o", "o.json"], 2, ["t.yaml", "spacing_mm"]),
+    ("yaml12-yes-is-not-a-bool", {"p.yaml": "output_dir: out\ncamera: " + SONY + "\npoint_tables: [" + CUBE + "]\nimport_points: {dot_radius_mm: 3}\ncorrect_bias: {skip: yes}\n"}, ["run", "p.yaml"], 2, ["p.yaml", "correct_bias.skip", "got str"]),
+    ("yaml12-on-is-not-a-bool", {"p.yaml": "output_dir: out\ncamera: " + SONY + "\npoint_tables: [" + CUBE + "]\nimport_points: {dot_radius_mm: 3}\ncalibrate: {board_warp: on}\n"}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.board_warp", "got str"]),
+    # --- size-driven inputs (item 12): a billion-laughs YAML is refused at the stated limit
+    ("yaml-alias-bomb", {"o.yaml": _alias_bomb_obs}, ["calibrate", "o.yaml", "-o", "c.json"], 2, ["o.yaml", "aliases expand to more than", "limit"]),
 ]
 
 
