@@ -37,9 +37,19 @@ def opencv_parameters(params, sensor):
     return K, d
 
 
+def comment_text(note: str) -> str:
+    """A note made one printable line (a path may hold a newline or other control
+    characters: they are written escaped, as Python writes them)."""
+    return "".join(c if c.isprintable() else repr(c)[1:-1] for c in note)
+
+
 def opencv_yaml(K, d, sensor, note: str, fmt: str = ".yaml") -> str:
     """cv2.FileStorage text; ``fmt`` ``.yaml``, ``.json`` or ``.xml`` chooses its syntax."""
     import cv2
+
+    note = comment_text(note)
+    if fmt == ".xml":  # an XML comment may not hold "--"
+        note = note.replace("--", "-\\x2d")
 
     fs = cv2.FileStorage(fmt, cv2.FILE_STORAGE_WRITE | cv2.FILE_STORAGE_MEMORY)
     fs.write("image_width", int(sensor.width))
@@ -52,9 +62,7 @@ def opencv_yaml(K, d, sensor, note: str, fmt: str = ".yaml") -> str:
 
 
 def ros_yaml(K, d, sensor, name: str, note: str, as_json: bool = False) -> str:
-    import yaml
-
-    from heikkila_cli.artefacts import canonical
+    from heikkila_cli.artefacts import canonical, yaml_text
 
     P = [K[0, 0], 0.0, K[0, 2], 0.0, 0.0, K[1, 1], K[1, 2], 0.0, 0.0, 0.0, 1.0, 0.0]
     data = {
@@ -71,8 +79,8 @@ def ros_yaml(K, d, sensor, name: str, note: str, as_json: bool = False) -> str:
         import json
 
         return json.dumps(canonical(data), indent=1) + "\n"
-    text = yaml.safe_dump(canonical(data), sort_keys=False, default_flow_style=None, width=100)
-    return f"# {note}\n" + text
+    text = yaml_text(canonical(data), allow_unicode=False)
+    return f"# {comment_text(note)}\n" + text
 
 
 def read_opencv_file(path: str):

@@ -99,6 +99,27 @@ def _export_cv(d, cam):
     return out
 
 
+@pytest.mark.parametrize("fmt,ext", [("ros", ".yaml"), ("opencv", ".yaml"), ("opencv", ".xml")])
+def test_export_of_a_path_with_a_newline_or_double_hyphen_parses(tmp_path, fmt, ext):
+    """Issue 31 item 10: the input path in the file's comment is written escaped."""
+    d = tmp_path / "a\nb: [--"
+    d.mkdir()
+    cam = d / "camera.json"
+    write_camera(cam, SONY, TABLE1)
+    out = tmp_path / f"x{ext}"
+    p = run_cli("export", cam, "--format", fmt, "-o", out)
+    assert p.returncode == 0, p.stderr
+    text = out.read_text()
+    assert "a\\nb: [-" in text
+    from heikkila_cli.opencv import read_opencv_file
+
+    K, _, size = read_opencv_file(str(out))
+    assert K.shape == (3, 3) and size == (768, 576)
+    if fmt == "ros":
+        info = yaml.safe_load(text)
+        assert set(info) >= {"image_width", "camera_matrix"} and "b" not in info
+
+
 def test_export_is_deterministic(tmp_path):
     cam = tmp_path / "camera.json"
     write_camera(cam, SONY, TABLE1)

@@ -27,10 +27,10 @@ def command(opencv_file, camera_config, output, quiet):
       heikkila import calib.yaml --camera configs/cameras/sony.yaml -o camera.json
       heikkila fit-inverse camera.json -o inverse.json
     """
-    from heikkila_cli.artefacts import camera_to_dict, check_files, input_record, load_camera_config, write_artefact
+    from heikkila_cli.artefacts import (camera_to_dict, check_files, check_intrinsics, input_record, load_camera_config,
+                                        sensor_from_config, write_artefact)
     from heikkila_cli.opencv import camera_from_opencv, read_opencv_file
     from heikkila_cli.errors import InputError
-    from heikkila_cli.model.camera import Sensor
 
     check_files([opencv_file, camera_config], [(output, "-o")])
     K, d, size = read_opencv_file(opencv_file)
@@ -45,7 +45,9 @@ def command(opencv_file, camera_config, output, quiet):
     else:
         if size is None:
             raise InputError("no image size (image_width/image_height); give --camera CONFIG", opencv_file)
-        sensor = Sensor(size, (float(size[0]), float(size[1])), None, "opencv")
+        # the image size checked as a camera config's is (whole pixels, at most 10⁶)
+        sensor = sensor_from_config({"image_size": list(size), "sensor_size_mm": [float(size[0]), float(size[1])],
+                                     "name": "opencv"}, opencv_file)
         units = {
             "sensor_size_known": False,
             "note": "sensor size unknown: D_u = D_v = 1 px/mm, so f_mm is in pixels, k1 in px^-2, "
@@ -55,6 +57,7 @@ def command(opencv_file, camera_config, output, quiet):
         params = camera_from_opencv(K, d, sensor)
     except ValueError as exc:
         raise InputError(str(exc), opencv_file) from None
+    check_intrinsics(params, sensor, opencv_file)  # the bounds every reader of the artefact applies
     sections = {"imported": {"from": "opencv", "camera_matrix": K, "distortion_coefficients": d}}
     if units:
         sections["units"] = units
