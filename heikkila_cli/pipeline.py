@@ -34,6 +34,7 @@ import contextlib
 import glob
 import hashlib
 import json
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -197,6 +198,7 @@ def _camera_job(path: str, base: str, entry, where: str, default_name: str | Non
         if not isinstance(truth, str):
             _fail(path, f"{pre}truth", "expected a path")
         truth = _resolve(base, truth)
+        _check_truth(path, f"{pre}truth", truth)
     options = {}
     for step in STEP_KEYS:
         merged = dict(_check_step_options(path, f"defaults.{step}", step, defaults.get(step)))
@@ -691,6 +693,24 @@ def camera_summary(job: CameraJob) -> dict[str, Any]:
     return out
 
 
+def run_summary(config: str, results: list[tuple["CameraOutcome", dict]]) -> dict:
+    """The ``heikkila/summary`` artefact of a run: per camera its :func:`camera_summary`,
+    status, error and steps (``results``: (outcome, camera summary) per camera)."""
+    from heikkila_cli import quality
+    from heikkila_cli.artefacts import header
+
+    summary = header("heikkila/summary")
+    summary["config"] = config
+    summary["cameras"] = [
+        dict(s, status=quality.status(bool(o.error), s.get("ill_determined") or []), error=o.error,
+             steps=[{"step": x.name, "status": x.status} for x in o.steps])
+        for o, s in results
+    ]
+    summary["failed"] = sum(1 for o, _ in results if o.error)
+    summary["ill_determined"] = sum(1 for c in summary["cameras"] if c["status"] == quality.ILL)
+    return summary
+
+
 def _add_quality(job: CameraJob, out: dict) -> None:
     """Cross-validation figures and the ill-determined reasons (see ``quality``)."""
     from heikkila_cli import quality
@@ -711,6 +731,26 @@ def _add_quality(job: CameraJob, out: dict) -> None:
     out["ill_determined"] = quality.ill_reasons(cam if isinstance(cam, dict) else None, cv if isinstance(cv, dict) else None)
     if cam is not None:
         out["units"] = quality.units(cam.get("camera"))
+
+
+TRUTH_KEYS = ("f_mm", "u0", "v0")  # what the summary compares with the truth
+
+
+def _check_truth(path: str, key: str, truth: str) -> None:
+    """A ``truth:`` file, up front: it exists and holds the intrinsics the summary compares
+    (a ground-truth artefact, a camera artefact or ``{intrinsics: {...}}``); else exit 2
+    naming the key and the file."""
+    if not os.path.isfile(truth):
+        _fail(path, key, f"no such file {truth}")
+    with _named_by(path, key):
+        intr = _truth_intrinsics(truth)
+        if intr is None:
+            raise InputError("not a ground truth: no 'intrinsics' mapping (nor views[0].intrinsics)", truth)
+        for k in TRUTH_KEYS:
+            v = intr.get(k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or \
+                    (k == "f_mm" and v <= 0):
+                raise InputError(f"intrinsics.{k}: expected a {'positive ' if k == 'f_mm' else ''}finite number", truth)
 
 
 def _truth_intrinsics(path: str) -> dict | None:
@@ -746,11 +786,15 @@ def _num(x) -> float | None:
 ARTEFACTS = (
     ("observations.json", "observations"),
     ("camera_lm.json", "camera"),
+    ("cross_validation.json", "cross-validation"),
     ("camera.json", "camera"),
     ("observations_corrected.json", "observations"),
     ("inverse.json", "inverse"),
 )
 ARTEFACT_NAMES = {f for f, _ in ARTEFACTS}
+# what a summary records about the run rather than its results: the scratch directory,
+# the command line's config path, whether a step ran or was reused
+_RUN_RECORD = (("config",), ("cameras", int, "out_dir"), ("cameras", int, "steps", int, "status"))
 
 
 def _label(path: tuple) -> str:
@@ -812,8 +856,54 @@ def _intermediate(rec) -> bool:
         os.path.basename(rec["path"]) in ARTEFACT_NAMES
 
 
-def compare_trees(a, b, rules: _Rules, path: tuple = ()):
-    """Yield (path, stored, recomputed, ok, measure) for every leaf of two artefacts."""
+def _is_run_record(kind: str, path: tuple) -> bool:
+    return kind == "summary" and any(
+        len(path) == len(r) and all(k == x or (x is int and isinstance(k, int)) for k, x in zip(path, r))
+        for r in _RUN_RECORD)
+
+
+def _input_record(x) -> bool:
+    return isinstance(x, dict) and isinstance(x.get("path"), str) and "sha256" in x
+
+
+def same_input_path(stored: str, new: str) -> bool:
+    """Whether an input path recorded by a run (relative to the working directory it ran
+    in when the file lay below it, else absolute: see :func:`_resolve`) and one recorded
+    by the recomputation (the same, from verify's working directory) name the same file:
+    equal, or the stored relative path's components end the recomputed absolute path."""
+    if stored == new or "-" in (stored, new):
+        return stored == new
+    full = os.path.normpath(os.path.abspath(new))
+    if os.path.isabs(stored):
+        return os.path.normpath(stored) == full or os.path.realpath(stored) == os.path.realpath(full)
+    parts = [q for q in os.path.normpath(stored).split(os.sep) if q not in ("", ".")]
+    if not parts or ".." in parts:
+        return os.path.normpath(os.path.abspath(stored)) == full
+    return full.split(os.sep)[-len(parts):] == parts
+
+
+def _holds_float(x) -> bool:
+    """Whether a (nested) list holds a float: a numeric array, whose integral values the
+    artefact's compact array text writes without a decimal point."""
+    return any(type(v) is float or (isinstance(v, list) and _holds_float(v)) for v in x)
+
+
+def compare_trees(a, b, rules: _Rules, path: tuple = (), floats: bool = False):
+    """Yield (path, stored, recomputed, ok, measure) for every leaf of two artefacts:
+    floats by ``rules``, every other value exactly (integers, as the recomputed artefact
+    has them: image sizes, ids, counts; strings; booleans), an integral number in an array
+    of floats (``floats``) as a float; an input's path as the file it names (see
+    :func:`same_input_path`), its sha256 exactly."""
+    if _is_run_record(rules.kind, path):
+        yield path, a, b, True, "run record"
+        return
+    if _input_record(a) and _input_record(b) and not (_intermediate(a) and _intermediate(b)):
+        ok = same_input_path(a["path"], b["path"])
+        yield path + ("path",), a["path"], b["path"], ok, "same file" if ok else "different input"
+        rest_a = {k: v for k, v in a.items() if k != "path"}
+        rest_b = {k: v for k, v in b.items() if k != "path"}
+        yield from compare_trees(rest_a, rest_b, rules, path)
+        return
     if isinstance(a, dict) and isinstance(b, dict):
         for k in list(a) + [k for k in b if k not in a]:
             if k not in a:
@@ -824,6 +914,7 @@ def compare_trees(a, b, rules: _Rules, path: tuple = ()):
                 yield from compare_trees(a[k], b[k], rules, path + (k,))
         return
     if isinstance(a, list) and isinstance(b, list):
+        floats = floats or _holds_float(b)
         if len(a) != len(b):
             yield path, f"{len(a)} items", f"{len(b)} items", False, "lengths differ"
             return
@@ -832,10 +923,10 @@ def compare_trees(a, b, rules: _Rules, path: tuple = ()):
                 ok = os.path.basename(x["path"]) == os.path.basename(y["path"])
                 yield path + (i,), x["path"], y["path"], ok, "own artefact" if ok else "different input"
                 continue
-            yield from compare_trees(x, y, rules, path + (i,))
+            yield from compare_trees(x, y, rules, path + (i,), floats)
         return
     x, y = _num(a), _num(b)
-    if x is not None and y is not None and not (isinstance(a, int) and isinstance(b, int)):
+    if x is not None and y is not None and (type(b) is float or floats):
         ok, measure = rules.compare(path, x, y)
         yield path, x, y, ok, measure
         return
@@ -870,9 +961,10 @@ def compare_artefacts(name: str, label: str, kind: str, old, new, tol: dict) -> 
     return out
 
 
-def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict) -> list[Difference]:
+def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict,
+                 artefacts: tuple = ARTEFACTS) -> list[Difference]:
     out: list[Difference] = []
-    for fname, kind in ARTEFACTS:
+    for fname, kind in artefacts:
         a_p, b_p = os.path.join(stored_dir, fname), os.path.join(new_dir, fname)
         if not os.path.isfile(a_p) and not os.path.isfile(b_p):
             continue
@@ -884,3 +976,15 @@ def compare_dirs(name: str, stored_dir: str, new_dir: str, tol: dict) -> list[Di
             continue
         out += compare_artefacts(name, fname, kind, load_data(a_p), load_data(b_p), tol)
     return out
+
+
+def compare_summaries(config: str, stored_dir: str, results: list, tol: dict) -> list[Difference]:
+    """The stored summary.json against the one the recomputation gives (``results`` as for
+    :func:`run_summary`); what it records about the run itself is not compared."""
+    from heikkila_cli.artefacts import dumps
+
+    p = os.path.join(stored_dir, "summary.json")
+    if not os.path.isfile(p):
+        return [Difference("(run)", "summary.json", "file", "absent", "present", "not stored", False)]
+    new = json.loads(dumps(run_summary(config, results)))
+    return compare_artefacts("(run)", "summary.json", "summary", load_data(p), new, tol)

@@ -71,6 +71,13 @@ NON_UTF8 = os.fsdecode(b"t\xff.txt")
 NON_UTF8_PNG = os.fsdecode(b"v\xff.png")
 
 
+def _ros(fx=800.0, fy=800.0, k1=0.1, width=768):
+    """A ROS camera_info YAML (plumb_bob)."""
+    return (f"image_width: {width}\nimage_height: 576\ncamera_name: c\n"
+            f"camera_matrix: {{rows: 3, cols: 3, data: [{fx!r}, 0, 384, 0, {fy!r}, 288, 0, 0, 1]}}\n"
+            f"distortion_model: plumb_bob\ndistortion_coefficients: {{rows: 1, cols: 5, data: [{k1!r}, 0, 0, 0, 0]}}\n")
+
+
 def _alias_bomb_obs(good):
     """The cube observations as YAML with a billion-laughs ``info`` (10⁹ nodes from 1 KB)."""
     import yaml
@@ -294,6 +301,15 @@ CASES = [
     ("yaml12-sexagesimal-spacing", {"t.yaml": "type: symmetric-circle-grid\nrows: 5\ncols: 4\nspacing_mm: 8:30\ndot_radius_mm: 2\n"}, ["detect", "--target", "t.yaml", "--camera", SONY, PNG, "-o", "o.json"], 2, ["t.yaml", "spacing_mm"]),
     ("yaml12-yes-is-not-a-bool", {"p.yaml": "output_dir: out\ncamera: " + SONY + "\npoint_tables: [" + CUBE + "]\nimport_points: {dot_radius_mm: 3}\ncorrect_bias: {skip: yes}\n"}, ["run", "p.yaml"], 2, ["p.yaml", "correct_bias.skip", "got str"]),
     ("yaml12-on-is-not-a-bool", {"p.yaml": "output_dir: out\ncamera: " + SONY + "\npoint_tables: [" + CUBE + "]\nimport_points: {dot_radius_mm: 3}\ncalibrate: {board_warp: on}\n"}, ["run", "p.yaml"], 2, ["p.yaml", "calibrate.board_warp", "got str"]),
+    # --- import refuses what every other reader of a camera artefact refuses (issue 31, item 10)
+    ("import-fx-1e300", {"k.yaml": _ros(fx=1e300, fy=1e300)}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "f_mm", "outside"]),
+    ("import-k1-minus-200", {"k.yaml": _ros(k1=-200)}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "k1", "outside"]),
+    ("import-width-1e11", {"k.yaml": _ros(width=100000000000)}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "image_size"]),
+    # --- truth: a missing file or one of another kind (issue 31, item 9)
+    ("run-truth-missing", {"p.yaml": _run_cfg(truth="nope.json")}, ["run", "p.yaml"], 2, ["p.yaml", "truth", "no such file", "nope.json"]),
+    ("run-truth-observations", {"p.yaml": _run_cfg(truth="o.json"), "o.json": lambda g: _text(g / "obs.json")}, ["run", "p.yaml"], 2, ["o.json", "not a ground truth", "named by truth"]),
+    ("run-truth-an-image", {"p.yaml": _run_cfg(truth=PNG)}, ["run", "p.yaml"], 2, ["view_000.png", "named by truth"]),
+    ("run-truth-f-text", {"p.yaml": _run_cfg(truth="t.json"), "t.json": '{"intrinsics": {"f_mm": "8", "u0": 1, "v0": 2}}'}, ["run", "p.yaml"], 2, ["t.json", "intrinsics.f_mm", "named by truth"]),
     # --- size-driven inputs (item 12): a billion-laughs YAML is refused at the stated limit
     ("yaml-alias-bomb", {"o.yaml": _alias_bomb_obs}, ["calibrate", "o.yaml", "-o", "c.json"], 2, ["o.yaml", "aliases expand to more than", "limit"]),
 ]

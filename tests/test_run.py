@@ -236,3 +236,56 @@ def test_verify_fails_when_a_sample_image_is_altered(tmp_path):
     assert p.returncode == 1, p.stdout + p.stderr
     assert "DRIFT" in p.stdout and "differences beyond tolerance" in p.stderr
     assert "f_mm" in p.stderr or "u0" in p.stderr or "observations" in p.stderr
+
+
+def _planar_tables(d, n=6):
+    """``n`` synthetic views of the 11 × 8 grid as point tables (X Y Z u v nx ny nz)."""
+    from synthetic import planar_views
+
+    d.mkdir()
+    views, _ = planar_views(n_views=n, noise=0.05, seed=5)
+    for v in views:
+        rows = ["X Y Z u v nx ny nz"] + [" ".join(f"{x:.6f}" for x in (*o, *u, *nm))
+                                          for o, u, nm in zip(v.object, v.image, v.normal)]
+        (d / f"{v.name}.txt").write_text("\n".join(rows) + "\n")
+    return d
+
+
+def test_verify_exact_fields_cross_validation_summary_and_any_directory(tmp_path):
+    """Issue 31 item 8: integers are compared exactly (an image size of 768.0001, an id of
+    5.000001 drift), cross_validation.json and summary.json are compared, and verify run
+    from another directory than the run (input paths recorded relative) reproduces."""
+    _planar_tables(tmp_path / "tables")
+    cfg = _write(tmp_path / "p.yaml", {
+        "output_dir": "out", "camera": CAMERA, "point_tables": ["tables/*.txt"],
+        "import_points": {"dot_radius_mm": 5.0}, "cross_validate": {"splits": 2},
+        "fit_inverse": {"grid": 12, "random_points": 200}})
+    assert run_cli("run", "p.yaml", "-q", cwd=tmp_path).returncode == 0
+    out = tmp_path / "out"
+    assert json.loads((out / "observations.json").read_text())["inputs"][1]["path"] == "tables/view000.txt"
+    p = run_cli("verify", cfg, "--against", out, "-q", cwd="/")  # paths recorded relative to tmp_path
+    assert p.returncode == 0, p.stdout + p.stderr
+
+    def ids(d):
+        d["views"][0]["points"]["id"][5] += 0.000001
+
+    def views_total(d):
+        d["cameras"][0]["views_total"] += 1e-7
+
+    tampers = {
+        "image size": ("camera_lm.json", lambda d: d["camera"]["image_size"].__setitem__(0, 768.0001)),
+        "an id": ("observations.json", ids),
+        "inflation": ("cross_validation.json", lambda d: d.__setitem__("inflation", d["inflation"] * 1.5)),
+        "summary count": ("summary.json", views_total),
+        "summary rms": ("summary.json", lambda d: d["cameras"][0]["final"].__setitem__("rms_px", 1.0)),
+    }
+    for what, (fname, fn) in tampers.items():
+        st = tmp_path / "stored"
+        shutil.rmtree(st, ignore_errors=True)
+        shutil.copytree(out, st)
+        d = json.loads((st / fname).read_text())
+        fn(d)
+        (st / fname).write_text(json.dumps(d))
+        p = run_cli("verify", cfg, "--against", st, "-q", cwd=tmp_path)
+        assert p.returncode == 1, (what, p.stdout, p.stderr)
+        assert "DRIFT" in p.stdout and fname in p.stderr, what

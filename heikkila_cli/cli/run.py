@@ -75,10 +75,10 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
     the same paths as here) unless --ship-inputs.
     """
     from heikkila_cli import quality
-    from heikkila_cli.artefacts import dumps, atomic_write_text, header
+    from heikkila_cli.artefacts import dumps, atomic_write_text
     from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import InputError
-    from heikkila_cli.pipeline import load_pipeline_config
+    from heikkila_cli.pipeline import load_pipeline_config, run_summary
 
     if config is None:
         config = DEFAULT_CONFIG
@@ -123,15 +123,7 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
         with process_pool(n_workers) as pool:
             results = list(pool.map(_run_one, cfg.cameras, [force] * len(cfg.cameras)))
     failed = [o for o, _ in results if o.error]
-    summary = header("heikkila/summary")
-    summary["config"] = config
-    summary["cameras"] = [
-        dict(s, status=quality.status(bool(o.error), s.get("ill_determined") or []), error=o.error,
-             steps=[{"step": x.name, "status": x.status} for x in o.steps])
-        for o, s in results
-    ]
-    summary["failed"] = len(failed)
-    summary["ill_determined"] = sum(1 for c in summary["cameras"] if c["status"] == quality.ILL)
+    summary = run_summary(config, results)
     os.makedirs(cfg.output_dir, exist_ok=True)
     atomic_write_text(os.path.join(cfg.output_dir, "summary.json"), dumps(summary))
     console = stderr_console(quiet)

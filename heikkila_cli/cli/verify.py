@@ -24,21 +24,26 @@ Examples:
 @quiet_option
 def command(config, against, quiet):
     """Recompute every step of CONFIG in a scratch directory and compare the artefacts with
-    those stored in DIR, within the config's `verify` tolerances: parameters in units of their
-    stored σ (`parameter_sigma`), residual RMS and inverse-model residuals in px
-    (`residual_px`), detected points in px (`point_px`).
+    those stored in DIR (cross_validation.json and summary.json included), within the config's
+    `verify` tolerances: parameters in units of their stored σ (`parameter_sigma`), residual
+    RMS and inverse-model residuals in px (`residual_px`), detected points in px
+    (`point_px`), other floats relative to their size (`relative`); integers (image sizes,
+    ids, counts), strings and booleans must be equal. An input's path counts as the file it
+    names, so verify may run from another directory than the run.
 
     Prints a table of the differences on stdout. Exit status 0 when everything reproduces,
     1 when something drifted (the table names it), 2 for bad input.
     """
     from heikkila_cli.errors import ComputationError, InputError
-    from heikkila_cli.pipeline import compare_dirs, load_pipeline_config, run_camera
+    from heikkila_cli.pipeline import compare_dirs, compare_summaries, load_pipeline_config, run_camera
 
     cfg = load_pipeline_config(config)
     if not os.path.isdir(against):
         raise InputError("no such directory of stored artefacts", against)
     single = len(cfg.cameras) == 1 and os.path.isfile(os.path.join(against, "camera_lm.json"))
-    diffs = []
+    from heikkila_cli.pipeline import camera_summary
+
+    diffs, results = [], []
     with tempfile.TemporaryDirectory(prefix="heikkila-verify-") as scratch:
         for job in cfg.cameras:
             stored = against if single else os.path.join(against, job.name)
@@ -49,6 +54,8 @@ def command(config, against, quiet):
             if outcome.error:
                 raise ComputationError(f"camera {job.name}: recomputation failed: {outcome.error}")
             diffs += compare_dirs(job.name, stored, job.out_dir, cfg.verify)
+            results.append((outcome, camera_summary(job)))
+        diffs += compare_summaries(config, against, results, cfg.verify)
     bad = [d for d in diffs if not d.ok and d.item != "all fields"]
     from rich.table import Table
 
