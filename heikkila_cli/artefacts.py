@@ -26,7 +26,7 @@ import orjson
 import yaml
 
 from heikkila_cli import __version__
-from heikkila_cli.errors import InputError
+from heikkila_cli.errors import CLOSED_STREAMS, InputError
 from heikkila_cli.model.camera import PARAM_NAMES, Sensor
 from heikkila_cli.names import artefact_key
 
@@ -240,6 +240,10 @@ def check_output_path(path: str, what: str = "") -> None:
     """Fail early (exit 2) when an output path cannot be written, before any work."""
     p = check_path_name(path)
     if p == "-" or p in _STREAMS:
+        fd = _STREAMS.get(p, 1)
+        if fd in CLOSED_STREAMS:
+            name = "standard output" if fd == 1 else "standard error"
+            raise InputError(f"{what + ': ' if what else ''}{name} is closed: nothing would receive the output", p)
         return
     label = f"{what}: " if what else ""
     real, st = _output_target(p, label)
@@ -360,6 +364,15 @@ def temporary_name(target: str, keep_extension: bool = False) -> str:
 
 
 def _write_stream(fd: int, data: bytes) -> None:
+    try:
+        _write_stream_fd(fd, data)
+    except BrokenPipeError:
+        raise
+    except OSError as exc:
+        raise InputError(f"cannot write: {exc.strerror or exc}", "-" if fd == 1 else "/dev/stderr") from None
+
+
+def _write_stream_fd(fd: int, data: bytes) -> None:
     stream = {1: sys.stdout, 2: sys.stderr}.get(fd)
     if stream is not None:
         stream.flush()
@@ -1057,10 +1070,11 @@ def observations_from_dict(data: dict, path: str, bools: bool = True) -> Observa
                 status=status,
                 reason=rv.get("reason"),
                 extra=extra,
-                info=rv.get("info") or {},
+                info=c.get(rv, "info", where, dict, required=False, default={}),
             )
         )
-    return Observations(sensor, target, views, inputs=data.get("inputs") or [], info=data.get("info") or {})
+    info = c.get(data, "info", "", dict, required=False, default={})
+    return Observations(sensor, target, views, inputs=data.get("inputs") or [], info=info)
 
 
 def _number_column(c: Checker, values, key: str, n: int, width: int = 0, bools: bool = True) -> np.ndarray:
@@ -1103,7 +1117,8 @@ def _point_columns(c: Checker, pts: dict, where: str, bools: bool = True):
         if found is not None:
             return found
         pts = {k: (v.tolist() if isinstance(v, _Column) else v) for k, v in pts.items()}
-    raw_ids = c.get(pts, "id", where, list, required=False, default=[])
+    has_points = any(isinstance(pts.get(k), list) and pts[k] for k in ("object", "image"))
+    raw_ids = c.get(pts, "id", where, list, required=has_points, default=[])
     if not set(map(type, raw_ids)) <= {int}:
         k = next(k for k, i in enumerate(raw_ids) if isinstance(i, bool) or not isinstance(i, int))
         c.fail(f"{where}.id[{k}]", f"expected an integer, got {type(raw_ids[k]).__name__}")

@@ -60,11 +60,21 @@ class CameraDone:
     seconds: float  # compute time on the worker (sum of the steps)
 
 
+LOCAL_WORKERS_PER_CORE = 4  # more worker processes than this per core only add memory and start-up time
+
+
+def max_local_workers() -> int:
+    return LOCAL_WORKERS_PER_CORE * (os.cpu_count() or 1)
+
+
 def parse_cluster(spec: str) -> int:
-    """``local:N`` → N (exit 2 otherwise)."""
+    """``local:N`` → N, at most :func:`max_local_workers` (exit 2 otherwise)."""
     kind, _, n = spec.partition(":")
     if kind != "local" or not n.isdigit() or int(n) < 1:
         raise InputError(f"--cluster: expected local:N (N worker processes on this machine), got {spec!r}")
+    if int(n) > max_local_workers():
+        raise InputError(f"--cluster: local:{int(n)} is more than {max_local_workers()} worker processes "
+                         f"({LOCAL_WORKERS_PER_CORE} per core of this machine's {os.cpu_count() or 1}): the limit")
     return int(n)
 
 

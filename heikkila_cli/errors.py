@@ -36,3 +36,9 @@ class ComputationError(HeikkilaError):
     """A computation that failed (no convergence, degenerate data): exit code 1."""
 
     exit_code = 1
+
+
+# standard streams that were closed when the process started (``>&-``, ``2>&-``): the entry
+# point puts /dev/null in their place, so that nothing fails writing to them, and an output
+# asked for on one of them is refused up front (artefacts.check_output_path)
+CLOSED_STREAMS: set[int] = set()

@@ -47,6 +47,7 @@ from heikkila_cli.errors import InputError
 from heikkila_cli.names import IMAGE_EXTENSIONS
 from heikkila_cli.steps import options as step_options
 
+RUN_FILES = ("summary.json",)  # what a run writes in its output directory beside the cameras' directories
 STEP_KEYS = ("detect", "import_points", "calibrate", "cross_validate", "correct_bias", "fit_inverse")
 CAMERA_KEYS = {"name", "camera", "target", "images", "image_list", "point_tables", "truth", *STEP_KEYS}
 TOP_KEYS = {"output_dir", "defaults", "cameras", "verify", "description", *CAMERA_KEYS}
@@ -78,10 +79,26 @@ def _fail(path: str, key: str, message: str):
     raise InputError(f"{key}: {message}", path)
 
 
+def _join(base: str, p: str) -> str:
+    """``base``/``p`` as the file system resolves it: each ``..`` goes up from where the
+    path so far really is (a symbolic link to a directory followed first, as the kernel
+    does), not by deleting the previous name of the text; other links are kept as named."""
+    cur = os.sep if os.path.isabs(p) else base
+    for part in p.split(os.sep):
+        if part in ("", "."):
+            continue
+        if part == "..":
+            cur = os.path.dirname(os.path.realpath(cur))
+        else:
+            cur = os.path.join(cur, part)
+    return os.path.normpath(cur)
+
+
 def _resolve(base: str, p: str) -> str:
-    """A config's path, made relative to the working directory when it lies below it, so
-    that artefacts record the same paths in every clone of a repository."""
-    full = os.path.normpath(p if os.path.isabs(p) else os.path.join(base, p))
+    """A config's path (relative to ``base``, see :func:`_join`), made relative to the
+    working directory when it lies below it, so that artefacts record the same paths in
+    every clone of a repository."""
+    full = _join(base, p)
     rel = os.path.relpath(full, os.getcwd())
     return full if rel.startswith("..") else rel
 
@@ -129,7 +146,7 @@ def load_pipeline_config(path: str, output_dir: str | None = None) -> PipelineCo
     data = load_data(path)
     if not isinstance(data, dict):
         raise InputError("a pipeline config must be a mapping", path)
-    base = os.path.dirname(os.path.abspath(path))
+    base = os.path.dirname(_join(os.getcwd(), path))
     unknown = sorted(set(data) - TOP_KEYS)
     if unknown:
         _fail(path, unknown[0], "unknown key")
@@ -177,8 +194,14 @@ def _camera_job(path: str, base: str, entry, where: str, default_name: str | Non
     if unknown:
         _fail(path, f"{pre}{unknown[0]}", "unknown key")
     name = entry.get("name", default_name)
-    if not isinstance(name, str) or not name or "/" in name or name.startswith("."):
+    if not isinstance(name, str) or not name.strip() or "/" in name or name.startswith("."):
         _fail(path, f"{pre}name", "missing or not a simple name")
+    if not name.isprintable() or name != name.strip():
+        _fail(path, f"{pre}name", f"{name!r}: a camera name may not hold control characters (a newline) "
+                                  "or begin or end with a space")
+    if name in RUN_FILES:
+        _fail(path, f"{pre}name", f"{name!r} is the name of the run's own {name} (the camera's directory would "
+                                  "take its place)")
     cam = _config_file(path, base, entry, pre, "camera", "missing (path of a camera config)")
     from heikkila_cli.artefacts import load_camera_config
 
@@ -377,7 +400,7 @@ def _run_cross_validate(step: Step, read, images) -> list[dict]:
     from heikkila_cli.steps.cross_validate import cross_validate
 
     p = step.inputs["observations"]
-    return [cross_validate(Source(p, read(p)), step.options)]
+    return [cross_validate(Source(p, read(p)), step.options, skip_unsuitable=True)]
 
 
 def _run_correct_bias(step: Step, read, images) -> list[dict]:
@@ -719,6 +742,9 @@ def _add_quality(job: CameraJob, out: dict) -> None:
     p = os.path.join(job.out_dir, "cross_validation.json")
     if job.cross_validate and os.path.isfile(p):
         cv = load_data(p)
+    if isinstance(cv, dict) and isinstance(cv.get("skipped"), str):
+        out["cross_validation"] = {"skipped": cv["skipped"]}
+    elif isinstance(cv, dict):
         out["cross_validation"] = {
             "inflation": cv.get("inflation"),
             "z_rms": cv.get("z_rms"),

@@ -130,6 +130,9 @@ def read_uv_table(path: str, text: str | None = None):
         names = [f.lower() for f in fields]
         if "u" not in names or "v" not in names:
             raise InputError(f"header must name columns 'u' and 'v' (got {', '.join(fields)})", path)
+        twice = next((c for c in ("u", "v") if names.count(c) > 1), None)
+        if twice is not None:
+            raise InputError(f"header names column {twice!r} {names.count(twice)} times (got {', '.join(fields)})", path)
         iu, iv = names.index("u"), names.index("v")
         rows = [ln.split(delim) for ln in lines[1:]]
         lens = list(map(len, rows))
@@ -166,7 +169,7 @@ def _read_fast(text: str):
         return None
     fields = head.split(delim)
     names = [f.lower() for f in fields]
-    if "u" not in names or "v" not in names:
+    if "u" not in names or "v" not in names or names.count("u") > 1 or names.count("v") > 1:
         return None
     iu, iv = names.index("u"), names.index("v")
     body = rest.encode("utf-8")

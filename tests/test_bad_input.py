@@ -17,6 +17,7 @@ from cli_util import REPO, assert_clean_failure, run_cli
 SONY = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
 TARGET = os.path.join(REPO, "configs", "targets", "circles_11x8.yaml")
+CUBE_TARGET = os.path.join(REPO, "configs", "targets", "cube3_8x8.yaml")
 
 
 PNG = os.path.join(REPO, "sample_data", "planar", "view_000.png")
@@ -305,6 +306,27 @@ CASES = [
     ("import-fx-1e300", {"k.yaml": _ros(fx=1e300, fy=1e300)}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "f_mm", "outside"]),
     ("import-k1-minus-200", {"k.yaml": _ros(k1=-200)}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "k1", "outside"]),
     ("import-width-1e11", {"k.yaml": _ros(width=100000000000)}, ["import", "k.yaml", "-o", "c.json"], 2, ["k.yaml", "image_size"]),
+    # --- clean exit 2 where an internal error was (issue 31, item 13; and the smaller items)
+    ("obs-info-a-list", {"o.json": lambda g: _mutate(g / "obs.json", _set(["info"], [1, 2]))}, ["correct-bias", "o.json", "{good}/cam.json", "--corrected-observations", "oc.json", "-o", "c.json"], 2, ["o.json", "info: expected a mapping"]),
+    ("obs-view-info-a-list", {"o.json": lambda g: _mutate(g / "obs.json", _set(["views", 0, "info"], [1]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "views[0].info: expected a mapping"]),
+    ("obs-missing-id-column", {"o.json": lambda g: _mutate(g / "obs.json", _del(["views", 0, "points", "id"]))}, ["calibrate", "o.json", "-o", "c.json"], 2, ["o.json", "views[0].points.id: missing"]),
+    ("report-inverse-malformed", {"d/camera.json": lambda g: _text(g / "cam.json"), "d/inverse.json": lambda g: _mutate(g / "inv.json", _set(["residuals", "tie_points"], 5))}, ["report", "d", "-o", "rep"], 2, ["inverse.json", "residuals.tie_points: expected a mapping"]),
+    ("report-summary-malformed", {"d/summary.json": '{"kind": "heikkila/summary", "schema_version": 2, "cameras": 5}'}, ["report", "d", "-o", "rep"], 2, ["summary.json", "cameras: expected a list"]),
+    ("report-summary-camera-malformed", {"d/observations.json": lambda g: _text(g / "obs.json"), "d/summary.json": '{"kind": "heikkila/summary", "schema_version": 2, "cameras": [{"name": "x", "final": 3}]}'}, ["report", "d", "-o", "rep"], 2, ["summary.json", "cameras[0].final: expected a mapping"]),
+    ("report-camera-std-malformed", {"d/camera.json": lambda g: _mutate(g / "cam.json", _set(["std"], [1]))}, ["report", "d", "-o", "rep"], 2, ["camera.json", "std: expected a mapping"]),
+    ("report-camera-solver-malformed", {"d/camera.json": lambda g: _mutate(g / "cam.json", _set(["solver", "iterations"], "many"))}, ["report", "d", "-o", "rep"], 2, ["camera.json", "solver.iterations: expected a number"]),
+    ("run-camera-named-summary", {"p.yaml": json.dumps({"output_dir": "out", "cameras": [{"name": "summary.json", "camera": SONY, "point_tables": [CUBE]}]})}, ["run", "p.yaml"], 2, ["p.yaml", "cameras[0].name", "summary.json"]),
+    ("run-camera-name-newline", {"p.yaml": json.dumps({"output_dir": "out", "cameras": [{"name": "a\nb", "camera": SONY, "point_tables": [CUBE]}]})}, ["run", "p.yaml"], 2, ["p.yaml", "cameras[0].name", "control characters"]),
+    ("run-camera-name-blank", {"p.yaml": json.dumps({"output_dir": "out", "cameras": [{"name": "  ", "camera": SONY, "point_tables": [CUBE]}]})}, ["run", "p.yaml"], 2, ["p.yaml", "cameras[0].name"]),
+    ("detect-seed-1e300", {}, ["detect", "--target", CUBE_TARGET, "--camera", SONY, PNG, "--seed", "9:1e300,5", "--seed", "30:294,423", "--seed", "70:532,212", "--seed", "100:500,379", "--seed", "140:413,177", "--seed", "180:268,141", "-o", "o.json"], 2, ["--seed", "seed 9", "outside"]),
+    # --- correct-bias: a camera made for another sensor (issue 31, item 7)
+    ("bias-camera-other-sensor", {"c.json": lambda g: _mutate(g / "cam.json", _set(["camera", "sensor_size_mm"], [6.7, 5.0]))}, ["correct-bias", "{good}/obs.json", "c.json", "-o", "out.json"], 2, ["c.json", "another sensor", "6.7 × 5 mm", "obs.json"]),
+    ("run-cluster-too-many", {"p.yaml": _run_cfg()}, ["run", "p.yaml", "--cluster", "local:100000"], 2, ["--cluster", "local:100000", "the limit"]),
+    # --- the smaller items of issue 31
+    ("csv-header-u-twice", {"p.csv": "u,v,u\n1,2,3\n"}, ["undistort", "{good}/cam.json", "--points", "p.csv", "-o", "o.csv"], 2, ["p.csv", "'u' 2 times"]),
+    ("undistort-images-a-directory", {"imgs/x.txt": ""}, ["undistort", "{good}/cam.json", "--images", "imgs", "--out-dir", "od"], 2, ["imgs", "is a directory"]),
+    ("detect-target-and-images-on-stdin", {}, ["detect", "--target", "-", "--camera", SONY, "-", "-o", "o.json"], 2, ["standard input", "only once"], ""),
+    ("calibrate-board-warp-3d-target", {}, ["calibrate", "{good}/obs.json", "--board-warp", "-o", "c.json"], 2, ["obs.json", "--board-warp", "planar", "3-D"]),
     # --- truth: a missing file or one of another kind (issue 31, item 9)
     ("run-truth-missing", {"p.yaml": _run_cfg(truth="nope.json")}, ["run", "p.yaml"], 2, ["p.yaml", "truth", "no such file", "nope.json"]),
     ("run-truth-observations", {"p.yaml": _run_cfg(truth="o.json"), "o.json": lambda g: _text(g / "obs.json")}, ["run", "p.yaml"], 2, ["o.json", "not a ground truth", "named by truth"]),
@@ -409,7 +431,22 @@ BAD_IMAGES = [
     ("wrong-size", "t.png", lambda: __import__("cv2").imencode(".png", __import__("numpy").full((100, 120), 200, "uint8"))[1].tobytes(), "camera config says 768 × 576"),
     ("no-dots", "t.tiff", lambda: __import__("cv2").imencode(".tiff", __import__("numpy").full((576, 768), 0.5, "float32"))[1].tobytes(), "no dots"),
     ("jpeg-named-bmp-garbage", "t.bmp", b"BM\x00\x01garbage", "not a readable image"),
+    ("60000-squared-png", "t.png", lambda: _huge_png(), "60000 × 60000 px, more than the limit"),  # issue 31 item 12
 ]
+
+
+def _huge_png():
+    """A PNG whose header says 60000 × 60000 (3.6 Gpx): refused before decoding."""
+    import struct
+    import zlib
+
+    import cv2
+    import numpy as np
+
+    b = bytearray(cv2.imencode(".png", np.zeros((8, 8), np.uint8))[1].tobytes())
+    b[16:24] = struct.pack(">II", 60000, 60000)
+    b[29:33] = struct.pack(">I", zlib.crc32(bytes(b[12:29])))
+    return bytes(b)
 
 
 @pytest.mark.parametrize("name,fname,content,reason", BAD_IMAGES, ids=[b[0] for b in BAD_IMAGES])

@@ -92,3 +92,17 @@ def test_real_sets_sigma_is_too_small(name):
     cv = cross_validate(views, sensor, fixed={"k3"}, k=2, seed=0)
     assert cv.inflation > INFLATION_ILL
     assert real_observations(name)
+
+
+def test_replicated_views_are_refused_with_the_reason(tmp_path):
+    """Issue 31 item 11: views replicated under other names make the halves agree by
+    construction (σ-inflation 0.0); cross-validate refuses them, naming both views."""
+    from synthetic import ViewData
+
+    views, _ = planar_views(TABLE1, n_views=3, noise=0.05, seed=5)
+    copies = [ViewData(v.name + "_copy", v.ids, v.object, v.image, v.normal) for v in views]
+    p = tmp_path / "obs.json"
+    _write_observations(p, views + copies)
+    proc = run_cli("cross-validate", p, "-o", tmp_path / "cv.json", "-q")
+    assert_clean_failure(proc, 2, "obs.json", "'view000' and 'view000_copy' hold the same image points")
+    assert not (tmp_path / "cv.json").exists()

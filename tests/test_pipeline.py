@@ -450,3 +450,25 @@ def test_malformed_state_file_is_ignored(tmp_path):
     assert sorted(os.listdir(tmp_path / "out")) == [".heikkila-state.json", ".notes.0123456789ab.tmp"]
     o = P.run_camera(job)
     assert [s.status for s in o.steps] == ["ran", "ran"]
+
+
+def test_a_config_through_a_symlinked_directory_resolves_dotdot_through_the_file_system(tmp_path, monkeypatch):
+    """Issue 31 item 6: work/cfglink → ../repo/configs; the config's ../data is repo/data
+    (where the link leads), not work/data (the text with the link's name deleted)."""
+    import shutil
+
+    for d in ("repo/configs", "repo/data", "work/data"):
+        (tmp_path / d).mkdir(parents=True)
+    shutil.copy(CUBE, tmp_path / "repo" / "data" / "real.txt")
+    shutil.copy(CUBE, tmp_path / "work" / "data" / "decoy.txt")
+    _config(tmp_path / "repo" / "configs", {"output_dir": "../runs", "camera": CAMERA, "point_tables": ["../data/*.txt"]},
+            "p.yaml")
+    os.symlink(os.path.join("..", "repo", "configs"), tmp_path / "work" / "cfglink")
+    monkeypatch.chdir(tmp_path / "work")
+    cfg = P.load_pipeline_config(os.path.join("cfglink", "p.yaml"))
+    assert cfg.cameras[0].point_tables == [str(tmp_path / "repo" / "data" / "real.txt")]
+    assert cfg.output_dir == str(tmp_path / "repo" / "runs")
+    # without links the paths are as before: relative to the working directory below it
+    monkeypatch.chdir(tmp_path / "repo")
+    cfg = P.load_pipeline_config(os.path.join("configs", "p.yaml"))
+    assert cfg.cameras[0].point_tables == [os.path.join("data", "real.txt")] and cfg.output_dir == "runs"

@@ -289,3 +289,49 @@ def test_verify_exact_fields_cross_validation_summary_and_any_directory(tmp_path
         p = run_cli("verify", cfg, "--against", st, "-q", cwd=tmp_path)
         assert p.returncode == 1, (what, p.stdout, p.stderr)
         assert "DRIFT" in p.stdout and fname in p.stderr, what
+
+
+def test_cross_validate_key_skips_cameras_with_too_few_views_and_the_others_go_on(tmp_path):
+    """Issue 31 item 11: with cross_validate in the defaults, a one-view camera is
+    calibrated without cross-validation (the reason in summary.json and on stderr); a
+    camera with enough views is cross-validated; the run succeeds."""
+    _planar_tables(tmp_path / "tables")
+    cfg = _write(tmp_path / "batch.yaml", {
+        "output_dir": str(tmp_path / "batch"),
+        "defaults": {"import_points": {"dot_radius_mm": 3.0}, "cross_validate": {"splits": 2},
+                     "fit_inverse": {"grid": 12, "random_points": 200}},
+        "cameras": [{"name": "cube", "camera": CAMERA, "point_tables": [CUBE]},
+                    {"name": "planar", "camera": CAMERA, "point_tables": [str(tmp_path / "tables" / "*.txt")],
+                     "import_points": {"dot_radius_mm": 5.0}}],
+    })
+    p = run_cli("run", cfg, "-q")
+    assert p.returncode == 0, p.stderr
+    assert "camera cube: warning: cross-validation skipped: cross-validation needs at least 4 views" in p.stderr
+    s = json.loads((tmp_path / "batch" / "summary.json").read_text())
+    cube, planar = s["cameras"]
+    assert cube["status"] == "ok" and "at least 4 views" in cube["cross_validation"]["skipped"]
+    assert planar["status"] == "ok" and planar["cross_validation"]["inflation"] > 0
+    cv = json.loads((tmp_path / "batch" / "cube" / "cross_validation.json").read_text())
+    assert cv["kind"] == "heikkila/cross-validation" and "at least 4 views" in cv["skipped"]
+    assert (tmp_path / "batch" / "cube" / "camera.json").is_file()
+    p = run_cli("report", tmp_path / "batch", "-o", tmp_path / "rep")
+    assert p.returncode == 0, p.stderr
+
+
+def test_an_image_too_large_to_decode_fails_its_camera_and_the_batch_goes_on(tmp_path):
+    """Issue 31 item 12: a 60000² PNG is refused from its header (the stated pixel limit):
+    its camera fails with the reason, the other camera runs, summary.json is written."""
+    from test_bad_input import TARGET, _huge_png
+
+    (tmp_path / "huge.png").write_bytes(_huge_png())
+    cfg = _write(tmp_path / "batch.yaml", {
+        "output_dir": str(tmp_path / "batch"),
+        "defaults": {"import_points": {"dot_radius_mm": 3.0}, "fit_inverse": {"grid": 12, "random_points": 200}},
+        "cameras": [{"name": "huge", "camera": CAMERA, "target": TARGET, "images": [str(tmp_path / "huge.png")]},
+                    {"name": "cube", "camera": CAMERA, "point_tables": [CUBE]}],
+    })
+    p = run_cli("run", cfg, "-q")
+    assert p.returncode == 1, p.stderr
+    assert "internal error" not in p.stderr and "more than the limit" in p.stderr
+    s = json.loads((tmp_path / "batch" / "summary.json").read_text())
+    assert [c["status"] for c in s["cameras"]] == ["failed", "ok"]

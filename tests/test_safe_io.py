@@ -521,3 +521,27 @@ def test_detect_overlay_never_replaces_an_input_image(tmp_path):
     args[args.index("--debug-dir") + 1] = dbg
     assert_clean_failure(run_cli(*args), 2, "overwrite the input")
     assert (tmp_path / "view_001.png").read_bytes() == open(os.path.join(src, "view_001.png"), "rb").read()
+
+
+def _with_closed(fd, *args, cwd):
+    """The command with file descriptor ``fd`` (1 or 2) closed, as ``>&-`` / ``2>&-`` do;
+    the other stream captured."""
+    env = dict(os.environ, PYTHONPATH=REPO)
+    env.pop("HEIKKILA_DEBUG", None)
+    keep = {1: {"stderr": subprocess.PIPE}, 2: {"stdout": subprocess.PIPE}}[fd]
+    return subprocess.run([sys.executable, "-m", "heikkila_cli", *map(str, args)], cwd=cwd, env=env, text=True,
+                          stdin=subprocess.DEVNULL, preexec_fn=lambda: os.close(fd), timeout=300, **keep)
+
+
+def test_closed_stdout_or_stderr_is_a_clean_exit(tmp_path, arts):
+    """Issue 31 item 13: -o - with stdout closed is refused up front (exit 2, one line,
+    nothing written); with stderr closed the command does its work and exits 0."""
+    for args in (["calibrate", arts / "obs.json", "-o", "-"], ["export", arts / "cam.json", "--format", "ros", "-o", "-"]):
+        p = _with_closed(1, *args, cwd=tmp_path)
+        assert p.returncode == 2, p.stderr
+        assert "Traceback" not in p.stderr and len(p.stderr.strip().splitlines()) == 1, p.stderr
+        assert "standard output is closed" in p.stderr and "-o" in p.stderr
+    assert os.listdir(tmp_path) == []
+    p = _with_closed(2, "calibrate", arts / "obs.json", "-o", tmp_path / "c.json", cwd=tmp_path)
+    assert p.returncode == 0
+    assert json.loads((tmp_path / "c.json").read_text())["kind"] == "heikkila/camera"

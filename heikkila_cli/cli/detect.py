@@ -131,6 +131,9 @@ def command(target_path, camera_path, images, output, debug_dir, seed_items, qui
     from heikkila_cli.steps.options import from_cli
 
     opts = from_cli(DetectOptions, options)
+    if [target_path, camera_path, opts.seeds, *images].count("-") > 1:
+        raise InputError("standard input ('-') can be read only once: give the target, camera, seeds or the "
+                         "image list on it, the others as files")
     artefacts.check_output_path(output)
     tsrc, csrc = Source.read(target_path), Source.read(camera_path)
     target, sensor = step.load_target(tsrc), csrc.sensor()

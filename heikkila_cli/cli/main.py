@@ -130,6 +130,29 @@ def _quiet_broken_pipe() -> None:
     os._exit(1)
 
 
+def _fill_closed_streams() -> None:
+    """A standard output or error closed by the caller (``>&-``, ``2>&-``) is given
+    /dev/null, so that messages and progress are dropped instead of failing the command;
+    errors.CLOSED_STREAMS remembers it, so that ``-o -`` is refused then (exit 2)."""
+    from heikkila_cli.errors import CLOSED_STREAMS
+
+    for fd, name in ((1, "stdout"), (2, "stderr")):
+        try:
+            os.fstat(fd)
+            continue
+        except OSError:
+            pass
+        try:
+            nul = os.open(os.devnull, os.O_WRONLY)
+            if nul != fd:
+                os.dup2(nul, fd)
+                os.close(nul)
+            setattr(sys, name, open(fd, "w", encoding="utf-8", errors="backslashreplace", closefd=False))
+        except OSError:
+            continue
+        CLOSED_STREAMS.add(fd)
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and turns our exceptions into one-line messages.
 
@@ -144,6 +167,7 @@ def main(argv: list[str] | None = None) -> None:
     # numpy's RuntimeWarnings never reach stderr (our own warnings are one line each), and a
     # file name that is not UTF-8 cannot make printing fail
     warnings.simplefilter("ignore", RuntimeWarning)
+    _fill_closed_streams()
     for stream in (sys.stdout, sys.stderr):
         try:
             stream.reconfigure(errors="backslashreplace")

@@ -120,7 +120,9 @@ def print_run_summary(console, summary: dict) -> None:
                 f"{c['name']}: against the truth: f {100 * e['f_rel']:+.4f} %, u0 {e['u0_px']:+.3f} px, v0 {e['v0_px']:+.3f} px"
             )
         cvs = c.get("cross_validation")
-        if cvs and cvs.get("inflation") is not None:
+        if cvs and cvs.get("skipped"):
+            notes.append(f"[yellow]{c['name']}: cross-validation skipped: {cvs['skipped']}[/]")
+        elif cvs and cvs.get("inflation") is not None:
             notes.append(f"{c['name']}: cross-validation over {cvs.get('splits')} splits: σ-inflation factor "
                          f"{cvs['inflation']:.3g}; halves' models differ by {cvs.get('projection_rms_px') or float('nan'):.3g} px RMS "
                          f"(max {cvs.get('projection_max_px') or float('nan'):.3g} px) over the image")
@@ -141,6 +143,10 @@ def print_run_summary(console, summary: dict) -> None:
 
 def print_cross_validation(console, art: dict) -> None:
     from rich.table import Table
+
+    if art.get("skipped"):
+        console.print(f"[yellow]warning:[/] cross-validation skipped: {art['skipped']}", soft_wrap=True)
+        return
 
     t = Table(title=f"cross-validation: {len(art['splits'])} splits into halves", title_justify="left")
     t.add_column("parameter")

@@ -130,6 +130,8 @@ def _image_outputs(image_files, out_dir) -> list[str]:
 
     outputs, seen = [], set()
     for path in image_files:
+        if os.path.isdir(path):
+            raise InputError("is a directory: give its image files (e.g. DIR/*.png)", path)
         if not os.path.isfile(path):
             raise InputError("no such image file", path)
         dst = os.path.join(out_dir, os.path.basename(path))
@@ -157,6 +159,7 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
     from heikkila_cli.cli.options import progress_bar
     from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import HeikkilaError, InputError
+    from heikkila_cli.imageheader import too_large
     from heikkila_cli.steps.undistort import undistort_image
 
     tmp_paths: list[str] = []
@@ -167,7 +170,13 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
             data = read_bytes(src)
         except HeikkilaError as exc:
             return exc
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        large = too_large(data)
+        if large is not None:
+            return InputError(large, src)
+        try:
+            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
+        except cv2.error:
+            img = None
         if img is None:
             return InputError("cannot read the image (not an image file or unsupported format)", src)
         try:

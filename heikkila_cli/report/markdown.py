@@ -183,7 +183,9 @@ def _status_lines(run: Run) -> list[str]:
     if reasons:
         L.append("")
     cv = run.cross_validation
-    if cv:
+    if cv and cv.get("skipped"):
+        L += [f"**Cross-validation** skipped: {cv['skipped']}.", ""]
+    elif cv:
         z = cv.get("z_rms") or {}
         proj = cv.get("projection") or {}
         L += [f"**Cross-validation** ({len(cv.get('splits') or [])} splits into disjoint halves of the views): "

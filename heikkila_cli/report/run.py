@@ -49,7 +49,6 @@ def _has_artefacts(d: str) -> bool:
 
 def find_runs(run_dir: str) -> list[tuple[str, str, str]]:
     """One (name, directory, output sub-directory) per camera of DIR."""
-    from heikkila_cli.artefacts import load_data
     from heikkila_cli.errors import InputError
 
     if not os.path.exists(run_dir):
@@ -60,9 +59,8 @@ def find_runs(run_dir: str) -> list[tuple[str, str, str]]:
         return [("", run_dir, "")]
     summ = os.path.join(run_dir, "summary.json")
     if os.path.isfile(summ):
-        data = load_data(summ)
-        cams = data.get("cameras") if isinstance(data, dict) else None
-        names = [c.get("name") for c in cams or [] if isinstance(c, dict)]
+        data = load_summary(summ)
+        names = [c.get("name") for c in data.get("cameras") or []]
         found = [(n, os.path.join(run_dir, n), n) for n in names
                  if isinstance(n, str) and n and "/" not in n and _has_artefacts(os.path.join(run_dir, n))]
         if found:
@@ -71,9 +69,75 @@ def find_runs(run_dir: str) -> list[tuple[str, str, str]]:
                      "or a batch run's summary.json with camera sub-directories)", run_dir)
 
 
+_NUM = (int, float, type(None))  # a number, or null (not computed)
+_STRS = (str, type(None))
+# the sections of each artefact the report reads, and their types (a mapping: the types
+# of its keys, "*" every key; a one-item list: the type of every item); a malformed one is
+# an input error naming the file and the key, not a report with holes or a crash
+_CAMERA_SECTIONS = {
+    "std": {"*": _NUM},
+    "fixed": [str],
+    "residuals": {"rms_px": _NUM, "max_px": _NUM, "std_px": [_NUM], "n_points": _NUM, "per_view": [dict],
+                  "worst": [dict]},
+    "solver": {"message": _STRS, "iterations": _NUM, "undetermined": [dict], "starts": [dict]},
+    "bias": dict,
+    "units": dict,
+}
+_INVERSE_SECTIONS = {"residuals": {"*": {"n": _NUM, "max_px": _NUM, "rms_px": _NUM}}, "grid": dict}
+_SUMMARY_SECTIONS = {
+    "cameras": [{"name": str, "status": _STRS, "error": _STRS, "out_dir": _STRS, "steps": [dict],
+                 "final": {"intrinsics": {"*": _NUM}, "std": {"*": _NUM}, "rms_px": _NUM},
+                 "two_step": {"intrinsics": {"*": _NUM}, "std": {"*": _NUM}, "rms_px": _NUM},
+                 "truth": {"intrinsics": {"*": _NUM}}, "errors": {"*": _NUM}, "inverse": dict,
+                 "cross_validation": {"inflation": _NUM, "z_rms": {"*": _NUM}, "projection_rms_px": _NUM,
+                                      "projection_max_px": _NUM, "splits": _NUM, "skipped": _STRS},
+                 "ill_determined": [dict]}],
+}
+
+
+def check_sections(data: dict, spec: dict, path: str, where: str = "") -> None:
+    """Raise InputError (the file, the key) where ``data`` does not have the types of
+    ``spec`` (see _CAMERA_SECTIONS); absent keys and nulls pass."""
+    from heikkila_cli.errors import InputError
+
+    def check(v, sp, key):
+        if v is None:
+            return
+        if isinstance(sp, dict):
+            if not isinstance(v, dict):
+                raise InputError(f"{key}: expected a mapping, got {type(v).__name__}", path)
+            for k, x in v.items():
+                sub = sp.get(k, sp.get("*"))
+                if sub is not None:
+                    check(x, sub, f"{key}.{k}")
+        elif isinstance(sp, list):
+            if not isinstance(v, list):
+                raise InputError(f"{key}: expected a list, got {type(v).__name__}", path)
+            for i, x in enumerate(v):
+                check(x, sp[0], f"{key}[{i}]")
+        elif not isinstance(v, sp) or (isinstance(v, bool) and bool not in (sp if isinstance(sp, tuple) else (sp,))):
+            names = sp if isinstance(sp, tuple) else (sp,)
+            want = " or ".join({"NoneType": "null", "int": "a number", "float": "a number", "str": "a string",
+                                "dict": "a mapping", "list": "a list"}.get(t.__name__, t.__name__) for t in names)
+            want = " or ".join(dict.fromkeys(want.split(" or ")))
+            raise InputError(f"{key}: expected {want}, got {type(v).__name__}", path)
+
+    for k, sp in spec.items():
+        check(data.get(k), sp, f"{where}{k}")
+
+
+def load_summary(path: str) -> dict:
+    """A run's summary.json, checked (kind, and the sections the report reads)."""
+    from heikkila_cli.artefacts import read_artefact, read_text
+
+    data = read_artefact(path, "heikkila/summary", read_text(path))
+    check_sections(data, _SUMMARY_SECTIONS, path)
+    return data
+
+
 def load_run(d: str) -> Run:
     """Load every artefact present in ``d`` (malformed ones are input errors)."""
-    from heikkila_cli.artefacts import load_camera, load_data, load_observations
+    from heikkila_cli.artefacts import load_camera, load_observations
 
     run = Run(d)
 
@@ -86,15 +150,17 @@ def load_run(d: str) -> Run:
         run.obs_corrected = load_observations(run.file("observations_corrected.json"))
     if present("camera_lm.json"):
         run.camera_lm = load_camera(run.file("camera_lm.json"))
+        check_sections(run.camera_lm.raw, _CAMERA_SECTIONS, run.file("camera_lm.json"))
     if present("camera.json"):
         run.camera = load_camera(run.file("camera.json"))
+        check_sections(run.camera.raw, _CAMERA_SECTIONS, run.file("camera.json"))
     if present("inverse.json"):
         from heikkila_cli.inverse_artefact import load_inverse
 
         run.inverse = load_inverse(run.file("inverse.json"))
+        check_sections(run.inverse[1], _INVERSE_SECTIONS, run.file("inverse.json"))
     if present("summary.json"):
-        s = load_data(run.file("summary.json"))
-        run.summary = s if isinstance(s, dict) else None
+        run.summary = load_summary(run.file("summary.json"))
     if present("cross_validation.json"):
         from heikkila_cli.artefacts import read_artefact, read_text
 

@@ -43,17 +43,24 @@ def calibrate(observations: Source, opts: CalibrateOptions = CalibrateOptions())
     from heikkila_cli.model.estimate import MAX_ITER, calibrate as estimate, calibrate_rejecting_outliers
     from heikkila_cli.model.warp import extent_of
 
+    import numpy as np
+
     obs = observations.observations()
     views = view_data(obs)
     if not views:
         raise InputError("no view with observations (all views failed detection or are empty)", observations.path)
+    if opts.board_warp:
+        from heikkila_cli.model.warp import check_planar
+
+        try:
+            check_planar(np.concatenate([v.object for v in views]))
+        except ValueError as exc:  # an option that does not apply to this input: before any work
+            raise InputError(f"--board-warp: {exc}; this target is 3-D", observations.path) from None
     fixed, values = model_setup(opts, obs.sensor)
     max_iter = MAX_ITER if opts.max_iter is None else opts.max_iter
     rejected = []
     try:
         if opts.reject_outliers is None:
-            import numpy as np
-
             extent = extent_of(np.concatenate([v.object for v in views])) if opts.board_warp else None
             cal = estimate(views, obs.sensor, fixed=fixed, fixed_values=values, max_iter=max_iter,
                            board_warp=opts.board_warp, warp_extent=extent)

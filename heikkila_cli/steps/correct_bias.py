@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 from heikkila_cli.names import PARAM_NAMES, param_name
 from heikkila_cli.steps import Source, records
 from heikkila_cli.steps.options import CorrectBiasOptions
+
+
+SENSOR_MATCH_REL = 1e-9  # the camera's and the observations' chip sizes agree this closely (both from one config)
 
 
 @dataclass
@@ -34,6 +38,15 @@ def correct_bias(observations: Source, camera: Source, opts: CorrectBiasOptions 
         raise InputError(
             f"image size {list(cam.sensor.image_size)} differs from the observations' "
             f"{list(obs.sensor.image_size)} ({observations.path})",
+            camera.path,
+        )
+    if not all(math.isclose(a, b, rel_tol=SENSOR_MATCH_REL) for a, b in zip(cam.sensor.sensor_size_mm,
+                                                                          obs.sensor.sensor_size_mm)):
+        (cw, ch), (ow, oh) = cam.sensor.sensor_size_mm, obs.sensor.sensor_size_mm
+        raise InputError(
+            f"made for another sensor: {cw:g} × {ch:g} mm (pixel pitch {1000 * cw / cam.sensor.width:.4g} × "
+            f"{1000 * ch / cam.sensor.height:.4g} µm), the observations' is {ow:g} × {oh:g} mm "
+            f"({observations.path})",
             camera.path,
         )
     rad = opts.radius_mm if opts.radius_mm is not None else obs.dot_radius_mm

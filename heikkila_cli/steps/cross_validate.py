@@ -7,8 +7,45 @@ from heikkila_cli.steps import Source, records
 from heikkila_cli.steps.options import CrossValidateOptions
 
 
-def cross_validate(observations: Source, opts: CrossValidateOptions = CrossValidateOptions()) -> dict:
-    """The ``heikkila/cross-validation`` artefact of the observations."""
+MIN_VIEWS = 4  # two per half
+
+
+def unsuitable(views) -> str | None:
+    """Why these views cannot be cross-validated, or None: fewer than MIN_VIEWS, or two of
+    them holding the same points (a replicated view: halves holding copies of each other's
+    views agree by construction, and the σ-inflation factor comes out near 0)."""
+    import hashlib
+
+    import numpy as np
+
+    if len(views) < MIN_VIEWS:
+        return f"cross-validation needs at least {MIN_VIEWS} views with points, found {len(views)}"
+    seen: dict[str, str] = {}
+    for v in views:
+        order = np.argsort(v.ids, kind="stable")
+        h = hashlib.sha256(np.ascontiguousarray(v.ids[order], dtype=np.int64).tobytes()
+                           + np.ascontiguousarray(v.image[order], dtype=float).tobytes()).hexdigest()
+        if h in seen:
+            return (f"views {seen[h]!r} and {v.name!r} hold the same image points: halves holding copies of "
+                    "each other's views agree by construction (σ-inflation ≈ 0); cross-validation needs "
+                    "independent views")
+        seen[h] = v.name
+    return None
+
+
+def skipped(observations: Source, reason: str) -> dict:
+    """The ``heikkila/cross-validation`` artefact of a run's camera whose views cannot be
+    cross-validated: the reason instead of the figures (the run goes on without them)."""
+    from heikkila_cli.artefacts import header
+
+    return {**header("heikkila/cross-validation", records(observations)), "skipped": reason}
+
+
+def cross_validate(observations: Source, opts: CrossValidateOptions = CrossValidateOptions(),
+                   skip_unsuitable: bool = False) -> dict:
+    """The ``heikkila/cross-validation`` artefact of the observations. Views that cannot be
+    cross-validated (:func:`unsuitable`) are an input error, or with ``skip_unsuitable``
+    (a run) a :func:`skipped` artefact."""
     from heikkila_cli.artefacts import header
     from heikkila_cli.errors import ComputationError, InputError
     from heikkila_cli.model.crossval import cross_validate as run_splits
@@ -17,8 +54,11 @@ def cross_validate(observations: Source, opts: CrossValidateOptions = CrossValid
 
     obs = observations.observations()
     views = view_data(obs)
-    if len(views) < 4:
-        raise InputError(f"cross-validation needs at least 4 views with points, found {len(views)}", observations.path)
+    reason = unsuitable(views)
+    if reason is not None:
+        if skip_unsuitable:
+            return skipped(observations, reason)
+        raise InputError(reason, observations.path)
     fixed, values = model_setup(opts, obs.sensor)
     cv = run_splits(views, obs.sensor, fixed, values, k=opts.splits, seed=opts.seed,
                     max_iter=MAX_ITER if opts.max_iter is None else opts.max_iter, board_warp=opts.board_warp)

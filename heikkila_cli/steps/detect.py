@@ -55,12 +55,12 @@ def prepare(target, sensor, paths: list[str], opts: DetectOptions = DetectOption
         if len(paths) != 1:
             raise InputError(f"--seed applies to a single image ({len(paths)} given); use --seeds FILE")
         per_image = [seed_map]
-        check_seeds(seed_map, target, "--seed: ", None)
+        check_seeds(seed_map, target, "--seed: ", None, sensor)
     elif seeds is not None:
         per_image = match_seeds(load_seeds(seeds), paths, seeds.path)
         for p, s in zip(paths, per_image):
             if s is not None:
-                check_seeds(s, target, f"{os.path.basename(p)}: ", seeds.path)
+                check_seeds(s, target, f"{os.path.basename(p)}: ", seeds.path, sensor)
     if target.needs_seeds and all(s is None for s in per_image):
         raise InputError("a points-3d target needs seeds: give --seeds FILE or --seed ID:U,V", target_path)
     return DetectPlan(target, sensor, list(paths), view_names(paths), per_image, opts.min_dots, overlays, list(inputs))
@@ -112,8 +112,16 @@ def measure(plan: DetectPlan, i: int, data: bytes | None = None) -> dict:
         return {**out, "reason": "empty file"}
     # OpenCV's decoders print their own complaints about broken files; the reason goes into
     # the artefact instead
+    from heikkila_cli.imageheader import too_large
+
+    large = too_large(data)
+    if large is not None:
+        return {**out, "reason": large}
     cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:  # a decoder's own limit (OpenCV refuses some sizes by raising)
+        img = None
     if img is None or img.size == 0:
         return {**out, "reason": "not a readable image (PNG, JPEG, TIFF or BMP), or truncated"}
     h, w = img.shape[:2]
@@ -232,12 +240,23 @@ def load_seeds(source: Source) -> dict:
     return out
 
 
-def check_seeds(seeds: dict, target, where: str, path: str | None) -> None:
-    """At least 6 seeds, ids of the target, control points not coplanar (exit 2 otherwise)."""
+SEED_REACH = 10.0  # a seed lies within this many image sizes of the image (as the principal point may)
+
+
+def check_seeds(seeds: dict, target, where: str, path: str | None, sensor=None) -> None:
+    """At least 6 seeds, ids of the target, control points not coplanar, positions within
+    SEED_REACH image sizes of the image (exit 2 otherwise)."""
     import numpy as np
 
     from heikkila_cli.errors import InputError
     from heikkila_cli.model.dlt import point_set_shape
+
+    if sensor is not None:
+        w, h = sensor.image_size
+        for sid, (u, v) in seeds.items():
+            if not (-SEED_REACH * w <= u <= (1 + SEED_REACH) * w and -SEED_REACH * h <= v <= (1 + SEED_REACH) * h):
+                raise InputError(f"{where}seed {sid} at ({u:g}, {v:g}) px is more than {SEED_REACH:g} image sizes "
+                                 f"outside the {w} × {h} image", path)
 
     rows = {int(i): r for r, i in enumerate(target.ids())}
     bad = [s for s in seeds if s not in rows]
