@@ -279,3 +279,102 @@ def test_skipped_steps_leave_no_earlier_result(tmp_path):
     assert sorted(state) == ["calibrate", "import_points"]
     assert sorted(f for f in os.listdir(out) if not f.startswith(".")) == ["camera_lm.json", "observations.json",
                                                                            "summary.json"]
+
+
+def _planar_tables(d, n=6):
+    """``n`` synthetic views of the 11 × 8 grid as point tables (X Y Z u v nx ny nz)."""
+    from synthetic import planar_views
+
+    d.mkdir()
+    views, _ = planar_views(n_views=n, noise=0.05, seed=5)
+    for v in views:
+        rows = ["X Y Z u v nx ny nz"] + [" ".join(f"{x:.6f}" for x in (*o, *u, *nm))
+                                          for o, u, nm in zip(v.object, v.image, v.normal)]
+        (d / f"{v.name}.txt").write_text("\n".join(rows) + "\n")
+    return d
+
+
+def test_verify_exact_fields_cross_validation_summary_and_any_directory(tmp_path):
+    """Issue 31 item 8: integers are compared exactly (an image size of 768.0001, an id of
+    5.000001 drift), cross_validation.json and summary.json are compared, and verify run
+    from another directory than the run (input paths recorded relative) reproduces."""
+    _planar_tables(tmp_path / "tables")
+    cfg = _write(tmp_path / "p.yaml", {
+        "output_dir": "out", "camera": CAMERA, "point_tables": ["tables/*.txt"],
+        "import_points": {"dot_radius_mm": 5.0}, "cross_validate": {"splits": 2},
+        "fit_inverse": {"grid": 12, "random_points": 200}})
+    assert run_cli("run", "p.yaml", "-q", cwd=tmp_path).returncode == 0
+    out = tmp_path / "out"
+    assert json.loads((out / "observations.json").read_text())["inputs"][1]["path"] == "tables/view000.txt"
+    p = run_cli("verify", cfg, "--against", out, "-q", cwd="/")  # paths recorded relative to tmp_path
+    assert p.returncode == 0, p.stdout + p.stderr
+
+    def ids(d):
+        d["views"][0]["points"]["id"][5] += 0.000001
+
+    def views_total(d):
+        d["cameras"][0]["views_total"] += 1e-7
+
+    tampers = {
+        "image size": ("camera_lm.json", lambda d: d["camera"]["image_size"].__setitem__(0, 768.0001)),
+        "an id": ("observations.json", ids),
+        "inflation": ("cross_validation.json", lambda d: d.__setitem__("inflation", d["inflation"] * 1.5)),
+        "summary count": ("summary.json", views_total),
+        "summary rms": ("summary.json", lambda d: d["cameras"][0]["final"].__setitem__("rms_px", 1.0)),
+    }
+    for what, (fname, fn) in tampers.items():
+        st = tmp_path / "stored"
+        shutil.rmtree(st, ignore_errors=True)
+        shutil.copytree(out, st)
+        d = json.loads((st / fname).read_text())
+        fn(d)
+        (st / fname).write_text(json.dumps(d))
+        p = run_cli("verify", cfg, "--against", st, "-q", cwd=tmp_path)
+        assert p.returncode == 1, (what, p.stdout, p.stderr)
+        assert "DRIFT" in p.stdout and fname in p.stderr, what
+
+
+def test_cross_validate_key_skips_cameras_with_too_few_views_and_the_others_go_on(tmp_path):
+    """Issue 31 item 11: with cross_validate in the defaults, a one-view camera is
+    calibrated without cross-validation (the reason in summary.json and on stderr); a
+    camera with enough views is cross-validated; the run succeeds."""
+    _planar_tables(tmp_path / "tables")
+    cfg = _write(tmp_path / "batch.yaml", {
+        "output_dir": str(tmp_path / "batch"),
+        "defaults": {"import_points": {"dot_radius_mm": 3.0}, "cross_validate": {"splits": 2},
+                     "fit_inverse": {"grid": 12, "random_points": 200}},
+        "cameras": [{"name": "cube", "camera": CAMERA, "point_tables": [CUBE]},
+                    {"name": "planar", "camera": CAMERA, "point_tables": [str(tmp_path / "tables" / "*.txt")],
+                     "import_points": {"dot_radius_mm": 5.0}}],
+    })
+    p = run_cli("run", cfg, "-q")
+    assert p.returncode == 0, p.stderr
+    assert "camera cube: warning: cross-validation skipped: cross-validation needs at least 4 views" in p.stderr
+    s = json.loads((tmp_path / "batch" / "summary.json").read_text())
+    cube, planar = s["cameras"]
+    assert cube["status"] == "ok" and "at least 4 views" in cube["cross_validation"]["skipped"]
+    assert planar["status"] == "ok" and planar["cross_validation"]["inflation"] > 0
+    cv = json.loads((tmp_path / "batch" / "cube" / "cross_validation.json").read_text())
+    assert cv["kind"] == "heikkila/cross-validation" and "at least 4 views" in cv["skipped"]
+    assert (tmp_path / "batch" / "cube" / "camera.json").is_file()
+    p = run_cli("report", tmp_path / "batch", "-o", tmp_path / "rep")
+    assert p.returncode == 0, p.stderr
+
+
+def test_an_image_too_large_to_decode_fails_its_camera_and_the_batch_goes_on(tmp_path):
+    """Issue 31 item 12: a 60000² PNG is refused from its header (the stated pixel limit):
+    its camera fails with the reason, the other camera runs, summary.json is written."""
+    from test_bad_input import TARGET, _huge_png
+
+    (tmp_path / "huge.png").write_bytes(_huge_png())
+    cfg = _write(tmp_path / "batch.yaml", {
+        "output_dir": str(tmp_path / "batch"),
+        "defaults": {"import_points": {"dot_radius_mm": 3.0}, "fit_inverse": {"grid": 12, "random_points": 200}},
+        "cameras": [{"name": "huge", "camera": CAMERA, "target": TARGET, "images": [str(tmp_path / "huge.png")]},
+                    {"name": "cube", "camera": CAMERA, "point_tables": [CUBE]}],
+    })
+    p = run_cli("run", cfg, "-q")
+    assert p.returncode == 1, p.stderr
+    assert "internal error" not in p.stderr and "more than the limit" in p.stderr
+    s = json.loads((tmp_path / "batch" / "summary.json").read_text())
+    assert [c["status"] for c in s["cameras"]] == ["failed", "ok"]

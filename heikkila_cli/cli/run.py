@@ -114,9 +114,9 @@ def command(config, force, output_dir, jobs, scheduler, local_cluster, ship_inpu
 
 def _run_locked(cfg, config, force, jobs, scheduler, n_local, local_cluster, ship_inputs, quiet, strict):
     from heikkila_cli import quality
-    from heikkila_cli.artefacts import dumps, atomic_write_text, header
+    from heikkila_cli.artefacts import dumps, atomic_write_text
     from heikkila_cli.errors import HeikkilaError
-    from heikkila_cli.pipeline import sweep_stale_temporaries
+    from heikkila_cli.pipeline import run_summary, sweep_stale_temporaries
     from heikkila_cli.processes import default_jobs
 
     sweep_stale_temporaries(cfg.output_dir, ["summary.json"])
@@ -135,15 +135,7 @@ def _run_locked(cfg, config, force, jobs, scheduler, n_local, local_cluster, shi
         with process_pool(n_workers) as pool:
             results = list(pool.map(_run_one, cfg.cameras, [force] * len(cfg.cameras)))
     failed = [o for o, _ in results if o.error]
-    summary = header("heikkila/summary")
-    summary["config"] = config
-    summary["cameras"] = [
-        dict(s, status=quality.status(bool(o.error), s.get("ill_determined") or []), error=o.error,
-             steps=[{"step": x.name, "status": x.status} for x in o.steps])
-        for o, s in results
-    ]
-    summary["failed"] = len(failed)
-    summary["ill_determined"] = sum(1 for c in summary["cameras"] if c["status"] == quality.ILL)
+    summary = run_summary(config, results)
     summary_path = os.path.join(cfg.output_dir, "summary.json")
     try:
         atomic_write_text(summary_path, dumps(summary))
