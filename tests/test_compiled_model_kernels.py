@@ -1,6 +1,7 @@
 """The camera model's compiled kernels (heikkila_cli/model/_kernels.pyx) against their plain
 Python reference (tests/oracles/model_kernels.py, the numba source without the decorator)
-on small scenes: bit for bit, except normal_blocks' BLAS product (≤ 1e-12 relative)."""
+on small scenes: bit for bit, except normal_blocks' BLAS product (≤ 1e-12 relative).  The
+branch-free SIMD loops (inverse_model, undistort's passes) in each variant the CPU can run."""
 
 from __future__ import annotations
 
@@ -9,6 +10,7 @@ import pytest
 from oracles import model_kernels as ref
 from synthetic import SONY, TABLE1
 
+from heikkila_cli.model import _kernels
 from heikkila_cli.model import kernels as K
 from heikkila_cli.model.camera import IDX, pixel_scale
 from heikkila_cli.model.inverse import _distortion_coeffs, fit_inverse, radial_fold_radius
@@ -24,12 +26,33 @@ def same(a, b):
     assert a.tobytes() == b.tobytes(), np.flatnonzero(a.ravel().view(np.uint8) != b.ravel().view(np.uint8))[:10]
 
 
-def test_inverse_model():
+SIMD_VARIANTS = ["baseline"] + (["avx2"] if _kernels.SIMD == "avx2" else [])  # at import: the CPU's best
+
+
+@pytest.fixture(params=SIMD_VARIANTS)
+def simd(request):
+    """Each variant of the SIMD loops that this CPU runs (x86-64 baseline, AVX2), in turn."""
+    assert _kernels._use_simd(request.param == "avx2") == request.param
+    yield request.param
+    _kernels._use_simd(True)
+
+
+def test_the_cpus_best_simd_variant_is_used():
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            flags = fh.read().split()
+    except OSError:
+        pytest.skip("no /proc/cpuinfo")
+    if "avx2" in flags:
+        assert _kernels.SIMD == "avx2"
+
+
+def test_inverse_model(simd):
     rng = np.random.default_rng(1)
     a = rng.normal(0, 1e-3, 8)
-    ud, vd = rng.uniform(-3, 3, 300), rng.uniform(-2.5, 2.5, 300)
+    ud, vd = rng.uniform(-3, 3, 303), rng.uniform(-2.5, 2.5, 303)
     ud[:3] = [0.0, 1e300, np.nan]
-    got, want = (np.empty(300), np.empty(300)), (np.empty(300), np.empty(300))
+    got, want = (np.empty(303), np.empty(303)), (np.empty(303), np.empty(303))
     K.inverse_model(a, ud, vd, *got)
     ref.inverse_model(a, ud, vd, *want)
     same(got[0], want[0])
@@ -46,15 +69,16 @@ def _camera(k1_scale):
 @pytest.mark.parametrize("k1_scale", [1.0, 6.0])
 @pytest.mark.parametrize("max_iter", [50, 3, 1])
 @pytest.mark.parametrize("method", ["inverse", "exact", "hybrid"])
-def test_undistort(method, max_iter, k1_scale):
+def test_undistort(method, max_iter, k1_scale, simd):
     """Table 1's camera and one with k1 at 6× (a radial fold inside the sampled points:
-    Newton fails there, halves steps, runs out of iterations), over pixels beyond the image."""
+    Newton fails there, halves steps, runs out of iterations), over pixels beyond the image;
+    n = 403: a second block of 147 points (HK_BLOCK = 256), which ends in a partial vector."""
     p, c, mb, s_max, r_fold2 = _camera(k1_scale)
     a = fit_inverse(TABLE1, SONY, n=12).model.a if method != "exact" else np.zeros(8)
     su, sv = pixel_scale(p, SONY)
     affine = np.array([su, p[IDX["u0"]], sv, p[IDX["v0"]]])
     rng = np.random.default_rng(2)
-    n = 400
+    n = 403
     pu, pv = rng.uniform(-300, 1100, n), rng.uniform(-250, 850, n)
     pu[:2] = [np.nan, 1e200]
     code = K.METHOD[method]

@@ -7,9 +7,14 @@ step of Levenberg–Marquardt.
 Plain sequential loops, one point at a time, in the arithmetic order of the numba kernels
 they replace (bit-identical results): no fast-math, no FMA contraction (setup.py's flags),
 no parallel reductions, so every result is the same in every run, whatever the number of
-threads calling them.  Every kernel releases the GIL for its loops (``undistort`` and
-``lm_blocks`` run in parts on threads).  :mod:`heikkila_cli.model.kernels` re-exports them
-with the Python-side constants (``CHORD_RATE``, :func:`~heikkila_cli.model.kernels.bound_coeffs`).
+threads calling them.  The branch-free, element-wise loops (``inverse_model``, the SIMD
+passes of ``undistort``) are C, in ``_undistort_simd.h``: compiled for x86-64's baseline
+(SSE2) and for AVX2, the variant chosen at import by the CPU (``SIMD`` says which; numba
+compiled them for the host CPU, AVX2 here).  Element-wise IEEE operations without FMA: each
+variant gives the bits of the scalar code.  Every kernel releases the GIL for its loops
+(``undistort`` and ``lm_blocks`` run in parts on threads).  :mod:`heikkila_cli.model.kernels`
+re-exports them with the Python-side constants (``CHORD_RATE``,
+:func:`~heikkila_cli.model.kernels.bound_coeffs`).
 
 A float division by zero gives ±inf/NaN as in IEEE arithmetic (the numba kernels raised
 ``ZeroDivisionError`` there), except for the scale factors that the wrappers check first
@@ -24,30 +29,54 @@ from libc.string cimport memset
 from cpython.pycapsule cimport PyCapsule_GetName, PyCapsule_GetPointer
 
 cdef extern from *:
-    # GCC at -O2 does not vectorize loops (Clang does): the branch-free loops of undistort
-    # (SIMD code under numba) need it, and their selects need "no-trapping-math" (only FP
-    # exception flags depend on it, never a value).  sqrt may set errno (setup.py keeps
-    # -fmath-errno), and that path stops the vectorizer: on x86-64 (SSE2), hk_sqrt is sqrt
-    # declared errno-free (its arguments in the loops are sums of squares, never negative,
-    # so errno is never set) with its SSE2 variant in GCC's vector ABI, sqrtpd: each lane
-    # the same correctly rounded sqrt.  Element-wise throughout: the bits of scalar code.
+    # GCC at -O2 vectorizes only loops that need no run-time alias check (GCC < 12: none);
+    # Clang does.  For the loops of this module (no value depends on it: no reassociation
+    # without fast-math; "no-trapping-math" only concerns FP exception flags).
     """
     #if defined(__GNUC__) && !defined(__clang__)
     #pragma GCC optimize("tree-vectorize", "vect-cost-model=dynamic", "no-trapping-math")
     #endif
-    #if defined(__GNUC__) && !defined(__clang__) && defined(__x86_64__) && !defined(__AVX__)
-    #include <emmintrin.h>
-    __attribute__((simd("notinbranch"), const, nothrow))
-    double hk_sqrt(double x) __asm__("heikkila_model_sqrt");
-    __attribute__((visibility("hidden"))) double hk_sqrt_scalar(double x) __asm__("heikkila_model_sqrt");
-    double hk_sqrt_scalar(double x) { return __builtin_sqrt(x); }
-    __attribute__((visibility("hidden"))) __m128d hk_sqrt_sse2(__m128d x) __asm__("_ZGVbN2v_heikkila_model_sqrt");
-    __m128d hk_sqrt_sse2(__m128d x) { return _mm_sqrt_pd(x); }
-    #else
-    static inline double hk_sqrt(double x) { return sqrt(x); }
-    #endif
     """
-    double hk_sqrt(double x) noexcept nogil
+
+cdef extern from "_undistort_simd.h":
+    # undistort's branch-free loops and inverse_model's, in C: each compiled for x86-64's
+    # baseline (SSE2) and for AVX2, dispatched at run time (the header says how, and why
+    # both give the bits of the scalar code).
+    cdef struct hk_point:
+        double u
+        double v
+
+    cdef struct hk_inverse:  # a1…a8 of eqs 21–22 (by value: in registers in the loops)
+        double a1, a2, a3, a4, a5, a6, a7, a8
+
+    cdef struct hk_affine:  # pixel = scale·mm + offset, per axis (undistort's ``affine``)
+        double su, cu, sv, cv
+
+    cdef struct hk_certificate:  # undistort's c (k1…p2), mb (b0…b3), s_max, tol_px, r_fold2
+        double k1, k2, k3, p1, p2
+        double mb0, mb1, mb2, mb3
+        double s_max, tol_px, r_fold2
+
+    hk_inverse hk_inverse_coeffs(const double* a) noexcept nogil
+    hk_point hk_inverse_point(hk_inverse c, double x, double y) noexcept nogil  # eqs 21–22 at one point
+    int hk_simd_init(int want) noexcept nogil
+    void hk_inverse_model(Py_ssize_t n, const double* a, const double* ud, const double* vd, double* ut,
+                          double* vt) noexcept nogil
+    void hk_inverse_only(Py_ssize_t n, const double* pu, const double* pv, hk_affine af, const double* a,
+                         double* ou, double* ov, unsigned char* conv, int32_t* iters) noexcept nogil
+    void hk_two_steps(Py_ssize_t n, const double* pu, const double* pv, hk_affine af, const double* a,
+                      hk_certificate cc, double* ou, double* ov, unsigned char* conv, int32_t* iters) noexcept nogil
+
+
+SIMD = "avx2" if hk_simd_init(True) else "baseline"  # the variant of the branch-free loops in use
+
+
+def _use_simd(bint avx2):
+    """For tests: the AVX2 variants if ``avx2`` and the CPU supports them, else the baseline
+    ones; returns the variant now in use (also in ``SIMD``).  Not while a kernel runs."""
+    global SIMD
+    SIMD = "avx2" if hk_simd_init(avx2) else "baseline"
+    return SIMD
 
 
 cdef double chord_rate = 0.01
@@ -64,22 +93,6 @@ cdef enum Method:  # undistort's ``method``
     METHOD_HYBRID = 2   # Newton from the inverse model's answer
 
 METHOD = {"inverse": METHOD_INVERSE, "exact": METHOD_EXACT, "hybrid": METHOD_HYBRID}
-
-
-cdef struct Point:
-    double u
-    double v
-
-
-cdef struct InverseCoeffs:  # a1…a8 of eqs 21–22 (by value: in registers in the loops)
-    double a[8]
-
-
-cdef enum FastStatus:  # a point's outcome in undistort's branch-free passes (in ``iters`` until split)
-    FAST_FAILED = -1        # not certified (inverse model: not finite; two steps: neither step)
-    FAST_INVERSE = 0        # the inverse model's answer, finite
-    FAST_FIRST_STEP = 1     # certified after the Newton step
-    FAST_SECOND_STEP = 2    # certified after the chord step
 
 
 cdef struct NewtonResult:
@@ -110,34 +123,13 @@ cdef struct CameraPointJacobian:  # d(u, v)/d(x, y, z) of the camera point
 
 def inverse_model(const double[::1] a, const double[::1] ud, const double[::1] vd, double[::1] ut, double[::1] vt):
     """Eqs 21–22 over flat arrays: distorted (ud, vd) → corrected (ut, vt), mm, in place."""
-    cdef Py_ssize_t i, n = ud.shape[0]
-    cdef InverseCoeffs at = _coeffs(a)
-    cdef Point p
+    cdef Py_ssize_t n = ud.shape[0]
+    if a.shape[0] < 8 or vd.shape[0] < n or ut.shape[0] < n or vt.shape[0] < n:
+        raise ValueError("inverse_model: a needs 8 coefficients, vd, ut and vt at least as many points as ud")
+    if n == 0:
+        return
     with nogil:
-        for i in range(n):
-            p = _inverse_point(at, ud[i], vd[i])
-            ut[i] = p.u
-            vt[i] = p.v
-
-
-cdef inline InverseCoeffs _coeffs(const double[::1] a) noexcept nogil:
-    cdef InverseCoeffs c
-    cdef int i
-    for i in range(8):
-        c.a[i] = a[i]
-    return c
-
-
-cdef inline Point _inverse_point(InverseCoeffs c, double x, double y) noexcept nogil:
-    """Eqs 21–22 at one point, ``c.a`` a1…a8 (a division by G = 0 gives ±inf/NaN)."""
-    cdef const double* a = c.a
-    cdef double r2 = x * x + y * y
-    cdef double ig = 1.0 / ((a[4] * r2 + a[5] * x + a[6] * y + a[7]) * r2 + 1.0)
-    cdef double rad = (a[1] * r2 + a[0]) * r2 + 1.0
-    cdef Point p
-    p.u = (x * rad + a[3] * (r2 + 2.0 * x * x) + 2.0 * a[2] * x * y) * ig
-    p.v = (y * rad + a[2] * (r2 + 2.0 * y * y) + 2.0 * a[3] * x * y) * ig
-    return p
+        hk_inverse_model(n, &a[0], &ud[0], &vd[0], &ut[0], &vt[0])
 
 
 cdef NewtonResult _newton(double bu, double bv, double xu, double xv, const double* c, const double* mb,
@@ -233,27 +225,37 @@ def undistort(const double[::1] pu, const double[::1] pv, const double[::1] affi
     of iterations, or it ends beyond the radial fold (|x|² > r_fold2); a step that would
     cross the fold is halved until it does not and certifies nothing.
 
-    Methods 0 and 2 run branch-free loops first (:func:`_inverse_only`, :func:`_two_steps`);
-    method 2 then runs this Newton, from the start, for the points that :func:`_two_steps`
-    did not certify (none on Table 1's camera, 0.4 % with k1 at 3×, benchmarks/undistort.py).
+    Methods 0 and 2 run branch-free SIMD loops first (``hk_inverse_only``: the inverse
+    model only; ``hk_two_steps``: from its answer, a Newton and a chord step, each certified
+    as here; both in _undistort_simd.h); method 2 then runs this Newton, from the start, for
+    the points that ``hk_two_steps`` did not certify (none on Table 1's camera, 0.4 % with
+    k1 at 3×, benchmarks/undistort.py).
     A zero s_u or s_v raises ZeroDivisionError.
     """
     cdef double su = affine[0], cu = affine[1], sv = affine[2], cv = affine[3]
-    cdef InverseCoeffs at = _coeffs(a)
+    cdef hk_affine af = hk_affine(su=su, cu=cu, sv=sv, cv=cv)
+    cdef hk_certificate cc
+    cdef hk_inverse at
     cdef Py_ssize_t i, n = pu.shape[0]
     cdef double isu, isv, bu, bv
-    cdef Point x
+    cdef hk_point x
     cdef NewtonResult r
     if su == 0.0 or sv == 0.0:
         raise ZeroDivisionError("float division by zero")
+    if a.shape[0] < 8 or c.shape[0] < 5 or mb.shape[0] < 4 or pv.shape[0] < n or ou.shape[0] < n or (
+            ov.shape[0] < n or conv.shape[0] < n or iters.shape[0] < n):
+        raise ValueError("undistort: a needs 8 coefficients, c 5, mb 4, and every array as many points as pu")
+    if n == 0:
+        return
+    at = hk_inverse_coeffs(&a[0])
+    cc = hk_certificate(k1=c[0], k2=c[1], k3=c[2], p1=c[3], p2=c[4], mb0=mb[0], mb1=mb[1], mb2=mb[2], mb3=mb[3],
+                        s_max=s_max, tol_px=tol_px, r_fold2=r_fold2)
     with nogil:
         if method == METHOD_INVERSE:
-            _inverse_only(pu, pv, su, cu, sv, cv, at, ou, ov, iters)
-            _split_status(iters, conv, 0)
+            hk_inverse_only(n, &pu[0], &pv[0], af, &a[0], &ou[0], &ov[0], &conv[0], &iters[0])
         else:
             if method == METHOD_HYBRID and max_iter >= 2:
-                _two_steps(pu, pv, su, cu, sv, cv, at, c, mb, s_max, tol_px, r_fold2, ou, ov, iters)
-                _split_status(iters, conv, 1)
+                hk_two_steps(n, &pu[0], &pv[0], af, &a[0], cc, &ou[0], &ov[0], &conv[0], &iters[0])
             else:
                 for i in range(n):
                     conv[i] = False
@@ -267,7 +269,7 @@ def undistort(const double[::1] pu, const double[::1] pv, const double[::1] affi
                 x.u = bu
                 x.v = bv
                 if method == METHOD_HYBRID:
-                    x = _inverse_point(at, bu, bv)
+                    x = hk_inverse_point(at, bu, bv)
                     if not (isfinite(x.u) and isfinite(x.v)) or x.u * x.u + x.v * x.v > r_fold2:
                         x.u = bu  # start from the distorted point instead
                         x.v = bv
@@ -281,134 +283,6 @@ def undistort(const double[::1] pu, const double[::1] pv, const double[::1] affi
                     ov[i] = NAN
                     conv[i] = False
                 iters[i] = <int32_t>r.iterations
-
-
-cdef void _split_status(int32_t[::1] iters, unsigned char[::1] conv, int32_t failed_iters) noexcept nogil:
-    """A branch-free pass's :data:`FastStatus` codes (in ``iters``) → conv and iterations
-    (``failed_iters`` where FAST_FAILED: the numba kernels' 0 for the inverse model, 1 for
-    the two steps).  A separate loop: GCC does not vectorize one storing bytes and doubles."""
-    cdef Py_ssize_t i
-    cdef int32_t code
-    for i in range(iters.shape[0]):
-        code = iters[i]
-        conv[i] = code != FAST_FAILED
-        iters[i] = code if code >= FAST_FIRST_STEP else (0 if code == FAST_INVERSE else failed_iters)
-
-
-cdef enum:
-    BLOCK = 256  # points per block of _inverse_only (its status codes on the stack)
-
-
-cdef void _inverse_only(const double[::1] pu, const double[::1] pv, double su, double cu, double sv, double cv,
-                        InverseCoeffs at, double[::1] ou, double[::1] ov, int32_t[::1] iters) noexcept nogil:
-    """:func:`undistort`'s method 0: eqs 21–22, NaN where not finite; the status in ``iters``
-    (FAST_INVERSE or FAST_FAILED; conv, 0 iterations after :func:`_split_status`).  In
-    blocks: the loop over a block stores doubles only (the status too), so GCC vectorizes it."""
-    cdef double isu = 1.0 / su, isv = 1.0 / sv
-    cdef double status[BLOCK]
-    cdef Py_ssize_t i, j, start, end, n = pu.shape[0]
-    cdef Point x
-    cdef bint finite
-    start = 0
-    while start < n:
-        end = start + BLOCK if start + BLOCK < n else n
-        for i in range(start, end):
-            x = _inverse_point(at, (pu[i] - cu) * isu, (pv[i] - cv) * isv)
-            finite = (fabs(x.u) < INFINITY) & (fabs(x.v) < INFINITY)
-            ou[i] = su * x.u + cu if finite else NAN
-            ov[i] = sv * x.v + cv if finite else NAN
-            status[i - start] = <double>FAST_INVERSE if finite else <double>FAST_FAILED
-        for j in range(end - start):
-            iters[start + j] = <int32_t>status[j]
-        start = end
-
-
-cdef void _two_steps(const double[::1] pu, const double[::1] pv, double su, double cu, double sv, double cv,
-                     InverseCoeffs at, const double[::1] c, const double[::1] mb, double s_max, double tol_px,
-                     double r_fold2, double[::1] ou, double[::1] ov, int32_t[::1] iters) noexcept nogil:
-    """The hybrid method's common case, without branches: from the inverse model's answer
-    (the distorted point where it is not finite or beyond the fold) a Newton step, then a
-    chord step (the same J⁻¹), each certified as in :func:`_newton`.  (ou, ov) ← the
-    second iterate where it is certified (FAST_SECOND_STEP: 2 iterations), else the first
-    (FAST_FIRST_STEP: 1), FAST_FAILED where neither is, and (ou, ov) meaningless there; the
-    status in ``iters`` until :func:`_split_status`.  In blocks, as :func:`_inverse_only`."""
-    cdef double isu = 1.0 / su, isv = 1.0 / sv
-    cdef double k1 = c[0], k2 = c[1], k3 = c[2], p1 = c[3], p2 = c[4]
-    cdef double mb0 = mb[0], mb1 = mb[1], mb2 = mb[2], mb3 = mb[3]
-    cdef double bu, bv, xu, xv, x2, y2, xy, r2, rad, ru, rv, g, j00, j11, j01, det, idet
-    cdef double m00, m11, m01, am00, am11, jn, du, dv, xu1, xv1, s1, rb, s, q, h, xu2, xv2, s2
-    cdef bint good, inside1, ok1, ok2
-    cdef Point inv
-    cdef double status[BLOCK]
-    cdef double first
-    cdef Py_ssize_t i, j, start = 0, end, n = pu.shape[0]
-    while start < n:
-        end = start + BLOCK if start + BLOCK < n else n
-        for i in range(start, end):
-            bu = (pu[i] - cu) * isu
-            bv = (pv[i] - cv) * isv
-            inv = _inverse_point(at, bu, bv)
-            good = (fabs(inv.u) < INFINITY) & (fabs(inv.v) < INFINITY) & (inv.u * inv.u + inv.v * inv.v <= r_fold2)
-            xu = inv.u if good else bu
-            xv = inv.v if good else bv
-            # Newton step: F and J at x0 = (xu, xv)
-            x2 = xu * xu
-            y2 = xv * xv
-            xy = xu * xv
-            r2 = x2 + y2
-            rad = r2 * (k1 + r2 * (k2 + r2 * k3))
-            ru = xu * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
-            rv = xv * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
-            g = 2.0 * k1 + r2 * (4.0 * k2 + 6.0 * k3 * r2)
-            j00 = 1.0 + rad + g * x2 + 2.0 * p1 * xv + 6.0 * p2 * xu
-            j11 = 1.0 + rad + g * y2 + 6.0 * p1 * xv + 2.0 * p2 * xu
-            j01 = g * xy + 2.0 * p1 * xu + 2.0 * p2 * xv
-            det = j00 * j11 - j01 * j01
-            idet = 1.0 / det
-            m00 = j11 * idet
-            m11 = j00 * idet
-            m01 = -j01 * idet
-            am00 = fabs(m00)
-            am11 = fabs(m11)
-            jn = (am00 if am00 > am11 else am11) + fabs(m01)
-            du = m00 * ru + m01 * rv
-            dv = m01 * ru + m11 * rv
-            xu1 = xu - du
-            xv1 = xv - dv
-            s1 = hk_sqrt(du * du + dv * dv)
-            rb = hk_sqrt(r2) + 1.05 * s1
-            s = rb * rb
-            q = jn * (rb * (mb0 + s * (mb1 + s * mb2)) + mb3)
-            h = 0.525 * s1
-            inside1 = (fabs(xu1) < INFINITY) & (fabs(xv1) < INFINITY) & (xu1 * xu1 + xv1 * xv1 <= r_fold2)
-            ok1 = (det > 0.0) & inside1 & (s1 < INFINITY) & (q * h <= 0.045) & (s_max * 1.05 * q * h * s1 <= tol_px)
-            # chord step: F at x1, the same J⁻¹ (taken at distance d = s1)
-            x2 = xu1 * xu1
-            y2 = xv1 * xv1
-            xy = xu1 * xv1
-            r2 = x2 + y2
-            rad = r2 * (k1 + r2 * (k2 + r2 * k3))
-            ru = xu1 * (1.0 + rad) + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x2) - bu
-            rv = xv1 * (1.0 + rad) + p1 * (r2 + 2.0 * y2) + 2.0 * p2 * xy - bv
-            du = m00 * ru + m01 * rv
-            dv = m01 * ru + m11 * rv
-            xu2 = xu1 - du
-            xv2 = xv1 - dv
-            s2 = hk_sqrt(du * du + dv * dv)
-            rb = hk_sqrt(r2) + s1 + 1.05 * s2
-            s = rb * rb
-            q = jn * (rb * (mb0 + s * (mb1 + s * mb2)) + mb3)
-            h = s1 + 0.525 * s2
-            ok2 = (det > 0.0) & inside1 & (s1 < INFINITY) & (fabs(xu2) < INFINITY) & (fabs(xv2) < INFINITY) & (
-                xu2 * xu2 + xv2 * xv2 <= r_fold2) & (s2 < INFINITY) & (
-                q * h <= 0.045) & (s_max * 1.05 * q * h * s2 <= tol_px)
-            ou[i] = su * (xu2 if ok2 else xu1) + cu
-            ov[i] = sv * (xv2 if ok2 else xv1) + cv
-            first = <double>FAST_FIRST_STEP if ok1 else <double>FAST_FAILED  # two selects, not nested:
-            status[i - start] = <double>FAST_SECOND_STEP if ok2 else first  # GCC if-converts these
-        for j in range(end - start):
-            iters[start + j] = <int32_t>status[j]
-        start = end
 
 
 # ---------------------------------------------------------------------------- step 2
