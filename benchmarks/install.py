@@ -12,7 +12,9 @@ asks of it.
   empty TMPDIR: first and second call of ``heikkila run`` (into a directory of its own), and
   every file outside the output directory that changed (none may);
 * ``pip wheel .`` and the wheel installed into another venv with no compiler (``CC=false``):
-  the demo runs from it.
+  the demo runs from it;
+* the sdist (``python -m build --sdist``): it carries every kernel source (.pyx, .pxd, .h)
+  and no generated C, and a wheel built from it holds every compiled module.
 
 Run: python benchmarks/install.py [--keep DIR]   (takes a few minutes)
 """
@@ -146,6 +148,25 @@ def main() -> None:
                  os.path.join(work, "demo-wheel"), "-q"], env=env2, cwd=src)
     print(f"pip wheel .: {t_wheel:.1f} s, {whl[0]}; installed with CC=false into a fresh venv: heikkila run "
           f"CPU {w[1]:.2f} s")
+
+    # the sdist carries the kernels' sources, and a wheel built from it all compiled modules
+    import tarfile
+    import zipfile
+
+    sh([py, "-m", "pip", "install", "--quiet", "build"], env=env)
+    sdist_dir = os.path.join(work, "sdist")
+    sh([py, "-m", "build", "--sdist", "--outdir", sdist_dir, "."], cwd=src, env=env)
+    tgz = os.path.join(sdist_dir, os.listdir(sdist_dir)[0])
+    names = tarfile.open(tgz).getnames()
+    pyx = sorted(n.split("/", 1)[1] for n in names if n.endswith(".pyx"))
+    want = sorted(os.path.relpath(os.path.join(d, f), src) for d, _, fs in os.walk(os.path.join(src, "heikkila_cli"))
+                  for f in fs if f.endswith(".pyx"))
+    generated = [n for n in names if n.endswith((".c", ".so"))]
+    sh([py, "-m", "pip", "wheel", "--quiet", "--no-deps", "-w", os.path.join(work, "wheels-sdist"), tgz], env=env)
+    whl2 = os.path.join(work, "wheels-sdist", os.listdir(os.path.join(work, "wheels-sdist"))[0])
+    so = [n for n in zipfile.ZipFile(whl2).namelist() if n.endswith(".so")]
+    print(f"sdist {os.path.basename(tgz)}: {len(pyx)} .pyx (all of the tree's {len(want)}: {pyx == want}), "
+          f"{len(generated)} generated .c/.so; the wheel built from it has {len(so)} compiled modules")
     if not args.keep:
         shutil.rmtree(work, ignore_errors=True)
 
