@@ -28,6 +28,7 @@ cdef enum ScanStatus:  # scan's negative return
 
 cdef enum ArraysStatus:  # numeric_arrays' negative return
     TABLES_FULL = -1  # ``arrays`` has no room for another array
+    TOKENS_FULL = -2  # numeric_arrays_from: ``tokens`` has no room for the array at ``resume``
 
 cdef enum:
     NOT_FOUND = -1  # the JSON helpers: no number / no row / no numeric array here
@@ -41,6 +42,7 @@ class Scan(IntEnum):
 class Arrays(IntEnum):
     """:func:`numeric_arrays`' status (its return when not an array count)."""
     TABLES_FULL = -1
+    TOKENS_FULL = -2
 
 
 cdef enum:  # columns of rows (n, 2)
@@ -101,12 +103,14 @@ cdef struct JsonNumber:
 cdef struct NumberRow:
     int64_t close       # position of the closing bracket, NOT_FOUND when not such a row
     int64_t next_token  # the next free token
+    bint full           # NOT_FOUND because the token table had no room
 
 cdef struct NumericArray:
     int64_t end    # one past the closing bracket, NOT_FOUND when not a numeric array
     int64_t rows   # 0: one level
     int64_t width  # row width (two levels)
     int64_t used   # tokens used
+    bint full      # NOT_FOUND because the token table had no room
 
 
 cdef double P10[23]  # 10**k, exact for k ≤ 22 (built by multiplication, as numba did)
@@ -445,11 +449,13 @@ cdef NumberRow number_row(const uint8_t* buf, int64_t n, int64_t j, int64_t* tok
     token) or (−1, k)."""
     cdef NumberRow row
     cdef JsonNumber num
+    row.full = False
     while True:
         num = json_number(buf, n, j)
         if num.end < 0 or k >= ntok:
             row.close = NOT_FOUND
             row.next_token = k
+            row.full = num.end >= 0
             return row
         tokens[2 * k + SPAN_START] = j
         tokens[2 * k + SPAN_END] = num.end
@@ -476,8 +482,10 @@ cdef NumericArray numeric_array(const uint8_t* buf, int64_t n, int64_t i, int64_
     found.rows = 0
     found.width = 0
     found.used = 0
+    found.full = False
     if not (j < n and buf[j] == OPEN):  # one level
         row = number_row(buf, n, j, tokens, ntok, is_int, k0)
+        found.full = row.full
         if row.close >= 0:
             found.end = row.close + 1
             found.used = row.next_token - k0
@@ -486,6 +494,7 @@ cdef NumericArray numeric_array(const uint8_t* buf, int64_t n, int64_t i, int64_
     while True:
         row = number_row(buf, n, skip_ws(buf, n, j + 1), tokens, ntok, is_int, k)
         if row.close < 0 or (width >= 0 and row.next_token - k != width):
+            found.full = row.full
             return found
         width = row.next_token - k
         k = row.next_token
@@ -512,8 +521,29 @@ def numeric_arrays(const uint8_t[::1] buf, int64_t min_tokens, int64_t[:, ::1] a
     ``is_int`` (a bool array) whether each is an integer literal. Returns the number of
     arrays, −1 (``Arrays.TABLES_FULL``) when the tables are too small. Nothing here checks
     the rest of the JSON."""
+    cdef int64_t resume = 0
+    return _arrays(buf, min_tokens, arrays, tokens, is_int, 0, False, &resume)
+
+
+def numeric_arrays_from(const uint8_t[::1] buf, int64_t min_tokens, int64_t[:, ::1] arrays,
+                        int64_t[:, ::1] tokens, uint8_t[::1] is_int, int64_t start, int64_t[::1] resume):
+    """:func:`numeric_arrays` from ``start`` (0, or a position this returned: outside any
+    string) with a token table of any size: when an array's numbers do not fit in what is
+    left of ``tokens``, stops before it, sets ``resume[0]`` to its position and returns
+    −2 − (arrays found), i.e. ``Arrays.TOKENS_FULL`` or less; the caller takes those
+    arrays' tokens and calls again from ``resume[0]`` (with a larger table when none was
+    found).  Else as :func:`numeric_arrays`, tokens counted from 0 in each call."""
+    cdef int64_t pos = start
+    cdef int64_t a = _arrays(buf, min_tokens, arrays, tokens, is_int, start, True, &pos)
+    resume[0] = pos
+    return a
+
+
+cdef int64_t _arrays(const uint8_t[::1] buf, int64_t min_tokens, int64_t[:, ::1] arrays,
+                     int64_t[:, ::1] tokens, uint8_t[::1] is_int, int64_t start, bint stop_when_full,
+                     int64_t* resume):
     cdef int64_t n = buf.shape[0], narr = arrays.shape[0], ntok = tokens.shape[0]
-    cdef int64_t a = 0, k = 0, i = 0
+    cdef int64_t a = 0, k = 0, i = start
     cdef uint8_t c
     cdef bint in_str = False
     cdef NumericArray found
@@ -537,6 +567,10 @@ def numeric_arrays(const uint8_t[::1] buf, int64_t min_tokens, int64_t[:, ::1] a
                 continue
             if c == OPEN:
                 found = numeric_array(b, n, i, tok, ntok, ints, k)
+                if stop_when_full and found.full:
+                    resume[0] = i
+                    a = TOKENS_FULL - a
+                    break
                 if found.end > 0 and found.used >= min_tokens:
                     if a >= narr:
                         a = TABLES_FULL
@@ -552,6 +586,8 @@ def numeric_arrays(const uint8_t[::1] buf, int64_t min_tokens, int64_t[:, ::1] a
                     i = found.end
                     continue
             i += 1
+    if a >= 0:
+        resume[0] = n
     return a
 
 

@@ -1322,37 +1322,61 @@ def _parsed_point_columns(pts: dict):
 
 
 COLUMN_MIN_NUMBERS = 16  # shorter arrays are left to the JSON parser
+TOKEN_TABLE_ROWS = 1 << 20  # numbers whose spans are found at a time (16 MB), doubled for a longer array
 
 
-def _json_with_columns(text: str, path: str):
+def _json_with_columns(text: str, path: str, raw: bytes | None = None):
     """The artefact's JSON with its long numeric arrays (one level, or rows of one width)
     parsed by a compiled scan instead of one Python object per number: views' point
     columns become :class:`_Column`, every other such array the list the JSON parser
     gives. None when this does not apply or the text is not valid JSON (the caller
     parses it the ordinary way, which names the error). Duplicate keys and constants
-    are refused as :func:`load_data` does."""
-    from heikkila_cli._textkernels import ARRAY, numeric_arrays, parse_floats
+    are refused as :func:`load_data` does. ``raw``: the text's UTF-8 bytes when the caller
+    has them (no second copy is made)."""
+    from heikkila_cli._textkernels import ARRAY, numeric_arrays_from, parse_floats
 
     if "\\u0000" in text:  # the placeholders below could be confused with the file's strings
         return None
-    raw = text.encode("utf-8")
+    if raw is None:
+        raw = text.encode("utf-8")
     buf = np.frombuffer(raw, dtype=np.uint8)
+    # room for every number the text could hold (one byte and a comma each): only the
+    # pages written are memory; the token spans, 16 bytes a number, are taken a table of
+    # TOKEN_TABLE_ROWS at a time, parsed into ``values`` and the table reused
+    most = len(raw) // 2 + 1
+    values, exact, is_int = np.empty(most), np.empty(most, dtype=np.bool_), np.empty(most, dtype=np.bool_)
     arrays = np.empty((len(raw) // (2 * COLUMN_MIN_NUMBERS) + 1, 6), dtype=np.int64)
-    tokens = np.empty((len(raw) // 2 + 1, 2), dtype=np.int64)
-    is_int = np.empty(len(raw) // 2 + 1, dtype=np.bool_)
-    n_arr = numeric_arrays(buf, COLUMN_MIN_NUMBERS, arrays, tokens, is_int)
+    rows = TOKEN_TABLE_ROWS
+    tokens = np.empty((min(rows, most), 2), dtype=np.int64)
+    resume = np.zeros(1, dtype=np.int64)
+    n_arr = n_tok = start = 0
+    while True:
+        got = numeric_arrays_from(buf, COLUMN_MIN_NUMBERS, arrays[n_arr:], tokens, is_int[n_tok:], start, resume)
+        if got == -1:  # Arrays.TABLES_FULL
+            return None
+        found = got if got >= 0 else -2 - got
+        if found:
+            used = int(arrays[n_arr + found - 1, ARRAY["first"]] + arrays[n_arr + found - 1, ARRAY["used"]])
+            parse_floats(buf, tokens[:used], values[n_tok:n_tok + used], exact[n_tok:n_tok + used])
+            for k in np.flatnonzero(~exact[n_tok:n_tok + used]).tolist():
+                values[n_tok + k] = float(raw[tokens[k, 0]:tokens[k, 1]])
+            arrays[n_arr:n_arr + found, ARRAY["first"]] += n_tok
+            n_arr, n_tok = n_arr + found, n_tok + used
+        if got >= 0:
+            break
+        if not found and int(resume[0]) == start:  # one array larger than the table
+            rows *= 2
+            tokens = np.empty((min(rows, most), 2), dtype=np.int64)
+        start = int(resume[0])
+    del tokens
     if n_arr <= 0:
         return None
     arrays = arrays[:n_arr]
-    n_tok = int(arrays[-1, ARRAY["first"]] + arrays[-1, ARRAY["used"]])
-    tokens, is_int = tokens[:n_tok], is_int[:n_tok]
-    values, exact = np.empty(n_tok), np.empty(n_tok, dtype=np.bool_)
-    parse_floats(buf, tokens, values, exact)
-    for k in np.flatnonzero(~exact).tolist():
-        values[k] = float(raw[tokens[k, 0]:tokens[k, 1]])
+    values, exact, is_int = values[:n_tok], exact[:n_tok], is_int[:n_tok]
     first = arrays[:, ARRAY["first"]]
     exact_int = np.logical_and.reduceat(is_int & exact, first)
     plain = np.logical_and.reduceat(np.abs(values) <= 1e12, first)  # False for NaN and ±inf
+    del exact, is_int
     pieces, prev = [], 0
     for a, (start, end, _, _, _, _) in enumerate(arrays.tolist()):
         pieces.append(raw[prev:start])
@@ -1451,8 +1475,9 @@ def load_observations(path: str) -> Observations:
     return observations_from_text(str(path), read_text(path))
 
 
-def observations_from_text(path: str, text: str) -> Observations:
-    data = None if is_yaml_path(path) else _json_with_columns(text, str(path))
+def observations_from_text(path: str, text: str, raw: bytes | None = None) -> Observations:
+    """The observations artefact of a file's text (``raw``: its UTF-8 bytes, when at hand)."""
+    data = None if is_yaml_path(path) else _json_with_columns(text, str(path), raw)
     data = read_artefact(path, "heikkila/observations", text, data)
     bools = is_yaml_path(path) or "true" in text or "false" in text
     return observations_from_dict(data, str(path), bools)

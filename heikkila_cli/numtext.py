@@ -45,11 +45,50 @@ def format_g15(values, nan: str = "nan") -> list[str]:
     return out
 
 
+JSON_GROUP_VALUES = 1 << 20  # values formatted in one compiled pass (about 80 MB of scratch)
+
+
 def json_lists(arrays: list[np.ndarray]) -> list[str]:
-    """Numeric arrays (N,) or (N, k ≥ 1) as compact JSON lists, all formatted in one
-    compiled pass: integers as they are, floats ``%.15g`` with ``-0`` as ``0``, non-finite
-    values as null (``str`` of each integer)
-    per array."""
+    """Numeric arrays (N,) or (N, k ≥ 1) as compact JSON lists: integers as they are, floats
+    ``%.15g`` with ``-0`` as ``0``, non-finite values as null (``str`` of each integer).
+
+    Formatted by :func:`_json_lists_pass`, JSON_GROUP_VALUES values at a time: arrays are
+    grouped, a longer one cut into pieces of whole rows whose lists are joined (every value's
+    text is its own, so the pieces give the bytes of one pass, in memory bounded by a group)."""
+    out: list[str | list[str]] = []
+    group: list[tuple[int, np.ndarray]] = []  # (index in out, array or piece)
+    size = 0
+
+    def flush():
+        nonlocal size
+        for (k, _), text in zip(group, _json_lists_pass([x for _, x in group])):
+            if isinstance(out[k], list):
+                out[k].append(text)
+            else:
+                out[k] = text
+        group.clear()
+        size = 0
+
+    for a in arrays:
+        a = np.asarray(a)
+        out.append("")
+        per_row = max(a.size // max(len(a), 1), 1) if a.ndim == 2 else 1
+        step = max(JSON_GROUP_VALUES // per_row, 1)
+        if a.size > JSON_GROUP_VALUES:
+            out[-1] = []
+        for s in range(0, max(len(a), 1), step) if a.size > JSON_GROUP_VALUES else [None]:
+            piece = a if s is None else a[s:s + step]
+            if size and size + piece.size > JSON_GROUP_VALUES:
+                flush()
+            group.append((len(out) - 1, piece))
+            size += piece.size
+    if group:
+        flush()
+    return [x if isinstance(x, str) else "[" + ",".join(t[1:-1] for t in x) + "]" for x in out]
+
+
+def _json_lists_pass(arrays: list[np.ndarray]) -> list[str]:
+    """:func:`json_lists` of the arrays in one compiled pass."""
     from heikkila_cli._textkernels import format_g15 as fmt
     from heikkila_cli._textkernels import json_lists as kernel
 
@@ -67,10 +106,12 @@ def json_lists(arrays: list[np.ndarray]) -> list[str]:
     # margin at the ends (where log10 rounds across the power of ten), and so integers it
     # would have to round
     other = np.isfinite(x) & (x != 0) & ((a < 1.000001e-8) | (a >= 9.99999e14))
+    del a
     other_idx = np.flatnonzero(other)
     xs = np.where(other, 0.0, x)
-    text = np.empty(x.size * 25 + 30, dtype=np.uint8)
-    offsets = np.empty(x.size + 1, dtype=np.int64)
+    del x, other
+    text = np.empty(xs.size * 25 + 30, dtype=np.uint8)
+    offsets = np.empty(xs.size + 1, dtype=np.int64)
     if not fmt(xs, np.frombuffer(b"null", dtype=np.uint8), text, offsets):
         raise AssertionError("format_g15 refused a value in its range")
     if other_idx.size:  # splice in Python's text for those values
@@ -84,9 +125,9 @@ def json_lists(arrays: list[np.ndarray]) -> list[str]:
         pieces.append(text[offsets[prev]:offsets[-1]].tobytes())
         text = np.frombuffer(b"".join(pieces), dtype=np.uint8)
         lengths[other_idx] = [len(p) for p in pieces[1::2]]
-        offsets = np.zeros(x.size + 1, dtype=np.int64)
+        offsets = np.zeros(xs.size + 1, dtype=np.int64)
         np.cumsum(lengths, out=offsets[1:])
-    out = np.empty(int(offsets[-1]) + 2 * x.size + 4 * len(flat) + 2, dtype=np.uint8)
+    out = np.empty(int(offsets[-1]) + 2 * xs.size + 4 * len(flat) + 2, dtype=np.uint8)
     bounds = np.empty(len(flat) + 1, dtype=np.int64)
     kernel(text, offsets, first, count, width, out, bounds)
     joined = out[:bounds[-1]].tobytes().decode("ascii")

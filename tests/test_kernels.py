@@ -323,7 +323,7 @@ def test_observations_compiled_columns_read_as_the_json_parser(tmp_path, monkeyp
         results = []
         for fast in (True, False):
             if not fast:
-                monkeypatch.setattr(artefacts, "_json_with_columns", lambda text, p: None)
+                monkeypatch.setattr(artefacts, "_json_with_columns", lambda text, p, raw=None: None)
             try:
                 o = artefacts.load_observations(str(path))
                 results.append([(v.name, v.ids, v.object, v.image, v.normal, v.extra, v.info) for v in o.views])

@@ -155,9 +155,10 @@ def homography(plane_xy: np.ndarray, image_points: np.ndarray) -> np.ndarray:
 def homographies(planes_xy: list[np.ndarray], images: list[np.ndarray]) -> np.ndarray:
     """Homographies (V, 3, 3), H[2, 2] = 1, mapping each view's plane (x, y) to its pixels:
     Hartley's normalised DLT (both point sets moved to their centroid and scaled to a mean
-    distance of √2, H the right singular vector of the smallest singular value), all views
-    in one batched SVD (views with fewer points are padded with zero rows, which leave the
-    singular vectors unchanged). The algebraic least squares: on exact data it is exact, with
+    distance of √2, H the right singular vector of the smallest singular value), one SVD
+    per view (views with fewer points are padded with zero rows, which leave the singular
+    vectors unchanged; the padding keeps every view's system the (2n, 9) matrix of one
+    batched SVD, so the result is that SVD's to the bit, in a view's memory instead of all). The algebraic least squares: on exact data it is exact, with
     noise it is the start that step 2 refines."""
     counts = np.array([len(p) for p in planes_xy], dtype=np.intp)
     if len(counts) == 0:
@@ -181,13 +182,16 @@ def homographies(planes_xy: list[np.ndarray], images: list[np.ndarray]) -> np.nd
         return np.where(valid[:, :, None], (X - c[:, None, :]) * s[:, None, None], 0.0), T
 
     (x, Tp), (u, Tq) = normalise(P), normalise(Q)
-    one = valid.astype(np.float64)
-    zero = np.zeros_like(one)
-    xs, ys, us, vs = x[..., 0], x[..., 1], u[..., 0], u[..., 1]
-    rows_u = np.stack([xs, ys, one, zero, zero, zero, -us * xs, -us * ys, -us], axis=2)
-    rows_v = np.stack([zero, zero, zero, xs, ys, one, -vs * xs, -vs * ys, -vs], axis=2)
-    A = np.concatenate([rows_u, rows_v], axis=1)
-    _, sv, vt = np.linalg.svd(A, full_matrices=False)
+    del P, Q
+    sv, vt = np.empty((V, 9)), np.empty((V, 9, 9))
+    for k in range(V):  # one view's (2n, 9) system at a time: its SVD's U is n × 144 bytes
+        one = valid[k].astype(np.float64)
+        zero = np.zeros_like(one)
+        xs, ys, us, vs = x[k, :, 0], x[k, :, 1], u[k, :, 0], u[k, :, 1]
+        A = np.concatenate([np.stack([xs, ys, one, zero, zero, zero, -us * xs, -us * ys, -us], axis=1),
+                            np.stack([zero, zero, zero, xs, ys, one, -vs * xs, -vs * ys, -vs], axis=1)])
+        _, sv[k], vt[k] = np.linalg.svd(A, full_matrices=False)
+        del A
     if np.any(sv[:, -2] <= 1e-10 * sv[:, 0]):
         raise DegenerateError("the points do not determine a homography (collinear?)")
     Hn = vt[:, -1, :].reshape(V, 3, 3)

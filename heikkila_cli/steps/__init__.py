@@ -57,7 +57,8 @@ class Source:
     def observations(self):
         from heikkila_cli.artefacts import observations_from_text
 
-        return observations_from_text(self.path, self.text())
+        text = self.text()  # the bytes are its UTF-8 (checked) unless a byte-order mark was dropped
+        return observations_from_text(self.path, text, None if self.data.startswith(b"\xef\xbb\xbf") else self.data)
 
     def camera(self):
         from heikkila_cli.artefacts import camera_from_text
