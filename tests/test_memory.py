@@ -117,3 +117,19 @@ def test_homographies_one_view_at_a_time_are_the_batched_svd():
     for k, (_, Tp, Tq) in enumerate(A):
         Hk = np.linalg.solve(Tq, vt[k, -1].reshape(3, 3) @ Tp)
         np.testing.assert_allclose(got[k], Hk / Hk[2, 2], rtol=1e-9)
+
+
+def test_homographies_give_the_same_bits_for_any_block_of_views(monkeypatch):
+    """Step 1's batched SVDs in blocks of 1, 2 or all views (SVD_BLOCK_VALUES): the same bits
+    (a batched SVD decomposes each matrix on its own)."""
+    from heikkila_cli.model import dlt
+
+    rng = np.random.default_rng(3)
+    counts = [4, 300, 57, 88, 12]
+    planes = [rng.uniform(-100, 100, (c, 2)) for c in counts]
+    images = [p @ rng.normal(size=(2, 2)) + rng.normal(0, 0.05, p.shape) + 300.0 for p in planes]
+    out = []
+    for views in (1, 2, len(counts)):
+        monkeypatch.setattr(dlt, "SVD_BLOCK_VALUES", 18 * max(counts) * views)
+        out.append(dlt.homographies(planes, images))
+    assert out[0].tobytes() == out[1].tobytes() == out[2].tobytes()

@@ -152,14 +152,18 @@ def homography(plane_xy: np.ndarray, image_points: np.ndarray) -> np.ndarray:
     return homographies([plane_xy], [image_points])[0]
 
 
+SVD_BLOCK_VALUES = 2_000_000  # entries of the (2n, 9) systems in one batched SVD (≈ 16 MB, 3× with U)
+
+
 def homographies(planes_xy: list[np.ndarray], images: list[np.ndarray]) -> np.ndarray:
     """Homographies (V, 3, 3), H[2, 2] = 1, mapping each view's plane (x, y) to its pixels:
     Hartley's normalised DLT (both point sets moved to their centroid and scaled to a mean
-    distance of √2, H the right singular vector of the smallest singular value), one SVD
-    per view (views with fewer points are padded with zero rows, which leave the singular
-    vectors unchanged; the padding keeps every view's system the (2n, 9) matrix of one
-    batched SVD, so the result is that SVD's to the bit, in a view's memory instead of all). The algebraic least squares: on exact data it is exact, with
-    noise it is the start that step 2 refines."""
+    distance of √2, H the right singular vector of the smallest singular value), batched
+    SVDs of blocks of views of at most :data:`SVD_BLOCK_VALUES` matrix entries (views with
+    fewer points are padded with zero rows, which leave the singular vectors unchanged; a
+    batched SVD decomposes each matrix on its own, so any blocking gives the same bits, in a
+    block's memory instead of all views'). The algebraic least squares: on exact data it is
+    exact, with noise it is the start that step 2 refines."""
     counts = np.array([len(p) for p in planes_xy], dtype=np.intp)
     if len(counts) == 0:
         return np.zeros((0, 3, 3))
@@ -184,13 +188,15 @@ def homographies(planes_xy: list[np.ndarray], images: list[np.ndarray]) -> np.nd
     (x, Tp), (u, Tq) = normalise(P), normalise(Q)
     del P, Q
     sv, vt = np.empty((V, 9)), np.empty((V, 9, 9))
-    for k in range(V):  # one view's (2n, 9) system at a time: its SVD's U is n × 144 bytes
-        one = valid[k].astype(np.float64)
+    block = max(1, SVD_BLOCK_VALUES // (18 * n))  # views per batched SVD: bounded memory, few calls
+    for a in range(0, V, block):
+        b = min(V, a + block)
+        one = valid[a:b].astype(np.float64)
         zero = np.zeros_like(one)
-        xs, ys, us, vs = x[k, :, 0], x[k, :, 1], u[k, :, 0], u[k, :, 1]
-        A = np.concatenate([np.stack([xs, ys, one, zero, zero, zero, -us * xs, -us * ys, -us], axis=1),
-                            np.stack([zero, zero, zero, xs, ys, one, -vs * xs, -vs * ys, -vs], axis=1)])
-        _, sv[k], vt[k] = np.linalg.svd(A, full_matrices=False)
+        xs, ys, us, vs = x[a:b, :, 0], x[a:b, :, 1], u[a:b, :, 0], u[a:b, :, 1]
+        A = np.concatenate([np.stack([xs, ys, one, zero, zero, zero, -us * xs, -us * ys, -us], axis=2),
+                            np.stack([zero, zero, zero, xs, ys, one, -vs * xs, -vs * ys, -vs], axis=2)], axis=1)
+        _, sv[a:b], vt[a:b] = np.linalg.svd(A, full_matrices=False)
         del A
     if np.any(sv[:, -2] <= 1e-10 * sv[:, 0]):
         raise DegenerateError("the points do not determine a homography (collinear?)")
