@@ -116,6 +116,9 @@ def main() -> None:
     site = sh([py, "-c", "import heikkila_cli, os; print(os.path.dirname(os.path.dirname(heikkila_cli.__file__)))"],
               env=env).stdout.strip()
     user = "nobody" if os.geteuid() == 0 and shutil.which("runuser") else None
+    if user and subprocess.run(["runuser", "-u", user, "--", py, "-c", "import heikkila_cli"], env=env,
+                               capture_output=True).returncode != 0:
+        user = None  # nobody cannot run this interpreter (e.g. pyenv under /root): as ourselves
     home, tmp, out = (os.path.join(work, n) for n in ("home", "tmp", "ro-out"))
     for d in (home, tmp, out):
         os.makedirs(d, exist_ok=True)

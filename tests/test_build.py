@@ -130,3 +130,17 @@ def test_commands_write_nothing_outside_their_outputs(cube_artefacts, tmp_path):
     for r in watched:
         after = _state(r)
         assert after == before[str(r)], sorted(set(after) ^ set(before[str(r)]))[:5]
+
+
+def test_commands_run_one_blas_thread_unless_told_otherwise(tmp_path):
+    """The CLI sets OPENBLAS_NUM_THREADS=1 before numpy loads (OpenBLAS's idle threads cost a
+    process ~0.1 s of CPU), and keeps a value the user set."""
+    code = ("import os, sys\nfrom heikkila_cli.cli.main import main\n"
+            "sys.argv = ['heikkila', '--version']\n"
+            "try:\n    main()\nexcept SystemExit:\n    pass\n"
+            "import numpy\nprint('BLAS', os.environ.get('OPENBLAS_NUM_THREADS'))\n")
+    env = {k: v for k, v in os.environ.items() if k != "OPENBLAS_NUM_THREADS"}
+    env["PYTHONPATH"] = REPO
+    got = [subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=e, cwd=tmp_path)
+           for e in (env, dict(env, OPENBLAS_NUM_THREADS="2"))]
+    assert [p.stdout.split()[-1] for p in got] == ["1", "2"], [p.stderr for p in got]

@@ -162,6 +162,9 @@ def _fill_closed_streams() -> None:
         CLOSED_STREAMS.add(fd)
 
 
+BLAS_THREADS_VAR = "OPENBLAS_NUM_THREADS"
+
+
 def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and turns our exceptions into one-line messages.
 
@@ -173,6 +176,10 @@ def main(argv: list[str] | None = None) -> None:
 
     from heikkila_cli.errors import HeikkilaError
 
+    # One BLAS thread unless the user says otherwise (before numpy is imported): the hot loops
+    # are ours, on our own threads; OpenBLAS's idle threads cost every process ~0.1 s of CPU
+    # (spinning after numpy's import), and the artefacts are the same bits either way.
+    os.environ.setdefault(BLAS_THREADS_VAR, "1")
     # numpy's RuntimeWarnings never reach stderr (our own warnings are one line each), and a
     # file name that is not UTF-8 cannot make printing fail
     warnings.simplefilter("ignore", RuntimeWarning)
