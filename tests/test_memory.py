@@ -23,7 +23,7 @@ sys.path.insert(0, os.path.join(REPO, "benchmarks"))
 CALIBRATE_RSS_PER_BYTE = 9.0
 
 CHILD = """
-import os, resource, sys
+import os, sys
 from heikkila_cli.artefacts import write_artefact
 from heikkila_cli.steps import Source
 from heikkila_cli.steps.calibrate import calibrate
@@ -31,7 +31,8 @@ import heikkila_cli.camera_artefact, heikkila_cli.model.dlt, heikkila_cli.model.
 with open("/proc/self/statm") as fh:  # resident now (the imports' high-water mark may be above it)
     base = int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 write_artefact(sys.argv[2], calibrate(Source.read(sys.argv[1])))
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+with open("/proc/self/status") as fh:  # this process's own high-water mark: ru_maxrss keeps the
+    peak = next(int(ln.split()[1]) * 1024 for ln in fh if ln.startswith("VmHWM:"))  # forking parent's
 print((peak - base) / os.path.getsize(sys.argv[1]))
 """
 
@@ -48,6 +49,7 @@ def obs_200k(tmp_path_factory):
     return out
 
 
+@pytest.mark.skipif(not sys.platform.startswith("linux"), reason="reads /proc")
 def test_calibrate_peak_memory_per_byte(obs_200k, tmp_path):
     p = subprocess.run([sys.executable, "-c", CHILD, str(obs_200k), str(tmp_path / "camera.json")],
                        capture_output=True, text=True, check=True)
