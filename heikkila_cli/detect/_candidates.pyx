@@ -43,9 +43,7 @@ def label_stats(const int32_t[:, ::1] labels, Py_ssize_t n):
     ``labels``: cv2.connectedComponents' CV_32S labels, 0 … n − 1."""
     arr = np.zeros(n, _LABEL_STATS)
     cdef LabelStats[::1] st = arr
-    cdef Py_ssize_t h = labels.shape[0], w = labels.shape[1], x, y, k
-    cdef Py_ssize_t end
-    cdef const int32_t *row
+    cdef Py_ssize_t k
     cdef LabelStats *base = &st[0] if n else NULL
     with nogil:
         for k in range(n):
@@ -53,36 +51,34 @@ def label_stats(const int32_t[:, ::1] labels, Py_ssize_t n):
             st[k].y0 = INFINITY
             st[k].x1 = -1.0
             st[k].y1 = -1.0
-        # (the background is most of the image: it is skipped eight pixels at a time)
-        for y in range(h):
-            row = &labels[y, 0]
-            x = 0
-            while x < w:
-                if x + 8 <= w and not (row[x] | row[x + 1] | row[x + 2] | row[x + 3] | row[x + 4] | row[x + 5]
-                                       | row[x + 6] | row[x + 7]):
-                    x += 8
-                    continue
-                end = x + 8 if x + 8 <= w else w
-                while x < end:
-                    k = row[x]
-                    if k:
-                        _add_to_box(base + k, x, y)
-                    x += 1
-        for y in range(h):
-            row = &labels[y, 0]
-            x = 0
-            while x < w:
-                if x + 8 <= w and not (row[x] | row[x + 1] | row[x + 2] | row[x + 3] | row[x + 4] | row[x + 5]
-                                       | row[x + 6] | row[x + 7]):
-                    x += 8
-                    continue
-                end = x + 8 if x + 8 <= w else w
-                while x < end:
-                    k = row[x]
-                    if k:
-                        _add_to_moments(base + k, x, y)
-                    x += 1
+        _label_pass(labels, base, False)  # areas and boxes first: the moments are relative to the box
+        _label_pass(labels, base, True)
     return arr.view(np.float64).reshape(n, len(LABEL_STATS_FIELDS))
+
+
+cdef void _label_pass(const int32_t[:, ::1] labels, LabelStats *base, bint moments) noexcept nogil:
+    """One raster pass over the labels, adding each labelled pixel to its label's box (or, with
+    ``moments``, to its moments); the background, most of the image, is skipped eight pixels
+    at a time."""
+    cdef Py_ssize_t h = labels.shape[0], w = labels.shape[1], x, y, k, end
+    cdef const int32_t *row
+    for y in range(h):
+        row = &labels[y, 0]
+        x = 0
+        while x < w:
+            if x + 8 <= w and not (row[x] | row[x + 1] | row[x + 2] | row[x + 3] | row[x + 4] | row[x + 5]
+                                   | row[x + 6] | row[x + 7]):
+                x += 8
+                continue
+            end = x + 8 if x + 8 <= w else w
+            while x < end:
+                k = row[x]
+                if k:
+                    if moments:
+                        _add_to_moments(base + k, x, y)
+                    else:
+                        _add_to_box(base + k, x, y)
+                x += 1
 
 
 cdef inline void _add_to_box(LabelStats *s, Py_ssize_t x, Py_ssize_t y) noexcept nogil:

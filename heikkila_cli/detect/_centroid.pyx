@@ -36,6 +36,8 @@ from libc.stdlib cimport realloc, free, qsort
 from libc.string cimport memset, memcpy
 from libc.stdint cimport int64_t
 
+from heikkila_cli.detect._candidates cimport IndexRange, sorted_range_c
+
 cdef extern from *:
     """
     /* The edge distances of a run of pixels (see _edge), four at a time where SSE2 is there
@@ -411,30 +413,6 @@ cdef inline double _pymod(double x, double y) noexcept nogil:
     return m
 
 
-cdef inline Py_ssize_t _search_left(const double *a, Py_ssize_t n, double v) noexcept nogil:
-    """np.searchsorted(a, v) of a sorted array."""
-    cdef Py_ssize_t lo = 0, hi = n, mid
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if a[mid] < v:
-            lo = mid + 1
-        else:
-            hi = mid
-    return lo
-
-
-cdef inline Py_ssize_t _search_right(const double *a, Py_ssize_t n, double v) noexcept nogil:
-    """np.searchsorted(a, v, side="right") of a sorted array."""
-    cdef Py_ssize_t lo = 0, hi = n, mid
-    while lo < hi:
-        mid = (lo + hi) >> 1
-        if v < a[mid]:
-            hi = mid
-        else:
-            lo = mid + 1
-    return lo
-
-
 cdef inline Py_ssize_t _search_left_f(const float *a, Py_ssize_t n, double v) noexcept nogil:
     cdef Py_ssize_t lo = 0, hi = n, mid
     while lo < hi:
@@ -455,15 +433,6 @@ cdef inline Py_ssize_t _search_right_f(const float *a, Py_ssize_t n, double v) n
         else:
             lo = mid + 1
     return lo
-
-
-cdef inline void _sorted_range(const double *values, Py_ssize_t n, double y, double r, Py_ssize_t *lo,
-                               Py_ssize_t *hi) noexcept nogil:
-    """detect.candidates.sorted_range (a copy): the index range of the sorted ``values``
-    within r of y, and a little more (the distance tests that follow decide)."""
-    cdef double pad = 1e-9 * r + 1e-9
-    lo[0] = _search_left(values, n, y - r - pad)
-    hi[0] = _search_right(values, n, y + r + pad)
 
 
 cdef int _cmp_index(const void *a, const void *b) noexcept nogil:
@@ -618,6 +587,7 @@ cdef int _window(Py_ssize_t k, Blobs *nb, double s, Py_ssize_t H, Py_ssize_t W, 
     cdef double l1 = _pymax(mid - rad, 0.25), l2 = _pymax(mid + rad, 0.25)
     cdef double p00, p01, p11, m00, m01, m11, a_ax, b_ax, ring, half, det4, radius, base
     cdef Py_ssize_t x0, x1, y0, y1, i, lo, hi, t, j, m
+    cdef IndexRange rg
     if rad > 0:  # clamped: l1·P1 + l2·P2 with the projectors P1 = (G − λ2·I)/(λ1 − λ2), P2 = I − P1
         p00, p01, p11 = (g00 - mid - rad) / (-2.0 * rad), g01 / (-2.0 * rad), (g11 - mid - rad) / (-2.0 * rad)
         m00, m01, m11 = l1 * p00 + l2 * (1.0 - p00), (l1 - l2) * p01, l1 * p11 + l2 * (1.0 - p11)
@@ -657,7 +627,8 @@ cdef int _window(Py_ssize_t k, Blobs *nb, double s, Py_ssize_t H, Py_ssize_t W, 
     for i in range(win.h):
         win.dyr[i] = <float>((y0 + i) - cy)
     radius, base = half + reach + margin, a_ax + 2.0 * margin + rings * ring
-    _sorted_range(nb.xs, nb.n, cx, radius, &lo, &hi)
+    rg = sorted_range_c(nb.xs, nb.n, cx, radius)  # candidates.sorted_range, compiled
+    lo, hi = rg.lo, rg.hi
     win.near = <Py_ssize_t *>_need(sc, B_NEAR, (hi - lo if hi > lo else 0) * sizeof(Py_ssize_t))
     if win.near == NULL:
         return NOMEM

@@ -21,6 +21,8 @@ import math
 
 import numpy as np
 
+from oracles.candidates import sorted_range  # the same search as the candidates' reference
+
 TAIL = 3.0
 TAIL_PX = 1.0
 RING_MIN = 5.0
@@ -49,12 +51,6 @@ def _seqsum(x):
     for v in x.tolist():
         t += v
     return t
-
-
-def sorted_range(values, y, r):
-    """detect.candidates.sorted_range."""
-    pad = 1e-9 * r + 1e-9
-    return np.searchsorted(values, y - r - pad), np.searchsorted(values, y + r + pad, side="right")
 
 
 def _plain_finish(res, wimg, window, s, contrast, c, out):
