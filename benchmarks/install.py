@@ -30,6 +30,9 @@ import tempfile
 import time
 
 REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import startup  # noqa: E402  (its whole-process timer)
 
 
 def sh(args, **kw) -> subprocess.CompletedProcess:
@@ -41,17 +44,7 @@ def sh(args, **kw) -> subprocess.CompletedProcess:
 
 def cpu_run(args, env=None, cwd=None, user=None) -> tuple[float, float]:
     """(wall, CPU) of one whole process (as ``user`` through runuser where given)."""
-    if user:
-        args = ["runuser", "-u", user, "--", *args]
-    t = time.perf_counter()
-    p = subprocess.Popen(args, env=env, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, ru = os.wait4(p.pid, 0)
-    wall = time.perf_counter() - t
-    err = p.stderr.read().decode()
-    p.stderr.close()
-    if os.waitstatus_to_exitcode(status) != 0:
-        raise SystemExit(f"{' '.join(args)}: exit {os.waitstatus_to_exitcode(status)}\n{err}")
-    return wall, ru.ru_utime + ru.ru_stime
+    return startup._run(["runuser", "-u", user, "--", *args] if user else args, cwd=cwd, env=env)
 
 
 def tree_state(root) -> dict:

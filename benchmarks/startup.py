@@ -48,10 +48,11 @@ def _env():
     return dict(os.environ, PYTHONPATH=REPO + os.pathsep + os.environ.get("PYTHONPATH", ""))
 
 
-def _run(args, cwd=None) -> tuple[float, float]:
-    """(wall, CPU) seconds of one whole process."""
+def _run(args, cwd=None, env=None) -> tuple[float, float]:
+    """(wall, CPU) seconds of one whole process (the CPU of its user and system time, from
+    os.wait4; ``env`` default: this environment with the repository on PYTHONPATH)."""
     t = time.perf_counter()
-    p = subprocess.Popen(args, env=_env(), cwd=cwd or REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    p = subprocess.Popen(args, env=env or _env(), cwd=cwd or REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, ru = os.wait4(p.pid, 0)
     wall = time.perf_counter() - t
     err = p.stderr.read().decode()

@@ -33,6 +33,24 @@ def assert_clean_failure(proc, code, *fragments):
         assert frag in err, (frag, err)
 
 
+def assert_verify_catches(cfg, out, stored, tampers, cwd=None):
+    """``verify`` of ``cfg`` fails (exit 1, DRIFT, the file named) against a copy of the run
+    directory ``out`` in which one JSON file was edited, for each of ``tampers``
+    ({what: (file name, function editing its parsed JSON in place)})."""
+    import json
+    import shutil
+
+    for what, (fname, fn) in tampers.items():
+        shutil.rmtree(stored, ignore_errors=True)
+        shutil.copytree(out, stored)
+        d = json.loads((stored / fname).read_text())
+        fn(d)
+        (stored / fname).write_text(json.dumps(d))
+        p = run_cli("verify", cfg, "--against", stored, "-q", cwd=cwd)
+        assert p.returncode == 1, (what, p.stdout, p.stderr)
+        assert "DRIFT" in p.stdout and fname in p.stderr, what
+
+
 def snapshot(directory):
     """{name: bytes} of every file in a directory (to prove nothing was written)."""
     out = {}

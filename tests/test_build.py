@@ -12,7 +12,6 @@ import re
 import subprocess
 import sys
 
-import pytest
 
 from cli_util import REPO
 

@@ -10,6 +10,7 @@ import cv2
 import numpy as np
 import pytest
 
+from heikkila_cli.detect import _centroid as K  # the compiled per-dot pieces
 from heikkila_cli.detect import centroid as C
 from oracles import centroid as O
 
@@ -167,7 +168,7 @@ def test_clutter_check_is_the_reference():
     for _ in range(6):
         f = cv2.GaussianBlur(rng.random(shape).astype(np.float32), (0, 0), 2.0).astype(float)
         cases.append((f - f.mean()) / f.std() * 0.6 + 0.2)
-    codes = [C._clutter_in_window(wn, window) for wn in cases]
+    codes = [K.clutter_in_window(wn, window) for wn in cases]
     assert codes == [O._clutter_in_window(wn, window) for wn in cases]
     assert set(codes) >= {0, 1, 2, 3, 5, 6}
 
@@ -179,7 +180,7 @@ def test_background_plane_is_the_reference(seed, n):
     rv = 150.0 + 0.4 * rx - 0.3 * ry + rng.normal(0, 2.0, n)
     if seed == 3:
         rv[rng.random(n) < 0.06] -= 60.0  # outliers: rejected and refitted
-    got, ref = C._background(rx, ry, rv, 2.0), O._background(rx, ry, rv, 2.0)
+    got, ref = K.background(rx, ry, rv, 2.0), O._background(rx, ry, rv, 2.0)
     assert got[0] == ref[0] and got[0]
     assert _same(got[1], ref[1]) and got[2] == ref[2] and _same(got[3], ref[3])
 
@@ -191,4 +192,4 @@ def test_eig2_is_the_reference():
     m[20:30, 2] = m[20:30, 0]
     for a, b, c in m:
         assert _same(C._eig2(a, b, c), O._eig2(a, b, c))
-        assert _same(C._ellipse(*C._eig2(a, b, c)), O._ellipse(*O._eig2(a, b, c)))
+        assert _same(K.ellipse(*C._eig2(a, b, c)), O._ellipse(*O._eig2(a, b, c)))

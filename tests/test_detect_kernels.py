@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
+from heikkila_cli.detect import _centroid as K  # the compiled per-dot pieces
 from heikkila_cli.detect import centroid as C
 from heikkila_cli.detect.candidates import _label_stats
 
@@ -41,7 +42,7 @@ def test_window_ellipse_is_numpys_eigen_decomposition_clamped(cov):
     c = np.array([[50.3, 40.7], [80.0, 80.0]])
     covs = np.stack([cov, np.eye(2)])
     st = C._State(c, covs, 2)
-    sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = C._window(0, st.nb, 1.0, 100, 120, 1,
+    sig, margin, band, a_ax, b_ax, ring, x0, x1, y0, y1, q, dxr, dyr, near = K.window(0, st.nb, 1.0, 100, 120, 1,
                                                                                        st.reach)
     ev, evec = np.linalg.eigh(cov)
     ev = np.maximum(ev, 0.25)
@@ -68,7 +69,7 @@ def test_eig2_and_ellipse_are_numpys_eigen_decomposition(m):
     assert abs(np.hypot(*v) - 1.0) < 1e-15
     if ev[1] - ev[0] > 1e-6 * scale:
         assert abs(abs(float(np.dot(v, evec[:, 1]))) - 1.0) < 1e-12
-        a, b, ang = C._ellipse(l1, l2, vx, vy)
+        a, b, ang = K.ellipse(l1, l2, vx, vy)
         ref = np.degrees(np.arctan2(evec[1, 1], evec[0, 1]))
         assert abs((ang - ref + 90.0) % 180.0 - 90.0) < 1e-9 and -90.0 <= ang < 90.0
         assert a == pytest.approx(2.0 * np.sqrt(max(ev[1], 0.0)), rel=1e-13)
@@ -81,7 +82,7 @@ def test_background_recovers_a_known_plane_and_rejects_outliers():
     rx, ry = rng.uniform(-20, 20, n), rng.uniform(-15, 15, n)
     truth = np.array([180.0, 0.8, -0.5])
     rv = truth[0] + truth[1] * rx + truth[2] * ry + rng.normal(0.0, 2.0, n)
-    ok, coef, sd, cov = C._background(rx, ry, rv, 2.0)
+    ok, coef, sd, cov = K.background(rx, ry, rv, 2.0)
     assert ok
     # within 4 σ of the fit's own (independently derived) standard errors, σ 2 over ~900 points
     A = np.column_stack([np.ones(n), rx, ry])
@@ -91,16 +92,16 @@ def test_background_recovers_a_known_plane_and_rejects_outliers():
     np.testing.assert_allclose(np.sqrt(np.diag(cov)), se, rtol=0.15)
     # 5 % outliers (a blob in the ring) are rejected: the plane stays
     bad = rng.random(n) < 0.05
-    ok, coef2, _, _ = C._background(rx, ry, np.where(bad, rv - 80.0, rv), 2.0)
+    ok, coef2, _, _ = K.background(rx, ry, np.where(bad, rv - 80.0, rv), 2.0)
     assert ok and np.all(np.abs(coef2 - truth) < 5 * se)
     # 12 % are clutter (more than a tenth of the ring, standing out of the first fit): refused
     bad = rng.random(n) < 0.12
-    assert not C._background(rx, ry, np.where(bad, rv - 120.0, rv), 2.0)[0]
+    assert not K.background(rx, ry, np.where(bad, rv - 120.0, rv), 2.0)[0]
 
 
 def test_ndtr_is_scipys():
     x = np.linspace(-9.0, 9.0, 3601)
-    np.testing.assert_allclose([C._ndtr(v) for v in x], ndtr(x), rtol=1e-14, atol=1e-300)
+    np.testing.assert_allclose([K.ndtr(v) for v in x], ndtr(x), rtol=1e-14, atol=1e-300)
 
 
 def _disc(shape, cx, cy, r):
@@ -112,27 +113,27 @@ def test_clutter_check_on_drawn_windows():
     shape = (41, 45)
     window = np.ones(shape, bool)
     dot = _disc(shape, 22.3, 20.1, 11.0)
-    assert C._clutter_in_window(dot, window) == 0
+    assert K.clutter_in_window(dot, window) == 0
     # a second blob of 3 or more pixels above half contrast
     two = dot + _disc(shape, 4.0, 4.0, 1.5)
     assert (cv2.connectedComponents((two > 0.5).astype(np.uint8), connectivity=8)[0] - 1) == 2
-    assert C.CLUTTER[C._clutter_in_window(two, window)] == "clutter (another blob) in the dot's window"
+    assert C.CLUTTER[K.clutter_in_window(two, window)] == "clutter (another blob) in the dot's window"
     # bright spots (below −0.5)
     spots = dot.copy()
     spots[2, 2:5] = -1.0
-    assert C.CLUTTER[C._clutter_in_window(spots, window)] == "clutter (a bright spot) in the dot's window"
+    assert C.CLUTTER[K.clutter_in_window(spots, window)] == "clutter (a bright spot) in the dot's window"
     # a blob touching the dot: the region is not its moment ellipse (pixels outside it, or
     # inside it and missing, depending on where the union's ellipse falls)
     touch = np.maximum(dot, _disc(shape, 36.0, 20.0, 5.0))
-    assert C.CLUTTER[C._clutter_in_window(touch, window)].endswith("(its image is not an ellipse)")
+    assert C.CLUTTER[K.clutter_in_window(touch, window)].endswith("(its image is not an ellipse)")
     # a thin streak sticking out of the dot: pixels far outside its ellipse
     streak = dot.copy()
     streak[19:22, 33:45] = 1.0
-    assert C.CLUTTER[C._clutter_in_window(streak, window)] == "clutter touching the dot (its image is not an ellipse)"
+    assert C.CLUTTER[K.clutter_in_window(streak, window)] == "clutter touching the dot (its image is not an ellipse)"
     # a bite out of the dot inside the window: partly hidden
     bite = dot * (1.0 - _disc(shape, 22.3, 11.0, 6.0))
-    assert C.CLUTTER[C._clutter_in_window(bite, window)] == "dot partly hidden (its image is not an ellipse)"
-    assert C.CLUTTER[C._clutter_in_window(np.zeros(shape), window)] == "dot contrast too low"
+    assert C.CLUTTER[K.clutter_in_window(bite, window)] == "dot partly hidden (its image is not an ellipse)"
+    assert C.CLUTTER[K.clutter_in_window(np.zeros(shape), window)] == "dot contrast too low"
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -148,7 +149,7 @@ def test_clutter_regions_are_opencvs_components(seed):
         wn = np.clip((field - field.mean()) / max(float(field.std()), 1e-6) * 0.6 + rng.uniform(-1.2, 0.6), -0.4, 1.0)
         n, _, stats, _ = cv2.connectedComponentsWithStats((wn > 0.5).astype(np.uint8), connectivity=8)
         big = int(np.count_nonzero(stats[1:, cv2.CC_STAT_AREA] >= 3))
-        code = C._clutter_in_window(wn.astype(float), np.ones((h, w), bool))
+        code = K.clutter_in_window(wn.astype(float), np.ones((h, w), bool))
         expect = "low" if n == 1 else "blob" if big > 1 else "one"
         seen.add(expect)
         assert (code == 2) == (expect == "low") and (code == 3) == (expect == "blob"), (h, w, n, big, code)
@@ -159,7 +160,7 @@ def test_clutter_regions_are_opencvs_components(seed):
 def test_median_is_numpys(n):
     rng = np.random.default_rng(n)
     for x in (rng.normal(size=n), np.round(rng.normal(size=n), 1)):  # with ties
-        assert C._median(x) == np.median(x)
+        assert K.median(x) == np.median(x)
 
 
 def test_inverse_of_normal_matrices():
@@ -167,7 +168,7 @@ def test_inverse_of_normal_matrices():
     for m in (1, 3, 7):
         A = rng.normal(size=(40, m)) * rng.uniform(0.1, 100.0, m)
         N = A.T @ A
-        inv = C._inverse(N)
+        inv = K.inverse(N)
         np.testing.assert_allclose(inv @ N, np.eye(m), atol=1e-10)
 
 

@@ -7,7 +7,7 @@ import time
 
 import pytest
 import yaml
-from cli_util import REPO, assert_clean_failure, run_cli
+from cli_util import REPO, assert_clean_failure, assert_verify_catches, run_cli
 
 CAMERA = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
@@ -322,16 +322,7 @@ def test_verify_exact_fields_cross_validation_summary_and_any_directory(tmp_path
         "summary count": ("summary.json", views_total),
         "summary rms": ("summary.json", lambda d: d["cameras"][0]["final"].__setitem__("rms_px", 1.0)),
     }
-    for what, (fname, fn) in tampers.items():
-        st = tmp_path / "stored"
-        shutil.rmtree(st, ignore_errors=True)
-        shutil.copytree(out, st)
-        d = json.loads((st / fname).read_text())
-        fn(d)
-        (st / fname).write_text(json.dumps(d))
-        p = run_cli("verify", cfg, "--against", st, "-q", cwd=tmp_path)
-        assert p.returncode == 1, (what, p.stdout, p.stderr)
-        assert "DRIFT" in p.stdout and fname in p.stderr, what
+    assert_verify_catches(cfg, out, tmp_path / "stored", tampers, cwd=tmp_path)
 
 
 def test_cross_validate_key_skips_cameras_with_too_few_views_and_the_others_go_on(tmp_path):

@@ -18,7 +18,7 @@ import threading
 import numpy as np
 import pytest
 import yaml
-from cli_util import REPO, assert_clean_failure, run_cli, snapshot
+from cli_util import REPO, assert_clean_failure, assert_verify_catches, run_cli, snapshot
 
 SONY = os.path.join(REPO, "configs", "cameras", "sony.yaml")
 CUBE = os.path.join(REPO, "sample_data", "cube", "cube_view.txt")
@@ -534,16 +534,7 @@ def test_verify_fails_on_every_kind_of_tampering(tmp_path):
         "an input hash": ("observations.json", lambda d: d["inputs"][0].__setitem__("sha256", "0" * 64)),
         "a key removed": ("camera.json", lambda d: d.pop("fixed")),
     }
-    for what, (fname, fn) in tampers.items():
-        st = tmp_path / "stored"
-        shutil.rmtree(st, ignore_errors=True)
-        shutil.copytree(out, st)
-        d = json.loads((st / fname).read_text())
-        fn(d)
-        (st / fname).write_text(json.dumps(d))
-        p = run_cli("verify", cfg, "--against", st, "-q")
-        assert p.returncode == 1, (what, p.stdout, p.stderr)
-        assert "DRIFT" in p.stdout and fname in p.stderr, what
+    assert_verify_catches(cfg, out, tmp_path / "stored", tampers)
 
 
 # ---------------------------------------------------------------------------- conventions

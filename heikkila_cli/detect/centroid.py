@@ -39,20 +39,6 @@ from heikkila_cli.detect._centroid import plain_finish as _plain_finish
 from heikkila_cli.detect._centroid import plain_kernel as _plain_kernel
 from heikkila_cli.detect._centroid import update as _update
 from heikkila_cli.detect._centroid import eig2 as _eig2
-# helpers, for the tests of the compiled pieces
-from heikkila_cli.detect._centroid import background as _background
-from heikkila_cli.detect._centroid import beyond as _beyond
-from heikkila_cli.detect._centroid import clutter_in_window as _clutter_in_window
-from heikkila_cli.detect._centroid import dense_normal as _dense_normal
-from heikkila_cli.detect._centroid import distances as _distances
-from heikkila_cli.detect._centroid import edge as _edge
-from heikkila_cli.detect._centroid import ellipse as _ellipse
-from heikkila_cli.detect._centroid import inverse as _inverse
-from heikkila_cli.detect._centroid import median as _median
-from heikkila_cli.detect._centroid import ndtr as _ndtr
-from heikkila_cli.detect._centroid import pixels as _pixels
-from heikkila_cli.detect._centroid import plane as _plane
-from heikkila_cli.detect._centroid import window as _window
 from heikkila_cli.threads import cores as _cores
 from heikkila_cli.threads import in_parts
 
