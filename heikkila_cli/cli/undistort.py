@@ -163,14 +163,12 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
 
     import cv2
 
-    import numpy as np
-
     from heikkila_cli.artefacts import (commit_temporary, creating_temporary, read_bytes, sha256_bytes,
                                         unregister_temporary)
     from heikkila_cli.cli.options import progress_bar
     from heikkila_cli.processes import default_jobs
     from heikkila_cli.errors import HeikkilaError, InputError
-    from heikkila_cli.imageheader import too_large
+    from heikkila_cli.detect.image import decode
     from heikkila_cli.steps.undistort import undistort_image
 
     tmp_paths: list[str] = []
@@ -181,15 +179,9 @@ def _correct_all(image_files, outputs, maps, jobs, quiet) -> list[str]:
             data = read_bytes(src)
         except HeikkilaError as exc:
             return exc
-        large = too_large(data)
-        if large is not None:
-            return InputError(large, src)
-        try:
-            img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED) if data else None
-        except cv2.error:
-            img = None
+        img, reason = decode(data)
         if img is None:
-            return InputError("cannot read the image (not an image file or unsupported format)", src)
+            return InputError(reason, src)
         try:
             res = undistort_image(img, maps, src)
         except HeikkilaError as exc:

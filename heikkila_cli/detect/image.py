@@ -10,6 +10,28 @@ import cv2
 import numpy as np
 
 
+def decode(data: bytes) -> tuple[np.ndarray | None, str | None]:
+    """(image, None) of an encoded image file's bytes (PNG, JPEG, TIFF, BMP; 8/16-bit, grey or
+    colour, as stored), or (None, the reason): too many pixels by its header
+    (:func:`heikkila_cli.imageheader.too_large`, checked before anything is allocated), empty,
+    or not decodable. OpenCV's decoders stay silent: the reason is the caller's to report."""
+    from heikkila_cli.imageheader import too_large
+
+    if not data:
+        return None, "empty file"
+    large = too_large(data)
+    if large is not None:
+        return None, large
+    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
+    try:
+        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
+    except cv2.error:  # a decoder's own limit (OpenCV refuses some sizes by raising)
+        img = None
+    if img is None or img.size == 0:
+        return None, "not a readable image (PNG, JPEG, TIFF or BMP), or truncated"
+    return img, None
+
+
 def to_grey(image: np.ndarray, keep_uint8: bool = False) -> np.ndarray:
     """(H, W) float32 grey image on the 0…255 scale.
 

@@ -91,7 +91,6 @@ def measure(plan: DetectPlan, i: int, data: bytes | None = None) -> dict:
     """Read (unless ``data`` holds the file's bytes), detect and return plain data for
     image ``i`` of the plan."""
     import cv2
-    import numpy as np
 
     from heikkila_cli.artefacts import sha256_bytes
 
@@ -108,22 +107,11 @@ def measure(plan: DetectPlan, i: int, data: bytes | None = None) -> dict:
         except OSError as exc:
             return {**out, "reason": f"cannot read: {exc.strerror or exc}"}
     out["sha256"] = sha256_bytes(data)
-    if not data:
-        return {**out, "reason": "empty file"}
-    # OpenCV's decoders print their own complaints about broken files; the reason goes into
-    # the artefact instead
-    from heikkila_cli.imageheader import too_large
+    from heikkila_cli.detect.image import decode
 
-    large = too_large(data)
-    if large is not None:
-        return {**out, "reason": large}
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
-        img = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_UNCHANGED)
-    except cv2.error:  # a decoder's own limit (OpenCV refuses some sizes by raising)
-        img = None
-    if img is None or img.size == 0:
-        return {**out, "reason": "not a readable image (PNG, JPEG, TIFF or BMP), or truncated"}
+    img, reason = decode(data)
+    if img is None:
+        return {**out, "reason": reason}
     h, w = img.shape[:2]
     size = plan.image_size
     if (w, h) != size:
