@@ -269,3 +269,34 @@ def test_json_lists_equal_reference():
     joined, b = outs[0][0].decode(), outs[0][1]
     lists = [json.loads(joined[b[k]:b[k + 1]].replace("null", "NaN")) for k in range(count.size)]
     assert lists[1] == [] and len(lists[2]) == 4 and lists[3][0] == [float("%.15g" % x[22])]
+
+
+@pytest.mark.parametrize("text", JSONS)
+@pytest.mark.parametrize("room", [3, 4, 7, 100])
+def test_numeric_arrays_from_in_pieces_equal_the_reference_whole(text, room):
+    """numeric_arrays_from, resumed with a token table of ``room`` rows (doubled when an array
+    does not fit an empty one), finds the arrays and tokens the reference's numeric_arrays
+    finds in one call over the whole text."""
+    A = tk.ARRAY
+    want = [np.zeros((100, 6), np.int64), np.zeros((200, 2), np.int64), np.zeros(200, bool)]
+    n_want = ref.numeric_arrays(_buf(text), 3, *want)
+    got_arrays, got_tokens, got_int = [], [], []
+    start, resume = 0, np.zeros(1, np.int64)
+    while True:
+        arrays, tokens, is_int = np.zeros((100, 6), np.int64), np.zeros((room, 2), np.int64), np.zeros(room, np.uint8)
+        r = tk.numeric_arrays_from(_buf(text), 3, arrays, tokens, is_int, start, resume)
+        found = r if r >= 0 else -2 - r
+        for a in arrays[:found]:
+            got_arrays.append([a[A["start"]], a[A["end"]], a[A["rows"]], a[A["width"]], a[A["used"]]])
+            first = a[A["first"]]
+            got_tokens += tokens[first:first + a[A["used"]]].tolist()
+            got_int += is_int[first:first + a[A["used"]]].astype(bool).tolist()
+        if r >= 0:
+            break
+        if found == 0:
+            room *= 2
+        start = int(resume[0])
+    exp = want[0][:n_want]
+    assert got_arrays == [[a[A["start"]], a[A["end"]], a[A["rows"]], a[A["width"]], a[A["used"]]] for a in exp]
+    n_tok = int(sum(a[A["used"]] for a in exp))
+    assert got_tokens == want[1][:n_tok].tolist() and got_int == want[2][:n_tok].tolist()
