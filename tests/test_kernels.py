@@ -3,7 +3,6 @@ them (nor numpy)."""
 
 from __future__ import annotations
 
-import glob
 import os
 import subprocess
 import sys
