@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 from scipy.special import ndtr
 
+from heikkila_cli.detect import _centroid as K  # the compiled per-dot pieces
 from heikkila_cli.detect import centroid as C
 
 
@@ -33,11 +34,11 @@ def test_dense_normal_is_the_normal_equations(seed):
     A[:, 0] = 1.0
     v = rng.normal(size=300) * 20.0
     keep = rng.random(300) < 0.95
-    inv, b = C._dense_normal(A, v, keep)
+    inv, b = K.dense_normal(A, v, keep)
     np.testing.assert_allclose(inv, np.linalg.inv(A[keep].T @ A[keep]), rtol=1e-8)
     np.testing.assert_allclose(b, A[keep].T @ v[keep], rtol=1e-12)
     N, b_rows = _row_sums(A, v, keep)
-    assert np.array_equal(b, b_rows) and np.array_equal(inv, C._inverse(N))
+    assert np.array_equal(b, b_rows) and np.array_equal(inv, K.inverse(N))
 
 
 @pytest.mark.parametrize("seed, m", [(0, 3), (1, 3), (2, 1)])
@@ -48,13 +49,13 @@ def test_background_plane_is_least_squares(seed, m):
     v = 120.0 + 0.7 * rx - 0.4 * ry + rng.normal(0, 2.0, 400)
     keep = rng.random(400) < 0.9
     A = np.column_stack([np.ones(400), rx, ry])[:, :m]
-    x, inv, r = C._plane(rx, ry, v, keep, m)
+    x, inv, r = K.plane(rx, ry, v, keep, m)
     ref = np.linalg.lstsq(A[keep], v[keep], rcond=None)[0]
     np.testing.assert_allclose(x[:m], ref, rtol=1e-10, atol=1e-10)
     assert np.all(x[m:] == 0.0)
     np.testing.assert_allclose(r, v - A @ ref, atol=1e-9)
     N, b = _row_sums(A, v, keep)
-    assert np.array_equal(inv, C._inverse(N))
+    assert np.array_equal(inv, K.inverse(N))
 
 
 def _hex_state(clutter):
@@ -77,20 +78,20 @@ def test_dense_distances_keep_each_dots_column_and_veto_clutter(clutter):
     st = _hex_state(clutter)
     grey = np.zeros((120, 140))
     k = 24
-    sig, margin, band, _, _, _, _, _, _, _, q, dxr, dyr, near = C._window(k, st.nb, 0.5, *grey.shape, 0, st.reach)
-    dxs, dys = C._pixels(dxr, dyr)
+    sig, margin, band, _, _, _, _, _, _, _, q, dxr, dyr, near = K.window(k, st.nb, 0.5, *grey.shape, 0, st.reach)
+    dxs, dys = K.pixels(dxr, dyr)
     q32 = np.array([q[0, 0], q[0, 1], q[1, 1]]).astype(np.float32)
     n = dxs.size
     d_k, d_other = np.empty(n, np.float32), np.empty(n, np.float32)
     d_dots = np.empty((n, near.size), np.float32)
     tail = C.DENSE_TAIL * sig
-    nd = C._distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2, d_dots, tail)
+    nd = K.distances(dxs, dys, q32, k, near, st.nb, margin, band, d_k, d_other, 2, d_dots, tail)
 
     def edge(j):
         off = (st.c[k] - st.c[j]).astype(np.float32)
-        return np.array([C._edge(x + off[0], y + off[1], *st.q[j]) for x, y in zip(dxs, dys)], np.float32)
+        return np.array([K.edge(x + off[0], y + off[1], *st.q[j]) for x, y in zip(dxs, dys)], np.float32)
 
-    own = np.array([C._edge(x, y, *q32) for x, y in zip(dxs, dys)], np.float32)
+    own = np.array([K.edge(x, y, *q32) for x, y in zip(dxs, dys)], np.float32)
     dots = near[st.nb[5][near]]
     assert len(dots) >= 6
     veto = any(np.any((edge(j) <= margin) & (own <= margin)) for j in near if not st.nb[5][j])
@@ -122,12 +123,12 @@ def test_cut_off_radius_bounds_the_edge_distance(seed):
         q = R @ np.diag([1 / a ** 2, 1 / b ** 2]) @ R.T
         q32 = np.array([q[0, 0], q[0, 1], q[1, 1]], np.float32)
         cap = rng.uniform(0.5, 12.0)
-        r2 = C._beyond(*q32, cap)
+        r2 = K.beyond(*q32, cap)
         ang = rng.uniform(0, 2 * np.pi, 400)
         rad = np.sqrt(r2) * rng.uniform(1.0, 1.5, 400)
         pts = (np.stack([np.cos(ang), np.sin(ang)], 1) * rad[:, None]).astype(np.float32)
         pts = pts[pts[:, 0].astype(float) ** 2 + pts[:, 1].astype(float) ** 2 > r2]
-        d = np.array([C._edge(x, y, *q32) for x, y in pts])
+        d = np.array([K.edge(x, y, *q32) for x, y in pts])
         assert np.all(d > cap)
         if b == a:
             assert np.sqrt(r2) < 1.01 * (a + cap) + 0.02

@@ -169,12 +169,11 @@ def main(argv: list[str] | None = None) -> None:
     """Entry point: runs the group and turns our exceptions into one-line messages.
 
     SIGINT and SIGTERM abandon an artefact being written (its temporary file is removed);
-    every existing artefact stays as it was.
+    every existing artefact stays as it was. When the command is over they are ignored for what
+    is left of the process: call it as a program's entry point.
     """
     import signal
     import warnings
-
-    from heikkila_cli.errors import HeikkilaError
 
     # One BLAS thread unless the user says otherwise (before numpy is imported): the hot loops
     # are ours, on our own threads; OpenBLAS's idle threads cost every process ~0.1 s of CPU
@@ -194,6 +193,23 @@ def main(argv: list[str] | None = None) -> None:
         signal.signal(signal.SIGINT, _on_signal)
     except ValueError:  # not the main thread (embedded use)
         pass
+    try:
+        _run_command(argv)
+    finally:
+        # the command is over: a signal now would meet the interpreter's shutdown, which puts
+        # the default handlers back (the process died of the signal, not with our exit status,
+        # whichever of its threads took it); ignored, it leaves the command's status
+        try:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except ValueError:  # not the main thread (embedded use)
+            pass
+
+
+def _run_command(argv) -> None:
+    """Run the group; our exceptions become one-line messages and exit statuses."""
+    from heikkila_cli.errors import HeikkilaError
+
     try:
         rv = cli.main(args=argv, prog_name="heikkila", standalone_mode=False)
         sys.stdout.flush()
